@@ -1,0 +1,349 @@
+//! The message schema: every message handful sends, defined once.
+//!
+//! Each message is declared with [`message!`], which gives it, from that one
+//! definition: serde JSON (the wire format on Zenoh and in MCAP), a JSON
+//! Schema (schemars) whose `$id` carries the schema name and version, a
+//! `#[repr(C)]` layout that iceoryx2 sends zero-copy (`ZeroCopySend`, with
+//! the same name and version as its type name), and its topic. Tests in
+//! this module pin the layouts and check that the three agree.
+
+use iceoryx2::prelude::ZeroCopySend;
+use schemars::JsonSchema;
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::fixed::{BoundedVec, FixedStr, Maybe};
+use crate::topic::Topic;
+
+/// Number of tactile cells on each pad.
+pub const CELLS_PER_PAD: usize = 24;
+/// Number of joint readings of the hand.
+pub const HAND_JOINTS: usize = 7;
+/// Number of joints of the arm.
+pub const ARM_JOINTS: usize = 6;
+/// Count classes of an estimate: 0, 1, 2, 3 and ">= 4".
+pub const COUNT_CLASSES: usize = 5;
+/// Most objects a [`SceneState`] can describe.
+pub const MAX_SCENE_OBJECTS: usize = 256;
+
+/// What every message type offers, derived by [`message!`].
+pub trait Message:
+    Serialize + DeserializeOwned + JsonSchema + ZeroCopySend + Copy + std::fmt::Debug + 'static
+{
+    /// The topic this message travels on.
+    const TOPIC: Topic;
+    /// The schema's name, e.g. `handful.HandState`: MCAP schema name,
+    /// Zenoh attachment, iceoryx2 type name.
+    const SCHEMA_NAME: &'static str;
+    /// Bumped on any change of fields, units or meaning.
+    const SCHEMA_VERSION: u32;
+
+    /// The sensor time of the message, ns since the Unix epoch.
+    fn stamp_ns(&self) -> u64;
+
+    /// `urn:handful:<name>:v<version>`, the JSON Schema's `$id`.
+    fn message_schema_id() -> String {
+        schema_id(Self::SCHEMA_NAME, Self::SCHEMA_VERSION)
+    }
+
+    /// The JSON Schema (draft 2020-12) of the JSON form.
+    fn message_schema() -> serde_json::Value {
+        let mut schema = schemars::schema_for!(Self).to_value();
+        if let Some(obj) = schema.as_object_mut() {
+            obj.insert("$id".into(), Self::message_schema_id().into());
+            obj.insert("title".into(), Self::SCHEMA_NAME.into());
+        }
+        schema
+    }
+
+    /// The name iceoryx2 uses to match publishers and subscribers.
+    fn zero_copy_type_name() -> &'static str {
+        // SAFETY: only reads the name the derive attached.
+        unsafe { <Self as ZeroCopySend>::type_name() }
+    }
+}
+
+/// `urn:handful:<name>:v<version>`.
+pub fn schema_id(name: &str, version: u32) -> String {
+    format!("urn:handful:{name}:v{version}")
+}
+
+/// Declares a message: the struct with all derives and its [`Message`]
+/// impl. The zero-copy type name must be `"<schema name>/v<version>"`; a
+/// test checks it.
+macro_rules! message {
+    (
+        $(#[$meta:meta])*
+        topic: $topic:ident, name: $schema:literal, version: $ver:literal, type_name: $tn:literal;
+        pub struct $name:ident { $($(#[$fmeta:meta])* pub $field:ident : $ty:ty),* $(,)? }
+    ) => {
+        $(#[$meta])*
+        #[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
+        #[repr(C)]
+        #[serde(deny_unknown_fields)]
+        #[type_name($tn)]
+        pub struct $name { $($(#[$fmeta])* pub $field : $ty),* }
+
+        impl Message for $name {
+            const TOPIC: Topic = Topic::$topic;
+            const SCHEMA_NAME: &'static str = $schema;
+            const SCHEMA_VERSION: u32 = $ver;
+            fn stamp_ns(&self) -> u64 {
+                self.stamp_ns
+            }
+        }
+    };
+}
+
+/// Declares a payload type used inside messages (same derives, no topic).
+macro_rules! payload {
+    ($(#[$meta:meta])* pub struct $name:ident { $($(#[$fmeta:meta])* pub $field:ident : $ty:ty),* $(,)? }) => {
+        $(#[$meta])*
+        #[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
+        #[repr(C)]
+        #[serde(deny_unknown_fields)]
+        pub struct $name { $($(#[$fmeta])* pub $field : $ty),* }
+    };
+    ($(#[$meta:meta])* pub enum $name:ident { $($(#[$vmeta:meta])* $variant:ident),* $(,)? }) => {
+        $(#[$meta])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
+        #[repr(C)]
+        #[serde(rename_all = "snake_case")]
+        pub enum $name { $($(#[$vmeta])* $variant),* }
+    };
+}
+
+payload! {
+    /// The four tactile pads, 24 cells each, in N/cm^2. Cell order is the
+    /// hand model's (see [`crate::hand::TactileLayout`] and docs/hand.md).
+    pub struct TactilePads {
+        pub palm: [f64; CELLS_PER_PAD],
+        pub f1: [f64; CELLS_PER_PAD],
+        pub f2: [f64; CELLS_PER_PAD],
+        pub f3: [f64; CELLS_PER_PAD],
+    }
+}
+
+message! {
+    /// One reading of the Barrett hand.
+    topic: HandState, name: "handful.HandState", version: 1, type_name: "handful.HandState/v1";
+    pub struct HandState {
+        /// Sensor time, ns since the Unix epoch.
+        pub stamp_ns: u64,
+        /// Counts up by one per reading of this source.
+        pub seq: u64,
+        /// rad: spread, F1 inner, F1 outer, F2 inner, F2 outer, F3 inner, F3 outer.
+        pub joints: [f64; HAND_JOINTS],
+        /// Torque about each finger's outer joint, N m: F1, F2, F3.
+        pub strain: [f64; 3],
+        /// Tactile pads, N/cm^2.
+        pub tactile: TactilePads,
+    }
+}
+
+message! {
+    /// One reading of the UR5e arm, as RTDE reports it.
+    topic: ArmState, name: "handful.ArmState", version: 1, type_name: "handful.ArmState/v1";
+    pub struct ArmState {
+        /// Sensor time, ns since the Unix epoch.
+        pub stamp_ns: u64,
+        pub seq: u64,
+        /// Joint positions, rad: base, shoulder, elbow, wrist 1, wrist 2, wrist 3.
+        pub q: [f64; ARM_JOINTS],
+        /// Joint velocities, rad/s.
+        pub qd: [f64; ARM_JOINTS],
+        /// TCP pose in the base frame: x, y, z in m, rotation vector in rad.
+        pub tcp_pose: [f64; 6],
+        /// Force (N) and torque (N m) at the wrist.
+        pub wrench: [f64; 6],
+    }
+}
+
+payload! {
+    /// Phases of one grasp trial, in the order they happen.
+    pub enum TrialPhase {
+        #[default]
+        Start,
+        Approach,
+        /// Fingers closed in the pile: the moment of the decision estimate.
+        Closed,
+        Lift,
+        Settled,
+        End,
+        /// A label given or corrected after the end (e.g. by an operator).
+        Label,
+    }
+}
+
+payload! {
+    /// The kind of object in the pile.
+    pub enum ObjectKind {
+        #[default]
+        Ball,
+        Cube,
+    }
+}
+
+payload! {
+    /// Who says how many objects stayed in the hand.
+    pub enum LabelSource {
+        #[default]
+        Sim,
+        Operator,
+    }
+}
+
+payload! {
+    /// The hand pose set before closing, and where the wrist goes.
+    pub struct PreGrasp {
+        /// Spread angle, rad.
+        pub spread: f64,
+        /// Inner-link target of F1, F2, F3, rad.
+        pub fingers: [f64; 3],
+        /// Wrist (TCP) pose at the grasp: x, y, z in m, rotation vector in rad.
+        pub wrist_pose: [f64; 6],
+    }
+}
+
+message! {
+    /// A trial's phase change, with its ground truth.
+    topic: TrialEvent, name: "handful.TrialEvent", version: 1, type_name: "handful.TrialEvent/v1";
+    pub struct TrialEvent {
+        pub stamp_ns: u64,
+        pub trial_id: u64,
+        pub phase: TrialPhase,
+        pub pre_grasp: PreGrasp,
+        pub object_kind: ObjectKind,
+        /// Objects in the pile at the start of the trial.
+        pub pile_count: u32,
+        /// Objects that stayed in the hand; set on `end` and `label`.
+        pub label: Maybe<u32>,
+        pub source: LabelSource,
+    }
+}
+
+payload! {
+    /// The estimation methods.
+    pub enum Method {
+        #[default]
+        Force,
+        Volume,
+        Naive,
+        Encoder,
+        EncoderRegression,
+        Ensemble,
+    }
+}
+
+message! {
+    /// How many objects a method expects to stay in the hand.
+    topic: EstimateCount, name: "handful.CountEstimate", version: 1, type_name: "handful.CountEstimate/v1";
+    pub struct CountEstimate {
+        /// Stamp of the HandState this answers (sensor time).
+        pub stamp_ns: u64,
+        pub trial_id: u64,
+        /// `seq` of the HandState this answers.
+        pub hand_seq: u64,
+        pub method: Method,
+        /// Version of the model that produced it.
+        pub model: FixedStr<32>,
+        /// Probabilities of 0, 1, 2, 3 and >= 4 objects.
+        pub probs: [f64; COUNT_CLASSES],
+        /// The estimated count (4 means "4 or more").
+        pub count: u32,
+        /// Expected count under `probs` (or the regression output).
+        pub expected: f64,
+        /// Grasp-volume upper bound on the count, where known.
+        pub volume_bound: Maybe<f64>,
+        /// From the input's stamp to this estimate's publication, ns.
+        pub latency_ns: u64,
+        /// False when the inputs did not allow an estimate.
+        pub valid: bool,
+        /// The estimate at the trial's `closed` phase, the one a policy acts on.
+        pub decision: bool,
+    }
+}
+
+payload! {
+    /// One object of the simulated pile.
+    pub struct SceneObject {
+        pub id: u32,
+        pub kind: ObjectKind,
+        /// In contact with the hand only (no support from the pile or bin).
+        pub held: bool,
+        /// Diameter of a ball or edge of a cube, m.
+        pub size: f64,
+        /// Centre in the world frame, m.
+        pub position: [f64; 3],
+        /// Orientation quaternion x, y, z, w.
+        pub orientation: [f64; 4],
+    }
+}
+
+message! {
+    /// Simulation ground truth for the viewer: the bin and every object.
+    topic: SimScene, name: "handful.SceneState", version: 1, type_name: "handful.SceneState/v1";
+    pub struct SceneState {
+        pub stamp_ns: u64,
+        pub seq: u64,
+        pub trial_id: u64,
+        /// Inner size of the bin, m.
+        pub bin_size: [f64; 3],
+        /// Centre of the bin's floor in the world frame, m.
+        pub bin_origin: [f64; 3],
+        pub objects: BoundedVec<SceneObject, MAX_SCENE_OBJECTS>,
+    }
+}
+
+/// What the rest of the system needs to know of a message type without
+/// being generic over it.
+#[derive(Clone, Copy, Debug)]
+pub struct MessageInfo {
+    pub topic: Topic,
+    pub schema_name: &'static str,
+    pub schema_version: u32,
+    pub size: usize,
+    pub align: usize,
+    pub zero_copy_type_name: fn() -> &'static str,
+    pub json_schema: fn() -> serde_json::Value,
+}
+
+impl MessageInfo {
+    pub fn of<M: Message>() -> Self {
+        MessageInfo {
+            topic: M::TOPIC,
+            schema_name: M::SCHEMA_NAME,
+            schema_version: M::SCHEMA_VERSION,
+            size: std::mem::size_of::<M>(),
+            align: std::mem::align_of::<M>(),
+            zero_copy_type_name: M::zero_copy_type_name,
+            json_schema: M::message_schema,
+        }
+    }
+
+    pub fn schema_id(&self) -> String {
+        schema_id(self.schema_name, self.schema_version)
+    }
+
+    /// The message type carried on `topic`.
+    pub fn for_topic(topic: Topic) -> MessageInfo {
+        messages()
+            .into_iter()
+            .find(|m| m.topic == topic)
+            .expect("every topic has a message type (tested)")
+    }
+}
+
+/// Every message type, one per topic.
+pub fn messages() -> [MessageInfo; 5] {
+    [
+        MessageInfo::of::<HandState>(),
+        MessageInfo::of::<ArmState>(),
+        MessageInfo::of::<TrialEvent>(),
+        MessageInfo::of::<CountEstimate>(),
+        MessageInfo::of::<SceneState>(),
+    ]
+}
+
+#[cfg(test)]
+mod tests;
