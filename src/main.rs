@@ -1,1 +1,223 @@
-fn main(){}
+//! The `handful` command line: parses and dispatches, nothing more. Every
+//! behaviour lives in a library crate, with its tests.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{ArgGroup, Args, Parser, Subcommand};
+
+use handful_core::arm::{ArmModel, UrPose};
+use handful_core::config::load_json;
+use handful_core::hand::HandModel;
+use handful_core::logging::LogArgs;
+use handful_core::msg::{write_json_schemas, MessageInfo};
+use handful_core::report::{self, parse_list, AngleUnit};
+use handful_core::topic::Topic;
+
+/// How many objects will a Barrett hand hold after the lift? Sensing,
+/// estimation and logging around a simulated or real BH8-282 on a UR5e.
+#[derive(Parser)]
+#[command(name = "handful", version, propagate_version = true)]
+struct Cli {
+    #[command(flatten)]
+    log: LogArgs,
+    #[command(subcommand)]
+    command: Command,
+}
+
+// Parsed once per run: the size difference between variants costs nothing.
+#[allow(clippy::large_enum_variant)]
+#[derive(Subcommand)]
+enum Command {
+    /// Ask the hand and arm models: forward and inverse kinematics,
+    /// grasp-volume points, tactile cell poses.
+    #[command(subcommand)]
+    Model(ModelCommand),
+    /// Print (or write) the JSON Schema of every message, or of one topic's.
+    Schema(SchemaArgs),
+}
+
+#[allow(clippy::large_enum_variant)]
+#[derive(Subcommand)]
+enum ModelCommand {
+    /// Barrett BH8-282 forward kinematics: M/D/P points and the 96 tactile
+    /// cells in the hand frame for one 7-joint reading.
+    Hand(HandArgs),
+    /// UR5e forward kinematics (--q) or inverse kinematics (--pose).
+    Arm(ArmArgs),
+}
+
+fn joints7(s: &str) -> Result<[f64; 7], String> {
+    parse_list(
+        s,
+        "the 7 hand joints (spread, f1_inner, f1_outer, f2_inner, f2_outer, f3_inner, f3_outer)",
+    )
+}
+
+fn joints6(s: &str) -> Result<[f64; 6], String> {
+    parse_list(s, "the 6 arm joints")
+}
+
+fn pose6(s: &str) -> Result<UrPose, String> {
+    parse_list(
+        s,
+        "a pose (x, y, z in m, rotation vector rx, ry, rz in rad)",
+    )
+}
+
+#[derive(Args)]
+struct HandArgs {
+    /// spread,f1_inner,f1_outer,f2_inner,f2_outer,f3_inner,f3_outer.
+    #[arg(long, value_parser = joints7, allow_hyphen_values = true)]
+    joints: [f64; 7],
+    /// Joints are in degrees (default radians).
+    #[arg(long)]
+    deg: bool,
+    /// List all 96 cells in the text output.
+    #[arg(long)]
+    cells: bool,
+    /// A hand model JSON file overriding the BH8-282 defaults.
+    #[arg(long, value_name = "FILE")]
+    model: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+#[command(group(ArgGroup::new("target").required(true).args(["q", "pose"])))]
+struct ArmArgs {
+    /// Joint angles q1..q6 for forward kinematics.
+    #[arg(long, value_parser = joints6, allow_hyphen_values = true)]
+    q: Option<[f64; 6]>,
+    /// TCP pose x,y,z,rx,ry,rz (m, rotation vector in rad) for inverse
+    /// kinematics.
+    #[arg(long, value_parser = pose6, allow_hyphen_values = true)]
+    pose: Option<UrPose>,
+    /// Seed q1..q6 for picking the nearest inverse solution.
+    #[arg(long, value_parser = joints6, allow_hyphen_values = true, conflicts_with = "q")]
+    seed: Option<[f64; 6]>,
+    /// Joint angles (--q, --seed) are in degrees (default radians).
+    #[arg(long)]
+    deg: bool,
+    /// The hand frame on the flange, x,y,z,rx,ry,rz.
+    #[arg(long, value_parser = pose6, allow_hyphen_values = true)]
+    mount: Option<UrPose>,
+    /// The controller's TCP on the flange, x,y,z,rx,ry,rz.
+    #[arg(long, value_parser = pose6, allow_hyphen_values = true)]
+    tcp: Option<UrPose>,
+    /// An arm model JSON file overriding the UR5e defaults.
+    #[arg(long, value_name = "FILE")]
+    model: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct SchemaArgs {
+    /// Only this topic's message.
+    #[arg(long, value_enum)]
+    topic: Option<Topic>,
+    /// Write one <name>.schema.json per message into DIR instead.
+    #[arg(long, value_name = "DIR", conflicts_with = "topic")]
+    out: Option<PathBuf>,
+}
+
+/// Writes to stdout; a closed pipe (`| head`) ends the output quietly.
+fn out(text: &str) -> anyhow::Result<()> {
+    let mut stdout = std::io::stdout().lock();
+    match stdout
+        .write_all(text.as_bytes())
+        .and_then(|_| stdout.flush())
+    {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
+}
+
+fn print<T: serde::Serialize + std::fmt::Display>(value: &T, json: bool) -> anyhow::Result<()> {
+    if json {
+        out(&(serde_json::to_string_pretty(value)? + "\n"))
+    } else {
+        out(&value.to_string())
+    }
+}
+
+fn unit(deg: bool) -> AngleUnit {
+    if deg {
+        AngleUnit::Deg
+    } else {
+        AngleUnit::Rad
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Model(ModelCommand::Hand(a)) => {
+            let model = match &a.model {
+                Some(p) => load_json::<HandModel>(p, "hand model")?,
+                None => HandModel::default(),
+            };
+            let joints = unit(a.deg).to_rad(a.joints);
+            print(&report::hand_report(&model, joints, a.cells)?, a.json)
+        }
+        Command::Model(ModelCommand::Arm(a)) => {
+            let mut model = match &a.model {
+                Some(p) => load_json::<ArmModel>(p, "arm model")?,
+                None => ArmModel::default(),
+            };
+            model.mount = a.mount.unwrap_or(model.mount);
+            model.tcp = a.tcp.unwrap_or(model.tcp);
+            let u = unit(a.deg);
+            match (a.q, a.pose) {
+                (Some(q), _) => print(&report::arm_fk_report(&model, u.to_rad(q)), a.json),
+                (None, Some(pose)) => {
+                    let seed = u.to_rad(a.seed.unwrap_or([0.0, -1.57, 1.57, -1.57, -1.57, 0.0]));
+                    print(&report::arm_ik_report(&model, pose, seed)?, a.json)
+                }
+                (None, None) => unreachable!("clap requires --q or --pose"),
+            }
+        }
+        Command::Schema(a) => {
+            if let Some(dir) = a.out {
+                for path in write_json_schemas(&dir)
+                    .with_context(|| format!("writing schemas to {}", dir.display()))?
+                {
+                    out(&format!("{}\n", path.display()))?;
+                }
+                return Ok(());
+            }
+            let schemas: Vec<_> = match a.topic {
+                Some(t) => vec![(MessageInfo::for_topic(t).json_schema)()],
+                None => handful_core::msg::messages()
+                    .iter()
+                    .map(|m| (m.json_schema)())
+                    .collect(),
+            };
+            let text = if schemas.len() == 1 {
+                serde_json::to_string_pretty(&schemas[0])?
+            } else {
+                serde_json::to_string_pretty(&schemas)?
+            };
+            out(&(text + "\n"))
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    if let Err(e) = cli.log.init() {
+        eprintln!("handful: {e:#}");
+        return ExitCode::from(2);
+    }
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("handful: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

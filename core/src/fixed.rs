@@ -26,7 +26,11 @@ pub struct FixedStr<const N: usize> {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum CapacityError {
     #[error("text of {len} bytes exceeds the capacity of {cap} bytes: {text:?}")]
-    Text { len: usize, cap: usize, text: String },
+    Text {
+        len: usize,
+        cap: usize,
+        text: String,
+    },
     #[error("list of {len} items exceeds the capacity of {cap} items")]
     List { len: usize, cap: usize },
 }

@@ -8,7 +8,12 @@
 //! - [`bus`]: the bus arguments every process takes.
 //! - [`logging`]: the one logging setup.
 
+pub mod arm;
+pub mod bus;
+pub mod config;
 pub mod fixed;
-pub mod msg;
-pub mod topic;
 pub mod hand;
+pub mod logging;
+pub mod msg;
+pub mod report;
+pub mod topic;

@@ -41,7 +41,8 @@ pub trait Message:
     /// The sensor time of the message, ns since the Unix epoch.
     fn stamp_ns(&self) -> u64;
 
-    /// `urn:handful:<name>:v<version>`, the JSON Schema's `$id`.
+    /// `urn:handful:<name>:v<version>`, the JSON Schema's `$id`, e.g.
+    /// `urn:handful:HandState:v1`.
     fn message_schema_id() -> String {
         schema_id(Self::SCHEMA_NAME, Self::SCHEMA_VERSION)
     }
@@ -63,9 +64,10 @@ pub trait Message:
     }
 }
 
-/// `urn:handful:<name>:v<version>`.
+/// `urn:handful:<name without "handful.">:v<version>`.
 pub fn schema_id(name: &str, version: u32) -> String {
-    format!("urn:handful:{name}:v{version}")
+    let short = name.strip_prefix("handful.").unwrap_or(name);
+    format!("urn:handful:{short}:v{version}")
 }
 
 /// Declares a message: the struct with all derives and its [`Message`]
@@ -114,8 +116,9 @@ macro_rules! payload {
 }
 
 payload! {
-    /// The four tactile pads, 24 cells each, in N/cm^2. Cell order is the
-    /// hand model's (see [`crate::hand::TactileLayout`] and docs/hand.md).
+    /// The four tactile pads, 24 cells each, in N/cm^2, cells in the order
+    /// of docs/hand.md (palm rows 5-7-7-5 from the F3 side; fingers 8 rows
+    /// x 3 from the outer joint to the tip).
     pub struct TactilePads {
         pub palm: [f64; CELLS_PER_PAD],
         pub f1: [f64; CELLS_PER_PAD],
@@ -343,6 +346,21 @@ pub fn messages() -> [MessageInfo; 5] {
         MessageInfo::of::<CountEstimate>(),
         MessageInfo::of::<SceneState>(),
     ]
+}
+
+/// Writes every message's JSON Schema as `<schema name>.schema.json` into
+/// `dir`, for tools that want files (Foxglove, jsonschema, editors).
+pub fn write_json_schemas(dir: &std::path::Path) -> std::io::Result<Vec<std::path::PathBuf>> {
+    std::fs::create_dir_all(dir)?;
+    messages()
+        .iter()
+        .map(|m| {
+            let path = dir.join(format!("{}.schema.json", m.schema_name));
+            let text = serde_json::to_string_pretty(&(m.json_schema)())?;
+            std::fs::write(&path, text + "\n")?;
+            Ok(path)
+        })
+        .collect()
 }
 
 #[cfg(test)]

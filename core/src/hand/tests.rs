@@ -31,12 +31,20 @@ fn open_hand_matches_the_dh_table_by_hand() {
     let (s, c) = 42f64.to_radians().sin_cos();
     close(
         f3.p(),
-        [0.0, 0.12 + 0.05 * c - 0.0095 * s, 0.084 + 0.05 * s + 0.0095 * c],
+        [
+            0.0,
+            0.12 + 0.05 * c - 0.0095 * s,
+            0.084 + 0.05 * s + 0.0095 * c,
+        ],
         EPS,
     );
     close(
         f2.p(),
-        [0.025, -(0.12 + 0.05 * c - 0.0095 * s), 0.084 + 0.05 * s + 0.0095 * c],
+        [
+            0.025,
+            -(0.12 + 0.05 * c - 0.0095 * s),
+            0.084 + 0.05 * s + 0.0095 * c,
+        ],
         EPS,
     );
 }
@@ -210,7 +218,10 @@ fn out_of_range_readings_name_the_joint() {
     j[joint::F2_OUTER] = 1.0;
     let e = h.check_joints(&j).unwrap_err();
     assert_eq!(e.name, "f2_outer");
-    assert!(e.to_string().contains("f2_outer") && e.to_string().contains("48.0"), "{e}");
+    assert!(
+        e.to_string().contains("f2_outer") && e.to_string().contains("48.0"),
+        "{e}"
+    );
     j = [0.0; 7];
     j[joint::SPREAD] = -0.1;
     assert_eq!(h.check_joints(&j).unwrap_err().name, "spread");

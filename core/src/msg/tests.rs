@@ -27,7 +27,7 @@ fn arm_state() -> ArmState {
         seq: 8,
         q: [0.0, -1.57, 1.57, -1.57, -1.57, 0.0],
         qd: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6],
-        tcp_pose: [0.4, -0.1, 0.3, 3.14, 0.0, 0.0],
+        tcp_pose: [0.4, -0.1, 0.3, 3.0, 0.0, 0.0],
         wrench: [1.0, 2.0, -9.81, 0.1, 0.2, 0.3],
     }
 }
@@ -40,7 +40,7 @@ fn trial_event() -> TrialEvent {
         pre_grasp: PreGrasp {
             spread: 0.5,
             fingers: [0.6, 0.7, 0.8],
-            wrist_pose: [0.4, 0.0, 0.2, 3.14, 0.0, 0.0],
+            wrist_pose: [0.4, 0.0, 0.2, 3.0, 0.0, 0.0],
         },
         object_kind: ObjectKind::Cube,
         pile_count: 60,
@@ -117,7 +117,8 @@ fn assert_rejected<M: Message>(broken: Value, why: &str) {
 }
 
 fn with(mut v: Value, pointer: &str, new: Value) -> Value {
-    *v.pointer_mut(pointer).unwrap_or_else(|| panic!("{pointer}")) = new;
+    *v.pointer_mut(pointer)
+        .unwrap_or_else(|| panic!("{pointer}")) = new;
     v
 }
 
@@ -157,10 +158,7 @@ fn hand_state_json_and_schema_agree() {
 fn arm_state_json_and_schema_agree() {
     let v = round_trip(arm_state());
     assert_rejected::<ArmState>(without(v.clone(), "wrench"), "a missing wrench");
-    assert_rejected::<ArmState>(
-        with(v.clone(), "/q", json!([0, 0, 0, 0, 0, 0, 0])),
-        "7 q",
-    );
+    assert_rejected::<ArmState>(with(v.clone(), "/q", json!([0, 0, 0, 0, 0, 0, 0])), "7 q");
     assert_rejected::<ArmState>(with(v, "/tcp_pose/0", json!(null)), "a null coordinate");
 }
 
@@ -205,10 +203,7 @@ fn count_estimate_json_and_schema_agree() {
         with(v.clone(), "/model", json!("m".repeat(33))),
         "a 33-byte model name",
     );
-    assert_rejected::<CountEstimate>(
-        with(v.clone(), "/probs", json!([1.0])),
-        "one probability",
-    );
+    assert_rejected::<CountEstimate>(with(v.clone(), "/probs", json!([1.0])), "one probability");
     assert_rejected::<CountEstimate>(
         with(v.clone(), "/method", json!("magic")),
         "an unknown method",
@@ -328,7 +323,10 @@ fn zero_copy_layouts_are_pinned() {
 
     assert_eq!(size_of::<TrialPhase>(), 4);
     assert_eq!((size_of::<PreGrasp>(), align_of::<PreGrasp>()), (80, 8));
-    assert_eq!((size_of::<TrialEvent>(), align_of::<TrialEvent>()), (128, 8));
+    assert_eq!(
+        (size_of::<TrialEvent>(), align_of::<TrialEvent>()),
+        (128, 8)
+    );
     assert_eq!(offset_of!(TrialEvent, phase), 16);
     assert_eq!(offset_of!(TrialEvent, pre_grasp), 24);
     assert_eq!(offset_of!(TrialEvent, object_kind), 104);
@@ -350,7 +348,10 @@ fn zero_copy_layouts_are_pinned() {
     assert_eq!(offset_of!(CountEstimate, valid), 144);
     assert_eq!(offset_of!(CountEstimate, decision), 145);
 
-    assert_eq!((size_of::<SceneObject>(), align_of::<SceneObject>()), (80, 8));
+    assert_eq!(
+        (size_of::<SceneObject>(), align_of::<SceneObject>()),
+        (80, 8)
+    );
     assert_eq!(
         (size_of::<SceneState>(), align_of::<SceneState>()),
         (20560, 8)
@@ -381,4 +382,17 @@ fn enum_discriminants_are_pinned() {
     assert_eq!(Method::Ensemble as u32, 5);
     assert_eq!(ObjectKind::Cube as u32, 1);
     assert_eq!(LabelSource::Operator as u32, 1);
+}
+
+#[test]
+fn schemas_are_written_one_file_per_message() {
+    let dir = std::env::temp_dir().join(format!("handful-schemas-{}", std::process::id()));
+    let files = write_json_schemas(&dir).unwrap();
+    assert_eq!(files.len(), 5);
+    let hand: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("handful.HandState.schema.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(hand["$id"], "urn:handful:HandState:v1");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -1,0 +1,74 @@
+//! The one logging setup every handful process uses: tracing to stderr,
+//! as text or JSON lines, verbosity from -v or RUST_LOG.
+
+use tracing_subscriber::EnvFilter;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
+/// Logging flags, global to every subcommand.
+#[derive(Clone, Debug, PartialEq, Eq, clap::Args)]
+pub struct LogArgs {
+    /// More log output: -v debug, -vv trace (RUST_LOG overrides).
+    #[arg(short = 'v', long = "verbose", action = clap::ArgAction::Count, global = true)]
+    pub verbose: u8,
+    /// Log line format on stderr.
+    #[arg(long, value_enum, default_value_t = LogFormat::Text, global = true)]
+    pub log_format: LogFormat,
+}
+
+impl LogArgs {
+    /// The filter directive for the verbosity: handful's own crates at the
+    /// chosen level, everything else one step quieter.
+    pub fn directive(&self) -> String {
+        let (ours, theirs) = match self.verbose {
+            0 => ("info", "warn"),
+            1 => ("debug", "info"),
+            _ => ("trace", "debug"),
+        };
+        format!("{theirs},handful={ours},handful_core={ours},handful_bridge={ours},handful_estimator={ours},handful_recorder={ours},handful_viewer={ours}")
+    }
+
+    /// Installs the global subscriber. Call once, first thing in main.
+    pub fn init(&self) -> anyhow::Result<()> {
+        let filter = match std::env::var("RUST_LOG") {
+            Ok(v) if !v.is_empty() => EnvFilter::try_new(&v)
+                .map_err(|e| anyhow::anyhow!("RUST_LOG={v:?} is not a valid filter: {e}"))?,
+            _ => EnvFilter::new(self.directive()),
+        };
+        let builder = tracing_subscriber::fmt()
+            .with_env_filter(filter)
+            .with_writer(std::io::stderr);
+        let result = match self.log_format {
+            LogFormat::Text => builder.try_init(),
+            LogFormat::Json => builder.json().try_init(),
+        };
+        result.map_err(|e| anyhow::anyhow!("logging already set up: {e}"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn verbosity_raises_our_level_first() {
+        let mut a = LogArgs {
+            verbose: 0,
+            log_format: LogFormat::Text,
+        };
+        assert!(a.directive().starts_with("warn,handful=info"));
+        a.verbose = 1;
+        assert!(a.directive().starts_with("info,handful=debug"));
+        a.verbose = 5;
+        assert!(a.directive().contains("handful_core=trace"));
+        // Every directive is a valid filter.
+        for v in 0..3 {
+            a.verbose = v;
+            EnvFilter::try_new(a.directive()).unwrap();
+        }
+    }
+}
