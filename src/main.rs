@@ -8,11 +8,13 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{ArgGroup, Args, Parser, Subcommand};
 
+use handful_bridge::sim::report::{self as sim_report, TrialRequest};
+use handful_bridge::sim::PileSnapshot;
 use handful_core::arm::{ArmModel, UrPose};
 use handful_core::config::load_json;
 use handful_core::hand::HandModel;
 use handful_core::logging::LogArgs;
-use handful_core::msg::{write_json_schemas, MessageInfo};
+use handful_core::msg::{write_json_schemas, MessageInfo, ObjectKind};
 use handful_core::report::{self, parse_list, AngleUnit};
 use handful_core::topic::Topic;
 
@@ -37,6 +39,81 @@ enum Command {
     Model(ModelCommand),
     /// Print (or write) the JSON Schema of every message, or of one topic's.
     Schema(SchemaArgs),
+    /// The embedded grasping simulator.
+    #[command(subcommand)]
+    Sim(SimCommand),
+}
+
+#[derive(Subcommand)]
+enum SimCommand {
+    /// Run one trial of the paper's protocol on a freshly dropped (or
+    /// saved) pile and print its outcome.
+    Trial(SimTrialArgs),
+    /// Drop and settle a pile and save it for reuse with --pile.
+    Pile(SimPileArgs),
+}
+
+fn object_kind(s: &str) -> Result<ObjectKind, String> {
+    s.parse()
+}
+
+fn fingers3(s: &str) -> Result<[f64; 3], String> {
+    parse_list(s, "the 3 finger pre-shape angles (F1, F2, F3)")
+}
+
+#[derive(Args)]
+struct SimTrialArgs {
+    /// Object kind in the pile: ball or cube.
+    #[arg(long, value_parser = object_kind, default_value = "ball")]
+    objects: ObjectKind,
+    /// Objects in the pile.
+    #[arg(long, default_value_t = 60)]
+    count: usize,
+    /// Seed of the pile and the sensor noise.
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Spread angle, degrees.
+    #[arg(long, default_value_t = 40.0, allow_hyphen_values = true)]
+    spread: f64,
+    /// Inner-link pre-shape of F1,F2,F3, degrees.
+    #[arg(long, value_parser = fingers3, default_value = "60,60,60", allow_hyphen_values = true)]
+    fingers: [f64; 3],
+    /// Hand axis offset from the bin centre, x,y in m.
+    #[arg(long, value_parser = offset2, default_value = "0,0", allow_hyphen_values = true)]
+    offset: [f64; 2],
+    /// Hand rotation about the vertical, degrees.
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+    yaw: f64,
+    /// How far the hand's lowest point goes below the pile top, m (default:
+    /// as deep as the floor allows).
+    #[arg(long, allow_hyphen_values = true)]
+    depth: Option<f64>,
+    /// Sensor profile: ideal or bh8-real.
+    #[arg(long, default_value = "ideal")]
+    profile: String,
+    /// A pile saved by `handful sim pile` (overrides --objects, --count).
+    #[arg(long, value_name = "FILE")]
+    pile: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn offset2(s: &str) -> Result<[f64; 2], String> {
+    parse_list(s, "the hand offset x,y")
+}
+
+#[derive(Args)]
+struct SimPileArgs {
+    #[arg(long, value_parser = object_kind, default_value = "ball")]
+    objects: ObjectKind,
+    #[arg(long, default_value_t = 60)]
+    count: usize,
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Where to write the settled pile (JSON).
+    #[arg(long, value_name = "FILE")]
+    out: PathBuf,
 }
 
 #[allow(clippy::large_enum_variant)]
@@ -180,6 +257,29 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
                 (None, None) => unreachable!("clap requires --q or --pose"),
             }
+        }
+        Command::Sim(SimCommand::Trial(a)) => {
+            let pile = match &a.pile {
+                Some(p) => Some(load_json::<PileSnapshot>(p, "pile")?),
+                None => None,
+            };
+            let req = TrialRequest {
+                kind: a.objects,
+                count: a.count,
+                seed: a.seed,
+                spread_deg: a.spread,
+                fingers_deg: a.fingers,
+                offset: a.offset,
+                yaw_deg: a.yaw,
+                depth: a.depth,
+                profile: a.profile,
+                pile,
+            };
+            print(&sim_report::run_trial(&req)?, a.json)
+        }
+        Command::Sim(SimCommand::Pile(a)) => {
+            let summary = sim_report::save_pile(a.objects, a.count, a.seed, &a.out)?;
+            out(&format!("{summary}\n"))
         }
         Command::Schema(a) => {
             if let Some(dir) = a.out {

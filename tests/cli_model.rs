@@ -62,8 +62,14 @@ fn help_lists_only_working_commands() {
         .take_while(|l| l.starts_with("  "))
         .map(|l| l.split_whitespace().next().unwrap())
         .collect();
-    assert_eq!(commands, ["model", "schema", "help"]);
-    for sub in [&["model", "hand"][..], &["model", "arm"], &["schema"]] {
+    assert_eq!(commands, ["model", "schema", "sim", "help"]);
+    for sub in [
+        &["model", "hand"][..],
+        &["model", "arm"],
+        &["schema"],
+        &["sim", "trial"],
+        &["sim", "pile"],
+    ] {
         let mut args = sub.to_vec();
         args.push("--help");
         assert!(handful(&args).status.success(), "{args:?}");

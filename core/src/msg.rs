@@ -365,3 +365,24 @@ pub fn write_json_schemas(dir: &std::path::Path) -> std::io::Result<Vec<std::pat
 
 #[cfg(test)]
 mod tests;
+
+impl ObjectKind {
+    pub const ALL: [ObjectKind; 2] = [ObjectKind::Ball, ObjectKind::Cube];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ObjectKind::Ball => "ball",
+            ObjectKind::Cube => "cube",
+        }
+    }
+}
+
+impl std::str::FromStr for ObjectKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        ObjectKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| format!("unknown object kind {s:?} (known: ball, cube)"))
+    }
+}

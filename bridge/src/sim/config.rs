@@ -1,0 +1,254 @@
+//! Everything the simulator can be told, with defaults and their reasons
+//! (docs/simulator.md). All lengths m, masses kg, times s, angles rad.
+
+use serde::{Deserialize, Serialize};
+
+use handful_core::msg::ObjectKind;
+
+/// Physical properties of one object kind.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectSpec {
+    pub kind: ObjectKind,
+    /// Ball diameter or cube edge.
+    pub size: f64,
+    pub mass: f64,
+    pub friction: f64,
+    pub restitution: f64,
+}
+
+impl ObjectSpec {
+    /// A regulation ping-pong ball: 40 mm, 2.7 g, celluloid/ABS shell.
+    pub fn ball() -> Self {
+        ObjectSpec {
+            kind: ObjectKind::Ball,
+            size: 0.040,
+            mass: 0.0027,
+            friction: 0.4,
+            restitution: 0.5,
+        }
+    }
+
+    /// A 25 mm foam cube (the paper gives no size or mass): 5 g.
+    pub fn cube() -> Self {
+        ObjectSpec {
+            kind: ObjectKind::Cube,
+            size: 0.025,
+            mass: 0.005,
+            friction: 0.7,
+            restitution: 0.1,
+        }
+    }
+
+    pub fn for_kind(kind: ObjectKind) -> Self {
+        match kind {
+            ObjectKind::Ball => Self::ball(),
+            ObjectKind::Cube => Self::cube(),
+        }
+    }
+
+    /// Volume of one object, m^3.
+    pub fn volume(&self) -> f64 {
+        match self.kind {
+            ObjectKind::Ball => std::f64::consts::PI / 6.0 * self.size.powi(3),
+            ObjectKind::Cube => self.size.powi(3),
+        }
+    }
+
+    /// Distance from the centre to the lowest point when resting flat.
+    pub fn half_height(&self) -> f64 {
+        self.size / 2.0
+    }
+
+    pub fn weight(&self) -> f64 {
+        self.mass * GRAVITY
+    }
+}
+
+pub const GRAVITY: f64 = 9.81;
+
+/// The bin, standing on the table (the table top is z = 0 of the arm base).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BinSpec {
+    /// Inner size x, y, z.
+    pub inner: [f64; 3],
+    /// Centre of the bin floor (= table top) in the arm base frame.
+    pub origin: [f64; 3],
+    pub wall_thickness: f64,
+    pub friction: f64,
+}
+
+impl Default for BinSpec {
+    fn default() -> Self {
+        BinSpec {
+            inner: [0.30, 0.30, 0.15],
+            origin: [0.10, -0.50, 0.0],
+            wall_thickness: 0.01,
+            friction: 0.3,
+        }
+    }
+}
+
+impl BinSpec {
+    pub fn floor_z(&self) -> f64 {
+        self.origin[2]
+    }
+    pub fn rim_z(&self) -> f64 {
+        self.origin[2] + self.inner[2]
+    }
+}
+
+/// Solver settings.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PhysicsSpec {
+    /// Physics step; the arm state is published every step.
+    pub dt: f64,
+    /// Hand state every this many steps (2 ms x 2 = 250 Hz).
+    pub hand_every: u32,
+    /// Scene state every this many steps.
+    pub scene_every: u32,
+    pub solver_iterations: usize,
+    /// Objects further than this (horizontally) from the grasp axis are
+    /// frozen during a trial: a settled pile does not move far from the
+    /// hand, and frozen objects cost nothing.
+    pub freeze_radius: f64,
+    pub linear_damping: f64,
+    pub angular_damping: f64,
+    /// Natural frequency of the contact springs, Hz.
+    pub contact_frequency: f64,
+}
+
+impl Default for PhysicsSpec {
+    fn default() -> Self {
+        PhysicsSpec {
+            dt: 0.002,
+            hand_every: 2,
+            scene_every: 25,
+            solver_iterations: 4,
+            freeze_radius: 0.16,
+            linear_damping: 0.2,
+            angular_damping: 0.5,
+            contact_frequency: 300.0,
+        }
+    }
+}
+
+/// The finger motors and the hand's contact material.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandDriveSpec {
+    /// Inner-link speed while closing with the clutch engaged, rad/s.
+    pub close_speed: f64,
+    /// Load torque on the outer joint at which a broken-away finger
+    /// stalls, N m.
+    pub stall_torque: f64,
+    /// Friction of the link surfaces (rubber-covered pads).
+    pub friction: f64,
+    /// Longest close before the fingers are declared stalled, s.
+    pub max_close_time: f64,
+    /// Link masses, kg (the BH8-282 weighs 1.2 kg; a finger about 0.1 kg).
+    pub inner_mass: f64,
+    pub outer_mass: f64,
+    /// Position gain of the joint motors, N m/rad, and their damping,
+    /// N m s/rad: stiff, like the hand's worm gears.
+    pub motor_stiffness: f64,
+    pub motor_damping: f64,
+    /// Damping of the finger links' motion.
+    pub link_damping: f64,
+}
+
+impl Default for HandDriveSpec {
+    fn default() -> Self {
+        HandDriveSpec {
+            close_speed: 1.5,
+            stall_torque: 0.25,
+            friction: 0.8,
+            max_close_time: 1.5,
+            inner_mass: 0.06,
+            outer_mass: 0.04,
+            motor_stiffness: 20.0,
+            motor_damping: 0.2,
+            link_damping: 1.0,
+        }
+    }
+}
+
+/// Speeds and distances of the trial protocol.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProtocolSpec {
+    /// Height of the hand's lowest point above the pile top at the start.
+    pub approach_clearance: f64,
+    pub descend_speed: f64,
+    pub lift_height: f64,
+    pub lift_speed: f64,
+    /// Time held still after the lift before counting.
+    pub hold_time: f64,
+    /// Closest the hand's lowest point may come to the bin floor.
+    pub floor_clearance: f64,
+}
+
+impl Default for ProtocolSpec {
+    fn default() -> Self {
+        ProtocolSpec {
+            approach_clearance: 0.02,
+            descend_speed: 0.25,
+            lift_height: 0.20,
+            lift_speed: 0.4,
+            hold_time: 0.4,
+            floor_clearance: 0.004,
+        }
+    }
+}
+
+/// The pile: what, how many, and how it is made.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PileSpec {
+    pub object: ObjectSpec,
+    pub count: usize,
+    /// Longest settling time after the drop, s.
+    pub max_settle_time: f64,
+    /// Settled when every object moves slower than this, m/s.
+    pub settle_speed: f64,
+}
+
+impl PileSpec {
+    pub fn new(kind: ObjectKind, count: usize) -> Self {
+        PileSpec {
+            object: ObjectSpec::for_kind(kind),
+            count,
+            max_settle_time: 3.0,
+            settle_speed: 0.005,
+        }
+    }
+}
+
+/// The whole simulator configuration.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    pub bin: BinSpec,
+    pub pile: PileSpec,
+    pub physics: PhysicsSpec,
+    pub drive: HandDriveSpec,
+    pub protocol: ProtocolSpec,
+    /// Arm joints the first inverse kinematics starts from (elbow up, hand
+    /// down over the bin), rad.
+    pub arm_home: [f64; 6],
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            bin: BinSpec::default(),
+            pile: PileSpec::new(ObjectKind::Ball, 60),
+            physics: PhysicsSpec::default(),
+            drive: HandDriveSpec::default(),
+            protocol: ProtocolSpec::default(),
+            arm_home: [90f64, -70.0, 100.0, -120.0, -90.0, 0.0].map(f64::to_radians),
+        }
+    }
+}

@@ -1,0 +1,539 @@
+//! The simulated Barrett hand: a kinematic palm that follows the arm's
+//! wrist path, and six dynamic finger links on revolute joints whose
+//! position motors play the finger drive: one motor angle per finger sets
+//! both links' targets with the 1:3 coupling; the inner joint's motor can
+//! exert at most the breakaway torque (the TorqueSwitch clutch slips
+//! beyond it, the inner link holds and the outer link takes the travel);
+//! the outer joint's at most the stall torque, where the finger stops.
+//! Sensors are read off rapier's contact impulses. See docs/simulator.md.
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use rapier3d::prelude::*;
+
+use handful_core::hand::{joint, Clutch, Finger, HandModel, LinkBody, Pad};
+use handful_core::msg::{TactilePads, CELLS_PER_PAD, HAND_JOINTS};
+
+use super::config::{BinSpec, HandDriveSpec};
+use super::world::{from_pose, to_pose, v3, SimWorld, Tag};
+
+/// Link index: palm, then inner and outer of F1, F2, F3.
+pub const PALM: usize = 0;
+
+/// Collision group of the hand's links: they touch objects and the bin,
+/// never each other.
+const HAND_GROUP: Group = Group::GROUP_2;
+
+/// One finger's motor and clutch.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FingerMotor {
+    /// Motor angle in inner-link units (motor / inner ratio).
+    pub angle: f64,
+    pub clutch: Clutch,
+    /// The finger stopped: its outer link met the stall torque or a limit.
+    pub stalled: bool,
+    /// Consecutive steps the driven link has lagged beyond its torque limit.
+    pub lagging: u32,
+}
+
+/// What the sensors see this step, before any sensor profile.
+#[derive(Clone, Debug, Default)]
+pub struct Readout {
+    /// Normal pressure per cell, N/cm^2.
+    pub tactile: TactilePads,
+    /// Load torque about each outer joint (opposing closing), N m.
+    pub strain: [f64; 3],
+    /// Force (N) and torque about the TCP (N m) the contacts exert on the
+    /// hand, base frame.
+    pub wrench: [f64; 6],
+    /// Objects touching any link, by index.
+    pub touching: Vec<usize>,
+    /// Vertical support the hand gives its contacts, N (= -wrench z).
+    pub support: f64,
+}
+
+pub struct SimHand {
+    pub model: HandModel,
+    pub drive: HandDriveSpec,
+    pub bodies: [RigidBodyHandle; 7],
+    pub colliders: [ColliderHandle; 7],
+    /// Inner and outer joint of each finger.
+    pub joints_h: [[ImpulseJointHandle; 2]; 3],
+    /// Joint readings as of the last step (spread set at placement).
+    pub joints: [f64; HAND_JOINTS],
+    pub motors: [FingerMotor; 3],
+    /// The palm frame in the world (where the arm puts it).
+    pub pose: Isometry3<f64>,
+}
+
+fn link_bodies(model: &HandModel) -> [LinkBody; 7] {
+    let (i, o) = (model.inner_body(), model.outer_body());
+    [model.palm_body(), i, o, i, o, i, o]
+}
+
+/// Rotation taking +x to +z: rapier's revolute joints turn about local x,
+/// the hand model's joints about their frames' z.
+fn x_to_z() -> Isometry3<f64> {
+    Isometry3::rotation(Vector3::y() * -std::f64::consts::FRAC_PI_2)
+}
+
+/// Rotation angle about z of a rotation that is (nearly) about z.
+fn angle_about_z(iso: &Isometry3<f64>) -> f64 {
+    let m = iso.rotation.to_rotation_matrix();
+    m[(1, 0)].atan2(m[(0, 0)])
+}
+
+impl SimHand {
+    /// Builds the hand with the spread and link angles of `joints`, the
+    /// palm at `pose`.
+    pub fn new(
+        world: &mut SimWorld,
+        model: HandModel,
+        drive: HandDriveSpec,
+        pose: Isometry3<f64>,
+        joints: [f64; HAND_JOINTS],
+    ) -> Self {
+        let frames = Self::link_frames(&model, &pose, &joints);
+        let masses = [0.0, drive.inner_mass, drive.outer_mass];
+        let mut bodies = [RigidBodyHandle::invalid(); 7];
+        let mut colliders = [ColliderHandle::invalid(); 7];
+        for (k, b) in link_bodies(&model).iter().enumerate() {
+            let body = if k == PALM {
+                RigidBodyBuilder::kinematic_position_based()
+            } else {
+                RigidBodyBuilder::dynamic()
+                    .gravity_scale(0.0)
+                    .angular_damping(drive.link_damping as f32)
+                    .linear_damping(drive.link_damping as f32)
+                    .can_sleep(false)
+            }
+            .pose(to_pose(&frames[k]))
+            .build();
+            let [hx, hy, hz] = b.half_extents.map(|v| v as f32);
+            let [cx, cy, cz] = b.centre.map(|v| v as f32);
+            let mut collider = ColliderBuilder::cuboid(hx, hy, hz)
+                .translation(Vector::new(cx, cy, cz))
+                .friction(drive.friction as f32)
+                .restitution(0.1)
+                .collision_groups(InteractionGroups::new(
+                    HAND_GROUP,
+                    !HAND_GROUP,
+                    InteractionTestMode::And,
+                ))
+                .user_data(Tag::HandLink(k).encode());
+            if k != PALM {
+                collider = collider.mass(masses[1 + (k + 1) % 2] as f32);
+            }
+            let (bh, ch) = world.world.insert(body, collider);
+            bodies[k] = bh;
+            colliders[k] = ch;
+        }
+        let mut joints_h = [[ImpulseJointHandle::invalid(); 2]; 3];
+        for f in Finger::ALL {
+            let fi = f.index();
+            let zero = model.finger_pose(f, joints[joint::SPREAD], 0.0, 0.0);
+            // Inner joint: on the palm at M, zero where the reading is zero.
+            let inner_on_palm = zero.inner * x_to_z();
+            // Outer joint: on the inner link at D.
+            let outer_on_inner = zero.inner.inverse() * zero.outer * x_to_z();
+            let lim = model.limits;
+            let specs = [
+                (
+                    bodies[PALM],
+                    bodies[1 + 2 * fi],
+                    inner_on_palm,
+                    lim.inner,
+                    model.drive.breakaway_torque,
+                ),
+                (
+                    bodies[1 + 2 * fi],
+                    bodies[2 + 2 * fi],
+                    outer_on_inner,
+                    lim.outer,
+                    drive.stall_torque,
+                ),
+            ];
+            for (n, (b1, b2, frame1, range, max_torque)) in specs.into_iter().enumerate() {
+                let mut j = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+                    .local_frame1(to_pose(&frame1))
+                    .local_frame2(to_pose(&x_to_z()))
+                    .contacts_enabled(false)
+                    .build();
+                j.set_limits(JointAxis::AngX, [range.min as f32, range.max as f32]);
+                j.set_motor_model(JointAxis::AngX, MotorModel::ForceBased);
+                j.set_motor_max_force(JointAxis::AngX, max_torque as f32);
+                j.set_motor_position(
+                    JointAxis::AngX,
+                    0.0,
+                    drive.motor_stiffness as f32,
+                    drive.motor_damping as f32,
+                );
+                joints_h[fi][n] = world.world.impulse_joints.insert(b1, b2, j, true);
+            }
+        }
+        let mut hand = SimHand {
+            model,
+            drive,
+            bodies,
+            colliders,
+            joints_h,
+            joints,
+            motors: [FingerMotor {
+                angle: 0.0,
+                clutch: Clutch::Engaged,
+                stalled: false,
+                lagging: 0,
+            }; 3],
+            pose,
+        };
+        hand.reset_motors();
+        hand.set_targets(world, false);
+        hand
+    }
+
+    /// World poses of the seven link frames for `pose` and `joints`.
+    pub fn link_frames(
+        model: &HandModel,
+        pose: &Isometry3<f64>,
+        joints: &[f64; HAND_JOINTS],
+    ) -> [Isometry3<f64>; 7] {
+        let hp = model.forward(joints);
+        let f = &hp.fingers;
+        [
+            pose * hp.palm,
+            pose * f[0].inner,
+            pose * f[0].outer,
+            pose * f[1].inner,
+            pose * f[1].outer,
+            pose * f[2].inner,
+            pose * f[2].outer,
+        ]
+    }
+
+    /// Moves the palm towards `pose` during the next step.
+    pub fn move_palm(&mut self, world: &mut SimWorld, pose: Isometry3<f64>) {
+        world.world.bodies[self.bodies[PALM]].set_next_kinematic_position(to_pose(&pose));
+        self.pose = pose;
+    }
+
+    /// Reads the link angles off the bodies (what the encoders report).
+    pub fn read_joints(&mut self, world: &SimWorld) {
+        let pos = |k: usize| from_pose(world.world.bodies[self.bodies[k]].position());
+        let palm = pos(PALM);
+        for f in Finger::ALL {
+            let fi = f.index();
+            let (ii, oi) = f.joint_indices();
+            let zero = self
+                .model
+                .finger_pose(f, self.joints[joint::SPREAD], 0.0, 0.0);
+            let inner = pos(1 + 2 * fi);
+            let outer = pos(2 + 2 * fi);
+            let rel_inner = (palm * zero.inner).inverse() * inner;
+            let outer_zero = inner * zero.inner.inverse() * zero.outer;
+            let rel_outer = outer_zero.inverse() * outer;
+            self.joints[ii] = angle_about_z(&rel_inner);
+            self.joints[oi] = angle_about_z(&rel_outer);
+        }
+    }
+
+    /// The link targets the motor angles give.
+    fn targets(&self, f: Finger) -> (f64, f64) {
+        let m = &self.motors[f.index()];
+        let lim = self.model.limits;
+        let d = self.model.drive;
+        let ratio = d.inner_ratio / d.outer_ratio;
+        let (inner, outer) = match m.clutch {
+            Clutch::Engaged => (m.angle, m.angle * ratio),
+            Clutch::BrokenAway { inner } => (inner, m.angle * (1.0 + ratio) - inner),
+        };
+        (lim.inner.clamp(inner), lim.outer.clamp(outer))
+    }
+
+    /// Link target speeds of a moving finger motor.
+    fn target_speeds(&self, f: Finger, closing: bool) -> (f64, f64) {
+        let m = &self.motors[f.index()];
+        if !closing || m.stalled {
+            return (0.0, 0.0);
+        }
+        let d = self.model.drive;
+        let ratio = d.inner_ratio / d.outer_ratio;
+        let w = self.drive.close_speed;
+        match m.clutch {
+            Clutch::Engaged => (w, w * ratio),
+            Clutch::BrokenAway { .. } => (0.0, w * (1.0 + ratio)),
+        }
+    }
+
+    fn set_targets(&self, world: &mut SimWorld, closing: bool) {
+        let (k, c) = (
+            self.drive.motor_stiffness as f32,
+            self.drive.motor_damping as f32,
+        );
+        for f in Finger::ALL {
+            let (ti, to) = self.targets(f);
+            let (vi, vo) = self.target_speeds(f, closing);
+            for (n, (t, v)) in [(ti, vi), (to, vo)].into_iter().enumerate() {
+                if let Some(j) = world
+                    .world
+                    .impulse_joints
+                    .get_mut(self.joints_h[f.index()][n], true)
+                {
+                    j.data.set_motor(JointAxis::AngX, t as f32, v as f32, k, c);
+                }
+            }
+        }
+    }
+
+    /// One motor step while closing: advances every finger that is not
+    /// stalled, slipping the clutch or stalling where the links lag their
+    /// targets by more than the torque limits allow.
+    pub fn close_step(&mut self, world: &mut SimWorld, dt: f64) {
+        let k = self.drive.motor_stiffness;
+        let lim = self.model.limits;
+        for f in Finger::ALL {
+            let (ii, oi) = f.joint_indices();
+            let (ti, to) = self.targets(f);
+            let lag_inner = ti - self.joints[ii];
+            let lag_outer = to - self.joints[oi];
+            let breakaway = self.model.drive.breakaway_torque;
+            let stall = self.drive.stall_torque;
+            let m = &mut self.motors[f.index()];
+            if m.stalled {
+                continue;
+            }
+            // The motor's spring torque is what the load takes; a lag
+            // beyond the limit for a few steps means the limit is reached.
+            let (over, at_limit) = match m.clutch {
+                Clutch::Engaged => (lag_inner * k >= 0.9 * breakaway, ti >= lim.inner.max),
+                Clutch::BrokenAway { .. } => (lag_outer * k >= 0.9 * stall, to >= lim.outer.max),
+            };
+            m.lagging = if over { m.lagging + 1 } else { 0 };
+            if m.lagging >= 3 || at_limit {
+                m.lagging = 0;
+                match m.clutch {
+                    Clutch::Engaged => {
+                        m.clutch = Clutch::BrokenAway {
+                            inner: self.joints[ii].min(ti),
+                        }
+                    }
+                    Clutch::BrokenAway { .. } => m.stalled = true,
+                }
+            } else {
+                m.angle += self.drive.close_speed * dt;
+            }
+        }
+        self.set_targets(world, true);
+    }
+
+    /// The lowest point of every link body, world z, and whether any body
+    /// corner lies outside the bin's walls below the rim.
+    pub fn clearance_of(
+        model: &HandModel,
+        pose: &Isometry3<f64>,
+        joints: &[f64; HAND_JOINTS],
+        bin: &BinSpec,
+    ) -> (f64, bool) {
+        let frames = Self::link_frames(model, pose, joints);
+        let mut lowest = f64::INFINITY;
+        let mut outside = false;
+        for (frame, body) in frames.iter().zip(link_bodies(model)) {
+            for corner in 0..8 {
+                let s = |bit: usize| if corner & (1 << bit) != 0 { 1.0 } else { -1.0 };
+                let local = Point3::new(
+                    body.centre[0] + s(0) * body.half_extents[0],
+                    body.centre[1] + s(1) * body.half_extents[1],
+                    body.centre[2] + s(2) * body.half_extents[2],
+                );
+                let p = frame * local;
+                lowest = lowest.min(p.z);
+                let below_rim = p.z < bin.rim_z();
+                let out_x = (p.x - bin.origin[0]).abs() > bin.inner[0] / 2.0;
+                let out_y = (p.y - bin.origin[1]).abs() > bin.inner[1] / 2.0;
+                outside |= below_rim && (out_x || out_y);
+            }
+        }
+        (lowest, outside)
+    }
+
+    /// The lowest point of the hand's bodies, world z, for the hand frame
+    /// at `pose` (with the frame at z = 0 this is the reach below it).
+    pub fn probe_clearance(
+        model: &HandModel,
+        pose: &Isometry3<f64>,
+        joints: &[f64; HAND_JOINTS],
+    ) -> f64 {
+        let far = BinSpec {
+            inner: [1e3, 1e3, 1e3],
+            origin: [0.0, 0.0, -1e3],
+            ..BinSpec::default()
+        };
+        Self::clearance_of(model, pose, joints, &far).0
+    }
+
+    /// Sensor values from the contacts of the last step.
+    pub fn read(&self, world: &SimWorld, tcp: &Isometry3<f64>) -> Readout {
+        let dt = world.physics.dt;
+        let mut r = Readout::default();
+        let frames: Vec<Isometry3<f64>> = self
+            .bodies
+            .iter()
+            .map(|b| from_pose(world.world.bodies[*b].position()))
+            .collect();
+        let pads: [Option<Pad>; 7] = [
+            Some(Pad::Palm),
+            None,
+            Some(Pad::F1),
+            None,
+            Some(Pad::F2),
+            None,
+            Some(Pad::F3),
+        ];
+        let colliders = &world.world.colliders;
+        let tcp_origin = tcp.translation.vector;
+        for (k, ch) in self.colliders.iter().enumerate() {
+            for pair in world.world.narrow_phase.contact_pairs_with(*ch) {
+                let (link_is_1, other) = if pair.collider1 == *ch {
+                    (true, pair.collider2)
+                } else {
+                    (false, pair.collider1)
+                };
+                // Objects and the bin press on the sensors alike; only
+                // objects count as touching.
+                let obj = match Tag::decode(colliders[other].user_data) {
+                    Tag::Object(i) => Some(i),
+                    Tag::Static => None,
+                    Tag::HandLink(_) => continue,
+                };
+                let c1 = from_pose(colliders[pair.collider1].position());
+                let mut touched = false;
+                for m in pair.manifolds() {
+                    let n = v3(m.data.normal);
+                    for p in &m.points {
+                        let impulse = p.data.impulse as f64;
+                        if impulse <= 0.0 {
+                            continue;
+                        }
+                        touched = true;
+                        // The normal points from collider 1 to 2; collider 1
+                        // is pushed back along it, and takes the friction
+                        // impulse (kept as a world vector for warm starts).
+                        let on_1 = -n * impulse + v3(p.data.warmstart_tangent_world);
+                        let f_on_link = if link_is_1 { on_1 } else { -on_1 } / dt;
+                        let point = c1 * Point3::from(v3(p.local_p1));
+                        self.add_force(&mut r, k, pads[k], &frames, point, f_on_link, tcp_origin);
+                    }
+                }
+                if let Some(obj) = obj.filter(|o| touched && !r.touching.contains(o)) {
+                    r.touching.push(obj);
+                }
+            }
+        }
+        r.touching.sort_unstable();
+        r.support = -r.wrench[2];
+        r
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn add_force(
+        &self,
+        r: &mut Readout,
+        link: usize,
+        pad: Option<Pad>,
+        frames: &[Isometry3<f64>],
+        point: Point3<f64>,
+        force: Vector3<f64>,
+        tcp_origin: Vector3<f64>,
+    ) {
+        // Wrist wrench about the TCP.
+        let torque = (point.coords - tcp_origin).cross(&force);
+        for i in 0..3 {
+            r.wrench[i] += force[i];
+            r.wrench[3 + i] += torque[i];
+        }
+        // Strain: a finger closes by turning positively about its link
+        // frames' z axes; a load about the outer joint opposing that is
+        // positive.
+        if link != PALM && link.is_multiple_of(2) {
+            let f = (link - 1) / 2;
+            let outer = &frames[link];
+            let axis = outer.rotation * Vector3::z();
+            r.strain[f] -= (point.coords - outer.translation.vector)
+                .cross(&force)
+                .dot(&axis);
+        }
+        // Tactile: the compressive normal force on the nearest cell of the
+        // pad, when the contact is on the pad's face.
+        let Some(pad) = pad else { return };
+        let frame = &frames[link];
+        let local = frame.inverse() * point;
+        let cells = self.model.tactile.pad(pad);
+        let normal = Vector3::from(cells[0].normal);
+        let face = Vector3::from(cells[0].centre).dot(&normal);
+        if (local.coords.dot(&normal) - face).abs() > 0.003 {
+            return;
+        }
+        let (best, dist) = cells
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let d = local.coords - Vector3::from(c.centre);
+                (i, (d - normal * d.dot(&normal)).norm())
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .expect("24 cells");
+        // Beyond a cell's reach the force lands on uninstrumented surface.
+        if dist > 0.006 {
+            return;
+        }
+        let compressive = -(frame.rotation * normal).dot(&force);
+        if compressive > 0.0 {
+            let values = match pad {
+                Pad::Palm => &mut r.tactile.palm,
+                Pad::F1 => &mut r.tactile.f1,
+                Pad::F2 => &mut r.tactile.f2,
+                Pad::F3 => &mut r.tactile.f3,
+            };
+            values[best] += compressive / cells[best].area_cm2();
+        }
+    }
+
+    pub fn all_stalled(&self) -> bool {
+        self.motors.iter().all(|m| m.stalled)
+    }
+
+    /// Holds every finger where its motor stands (after closing).
+    pub fn hold(&self, world: &mut SimWorld) {
+        self.set_targets(world, false);
+    }
+
+    /// Motors engaged, at the current inner-link angles.
+    pub fn reset_motors(&mut self) {
+        for f in Finger::ALL {
+            let (ii, _) = f.joint_indices();
+            self.motors[f.index()] = FingerMotor {
+                angle: self.joints[ii],
+                clutch: Clutch::Engaged,
+                stalled: false,
+                lagging: 0,
+            };
+        }
+    }
+}
+
+/// Pre-shape joints: spread, and each finger's inner link with the
+/// coupled outer link.
+pub fn preshape(model: &HandModel, spread: f64, fingers: [f64; 3]) -> [f64; HAND_JOINTS] {
+    let mut j = [0.0; HAND_JOINTS];
+    j[joint::SPREAD] = spread;
+    let ratio = model.drive.inner_ratio / model.drive.outer_ratio;
+    for f in Finger::ALL {
+        let (i, o) = f.joint_indices();
+        j[i] = fingers[f.index()];
+        j[o] = model.limits.outer.clamp(fingers[f.index()] * ratio);
+    }
+    j
+}
+
+/// Sum of a pad's cells.
+pub fn pad_sum(values: &[f64; CELLS_PER_PAD]) -> f64 {
+    values.iter().sum()
+}

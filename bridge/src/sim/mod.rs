@@ -1,0 +1,30 @@
+//! The embedded simulator: a Barrett BH8-282 on a UR5e grasping in a pile
+//! of ping-pong balls or cubes (rapier3d), running the paper's trial
+//! protocol. See docs/simulator.md.
+
+pub mod config;
+pub mod hand;
+pub mod report;
+pub mod sensors;
+pub mod trial;
+pub mod world;
+
+pub use config::SimConfig;
+pub use sensors::SensorProfile;
+pub use trial::{CollectSink, GraspPlan, NullSink, Simulator, TrialOutcome, TrialSink, TrialStart};
+pub use world::{PileSnapshot, SimWorld};
+
+/// Why the simulator refused to run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error("out of range: {0}")]
+    OutOfRange(String),
+    #[error("unreachable for the UR5e: {0}")]
+    Unreachable(String),
+    #[error("the pile does not fit: {0}")]
+    PileTooLarge(String),
+    #[error("unknown sensor profile {0:?} (known: ideal, bh8-real)")]
+    UnknownProfile(String),
+    #[error("bad simulator configuration: {0}")]
+    BadConfig(String),
+}

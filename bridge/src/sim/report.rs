@@ -1,0 +1,204 @@
+//! `handful sim trial`: one trial from the command line, as a report.
+
+use std::fmt;
+
+use serde::Serialize;
+
+use handful_core::msg::ObjectKind;
+
+use super::config::{PileSpec, SimConfig};
+use super::hand::pad_sum;
+use super::trial::{GraspPlan, NullSink, Simulator, TrialOutcome, TrialStart};
+use super::world::{PileSnapshot, SimWorld};
+use super::{SensorProfile, SimError};
+
+/// What one trial on the command line asks for.
+#[derive(Clone, Debug)]
+pub struct TrialRequest {
+    pub kind: ObjectKind,
+    pub count: usize,
+    pub seed: u64,
+    /// Spread, degrees.
+    pub spread_deg: f64,
+    /// Inner-link pre-shape of F1, F2, F3, degrees.
+    pub fingers_deg: [f64; 3],
+    /// Hand axis offset from the bin centre, m.
+    pub offset: [f64; 2],
+    pub yaw_deg: f64,
+    pub depth: Option<f64>,
+    pub profile: String,
+    /// A settled pile to reuse instead of dropping a fresh one.
+    pub pile: Option<PileSnapshot>,
+}
+
+/// A frame's summary, for people.
+#[derive(Clone, Debug, Serialize)]
+pub struct FrameSummary {
+    /// Sum of each pad's cells (palm, f1, f2, f3), N/cm^2.
+    pub tactile_sum: [f64; 4],
+    pub cells_pressed: usize,
+    pub joints_deg: [f64; 7],
+    pub strain: [f64; 3],
+    pub wrench_force: [f64; 3],
+}
+
+impl FrameSummary {
+    fn of(f: &super::trial::Frame) -> Self {
+        let t = &f.hand.tactile;
+        let pads = [&t.palm, &t.f1, &t.f2, &t.f3];
+        FrameSummary {
+            tactile_sum: pads.map(pad_sum),
+            cells_pressed: pads
+                .iter()
+                .flat_map(|p| p.iter())
+                .filter(|v| **v > 0.0)
+                .count(),
+            joints_deg: f.hand.joints.map(f64::to_degrees),
+            strain: f.hand.strain,
+            wrench_force: [f.arm.wrench[0], f.arm.wrench[1], f.arm.wrench[2]],
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct TrialReport {
+    pub label: u32,
+    pub in_contact_before_lift: u32,
+    pub objects: String,
+    pub pile_count: u32,
+    pub profile: String,
+    pub seed: u64,
+    pub before_lift: FrameSummary,
+    pub after_lift: FrameSummary,
+    pub support_after_lift_n: f64,
+    pub held_weight_n: f64,
+    pub sim_seconds: f64,
+    pub wall_seconds: f64,
+    pub pile_settle_sim_seconds: f64,
+    pub live_objects: usize,
+    #[serde(skip)]
+    pub outcome: TrialOutcome,
+}
+
+/// Drops (or reuses) the pile and runs the trial.
+pub fn run_trial(req: &TrialRequest) -> Result<TrialReport, SimError> {
+    let profile = SensorProfile::by_name(&req.profile)?;
+    let mut config = SimConfig {
+        pile: PileSpec::new(req.kind, req.count),
+        ..SimConfig::default()
+    };
+    if let Some(p) = &req.pile {
+        config.pile = p.pile;
+        config.bin = p.bin;
+    }
+    let sim = Simulator::new(config.clone());
+    let plan = GraspPlan {
+        spread: req.spread_deg.to_radians(),
+        fingers: req.fingers_deg.map(f64::to_radians),
+        x: config.bin.origin[0] + req.offset[0],
+        y: config.bin.origin[1] + req.offset[1],
+        yaw: req.yaw_deg.to_radians(),
+        depth: req.depth,
+    };
+    SimWorld::check_fits(&config.bin, &config.pile)?;
+    let snapshot = match &req.pile {
+        Some(p) => p.clone(),
+        None => SimWorld::drop_pile(config.bin, config.pile, config.physics, req.seed)?.1,
+    };
+    let start = TrialStart::new(0, req.seed, 0);
+    let out = sim.run_trial(&snapshot, &plan, &profile, start, &mut NullSink)?;
+    Ok(TrialReport {
+        label: out.label,
+        in_contact_before_lift: out.in_contact_before_lift,
+        objects: format!("{:?}", snapshot.pile.object.kind).to_lowercase(),
+        pile_count: out.pile_count,
+        profile: profile.name.clone(),
+        seed: req.seed,
+        before_lift: FrameSummary::of(&out.before_lift),
+        after_lift: FrameSummary::of(&out.after_lift),
+        support_after_lift_n: out.support_after_lift,
+        held_weight_n: out.held_weight,
+        sim_seconds: out.sim_seconds,
+        wall_seconds: out.wall_seconds,
+        pile_settle_sim_seconds: snapshot.settle_seconds,
+        live_objects: out.live_objects,
+        outcome: out,
+    })
+}
+
+fn frame(f: &mut fmt::Formatter<'_>, name: &str, s: &FrameSummary) -> fmt::Result {
+    writeln!(
+        f,
+        "  {name:<12} tactile sum palm {:.2} f1 {:.2} f2 {:.2} f3 {:.2} N/cm^2 ({} cells pressed)",
+        s.tactile_sum[0], s.tactile_sum[1], s.tactile_sum[2], s.tactile_sum[3], s.cells_pressed
+    )?;
+    let j: Vec<String> = s.joints_deg.iter().map(|v| format!("{v:.1}")).collect();
+    writeln!(f, "  {:<12} joints [{}] deg", "", j.join(", "))?;
+    writeln!(
+        f,
+        "  {:<12} strain [{:.3}, {:.3}, {:.3}] N m, wrist force [{:.3}, {:.3}, {:.3}] N",
+        "",
+        s.strain[0],
+        s.strain[1],
+        s.strain[2],
+        s.wrench_force[0],
+        s.wrench_force[1],
+        s.wrench_force[2]
+    )
+}
+
+impl fmt::Display for TrialReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "trial: {} {}s, profile {}, seed {}",
+            self.pile_count, self.objects, self.profile, self.seed
+        )?;
+        writeln!(f, "  label (held after lift)   {}", self.label)?;
+        writeln!(
+            f,
+            "  in contact before lift    {}",
+            self.in_contact_before_lift
+        )?;
+        frame(f, "before lift", &self.before_lift)?;
+        frame(f, "after lift", &self.after_lift)?;
+        writeln!(
+            f,
+            "  support after lift {:.4} N for {:.4} N held",
+            self.support_after_lift_n, self.held_weight_n
+        )?;
+        writeln!(
+            f,
+            "  time: {:.2} s simulated in {:.3} s wall ({:.0}x real time); pile settled in {:.2} s; {} objects live",
+            self.sim_seconds,
+            self.wall_seconds,
+            self.sim_seconds / self.wall_seconds.max(1e-9),
+            self.pile_settle_sim_seconds,
+            self.live_objects
+        )
+    }
+}
+
+/// Drops and settles a pile and writes it to `path`; returns a one-line
+/// summary.
+pub fn save_pile(
+    kind: ObjectKind,
+    count: usize,
+    seed: u64,
+    path: &std::path::Path,
+) -> anyhow::Result<String> {
+    let config = SimConfig::default();
+    let pile = PileSpec::new(kind, count);
+    let (_, snapshot) = SimWorld::drop_pile(config.bin, pile, config.physics, seed)?;
+    let text = serde_json::to_string_pretty(&snapshot)?;
+    std::fs::write(path, text)
+        .map_err(|e| anyhow::anyhow!("writing pile to {}: {e}", path.display()))?;
+    Ok(format!(
+        "{} {}s settled in {:.2} s simulated, top at {:.3} m: {}",
+        count,
+        kind.name(),
+        snapshot.settle_seconds,
+        snapshot.top_z(),
+        path.display()
+    ))
+}

@@ -1,0 +1,542 @@
+//! The paper's trial protocol: a pre-shaped hand goes down into a settled
+//! pile, closes until every finger stalls, records the before-lift frame,
+//! lifts, holds, and counts what it still holds.
+
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+
+use handful_core::arm::{iso_to_pose, ArmModel};
+use handful_core::fixed::BoundedVec;
+use handful_core::fixed::Maybe;
+use handful_core::hand::{HandModel, Pad};
+use handful_core::msg::{
+    ArmState, HandState, LabelSource, PreGrasp, SceneObject, SceneState, TrialEvent, TrialPhase,
+    CELLS_PER_PAD,
+};
+
+use super::config::SimConfig;
+use super::hand::{preshape, Readout, SimHand};
+use super::sensors::{SensorModel, SensorProfile};
+use super::world::{PileSnapshot, SimWorld, Tag};
+use super::SimError;
+
+/// Highest a grasp may stop above the pile top (negative depth), m.
+pub const MAX_HOVER: f64 = 0.1;
+
+/// Where and how the hand grasps.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct GraspPlan {
+    /// Spread angle, rad.
+    pub spread: f64,
+    /// Inner-link pre-shape of F1, F2, F3, rad.
+    pub fingers: [f64; 3],
+    /// Hand axis position over the bin, world x and y, m.
+    pub x: f64,
+    pub y: f64,
+    /// Hand rotation about the vertical, rad.
+    pub yaw: f64,
+    /// How far the hand's lowest point goes below the pile top, m
+    /// (negative: stays above it, down to -MAX_HOVER); None for as deep as
+    /// the floor clearance allows.
+    pub depth: Option<f64>,
+}
+
+/// Who a trial is and when it starts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TrialStart {
+    pub trial_id: u64,
+    /// Seed of the sensor noise.
+    pub seed: u64,
+    /// Stamp of simulated time zero, ns since the Unix epoch.
+    pub epoch_ns: u64,
+}
+
+impl TrialStart {
+    pub fn new(trial_id: u64, seed: u64, epoch_ns: u64) -> Self {
+        TrialStart {
+            trial_id,
+            seed,
+            epoch_ns,
+        }
+    }
+}
+
+/// Receives everything a trial publishes, in simulated-time order.
+pub trait TrialSink {
+    fn hand(&mut self, _m: &HandState) {}
+    fn arm(&mut self, _m: &ArmState) {}
+    fn event(&mut self, _m: &TrialEvent) {}
+    fn scene(&mut self, _m: &SceneState) {}
+}
+
+/// Keeps nothing.
+pub struct NullSink;
+impl TrialSink for NullSink {}
+
+/// Keeps everything (tests, small runs).
+#[derive(Default)]
+pub struct CollectSink {
+    pub hands: Vec<HandState>,
+    pub arms: Vec<ArmState>,
+    pub events: Vec<TrialEvent>,
+    pub scenes: Vec<SceneState>,
+}
+
+impl TrialSink for CollectSink {
+    fn hand(&mut self, m: &HandState) {
+        self.hands.push(*m);
+    }
+    fn arm(&mut self, m: &ArmState) {
+        self.arms.push(*m);
+    }
+    fn event(&mut self, m: &TrialEvent) {
+        self.events.push(*m);
+    }
+    fn scene(&mut self, m: &SceneState) {
+        self.scenes.push(*m);
+    }
+}
+
+/// The published hand and arm state at one moment.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Frame {
+    pub hand: HandState,
+    pub arm: ArmState,
+}
+
+/// What one trial came to.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrialOutcome {
+    pub trial_id: u64,
+    /// Objects still held after the lift and hold.
+    pub label: u32,
+    /// Objects touching the hand in the before-lift frame.
+    pub in_contact_before_lift: u32,
+    pub before_lift: Frame,
+    pub after_lift: Frame,
+    /// The hand's vertical support of its contacts after the lift (mean
+    /// over the second half of the hold), N, and the weight of the held
+    /// objects.
+    pub support_after_lift: f64,
+    pub held_weight: f64,
+    pub sim_seconds: f64,
+    pub wall_seconds: f64,
+    pub steps: u64,
+    /// Objects simulated (not frozen) during the trial.
+    pub live_objects: usize,
+    pub pile_count: u32,
+}
+
+/// What runs trials: the configuration and the two models.
+#[derive(Clone, Debug)]
+pub struct Simulator {
+    pub config: SimConfig,
+    pub hand: HandModel,
+    pub arm: ArmModel,
+}
+
+/// One trial's mutable state.
+struct Run<'a> {
+    sim: &'a Simulator,
+    world: SimWorld,
+    hand: SimHand,
+    sensors: SensorModel,
+    sink: &'a mut dyn TrialSink,
+    trial_id: u64,
+    epoch_ns: u64,
+    step: u64,
+    q: [f64; 6],
+    readout: Readout,
+    hand_seq: u64,
+    arm_seq: u64,
+    scene_seq: u64,
+    last: Option<Frame>,
+    areas: [[f64; CELLS_PER_PAD]; 4],
+    pre_grasp: PreGrasp,
+}
+
+impl Simulator {
+    pub fn new(config: SimConfig) -> Self {
+        Simulator {
+            config,
+            hand: HandModel::default(),
+            arm: ArmModel::default(),
+        }
+    }
+
+    /// The hand frame for an axis position, yaw and height: palm facing
+    /// down.
+    pub fn hand_pose(&self, x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
+        let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI);
+        Isometry3::from_parts(Translation3::new(x, y, z), rot)
+    }
+
+    /// The TCP pose the arm must reach for a hand pose.
+    fn tcp_for_hand(&self, hand: &Isometry3<f64>) -> Isometry3<f64> {
+        hand * self.arm.mount_iso().inverse() * self.arm.tcp_iso()
+    }
+
+    /// Checks a plan against the hand's ranges, the bin, the pile and the
+    /// arm's reach; returns the heights of the hand frame at the start, the
+    /// bottom and the top of the lift.
+    pub fn check_plan(&self, plan: &GraspPlan, pile: &PileSnapshot) -> Result<[f64; 3], SimError> {
+        let lim = &self.hand.limits;
+        if !lim.spread.contains(plan.spread) {
+            return Err(SimError::OutOfRange(format!(
+                "spread {:.1} deg is outside 0..180 deg",
+                plan.spread.to_degrees()
+            )));
+        }
+        for (i, f) in plan.fingers.iter().enumerate() {
+            if !lim.inner.contains(*f) {
+                return Err(SimError::OutOfRange(format!(
+                    "finger F{} pre-shape {:.1} deg is outside 0..140 deg",
+                    i + 1,
+                    f.to_degrees()
+                )));
+            }
+        }
+        if !plan.yaw.is_finite() || !plan.x.is_finite() || !plan.y.is_finite() {
+            return Err(SimError::OutOfRange("wrist pose is not finite".into()));
+        }
+        let bin = &self.config.bin;
+        if (plan.x - bin.origin[0]).abs() > bin.inner[0] / 2.0
+            || (plan.y - bin.origin[1]).abs() > bin.inner[1] / 2.0
+        {
+            return Err(SimError::OutOfRange(format!(
+                "wrist ({:.3}, {:.3}) m is not over the bin (centre {:.3}, {:.3}, inner {:.2} x {:.2} m)",
+                plan.x, plan.y, bin.origin[0], bin.origin[1], bin.inner[0], bin.inner[1]
+            )));
+        }
+        let p = &self.config.protocol;
+        let joints = preshape(&self.hand, plan.spread, plan.fingers);
+        // How far the pre-shaped hand reaches below its own frame.
+        let probe = SimHand::probe_clearance(
+            &self.hand,
+            &self.hand_pose(plan.x, plan.y, 0.0, plan.yaw),
+            &joints,
+        );
+        let top = pile.top_z();
+        let floor = bin.floor_z() + p.floor_clearance;
+        let deepest = top - floor;
+        let depth = plan.depth.unwrap_or(deepest.max(0.0));
+        // A negative depth keeps the hand above the pile.
+        let shallowest = -MAX_HOVER;
+        if !(shallowest..=deepest + 1e-9).contains(&depth) {
+            return Err(SimError::OutOfRange(format!(
+                "depth {depth:.3} m: the hand's lowest point may go {shallowest:.2}..{deepest:.3} m \
+                 below the pile top (pile top {top:.3} m, floor clearance {:.3} m)",
+                p.floor_clearance
+            )));
+        }
+        let start_z = top + p.approach_clearance - probe;
+        let bottom_z = top - depth - probe;
+        let lift_z = bottom_z + p.lift_height;
+        let mut seed = self.config.arm_home;
+        for (what, z) in [("start", start_z), ("grasp", bottom_z), ("lift", lift_z)] {
+            let tcp = self.tcp_for_hand(&self.hand_pose(plan.x, plan.y, z, plan.yaw));
+            seed = self.arm.inverse_nearest(&tcp, &seed).map_err(|e| {
+                SimError::Unreachable(format!(
+                    "the {what} pose of the wrist at ({:.3}, {:.3}, {:.3}) m: {e}",
+                    plan.x, plan.y, z
+                ))
+            })?;
+        }
+        Ok([start_z, bottom_z, lift_z])
+    }
+
+    /// Runs one trial on a settled pile.
+    pub fn run_trial(
+        &self,
+        pile: &PileSnapshot,
+        plan: &GraspPlan,
+        profile: &SensorProfile,
+        start: TrialStart,
+        sink: &mut dyn TrialSink,
+    ) -> Result<TrialOutcome, SimError> {
+        let TrialStart {
+            trial_id,
+            seed,
+            epoch_ns,
+        } = start;
+        let wall = Instant::now();
+        let [start_z, bottom_z, lift_z] = self.check_plan(plan, pile)?;
+        let cfg = &self.config;
+        let mut world = SimWorld::restore(pile, cfg.physics);
+        let live = world.freeze_outside(plan.x, plan.y, cfg.physics.freeze_radius);
+        let joints = preshape(&self.hand, plan.spread, plan.fingers);
+        let start = self.hand_pose(plan.x, plan.y, start_z, plan.yaw);
+        let hand = SimHand::new(&mut world, self.hand.clone(), cfg.drive, start, joints);
+        let q = self
+            .arm
+            .inverse_nearest(&self.tcp_for_hand(&start), &cfg.arm_home)
+            .map_err(|e| SimError::Unreachable(e.to_string()))?;
+        let mut areas = [[0.0; CELLS_PER_PAD]; 4];
+        for pad in Pad::ALL {
+            for (i, c) in self.hand.tactile.pad(pad).iter().enumerate() {
+                areas[pad.index()][i] = c.area_cm2();
+            }
+        }
+        let wrist = self.tcp_for_hand(&self.hand_pose(plan.x, plan.y, bottom_z, plan.yaw));
+        let pre_grasp = PreGrasp {
+            spread: plan.spread,
+            fingers: plan.fingers,
+            wrist_pose: iso_to_pose(&wrist),
+        };
+        let mut run = Run {
+            sim: self,
+            world,
+            hand,
+            sensors: SensorModel::new(profile.clone(), seed),
+            sink,
+            trial_id,
+            epoch_ns,
+            step: 0,
+            q,
+            readout: Readout::default(),
+            hand_seq: 0,
+            arm_seq: 0,
+            scene_seq: 0,
+            last: None,
+            areas,
+            pre_grasp,
+        };
+        run.event(TrialPhase::Start, None);
+        run.publish();
+
+        // Approach: straight down into the pile.
+        run.event(TrialPhase::Approach, None);
+        let dt = cfg.physics.dt;
+        let mut z = start_z;
+        while z > bottom_z {
+            z = (z - cfg.protocol.descend_speed * dt).max(bottom_z);
+            let pose = self.hand_pose(plan.x, plan.y, z, plan.yaw);
+            run.step_to(pose)?;
+        }
+
+        // Close until every finger stalls.
+        run.hand.reset_motors();
+        let bottom = run.hand.pose;
+        let max_steps = (cfg.drive.max_close_time / dt).ceil() as u64;
+        for _ in 0..max_steps {
+            if run.hand.all_stalled() {
+                break;
+            }
+            run.hand.close_step(&mut run.world, dt);
+            run.step_to(bottom)?;
+        }
+        run.hand.hold(&mut run.world);
+        let before = run.publish();
+        let in_contact = run.readout.touching.len() as u32;
+        run.event(TrialPhase::Closed, None);
+
+        // Lift and hold.
+        run.event(TrialPhase::Lift, None);
+        while z < lift_z {
+            z = (z + cfg.protocol.lift_speed * dt).min(lift_z);
+            let pose = self.hand_pose(plan.x, plan.y, z, plan.yaw);
+            run.step_to(pose)?;
+        }
+        let hold_steps = (cfg.protocol.hold_time / dt).ceil() as u64;
+        let top = run.hand.pose;
+        // The support is averaged over the second half of the hold: a
+        // pinched object chatters from step to step, its mean is its weight.
+        let mut support = 0.0;
+        let mut support_steps = 0;
+        for i in 0..hold_steps {
+            run.step_to(top)?;
+            if i >= hold_steps / 2 {
+                support += run.readout.support;
+                support_steps += 1;
+            }
+        }
+        let support = support / support_steps.max(1) as f64;
+        let held = run.held();
+        let label = held.len() as u32;
+        let after = run.publish();
+        run.event(TrialPhase::Settled, None);
+        run.event(TrialPhase::End, Some(label));
+        run.scene();
+        let held_weight = label as f64 * pile.pile.object.weight();
+        Ok(TrialOutcome {
+            trial_id,
+            label,
+            in_contact_before_lift: in_contact,
+            before_lift: before,
+            after_lift: after,
+            support_after_lift: support,
+            held_weight,
+            sim_seconds: run.step as f64 * dt,
+            wall_seconds: wall.elapsed().as_secs_f64(),
+            steps: run.step,
+            live_objects: live,
+            pile_count: pile.objects.len() as u32,
+        })
+    }
+}
+
+impl Run<'_> {
+    fn stamp(&self) -> u64 {
+        self.epoch_ns + (self.step as f64 * self.sim.config.physics.dt * 1e9).round() as u64
+    }
+
+    fn event(&mut self, phase: TrialPhase, label: Option<u32>) {
+        let e = TrialEvent {
+            stamp_ns: self.stamp(),
+            trial_id: self.trial_id,
+            phase,
+            pre_grasp: self.pre_grasp,
+            object_kind: self.world.pile.object.kind,
+            pile_count: self.world.objects.len() as u32,
+            label: Maybe::from(label),
+            source: LabelSource::Sim,
+        };
+        self.sink.event(&e);
+    }
+
+    /// One physics step with the palm moving to `pose`.
+    fn step_to(&mut self, pose: Isometry3<f64>) -> Result<(), SimError> {
+        self.hand.move_palm(&mut self.world, pose);
+        let tcp = self.sim.tcp_for_hand(&pose);
+        let q = self
+            .sim
+            .arm
+            .inverse_nearest(&tcp, &self.q)
+            .map_err(|e| SimError::Unreachable(format!("wrist path: {e}")))?;
+        self.world.world.step();
+        self.step += 1;
+        self.hand.read_joints(&self.world);
+        self.readout = self.hand.read(&self.world, &tcp);
+        let dt = self.sim.config.physics.dt;
+        let qd = std::array::from_fn(|i| (q[i] - self.q[i]) / dt);
+        self.q = q;
+        self.publish_arm(qd);
+        let every = self.sim.config.physics;
+        if self.step.is_multiple_of(every.hand_every as u64) {
+            self.publish_hand();
+        }
+        if self.step.is_multiple_of(every.scene_every as u64) {
+            self.scene();
+        }
+        Ok(())
+    }
+
+    fn publish_arm(&mut self, qd: [f64; 6]) -> ArmState {
+        let fk = self.sim.arm.forward(&self.q);
+        let mut wrench = self.readout.wrench;
+        self.sensors.apply_wrench(&mut wrench);
+        let arm = ArmState {
+            stamp_ns: self.stamp(),
+            seq: self.arm_seq,
+            q: self.q,
+            qd,
+            tcp_pose: iso_to_pose(&fk.tcp),
+            wrench,
+        };
+        self.arm_seq += 1;
+        self.sink.arm(&arm);
+        self.last = Some(Frame {
+            hand: self.last.map(|f| f.hand).unwrap_or_default(),
+            arm,
+        });
+        arm
+    }
+
+    fn publish_hand(&mut self) -> HandState {
+        let mut h = HandState {
+            stamp_ns: self.stamp(),
+            seq: self.hand_seq,
+            joints: self.hand.joints,
+            strain: self.readout.strain,
+            tactile: self.readout.tactile,
+        };
+        self.sensors.apply_hand(&mut h, &self.areas);
+        self.hand_seq += 1;
+        self.sink.hand(&h);
+        if let Some(f) = self.last.as_mut() {
+            f.hand = h;
+        }
+        h
+    }
+
+    /// Publishes a hand state now and returns it with the latest arm
+    /// state: a frame of the trial (before or after the lift).
+    fn publish(&mut self) -> Frame {
+        let hand = self.publish_hand();
+        let f = Frame {
+            hand,
+            arm: self.last.map(|f| f.arm).unwrap_or_default(),
+        };
+        self.last = Some(f);
+        f
+    }
+
+    /// Objects supported by the hand: touching it, or resting on an object
+    /// that is, and so on.
+    fn held(&self) -> Vec<usize> {
+        let colliders = &self.world.world.colliders;
+        let n = self.world.objects.len();
+        let mut held = vec![false; n];
+        let mut queue: Vec<usize> = self.readout.touching.clone();
+        for &i in &queue {
+            held[i] = true;
+        }
+        while let Some(i) = queue.pop() {
+            let ch = self.world.objects[i].collider;
+            for pair in self.world.world.narrow_phase.contact_pairs_with(ch) {
+                let other = if pair.collider1 == ch {
+                    pair.collider2
+                } else {
+                    pair.collider1
+                };
+                let Tag::Object(j) = Tag::decode(colliders[other].user_data) else {
+                    continue;
+                };
+                if held[j] {
+                    continue;
+                }
+                let pressing = pair
+                    .manifolds()
+                    .iter()
+                    .any(|m| m.points.iter().any(|p| p.data.impulse > 0.0));
+                if pressing {
+                    held[j] = true;
+                    queue.push(j);
+                }
+            }
+        }
+        (0..n).filter(|&i| held[i]).collect()
+    }
+
+    fn scene(&mut self) {
+        let held = self.held();
+        let o = self.world.pile.object;
+        let mut objects = BoundedVec::new();
+        for i in 0..self.world.objects.len() {
+            let iso = self.world.object_pose(i);
+            let q = iso.rotation.quaternion();
+            let _ = objects.push(SceneObject {
+                id: i as u32,
+                kind: o.kind,
+                held: held.contains(&i),
+                size: o.size,
+                position: iso.translation.vector.into(),
+                orientation: [q.i, q.j, q.k, q.w],
+            });
+        }
+        let bin = self.world.bin;
+        let s = SceneState {
+            stamp_ns: self.stamp(),
+            seq: self.scene_seq,
+            trial_id: self.trial_id,
+            bin_size: bin.inner,
+            bin_origin: bin.origin,
+            objects,
+        };
+        self.scene_seq += 1;
+        self.sink.scene(&s);
+    }
+}

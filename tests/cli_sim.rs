@@ -1,0 +1,132 @@
+//! End-to-end: `handful sim trial` and `handful sim pile` as a user runs them.
+
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn handful(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_handful"))
+        .args(args)
+        .output()
+        .expect("run handful")
+}
+
+fn refused(args: &[&str], needle: &str) {
+    let out = handful(args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "handful {args:?} should fail");
+    assert!(
+        !err.contains("panicked"),
+        "handful {args:?} panicked: {err}"
+    );
+    assert!(
+        err.contains(needle),
+        "handful {args:?}: {err:?} lacks {needle:?}"
+    );
+}
+
+#[test]
+fn sim_trial_prints_the_outcome_as_json() {
+    let out = handful(&[
+        "sim",
+        "trial",
+        "--objects",
+        "ball",
+        "--count",
+        "60",
+        "--seed",
+        "7",
+        "--spread",
+        "40",
+        "--fingers",
+        "60,60,60",
+        "--profile",
+        "bh8-real",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in [
+        "label",
+        "in_contact_before_lift",
+        "sim_seconds",
+        "wall_seconds",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key}: {v}");
+    }
+    assert!(v["sim_seconds"].as_f64().unwrap() > 1.0);
+    assert_eq!(v["pile_count"], 60);
+    assert_eq!(v["profile"], "bh8-real");
+    // The text form says the same.
+    let text = handful(&["sim", "trial", "--seed", "7", "--profile", "bh8-real"]);
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(
+        text.contains(&format!("label (held after lift)   {}", v["label"])),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_saved_pile_gives_the_same_trial_as_a_fresh_drop() {
+    let dir = std::env::temp_dir().join(format!("handful-e2e-pile-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let pile = dir.join("pile.json");
+    let out = handful(&[
+        "sim",
+        "pile",
+        "--count",
+        "40",
+        "--seed",
+        "3",
+        "--out",
+        pile.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let fresh = handful(&["sim", "trial", "--count", "40", "--seed", "3", "--json"]);
+    let saved = handful(&[
+        "sim",
+        "trial",
+        "--pile",
+        pile.to_str().unwrap(),
+        "--seed",
+        "3",
+        "--json",
+    ]);
+    let a: Value = serde_json::from_slice(&fresh.stdout).unwrap();
+    let b: Value = serde_json::from_slice(&saved.stdout).unwrap();
+    assert_eq!(a["label"], b["label"]);
+    assert_eq!(a["before_lift"], b["before_lift"]);
+    let bad = dir.join("bad.json");
+    std::fs::write(&bad, "{\"objects\": []}").unwrap();
+    refused(
+        &["sim", "trial", "--pile", bad.to_str().unwrap()],
+        "bad.json",
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn bad_trial_input_is_refused_before_simulating() {
+    refused(&["sim", "trial", "--spread", "200"], "spread 200.0 deg");
+    refused(&["sim", "trial", "--fingers", "60,60"], "expected 3");
+    refused(&["sim", "trial", "--fingers", "60,150,60"], "F2");
+    refused(
+        &["sim", "trial", "--objects", "marble"],
+        "unknown object kind \"marble\"",
+    );
+    refused(
+        &["sim", "trial", "--profile", "perfect"],
+        "unknown sensor profile \"perfect\"",
+    );
+    refused(&["sim", "trial", "--count", "1000"], "1000 objects");
+    refused(&["sim", "trial", "--offset", "0.4,0"], "not over the bin");
+    refused(&["sim", "trial", "--depth", "0.5"], "depth 0.500");
+}
