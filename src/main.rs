@@ -8,7 +8,9 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{ArgGroup, Args, Parser, Subcommand};
 
+use handful_bridge::sim::config::DEFAULT_PILE_COUNT;
 use handful_bridge::sim::report::{self as sim_report, TrialRequest};
+use handful_bridge::sim::sweep::{run_sweep, SweepRequest};
 use handful_bridge::sim::PileSnapshot;
 use handful_core::arm::{ArmModel, UrPose};
 use handful_core::config::load_json;
@@ -51,6 +53,31 @@ enum SimCommand {
     Trial(SimTrialArgs),
     /// Drop and settle a pile and save it for reuse with --pile.
     Pile(SimPileArgs),
+    /// Run a grid of pre-grasps on fresh piles: label histogram, objects
+    /// falling out during the lift, wrist weighing, trials per second.
+    Sweep(SimSweepArgs),
+}
+
+#[derive(Args)]
+struct SimSweepArgs {
+    #[arg(long, value_parser = object_kind, default_value = "ball")]
+    objects: ObjectKind,
+    #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
+    count: usize,
+    /// Fresh piles; every pre-grasp of the grid runs on each.
+    #[arg(long, default_value_t = 4)]
+    piles: u64,
+    #[arg(long, default_value_t = 100)]
+    seed: u64,
+    /// Worker threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Sensor profile: ideal or bh8-real.
+    #[arg(long, default_value = "ideal")]
+    profile: String,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 fn object_kind(s: &str) -> Result<ObjectKind, String> {
@@ -67,7 +94,7 @@ struct SimTrialArgs {
     #[arg(long, value_parser = object_kind, default_value = "ball")]
     objects: ObjectKind,
     /// Objects in the pile.
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
     count: usize,
     /// Seed of the pile and the sensor noise.
     #[arg(long, default_value_t = 7)]
@@ -107,7 +134,7 @@ fn offset2(s: &str) -> Result<[f64; 2], String> {
 struct SimPileArgs {
     #[arg(long, value_parser = object_kind, default_value = "ball")]
     objects: ObjectKind,
-    #[arg(long, default_value_t = 60)]
+    #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
     count: usize,
     #[arg(long, default_value_t = 7)]
     seed: u64,
@@ -276,6 +303,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 pile,
             };
             print(&sim_report::run_trial(&req)?, a.json)
+        }
+        Command::Sim(SimCommand::Sweep(a)) => {
+            let mut req =
+                SweepRequest::default_grid(a.objects, a.count, a.piles, a.seed, a.threads);
+            req.profile = a.profile;
+            let total = a.piles as usize * req.spreads_deg.len() * req.fingers_deg.len();
+            let bar = indicatif::ProgressBar::new(total as u64);
+            if a.json {
+                bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+            }
+            let report = run_sweep(&req, &|done, _| bar.set_position(done as u64))?;
+            bar.finish_and_clear();
+            print(&report, a.json)
         }
         Command::Sim(SimCommand::Pile(a)) => {
             let summary = sim_report::save_pile(a.objects, a.count, a.seed, &a.out)?;

@@ -27,7 +27,7 @@ fn refused(args: &[&str], needle: &str) {
 
 #[test]
 fn sim_trial_prints_the_outcome_as_json() {
-    let out = handful(&[
+    let args = [
         "sim",
         "trial",
         "--objects",
@@ -42,8 +42,8 @@ fn sim_trial_prints_the_outcome_as_json() {
         "60,60,60",
         "--profile",
         "bh8-real",
-        "--json",
-    ]);
+    ];
+    let out = handful(&[&args[..], &["--json"]].concat());
     assert!(
         out.status.success(),
         "{}",
@@ -62,7 +62,7 @@ fn sim_trial_prints_the_outcome_as_json() {
     assert_eq!(v["pile_count"], 60);
     assert_eq!(v["profile"], "bh8-real");
     // The text form says the same.
-    let text = handful(&["sim", "trial", "--seed", "7", "--profile", "bh8-real"]);
+    let text = handful(&args);
     let text = String::from_utf8_lossy(&text.stdout);
     assert!(
         text.contains(&format!("label (held after lift)   {}", v["label"])),
@@ -129,4 +129,29 @@ fn bad_trial_input_is_refused_before_simulating() {
     refused(&["sim", "trial", "--count", "1000"], "1000 objects");
     refused(&["sim", "trial", "--offset", "0.4,0"], "not over the bin");
     refused(&["sim", "trial", "--depth", "0.5"], "depth 0.500");
+}
+
+#[test]
+fn sim_sweep_reports_a_histogram_and_throughput() {
+    let out = handful(&["sim", "sweep", "--piles", "1", "--count", "60", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let h: u64 = v["histogram"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_u64().unwrap())
+        .sum();
+    assert_eq!(h, v["trials"].as_u64().unwrap());
+    assert_eq!(
+        v["trials"].as_u64().unwrap() + v["refused"].as_u64().unwrap(),
+        25
+    );
+    assert!(v["trials_per_second"].as_f64().unwrap() > 0.0);
+    refused(&["sim", "sweep", "--threads", "0"], "at least one");
+    refused(&["sim", "sweep", "--count", "5000"], "5000 objects");
 }

@@ -1,6 +1,6 @@
 //! Physics and protocol checks of the embedded simulator.
 
-use handful_bridge::sim::config::{BinSpec, PhysicsSpec, PileSpec};
+use handful_bridge::sim::config::{self, BinSpec, PhysicsSpec, PileSpec};
 use handful_bridge::sim::hand::pad_sum;
 use handful_bridge::sim::*;
 use handful_core::msg::{ObjectKind, TrialPhase};
@@ -336,4 +336,22 @@ fn bad_plans_are_refused_before_simulating() {
         .unwrap_err()
         .to_string()
         .contains("perfect"));
+}
+
+/// The paper's picture on a small default sweep: most grasps hold 0 or 1,
+/// a fair share hold some, objects that touched the hand fall out during
+/// the lift, and the wrist weighs what stays.
+#[test]
+fn a_sweep_of_the_default_grid_looks_like_the_papers() {
+    use handful_bridge::sim::sweep::{run_sweep, SweepRequest};
+    let req = SweepRequest::default_grid(ObjectKind::Ball, config::DEFAULT_PILE_COUNT, 1, 100, 2);
+    let r = run_sweep(&req, &|_, _| {}).unwrap();
+    assert!(r.trials >= 20, "{r:?}");
+    let h = r.histogram;
+    assert!(h[0] + h[1] > r.trials / 2, "{h:?}");
+    assert!((0.2..=0.8).contains(&r.held_share), "{h:?}");
+    assert!(h[2] + h[3] + h[4] > 0, "no tail: {h:?}");
+    assert!(r.fell_out > 0);
+    assert!(r.support_error_median.abs() < 0.1, "{r:?}");
+    assert!(r.support_within_10pct >= 0.5, "{r:?}");
 }

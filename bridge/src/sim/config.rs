@@ -110,6 +110,8 @@ pub struct PhysicsSpec {
     /// Scene state every this many steps.
     pub scene_every: u32,
     pub solver_iterations: usize,
+    /// Constraint iterations within each substep.
+    pub pgs_iterations: usize,
     /// Objects further than this (horizontally) from the grasp axis are
     /// frozen during a trial: a settled pile does not move far from the
     /// hand, and frozen objects cost nothing.
@@ -127,6 +129,7 @@ impl Default for PhysicsSpec {
             hand_every: 2,
             scene_every: 25,
             solver_iterations: 4,
+            pgs_iterations: 1,
             freeze_radius: 0.16,
             linear_damping: 0.2,
             angular_damping: 0.5,
@@ -151,6 +154,7 @@ pub struct HandDriveSpec {
     /// Link masses, kg (the BH8-282 weighs 1.2 kg; a finger about 0.1 kg).
     pub inner_mass: f64,
     pub outer_mass: f64,
+    pub palm_mass: f64,
     /// Position gain of the joint motors, N m/rad, and their damping,
     /// N m s/rad: stiff, like the hand's worm gears.
     pub motor_stiffness: f64,
@@ -168,6 +172,7 @@ impl Default for HandDriveSpec {
             max_close_time: 1.5,
             inner_mass: 0.06,
             outer_mass: 0.04,
+            palm_mass: 0.8,
             motor_stiffness: 20.0,
             motor_damping: 0.2,
             link_damping: 1.0,
@@ -226,6 +231,12 @@ impl PileSpec {
     }
 }
 
+/// Objects in the default pile: 150 balls stand about three layers deep in
+/// the 0.30 m bin, so the palm reaches the top layer while the fingertips
+/// go down through the pile (60 make a single layer under the fingertips
+/// alone; docs/simulator.md).
+pub const DEFAULT_PILE_COUNT: usize = 150;
+
 /// The whole simulator configuration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -244,7 +255,7 @@ impl Default for SimConfig {
     fn default() -> Self {
         SimConfig {
             bin: BinSpec::default(),
-            pile: PileSpec::new(ObjectKind::Ball, 60),
+            pile: PileSpec::new(ObjectKind::Ball, DEFAULT_PILE_COUNT),
             physics: PhysicsSpec::default(),
             drive: HandDriveSpec::default(),
             protocol: ProtocolSpec::default(),

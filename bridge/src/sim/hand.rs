@@ -42,8 +42,9 @@ pub struct Readout {
     pub tactile: TactilePads,
     /// Load torque about each outer joint (opposing closing), N m.
     pub strain: [f64; 3],
-    /// Force (N) and torque about the TCP (N m) the contacts exert on the
-    /// hand, base frame.
+    /// Force (N) and torque about the TCP (N m) that the hand's
+    /// surroundings exert on it, as the wrist sensor measures it with the
+    /// payload compensated: base-frame axes.
     pub wrench: [f64; 6],
     /// Objects touching any link, by index.
     pub touching: Vec<usize>,
@@ -54,6 +55,11 @@ pub struct Readout {
 pub struct SimHand {
     pub model: HandModel,
     pub drive: HandDriveSpec,
+    /// The flange the palm hangs on (kinematic).
+    pub mount: RigidBodyHandle,
+    /// The joint between flange and palm: its reaction is what the wrist
+    /// force/torque sensor measures.
+    pub wrist: ImpulseJointHandle,
     pub bodies: [RigidBodyHandle; 7],
     pub colliders: [ColliderHandle; 7],
     /// Inner and outer joint of each finger.
@@ -96,18 +102,23 @@ impl SimHand {
         let masses = [0.0, drive.inner_mass, drive.outer_mass];
         let mut bodies = [RigidBodyHandle::invalid(); 7];
         let mut colliders = [ColliderHandle::invalid(); 7];
+        // The arm's flange: kinematic, no collider. The palm hangs on it by
+        // a stiff fixed joint, so that every contact of the hand is between
+        // dynamic bodies (rapier's impulses against kinematic bodies in a
+        // pinch do not balance).
+        let mount = world.world.insert_body(
+            RigidBodyBuilder::kinematic_position_based()
+                .pose(to_pose(&frames[PALM]))
+                .build(),
+        );
         for (k, b) in link_bodies(&model).iter().enumerate() {
-            let body = if k == PALM {
-                RigidBodyBuilder::kinematic_position_based()
-            } else {
-                RigidBodyBuilder::dynamic()
-                    .gravity_scale(0.0)
-                    .angular_damping(drive.link_damping as f32)
-                    .linear_damping(drive.link_damping as f32)
-                    .can_sleep(false)
-            }
-            .pose(to_pose(&frames[k]))
-            .build();
+            let body = RigidBodyBuilder::dynamic()
+                .gravity_scale(0.0)
+                .angular_damping(drive.link_damping as f32)
+                .linear_damping(drive.link_damping as f32)
+                .can_sleep(false)
+                .pose(to_pose(&frames[k]))
+                .build();
             let [hx, hy, hz] = b.half_extents.map(|v| v as f32);
             let [cx, cy, cz] = b.centre.map(|v| v as f32);
             let mut collider = ColliderBuilder::cuboid(hx, hy, hz)
@@ -120,13 +131,20 @@ impl SimHand {
                     InteractionTestMode::And,
                 ))
                 .user_data(Tag::HandLink(k).encode());
-            if k != PALM {
-                collider = collider.mass(masses[1 + (k + 1) % 2] as f32);
-            }
+            collider = collider.mass(if k == PALM {
+                drive.palm_mass
+            } else {
+                masses[1 + (k + 1) % 2]
+            } as f32);
             let (bh, ch) = world.world.insert(body, collider);
             bodies[k] = bh;
             colliders[k] = ch;
         }
+        let fixed = FixedJointBuilder::new().build();
+        let wrist = world
+            .world
+            .impulse_joints
+            .insert(mount, bodies[PALM], fixed, true);
         let mut joints_h = [[ImpulseJointHandle::invalid(); 2]; 3];
         for f in Finger::ALL {
             let fi = f.index();
@@ -173,6 +191,8 @@ impl SimHand {
         let mut hand = SimHand {
             model,
             drive,
+            mount,
+            wrist,
             bodies,
             colliders,
             joints_h,
@@ -211,7 +231,7 @@ impl SimHand {
 
     /// Moves the palm towards `pose` during the next step.
     pub fn move_palm(&mut self, world: &mut SimWorld, pose: Isometry3<f64>) {
-        world.world.bodies[self.bodies[PALM]].set_next_kinematic_position(to_pose(&pose));
+        world.world.bodies[self.mount].set_next_kinematic_position(to_pose(&pose));
         self.pose = pose;
     }
 
@@ -369,6 +389,24 @@ impl SimHand {
         Self::clearance_of(model, pose, joints, &far).0
     }
 
+    /// The reaction in the flange-palm joint over the last step: the wrist
+    /// force/torque sensor. rapier keeps the joint impulse of the last
+    /// substep, hence the scaling by the substep count.
+    pub fn wrist_wrench(&self, world: &SimWorld, tcp: &Isometry3<f64>) -> [f64; 6] {
+        let Some(j) = world.world.impulse_joints.get(self.wrist) else {
+            return [0.0; 6];
+        };
+        let dt_sub = world.physics.dt / world.physics.solver_iterations.max(1) as f64;
+        let imp = j.impulses.map(|v| v as f64 / dt_sub);
+        let mount = from_pose(world.world.bodies[self.mount].position());
+        let force = mount.rotation * Vector3::new(imp[0], imp[1], imp[2]);
+        let torque_anchor = mount.rotation * Vector3::new(imp[3], imp[4], imp[5]);
+        // Move the torque from the joint anchor (the flange) to the TCP.
+        let lever = mount.translation.vector - tcp.translation.vector;
+        let torque = torque_anchor + lever.cross(&force);
+        [force.x, force.y, force.z, torque.x, torque.y, torque.z]
+    }
+
     /// Sensor values from the contacts of the last step.
     pub fn read(&self, world: &SimWorld, tcp: &Isometry3<f64>) -> Readout {
         let dt = world.physics.dt;
@@ -388,7 +426,6 @@ impl SimHand {
             Some(Pad::F3),
         ];
         let colliders = &world.world.colliders;
-        let tcp_origin = tcp.translation.vector;
         for (k, ch) in self.colliders.iter().enumerate() {
             for pair in world.world.narrow_phase.contact_pairs_with(*ch) {
                 let (link_is_1, other) = if pair.collider1 == *ch {
@@ -419,7 +456,7 @@ impl SimHand {
                         let on_1 = -n * impulse + v3(p.data.warmstart_tangent_world);
                         let f_on_link = if link_is_1 { on_1 } else { -on_1 } / dt;
                         let point = c1 * Point3::from(v3(p.local_p1));
-                        self.add_force(&mut r, k, pads[k], &frames, point, f_on_link, tcp_origin);
+                        self.add_force(&mut r, k, pads[k], &frames, point, f_on_link);
                     }
                 }
                 if let Some(obj) = obj.filter(|o| touched && !r.touching.contains(o)) {
@@ -428,11 +465,11 @@ impl SimHand {
             }
         }
         r.touching.sort_unstable();
+        r.wrench = self.wrist_wrench(world, tcp);
         r.support = -r.wrench[2];
         r
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn add_force(
         &self,
         r: &mut Readout,
@@ -441,14 +478,7 @@ impl SimHand {
         frames: &[Isometry3<f64>],
         point: Point3<f64>,
         force: Vector3<f64>,
-        tcp_origin: Vector3<f64>,
     ) {
-        // Wrist wrench about the TCP.
-        let torque = (point.coords - tcp_origin).cross(&force);
-        for i in 0..3 {
-            r.wrench[i] += force[i];
-            r.wrench[3 + i] += torque[i];
-        }
         // Strain: a finger closes by turning positively about its link
         // frames' z axes; a load about the outer joint opposing that is
         // positive.

@@ -6,6 +6,7 @@ pub mod config;
 pub mod hand;
 pub mod report;
 pub mod sensors;
+pub mod sweep;
 pub mod trial;
 pub mod world;
 

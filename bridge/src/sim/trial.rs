@@ -234,6 +234,19 @@ impl Simulator {
         }
         let start_z = top + p.approach_clearance - probe;
         let bottom_z = top - depth - probe;
+        let bottom = self.hand_pose(plan.x, plan.y, bottom_z, plan.yaw);
+        if SimHand::clearance_of(&self.hand, &bottom, &joints, bin).1 {
+            return Err(SimError::OutOfRange(format!(
+                "the pre-shaped hand (spread {:.0} deg, fingers {:.0}/{:.0}/{:.0} deg) at ({:.3}, {:.3}) m \
+                 reaches outside the bin's walls below the rim",
+                plan.spread.to_degrees(),
+                plan.fingers[0].to_degrees(),
+                plan.fingers[1].to_degrees(),
+                plan.fingers[2].to_degrees(),
+                plan.x,
+                plan.y
+            )));
+        }
         let lift_z = bottom_z + p.lift_height;
         let mut seed = self.config.arm_home;
         for (what, z) in [("start", start_z), ("grasp", bottom_z), ("lift", lift_z)] {

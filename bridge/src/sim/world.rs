@@ -112,14 +112,20 @@ pub struct SimWorld {
     pub objects: Vec<SimObject>,
 }
 
+const LENGTH_UNIT: f64 = 0.02;
+
 fn integration(physics: &PhysicsSpec) -> IntegrationParameters {
     IntegrationParameters {
         dt: physics.dt as f32,
         // Lengths are cm-scale: errors and prediction distances scale with it.
-        length_unit: 0.02,
+        length_unit: LENGTH_UNIT as f32,
         num_solver_iterations: physics.solver_iterations,
+        num_internal_pgs_iterations: physics.pgs_iterations,
         // Plain manifolds carry the per-point impulses the tactile model reads.
         contact_clustering: false,
+        // Recycled pairs keep stale normals and points: the sensors need
+        // this step's.
+        contact_recycling: false,
         // Stiff contacts: rapier scales contact springs with mass, and a
         // 2.7 g ball at the default 30 Hz would let a finger squeeze
         // centimetres into it.

@@ -1,0 +1,128 @@
+//! Sensing checks on a hand held still, palm up, with one ball.
+
+use handful_bridge::sim::config::{HandDriveSpec, PileSpec};
+use handful_bridge::sim::hand::{pad_sum, preshape, SimHand};
+use handful_bridge::sim::world::Tag;
+use handful_bridge::sim::*;
+use handful_core::hand::{HandModel, Pad};
+use handful_core::msg::ObjectKind;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use rapier3d::prelude::*;
+
+/// A palm-up hand 0.3 m above the bin centre with a ball on its palm.
+fn hand_with_ball(fingers: f64) -> (SimWorld, SimHand, Isometry3<f64>) {
+    let cfg = SimConfig::default();
+    let mut w = SimWorld::new(cfg.bin, PileSpec::new(ObjectKind::Ball, 0), cfg.physics);
+    let pose = Isometry3::from_parts(
+        Translation3::new(cfg.bin.origin[0], cfg.bin.origin[1], 0.3),
+        UnitQuaternion::identity(),
+    );
+    let model = HandModel::default();
+    let joints = preshape(&model, 0.0, [fingers; 3]);
+    let hand = SimHand::new(&mut w, model, HandDriveSpec::default(), pose, joints);
+    let ball = ObjectSpec::ball();
+    let body = RigidBodyBuilder::dynamic()
+        .translation(Vector::new(
+            cfg.bin.origin[0] as f32 + 0.011,
+            cfg.bin.origin[1] as f32,
+            0.3 + 0.08 + 0.0201,
+        ))
+        .build();
+    let col = ColliderBuilder::ball(0.02)
+        .mass(ball.mass as f32)
+        .friction(ball.friction as f32)
+        .user_data(Tag::Object(0).encode());
+    w.world.insert(body, col);
+    (w, hand, pose)
+}
+
+use handful_bridge::sim::config::ObjectSpec;
+
+#[test]
+fn a_ball_resting_on_the_palm_weighs_its_weight_on_the_cells_under_it() {
+    let (mut w, mut hand, pose) = hand_with_ball(0.0);
+    let mut support = 0.0;
+    let mut last = None;
+    for i in 0..500 {
+        hand.move_palm(&mut w, pose);
+        w.world.step();
+        hand.read_joints(&w);
+        let r = hand.read(&w, &pose);
+        if i >= 400 {
+            support += r.support / 100.0;
+        }
+        last = Some(r);
+    }
+    let weight = ObjectSpec::ball().weight();
+    assert!(
+        (support - weight).abs() < 0.1 * weight,
+        "wrist support {support} N vs weight {weight} N"
+    );
+    let r = last.unwrap();
+    assert_eq!(r.touching, [0]);
+    // Only palm cells under the ball read, and they carry its weight.
+    let palm = &r.tactile.palm;
+    let pressed: Vec<usize> = (0..24).filter(|&i| palm[i] > 0.0).collect();
+    assert!(!pressed.is_empty() && pressed.len() <= 2, "{pressed:?}");
+    let force: f64 = pressed
+        .iter()
+        .map(|&i| palm[i] * hand.model.tactile.pad(Pad::Palm)[i].area_cm2())
+        .sum();
+    assert!(
+        (force - weight).abs() < 0.05 * weight,
+        "cells carry {force} N"
+    );
+    for pad in [&r.tactile.f1, &r.tactile.f2, &r.tactile.f3] {
+        assert_eq!(pad_sum(pad), 0.0);
+    }
+    assert_eq!(r.strain, [0.0; 3]);
+}
+
+#[test]
+fn closing_on_a_ball_stalls_the_fingers_and_loads_the_outer_joints() {
+    let (mut w, mut hand, pose) = hand_with_ball(0.6);
+    let open = hand.joints;
+    for _ in 0..100 {
+        hand.move_palm(&mut w, pose);
+        w.world.step();
+        hand.read_joints(&w);
+    }
+    let mut steps = 0;
+    while !hand.all_stalled() && steps < 1000 {
+        let dt = w.physics.dt;
+        hand.close_step(&mut w, dt);
+        hand.move_palm(&mut w, pose);
+        w.world.step();
+        hand.read_joints(&w);
+        steps += 1;
+    }
+    assert!(
+        hand.all_stalled(),
+        "fingers still closing after {steps} steps"
+    );
+    hand.hold(&mut w);
+    let mut r = hand.read(&w, &pose);
+    for _ in 0..50 {
+        hand.move_palm(&mut w, pose);
+        w.world.step();
+        hand.read_joints(&w);
+        r = hand.read(&w, &pose);
+    }
+    assert_eq!(r.touching, [0]);
+    // Every finger closed past its pre-shape.
+    for i in [1, 3, 5] {
+        assert!(hand.joints[i] > open[i] + 0.3, "{:?}", hand.joints);
+    }
+    // The outer links that touch it are loaded against closing.
+    assert!(
+        r.strain.iter().filter(|s| **s > 0.01).count() >= 2,
+        "{:?}",
+        r.strain
+    );
+    assert!(r.strain.iter().all(|s| *s >= 0.0), "{:?}", r.strain);
+    let finger_force: f64 = [&r.tactile.f1, &r.tactile.f2, &r.tactile.f3]
+        .iter()
+        .map(|p| pad_sum(p))
+        .sum();
+    assert!(finger_force > 0.0);
+}
