@@ -11,7 +11,7 @@ use clap::{ArgGroup, Args, Parser, Subcommand};
 use handful_bridge::sim::config::DEFAULT_PILE_COUNT;
 use handful_bridge::sim::report::{self as sim_report, TrialRequest};
 use handful_bridge::sim::sweep::{run_sweep, SweepRequest};
-use handful_bridge::sim::PileSnapshot;
+use handful_bridge::sim::{PileSnapshot, SimConfig};
 use handful_core::arm::{ArmModel, UrPose};
 use handful_core::config::load_json;
 use handful_core::hand::HandModel;
@@ -56,10 +56,23 @@ enum SimCommand {
     /// Run a grid of pre-grasps on fresh piles: label histogram, objects
     /// falling out during the lift, wrist weighing, trials per second.
     Sweep(SimSweepArgs),
+    /// Print the default simulator configuration (JSON), to edit and pass
+    /// back with --config.
+    Config,
+}
+
+fn sim_config(path: &Option<PathBuf>) -> anyhow::Result<SimConfig> {
+    Ok(match path {
+        Some(p) => load_json::<SimConfig>(p, "simulator config")?,
+        None => SimConfig::default(),
+    })
 }
 
 #[derive(Args)]
 struct SimSweepArgs {
+    /// Simulator configuration (JSON, as `handful sim config` prints it).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
     #[arg(long, value_parser = object_kind, default_value = "ball")]
     objects: ObjectKind,
     #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
@@ -90,6 +103,9 @@ fn fingers3(s: &str) -> Result<[f64; 3], String> {
 
 #[derive(Args)]
 struct SimTrialArgs {
+    /// Simulator configuration (JSON, as `handful sim config` prints it).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
     /// Object kind in the pile: ball or cube.
     #[arg(long, value_parser = object_kind, default_value = "ball")]
     objects: ObjectKind,
@@ -132,6 +148,9 @@ fn offset2(s: &str) -> Result<[f64; 2], String> {
 
 #[derive(Args)]
 struct SimPileArgs {
+    /// Simulator configuration (JSON, as `handful sim config` prints it).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
     #[arg(long, value_parser = object_kind, default_value = "ball")]
     objects: ObjectKind,
     #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
@@ -301,13 +320,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 depth: a.depth,
                 profile: a.profile,
                 pile,
+                config: sim_config(&a.config)?,
             };
             print(&sim_report::run_trial(&req)?, a.json)
+        }
+        Command::Sim(SimCommand::Config) => {
+            out(&(serde_json::to_string_pretty(&SimConfig::default())? + "\n"))
         }
         Command::Sim(SimCommand::Sweep(a)) => {
             let mut req =
                 SweepRequest::default_grid(a.objects, a.count, a.piles, a.seed, a.threads);
             req.profile = a.profile;
+            req.config = sim_config(&a.config)?;
             let total = a.piles as usize * req.spreads_deg.len() * req.fingers_deg.len();
             let bar = indicatif::ProgressBar::new(total as u64);
             if a.json {
@@ -318,7 +342,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print(&report, a.json)
         }
         Command::Sim(SimCommand::Pile(a)) => {
-            let summary = sim_report::save_pile(a.objects, a.count, a.seed, &a.out)?;
+            let config = sim_config(&a.config)?;
+            let summary = sim_report::save_pile(&config, a.objects, a.count, a.seed, &a.out)?;
             out(&format!("{summary}\n"))
         }
         Command::Schema(a) => {

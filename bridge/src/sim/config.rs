@@ -109,6 +109,7 @@ pub struct PhysicsSpec {
     pub hand_every: u32,
     /// Scene state every this many steps.
     pub scene_every: u32,
+    /// rapier's substeps per step.
     pub solver_iterations: usize,
     /// Constraint iterations within each substep.
     pub pgs_iterations: usize,
@@ -128,7 +129,7 @@ impl Default for PhysicsSpec {
             dt: 0.002,
             hand_every: 2,
             scene_every: 25,
-            solver_iterations: 4,
+            solver_iterations: 2,
             pgs_iterations: 1,
             freeze_radius: 0.16,
             linear_damping: 0.2,
@@ -199,10 +200,10 @@ impl Default for ProtocolSpec {
     fn default() -> Self {
         ProtocolSpec {
             approach_clearance: 0.02,
-            descend_speed: 0.25,
+            descend_speed: 0.4,
             lift_height: 0.20,
-            lift_speed: 0.4,
-            hold_time: 0.4,
+            lift_speed: 0.5,
+            hold_time: 0.3,
             floor_clearance: 0.004,
         }
     }
@@ -249,6 +250,24 @@ pub struct SimConfig {
     /// Arm joints the first inverse kinematics starts from (elbow up, hand
     /// down over the bin), rad.
     pub arm_home: [f64; 6],
+}
+
+impl SimConfig {
+    /// This configuration with a pile of `count` objects of `kind`: the
+    /// configured object's properties if it is of that kind, the kind's
+    /// defaults otherwise.
+    pub fn with_pile(&self, kind: ObjectKind, count: usize) -> SimConfig {
+        let mut pile = if self.pile.object.kind == kind {
+            self.pile
+        } else {
+            PileSpec::new(kind, count)
+        };
+        pile.count = count;
+        SimConfig {
+            pile,
+            ..self.clone()
+        }
+    }
 }
 
 impl Default for SimConfig {

@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use handful_core::msg::ObjectKind;
 
-use super::config::{PileSpec, SimConfig};
+use super::config::SimConfig;
 use super::hand::pad_sum;
 use super::trial::{GraspPlan, NullSink, Simulator, TrialOutcome, TrialStart};
 use super::world::{PileSnapshot, SimWorld};
@@ -29,6 +29,8 @@ pub struct TrialRequest {
     pub profile: String,
     /// A settled pile to reuse instead of dropping a fresh one.
     pub pile: Option<PileSnapshot>,
+    /// Everything else (bin, physics, drive, protocol).
+    pub config: SimConfig,
 }
 
 /// A frame's summary, for people.
@@ -83,10 +85,7 @@ pub struct TrialReport {
 /// Drops (or reuses) the pile and runs the trial.
 pub fn run_trial(req: &TrialRequest) -> Result<TrialReport, SimError> {
     let profile = SensorProfile::by_name(&req.profile)?;
-    let mut config = SimConfig {
-        pile: PileSpec::new(req.kind, req.count),
-        ..SimConfig::default()
-    };
+    let mut config = req.config.with_pile(req.kind, req.count);
     if let Some(p) = &req.pile {
         config.pile = p.pile;
         config.bin = p.bin;
@@ -182,14 +181,14 @@ impl fmt::Display for TrialReport {
 /// Drops and settles a pile and writes it to `path`; returns a one-line
 /// summary.
 pub fn save_pile(
+    config: &SimConfig,
     kind: ObjectKind,
     count: usize,
     seed: u64,
     path: &std::path::Path,
 ) -> anyhow::Result<String> {
-    let config = SimConfig::default();
-    let pile = PileSpec::new(kind, count);
-    let (_, snapshot) = SimWorld::drop_pile(config.bin, pile, config.physics, seed)?;
+    let config = config.with_pile(kind, count);
+    let (_, snapshot) = SimWorld::drop_pile(config.bin, config.pile, config.physics, seed)?;
     let text = serde_json::to_string_pretty(&snapshot)?;
     std::fs::write(path, text)
         .map_err(|e| anyhow::anyhow!("writing pile to {}: {e}", path.display()))?;

@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use handful_core::msg::ObjectKind;
 
-use super::config::{PileSpec, SimConfig};
+use super::config::SimConfig;
 use super::trial::{GraspPlan, NullSink, Simulator, TrialOutcome, TrialStart};
 use super::world::{PileSnapshot, SimWorld};
 use super::{SensorProfile, SimError};
@@ -30,6 +30,8 @@ pub struct SweepRequest {
     pub spreads_deg: Vec<f64>,
     pub fingers_deg: Vec<f64>,
     pub profile: String,
+    /// Everything else (bin, physics, drive, protocol).
+    pub config: SimConfig,
 }
 
 impl SweepRequest {
@@ -51,6 +53,7 @@ impl SweepRequest {
             spreads_deg: (0..=4).map(|i| 40.0 * i as f64).collect(),
             fingers_deg: (0..=4).map(|i| 30.0 + 15.0 * i as f64).collect(),
             profile: "ideal".into(),
+            config: SimConfig::default(),
         }
     }
 }
@@ -98,10 +101,7 @@ pub fn run_sweep(
             "a sweep needs at least one pile, pre-grasp and thread".into(),
         ));
     }
-    let cfg = SimConfig {
-        pile: PileSpec::new(req.kind, req.count),
-        ..SimConfig::default()
-    };
+    let cfg = req.config.with_pile(req.kind, req.count);
     SimWorld::check_fits(&cfg.bin, &cfg.pile)?;
     let wall = Instant::now();
     let snaps: Vec<PileSnapshot> = (0..req.piles)

@@ -123,9 +123,10 @@ fn integration(physics: &PhysicsSpec) -> IntegrationParameters {
         num_internal_pgs_iterations: physics.pgs_iterations,
         // Plain manifolds carry the per-point impulses the tactile model reads.
         contact_clustering: false,
-        // Recycled pairs keep stale normals and points: the sensors need
-        // this step's.
-        contact_recycling: false,
+        // Recycled pairs (rapier's default) keep their normals and points
+        // while the bodies move less than a millimetre: good enough for the
+        // tactile cells (4.7 mm), and it halves the narrow phase's cost.
+        contact_recycling: true,
         // Stiff contacts: rapier scales contact springs with mass, and a
         // 2.7 g ball at the default 30 Hz would let a finger squeeze
         // centimetres into it.
