@@ -80,8 +80,9 @@ fn a_settled_ball_pile_packs_like_a_random_packing() {
         }
     }
     let fraction = inside as f64 / total as f64;
+    println!("packing fraction {fraction:.3} (core of a 120-ball pile, top at {top:.3} m)");
     assert!(
-        (0.50..=0.66).contains(&fraction),
+        (0.55..=0.64).contains(&fraction),
         "packing fraction {fraction:.3}"
     );
 }

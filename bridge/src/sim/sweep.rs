@@ -84,6 +84,9 @@ pub struct SweepReport {
     pub real_time_factor: f64,
     pub pile_drop_seconds: f64,
     pub wall_seconds: f64,
+    /// Share of the trials' time spent inside rapier's step (the rest: pile
+    /// restore, inverse kinematics, sensing, messages).
+    pub physics_share: f64,
 }
 
 /// Runs the sweep; `progress` is told each finished trial.
@@ -161,9 +164,12 @@ pub fn run_sweep(
     let mut histogram = [0usize; 5];
     let mut errors = Vec::new();
     let mut sim_seconds = 0.0;
+    let (mut physics, mut trial_wall) = (0.0, 0.0);
     for r in &ok {
         histogram[(r.label as usize).min(4)] += 1;
         sim_seconds += r.sim_seconds;
+        physics += r.physics_seconds;
+        trial_wall += r.wall_seconds;
         if r.label > 0 {
             errors.push((r.support_after_lift - r.held_weight) / r.held_weight);
         }
@@ -192,6 +198,7 @@ pub fn run_sweep(
         real_time_factor: sim_seconds / run_wall,
         pile_drop_seconds,
         wall_seconds: wall.elapsed().as_secs_f64(),
+        physics_share: physics / trial_wall.max(1e-12),
     })
 }
 
@@ -224,6 +231,11 @@ impl fmt::Display for SweepReport {
             "  wrist support after lift vs held weight: median error {:+.1}%, {:.0}% of trials within 10%",
             100.0 * self.support_error_median,
             100.0 * self.support_within_10pct
+        )?;
+        writeln!(
+            f,
+            "  time inside rapier's step: {:.0}% of the trials' wall time",
+            100.0 * self.physics_share
         )?;
         writeln!(
             f,

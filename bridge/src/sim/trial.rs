@@ -123,6 +123,8 @@ pub struct TrialOutcome {
     pub held_weight: f64,
     pub sim_seconds: f64,
     pub wall_seconds: f64,
+    /// Of `wall_seconds`, the time inside rapier's physics step.
+    pub physics_seconds: f64,
     pub steps: u64,
     /// Objects simulated (not frozen) during the trial.
     pub live_objects: usize,
@@ -155,6 +157,8 @@ struct Run<'a> {
     last: Option<Frame>,
     areas: [[f64; CELLS_PER_PAD]; 4],
     pre_grasp: PreGrasp,
+    /// Wall time inside rapier's step.
+    physics_seconds: f64,
 }
 
 impl Simulator {
@@ -316,6 +320,7 @@ impl Simulator {
             last: None,
             areas,
             pre_grasp,
+            physics_seconds: 0.0,
         };
         run.event(TrialPhase::Start, None);
         run.publish();
@@ -384,6 +389,7 @@ impl Simulator {
             held_weight,
             sim_seconds: run.step as f64 * dt,
             wall_seconds: wall.elapsed().as_secs_f64(),
+            physics_seconds: run.physics_seconds,
             steps: run.step,
             live_objects: live,
             pile_count: pile.objects.len() as u32,
@@ -419,7 +425,9 @@ impl Run<'_> {
             .arm
             .inverse_nearest(&tcp, &self.q)
             .map_err(|e| SimError::Unreachable(format!("wrist path: {e}")))?;
+        let t = Instant::now();
         self.world.world.step();
+        self.physics_seconds += t.elapsed().as_secs_f64();
         self.step += 1;
         self.hand.read_joints(&self.world);
         self.readout = self.hand.read(&self.world, &tcp);
