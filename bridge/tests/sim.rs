@@ -158,9 +158,10 @@ fn a_trial_walks_through_the_phases_and_the_arm_agrees_with_the_hand() {
         .events
         .iter()
         .all(|e| e.trial_id == 4 && e.pile_count == 60));
-    // Sensor rates: an arm state every step, a hand state every other.
-    assert_eq!(sink.arms.len() as u64, out.steps);
-    assert!(sink.hands.len() as u64 >= out.steps / 2);
+    // Sensor rates: two arm states per 4 ms step (500 Hz), a hand state
+    // every step (250 Hz).
+    assert_eq!(sink.arms.len() as u64, 2 * out.steps);
+    assert!(sink.hands.len() as u64 >= out.steps);
     assert!(sink
         .hands
         .windows(2)

@@ -103,13 +103,15 @@ impl BinSpec {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PhysicsSpec {
-    /// Physics step; the arm state is published every step.
+    /// Physics step.
     pub dt: f64,
-    /// Hand state every this many steps (2 ms x 2 = 250 Hz).
+    /// Arm states per physics step (4 ms / 2 = 500 Hz, the UR5e's rate).
+    pub arm_per_step: u32,
+    /// Hand state every this many steps (4 ms: 250 Hz).
     pub hand_every: u32,
     /// Scene state every this many steps.
     pub scene_every: u32,
-    /// rapier's substeps per step.
+    /// rapier's substeps per step (4 ms / 4: 1 ms substeps).
     pub solver_iterations: usize,
     /// Constraint iterations within each substep.
     pub pgs_iterations: usize,
@@ -126,10 +128,11 @@ pub struct PhysicsSpec {
 impl Default for PhysicsSpec {
     fn default() -> Self {
         PhysicsSpec {
-            dt: 0.002,
-            hand_every: 2,
-            scene_every: 25,
-            solver_iterations: 2,
+            dt: 0.004,
+            arm_per_step: 2,
+            hand_every: 1,
+            scene_every: 12,
+            solver_iterations: 4,
             pgs_iterations: 1,
             freeze_radius: 0.16,
             linear_damping: 0.2,

@@ -399,7 +399,12 @@ impl Simulator {
 
 impl Run<'_> {
     fn stamp(&self) -> u64 {
-        self.epoch_ns + (self.step as f64 * self.sim.config.physics.dt * 1e9).round() as u64
+        self.stamp_at(self.step as f64)
+    }
+
+    /// The stamp of a (fractional) step.
+    fn stamp_at(&self, step: f64) -> u64 {
+        self.epoch_ns + (step * self.sim.config.physics.dt * 1e9).round() as u64
     }
 
     fn event(&mut self, phase: TrialPhase, label: Option<u32>) {
@@ -418,39 +423,50 @@ impl Run<'_> {
 
     /// One physics step with the palm moving to `pose`.
     fn step_to(&mut self, pose: Isometry3<f64>) -> Result<(), SimError> {
+        let from = self.hand.pose;
         self.hand.move_palm(&mut self.world, pose);
-        let tcp = self.sim.tcp_for_hand(&pose);
-        let q = self
-            .sim
-            .arm
-            .inverse_nearest(&tcp, &self.q)
-            .map_err(|e| SimError::Unreachable(format!("wrist path: {e}")))?;
         let t = Instant::now();
         self.world.world.step();
         self.physics_seconds += t.elapsed().as_secs_f64();
         self.step += 1;
         self.hand.read_joints(&self.world);
+        let tcp = self.sim.tcp_for_hand(&pose);
         self.readout = self.hand.read(&self.world, &tcp);
-        let dt = self.sim.config.physics.dt;
-        let qd = std::array::from_fn(|i| (q[i] - self.q[i]) / dt);
-        self.q = q;
-        self.publish_arm(qd);
-        let every = self.sim.config.physics;
-        if self.step.is_multiple_of(every.hand_every as u64) {
+        // The arm is position-controlled along a known path: its state
+        // comes at a finer rate than the physics, each from the IK of the
+        // wrist pose at that instant.
+        let physics = self.sim.config.physics;
+        let n = physics.arm_per_step.max(1);
+        let dt = physics.dt / n as f64;
+        for k in 1..=n {
+            let f = k as f64 / n as f64;
+            let at = from.lerp_slerp(&pose, f);
+            let tcp = self.sim.tcp_for_hand(&at);
+            let q = self
+                .sim
+                .arm
+                .inverse_nearest(&tcp, &self.q)
+                .map_err(|e| SimError::Unreachable(format!("wrist path: {e}")))?;
+            let qd = std::array::from_fn(|i| (q[i] - self.q[i]) / dt);
+            self.q = q;
+            let stamp = self.stamp_at(self.step as f64 - 1.0 + f);
+            self.publish_arm(qd, stamp);
+        }
+        if self.step.is_multiple_of(physics.hand_every as u64) {
             self.publish_hand();
         }
-        if self.step.is_multiple_of(every.scene_every as u64) {
+        if self.step.is_multiple_of(physics.scene_every as u64) {
             self.scene();
         }
         Ok(())
     }
 
-    fn publish_arm(&mut self, qd: [f64; 6]) -> ArmState {
+    fn publish_arm(&mut self, qd: [f64; 6], stamp_ns: u64) -> ArmState {
         let fk = self.sim.arm.forward(&self.q);
         let mut wrench = self.readout.wrench;
         self.sensors.apply_wrench(&mut wrench);
         let arm = ArmState {
-            stamp_ns: self.stamp(),
+            stamp_ns,
             seq: self.arm_seq,
             q: self.q,
             qd,
