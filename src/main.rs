@@ -18,7 +18,10 @@ use handful_core::hand::HandModel;
 use handful_core::logging::LogArgs;
 use handful_core::msg::{write_json_schemas, MessageInfo, ObjectKind};
 use handful_core::report::{self, parse_list, AngleUnit};
+use handful_core::sink::NullSink;
 use handful_core::topic::Topic;
+use handful_recorder::inspect::inspect_file;
+use handful_recorder::{Compression, SessionInfo, TrialLogWriter};
 
 /// How many objects will a Barrett hand hold after the lift? Sensing,
 /// estimation and logging around a simulated or real BH8-282 on a UR5e.
@@ -44,6 +47,19 @@ enum Command {
     /// The embedded grasping simulator.
     #[command(subcommand)]
     Sim(SimCommand),
+    /// Summarise trial logs: channels, message counts, duration, trials
+    /// with labels, label histogram, problems found.
+    Inspect(InspectArgs),
+}
+
+#[derive(Args)]
+struct InspectArgs {
+    /// MCAP trial logs.
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+    /// Print JSON (a list, one report per file).
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Subcommand)]
@@ -137,6 +153,12 @@ struct SimTrialArgs {
     /// A pile saved by `handful sim pile` (overrides --objects, --count).
     #[arg(long, value_name = "FILE")]
     pile: Option<PathBuf>,
+    /// Record the trial's messages to this MCAP trial log.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<PathBuf>,
+    /// Chunk compression of the trial log: zstd, lz4 or none.
+    #[arg(long, default_value = "zstd", requires = "record")]
+    compression: Compression,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -322,7 +344,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 pile,
                 config: sim_config(&a.config)?,
             };
-            print(&sim_report::run_trial(&req)?, a.json)
+            match &a.record {
+                Some(path) => {
+                    let session = SessionInfo::new("sim".parse()?, &req.profile, Some(req.seed));
+                    let mut log = TrialLogWriter::create(path, session, a.compression)?;
+                    let report = sim_report::run_trial(&req, &mut log)?;
+                    log.finish()?;
+                    print(&report, a.json)
+                }
+                None => print(&sim_report::run_trial(&req, &mut NullSink)?, a.json),
+            }
         }
         Command::Sim(SimCommand::Config) => {
             out(&(serde_json::to_string_pretty(&SimConfig::default())? + "\n"))
@@ -345,6 +376,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let config = sim_config(&a.config)?;
             let summary = sim_report::save_pile(&config, a.objects, a.count, a.seed, &a.out)?;
             out(&format!("{summary}\n"))
+        }
+        Command::Inspect(a) => {
+            let mut reports = Vec::new();
+            for f in &a.files {
+                reports.push(inspect_file(f)?);
+            }
+            if a.json {
+                out(&(serde_json::to_string_pretty(&reports)? + "\n"))
+            } else {
+                let text: Vec<String> = reports.iter().map(|r| r.to_string()).collect();
+                out(&text.join("\n"))
+            }
         }
         Command::Schema(a) => {
             if let Some(dir) = a.out {

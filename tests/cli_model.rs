@@ -62,7 +62,7 @@ fn help_lists_only_working_commands() {
         .take_while(|l| l.starts_with("  "))
         .map(|l| l.split_whitespace().next().unwrap())
         .collect();
-    assert_eq!(commands, ["model", "schema", "sim", "help"]);
+    assert_eq!(commands, ["model", "schema", "sim", "inspect", "help"]);
     for sub in [
         &["model", "hand"][..],
         &["model", "arm"],

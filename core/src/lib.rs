@@ -7,6 +7,7 @@
 //! - [`arm`]: the UR5e model (forward and inverse kinematics, hand mount).
 //! - [`bus`]: the bus arguments every process takes.
 //! - [`logging`]: the one logging setup.
+//! - [`sink`]: the interface sources publish messages through.
 
 pub mod arm;
 pub mod bus;
@@ -16,4 +17,5 @@ pub mod hand;
 pub mod logging;
 pub mod msg;
 pub mod report;
+pub mod sink;
 pub mod topic;

@@ -1,1 +1,12 @@
-//! handful-recorder
+//! handful-recorder: the MCAP trial-log format (docs/format.md), as a
+//! library: [`writer::TrialLogWriter`] writes it, [`reader::scan`] reads it
+//! (tolerating truncation and damage), [`inspect`] summarises it.
+
+pub mod format;
+pub mod inspect;
+pub mod reader;
+pub mod writer;
+
+pub use format::{Compression, SessionInfo, TrialRecord};
+pub use reader::{scan, scan_file, LogScan, ReadError, Record};
+pub use writer::{TrialLogWriter, WriteError};

@@ -11,8 +11,9 @@ pub mod trial;
 pub mod world;
 
 pub use config::SimConfig;
+pub use handful_core::sink::{CollectSink, MessageSink, NullSink};
 pub use sensors::SensorProfile;
-pub use trial::{CollectSink, GraspPlan, NullSink, Simulator, TrialOutcome, TrialSink, TrialStart};
+pub use trial::{GraspPlan, Simulator, TrialOutcome, TrialStart};
 pub use world::{PileSnapshot, SimWorld};
 
 /// Why the simulator refused to run.

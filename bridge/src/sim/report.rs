@@ -8,9 +8,10 @@ use handful_core::msg::ObjectKind;
 
 use super::config::SimConfig;
 use super::hand::pad_sum;
-use super::trial::{GraspPlan, NullSink, Simulator, TrialOutcome, TrialStart};
+use super::trial::{GraspPlan, Simulator, TrialOutcome, TrialStart};
 use super::world::{PileSnapshot, SimWorld};
 use super::{SensorProfile, SimError};
+use handful_core::sink::MessageSink;
 
 /// What one trial on the command line asks for.
 #[derive(Clone, Debug)]
@@ -82,8 +83,9 @@ pub struct TrialReport {
     pub outcome: TrialOutcome,
 }
 
-/// Drops (or reuses) the pile and runs the trial.
-pub fn run_trial(req: &TrialRequest) -> Result<TrialReport, SimError> {
+/// Drops (or reuses) the pile and runs the trial, publishing its messages
+/// to `sink`.
+pub fn run_trial(req: &TrialRequest, sink: &mut dyn MessageSink) -> Result<TrialReport, SimError> {
     let profile = SensorProfile::by_name(&req.profile)?;
     let mut config = req.config.with_pile(req.kind, req.count);
     if let Some(p) = &req.pile {
@@ -105,7 +107,7 @@ pub fn run_trial(req: &TrialRequest) -> Result<TrialReport, SimError> {
         None => SimWorld::drop_pile(config.bin, config.pile, config.physics, req.seed)?.1,
     };
     let start = TrialStart::new(0, req.seed, 0);
-    let out = sim.run_trial(&snapshot, &plan, &profile, start, &mut NullSink)?;
+    let out = sim.run_trial(&snapshot, &plan, &profile, start, sink)?;
     Ok(TrialReport {
         label: out.label,
         in_contact_before_lift: out.in_contact_before_lift,

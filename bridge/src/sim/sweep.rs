@@ -12,9 +12,10 @@ use serde::Serialize;
 use handful_core::msg::ObjectKind;
 
 use super::config::SimConfig;
-use super::trial::{GraspPlan, NullSink, Simulator, TrialOutcome, TrialStart};
+use super::trial::{GraspPlan, Simulator, TrialOutcome, TrialStart};
 use super::world::{PileSnapshot, SimWorld};
 use super::{SensorProfile, SimError};
+use handful_core::sink::NullSink;
 
 /// What to sweep.
 #[derive(Clone, Debug)]

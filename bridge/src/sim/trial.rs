@@ -15,6 +15,7 @@ use handful_core::msg::{
     ArmState, HandState, LabelSource, PreGrasp, SceneObject, SceneState, TrialEvent, TrialPhase,
     CELLS_PER_PAD,
 };
+use handful_core::sink::MessageSink;
 
 use super::config::SimConfig;
 use super::hand::{preshape, Readout, SimHand};
@@ -60,42 +61,6 @@ impl TrialStart {
             seed,
             epoch_ns,
         }
-    }
-}
-
-/// Receives everything a trial publishes, in simulated-time order.
-pub trait TrialSink {
-    fn hand(&mut self, _m: &HandState) {}
-    fn arm(&mut self, _m: &ArmState) {}
-    fn event(&mut self, _m: &TrialEvent) {}
-    fn scene(&mut self, _m: &SceneState) {}
-}
-
-/// Keeps nothing.
-pub struct NullSink;
-impl TrialSink for NullSink {}
-
-/// Keeps everything (tests, small runs).
-#[derive(Default)]
-pub struct CollectSink {
-    pub hands: Vec<HandState>,
-    pub arms: Vec<ArmState>,
-    pub events: Vec<TrialEvent>,
-    pub scenes: Vec<SceneState>,
-}
-
-impl TrialSink for CollectSink {
-    fn hand(&mut self, m: &HandState) {
-        self.hands.push(*m);
-    }
-    fn arm(&mut self, m: &ArmState) {
-        self.arms.push(*m);
-    }
-    fn event(&mut self, m: &TrialEvent) {
-        self.events.push(*m);
-    }
-    fn scene(&mut self, m: &SceneState) {
-        self.scenes.push(*m);
     }
 }
 
@@ -145,7 +110,7 @@ struct Run<'a> {
     world: SimWorld,
     hand: SimHand,
     sensors: SensorModel,
-    sink: &'a mut dyn TrialSink,
+    sink: &'a mut dyn MessageSink,
     trial_id: u64,
     epoch_ns: u64,
     step: u64,
@@ -272,7 +237,7 @@ impl Simulator {
         plan: &GraspPlan,
         profile: &SensorProfile,
         start: TrialStart,
-        sink: &mut dyn TrialSink,
+        sink: &mut dyn MessageSink,
     ) -> Result<TrialOutcome, SimError> {
         let TrialStart {
             trial_id,
@@ -418,7 +383,7 @@ impl Run<'_> {
             label: Maybe::from(label),
             source: LabelSource::Sim,
         };
-        self.sink.event(&e);
+        self.sink.trial_event(&e);
     }
 
     /// One physics step with the palm moving to `pose`.
@@ -474,7 +439,7 @@ impl Run<'_> {
             wrench,
         };
         self.arm_seq += 1;
-        self.sink.arm(&arm);
+        self.sink.arm_state(&arm);
         self.last = Some(Frame {
             hand: self.last.map(|f| f.hand).unwrap_or_default(),
             arm,
@@ -492,7 +457,7 @@ impl Run<'_> {
         };
         self.sensors.apply_hand(&mut h, &self.areas);
         self.hand_seq += 1;
-        self.sink.hand(&h);
+        self.sink.hand_state(&h);
         if let Some(f) = self.last.as_mut() {
             f.hand = h;
         }
@@ -574,6 +539,6 @@ impl Run<'_> {
             objects,
         };
         self.scene_seq += 1;
-        self.sink.scene(&s);
+        self.sink.scene_state(&s);
     }
 }

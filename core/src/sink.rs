@@ -1,0 +1,47 @@
+//! Where messages go: the one interface a source (the simulator, a
+//! hardware bridge) publishes through, whatever is behind it (the bus, an
+//! MCAP file, a test's vectors).
+
+use crate::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent};
+
+/// Receives messages in the order they happen. Every method defaults to
+/// dropping the message.
+pub trait MessageSink {
+    fn hand_state(&mut self, _m: &HandState) {}
+    fn arm_state(&mut self, _m: &ArmState) {}
+    fn trial_event(&mut self, _m: &TrialEvent) {}
+    fn count_estimate(&mut self, _m: &CountEstimate) {}
+    fn scene_state(&mut self, _m: &SceneState) {}
+}
+
+/// Keeps nothing.
+pub struct NullSink;
+impl MessageSink for NullSink {}
+
+/// Keeps everything (tests, small runs).
+#[derive(Default)]
+pub struct CollectSink {
+    pub hands: Vec<HandState>,
+    pub arms: Vec<ArmState>,
+    pub events: Vec<TrialEvent>,
+    pub estimates: Vec<CountEstimate>,
+    pub scenes: Vec<SceneState>,
+}
+
+impl MessageSink for CollectSink {
+    fn hand_state(&mut self, m: &HandState) {
+        self.hands.push(*m);
+    }
+    fn arm_state(&mut self, m: &ArmState) {
+        self.arms.push(*m);
+    }
+    fn trial_event(&mut self, m: &TrialEvent) {
+        self.events.push(*m);
+    }
+    fn count_estimate(&mut self, m: &CountEstimate) {
+        self.estimates.push(*m);
+    }
+    fn scene_state(&mut self, m: &SceneState) {
+        self.scenes.push(*m);
+    }
+}

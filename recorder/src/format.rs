@@ -1,0 +1,280 @@
+//! The trial-log format: what an MCAP file written by handful holds and how
+//! it is named. docs/format.md is the prose version of this module.
+
+use std::collections::BTreeMap;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use handful_core::msg::{LabelSource, ObjectKind, PreGrasp, TrialEvent};
+use handful_core::topic::RobotName;
+
+/// Bumped on any change a reader must know about; readers accept every
+/// version up to theirs.
+pub const FORMAT_VERSION: u32 = 1;
+/// The MCAP header's profile.
+pub const PROFILE: &str = "handful";
+/// Message encoding of every channel.
+pub const MESSAGE_ENCODING: &str = "json";
+/// Schema encoding of every schema.
+pub const SCHEMA_ENCODING: &str = "jsonschema";
+/// File-level metadata record.
+pub const SESSION_METADATA: &str = "handful.session";
+/// One per trial (the last one for a trial id wins).
+pub const TRIAL_METADATA: &str = "handful.trial";
+
+#[derive(Debug, thiserror::Error)]
+pub enum FormatError {
+    #[error("metadata {record}: missing key {key:?}")]
+    MissingKey {
+        record: &'static str,
+        key: &'static str,
+    },
+    #[error("metadata {record}: key {key:?} = {value:?}: {why}")]
+    BadValue {
+        record: &'static str,
+        key: &'static str,
+        value: String,
+        why: String,
+    },
+    #[error("file format version {found} is newer than this handful reads ({FORMAT_VERSION})")]
+    TooNew { found: u32 },
+}
+
+fn get<'a>(
+    m: &'a BTreeMap<String, String>,
+    record: &'static str,
+    key: &'static str,
+) -> Result<&'a str, FormatError> {
+    m.get(key)
+        .map(String::as_str)
+        .ok_or(FormatError::MissingKey { record, key })
+}
+
+fn parse<T: FromStr>(
+    m: &BTreeMap<String, String>,
+    record: &'static str,
+    key: &'static str,
+) -> Result<T, FormatError>
+where
+    T::Err: std::fmt::Display,
+{
+    let v = get(m, record, key)?;
+    v.parse().map_err(|e: T::Err| FormatError::BadValue {
+        record,
+        key,
+        value: v.to_string(),
+        why: e.to_string(),
+    })
+}
+
+fn json<T: for<'de> Deserialize<'de>>(
+    m: &BTreeMap<String, String>,
+    record: &'static str,
+    key: &'static str,
+) -> Result<T, FormatError> {
+    let v = get(m, record, key)?;
+    serde_json::from_str(v).map_err(|e| FormatError::BadValue {
+        record,
+        key,
+        value: v.to_string(),
+        why: e.to_string(),
+    })
+}
+
+/// Who wrote the file, from where, with what.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SessionInfo {
+    pub format_version: u32,
+    pub handful_version: String,
+    pub robot: RobotName,
+    pub host: String,
+    pub sensor_profile: String,
+    pub seed: Option<u64>,
+    /// Versions of the models whose estimates the file holds.
+    pub models: Vec<String>,
+}
+
+impl SessionInfo {
+    pub fn new(robot: RobotName, sensor_profile: &str, seed: Option<u64>) -> Self {
+        SessionInfo {
+            format_version: FORMAT_VERSION,
+            handful_version: env!("CARGO_PKG_VERSION").to_string(),
+            robot,
+            host: host_name(),
+            sensor_profile: sensor_profile.to_string(),
+            seed,
+            models: Vec::new(),
+        }
+    }
+
+    pub fn to_metadata(&self) -> BTreeMap<String, String> {
+        let mut m = BTreeMap::new();
+        m.insert("format_version".into(), self.format_version.to_string());
+        m.insert("handful_version".into(), self.handful_version.clone());
+        m.insert("robot".into(), self.robot.to_string());
+        m.insert("host".into(), self.host.clone());
+        m.insert("sensor_profile".into(), self.sensor_profile.clone());
+        m.insert(
+            "seed".into(),
+            self.seed.map(|s| s.to_string()).unwrap_or_default(),
+        );
+        m.insert(
+            "models".into(),
+            serde_json::to_string(&self.models).expect("strings"),
+        );
+        m
+    }
+
+    pub fn from_metadata(m: &BTreeMap<String, String>) -> Result<Self, FormatError> {
+        const R: &str = SESSION_METADATA;
+        let format_version: u32 = parse(m, R, "format_version")?;
+        if format_version > FORMAT_VERSION {
+            return Err(FormatError::TooNew {
+                found: format_version,
+            });
+        }
+        let seed = match get(m, R, "seed")? {
+            "" => None,
+            _ => Some(parse(m, R, "seed")?),
+        };
+        Ok(SessionInfo {
+            format_version,
+            handful_version: get(m, R, "handful_version")?.to_string(),
+            robot: parse(m, R, "robot")?,
+            host: get(m, R, "host")?.to_string(),
+            sensor_profile: get(m, R, "sensor_profile")?.to_string(),
+            seed,
+            models: json(m, R, "models")?,
+        })
+    }
+}
+
+/// The host's name, for the session record.
+pub fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .ok()
+        .filter(|s| !s.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// One trial's ground truth.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrialRecord {
+    pub robot: RobotName,
+    pub trial_id: u64,
+    pub pre_grasp: PreGrasp,
+    pub object_kind: ObjectKind,
+    pub pile_count: u32,
+    /// Objects that stayed in the hand; None until the trial is labelled.
+    pub label: Option<u32>,
+    pub label_source: LabelSource,
+    pub start_ns: u64,
+    pub end_ns: u64,
+}
+
+impl TrialRecord {
+    /// A trial as its `start` event describes it.
+    pub fn started(robot: RobotName, e: &TrialEvent) -> Self {
+        TrialRecord {
+            robot,
+            trial_id: e.trial_id,
+            pre_grasp: e.pre_grasp,
+            object_kind: e.object_kind,
+            pile_count: e.pile_count,
+            label: e.label.get(),
+            label_source: e.source,
+            start_ns: e.stamp_ns,
+            end_ns: e.stamp_ns,
+        }
+    }
+
+    pub fn to_metadata(&self) -> BTreeMap<String, String> {
+        let mut m = BTreeMap::new();
+        m.insert("robot".into(), self.robot.to_string());
+        m.insert("trial_id".into(), self.trial_id.to_string());
+        m.insert(
+            "pre_grasp".into(),
+            serde_json::to_string(&self.pre_grasp).expect("numbers"),
+        );
+        m.insert("object_kind".into(), self.object_kind.name().into());
+        m.insert("pile_count".into(), self.pile_count.to_string());
+        m.insert(
+            "label".into(),
+            self.label.map(|l| l.to_string()).unwrap_or_default(),
+        );
+        m.insert(
+            "label_source".into(),
+            serde_json::to_value(self.label_source)
+                .expect("enum")
+                .as_str()
+                .expect("a string")
+                .to_string(),
+        );
+        m.insert("start_ns".into(), self.start_ns.to_string());
+        m.insert("end_ns".into(), self.end_ns.to_string());
+        m
+    }
+
+    pub fn from_metadata(m: &BTreeMap<String, String>) -> Result<Self, FormatError> {
+        const R: &str = TRIAL_METADATA;
+        let label = match get(m, R, "label")? {
+            "" => None,
+            _ => Some(parse(m, R, "label")?),
+        };
+        let source = get(m, R, "label_source")?;
+        Ok(TrialRecord {
+            robot: parse(m, R, "robot")?,
+            trial_id: parse(m, R, "trial_id")?,
+            pre_grasp: json(m, R, "pre_grasp")?,
+            object_kind: parse(m, R, "object_kind")?,
+            pile_count: parse(m, R, "pile_count")?,
+            label,
+            label_source: serde_json::from_value(serde_json::Value::String(source.into()))
+                .map_err(|e| FormatError::BadValue {
+                    record: R,
+                    key: "label_source",
+                    value: source.into(),
+                    why: e.to_string(),
+                })?,
+            start_ns: parse(m, R, "start_ns")?,
+            end_ns: parse(m, R, "end_ns")?,
+        })
+    }
+}
+
+/// Chunk compression.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Compression {
+    #[default]
+    Zstd,
+    Lz4,
+    None,
+}
+
+impl FromStr for Compression {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "zstd" => Ok(Compression::Zstd),
+            "lz4" => Ok(Compression::Lz4),
+            "none" => Ok(Compression::None),
+            _ => Err(format!(
+                "unknown compression {s:?} (known: zstd, lz4, none)"
+            )),
+        }
+    }
+}
+
+impl Compression {
+    pub fn to_mcap(self) -> Option<mcap::Compression> {
+        match self {
+            Compression::Zstd => Some(mcap::Compression::Zstd),
+            Compression::Lz4 => Some(mcap::Compression::Lz4),
+            Compression::None => None,
+        }
+    }
+}

@@ -1,0 +1,311 @@
+//! Reading trial logs: one linear pass over the file's records that keeps
+//! going as long as anything is readable, so a truncated or damaged file
+//! gives what it holds and a list of problems, never a panic.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use mcap::read::{LinearReader, Options};
+use mcap::records::Record as McapRecord;
+use serde::Serialize;
+
+use handful_core::msg::{ArmState, CountEstimate, HandState, Message, SceneState, TrialEvent};
+use handful_core::topic::{RobotName, Topic};
+
+use crate::format::{SessionInfo, TrialRecord, SESSION_METADATA, TRIAL_METADATA};
+
+/// One decoded message with the robot whose channel it came on. Records
+/// are handed over one at a time, so their size does not add up; only the
+/// 20 KiB scene is boxed.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug, PartialEq)]
+pub enum Record {
+    Hand(RobotName, HandState),
+    Arm(RobotName, ArmState),
+    Event(RobotName, TrialEvent),
+    Estimate(RobotName, CountEstimate),
+    Scene(RobotName, Box<SceneState>),
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("{path}: {source}")]
+    Open {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{0}: empty file")]
+    Empty(String),
+    #[error("{0}: not an MCAP file (no MCAP magic at the start)")]
+    NotMcap(String),
+}
+
+/// A channel as the file declares it, with what was read on it.
+#[derive(Clone, Debug, Serialize)]
+pub struct ChannelInfo {
+    pub id: u16,
+    pub topic: String,
+    pub schema: String,
+    pub messages: u64,
+    pub first_ns: Option<u64>,
+    pub last_ns: Option<u64>,
+}
+
+/// Everything a pass over one file found.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct LogScan {
+    pub session: Option<SessionInfo>,
+    /// The last `handful.trial` record of each robot and trial.
+    pub trials: BTreeMap<(String, u64), TrialRecord>,
+    pub channels: BTreeMap<u16, ChannelInfo>,
+    pub messages: u64,
+    /// The file ended with its footer and magic.
+    pub complete: bool,
+    pub problems: Vec<String>,
+}
+
+struct Channel {
+    /// None for a channel whose topic is not one of handful's.
+    topic: Option<(RobotName, Topic)>,
+}
+
+/// Reads `path` whole and scans it.
+pub fn scan_file(path: &Path, on_record: &mut dyn FnMut(Record)) -> Result<LogScan, ReadError> {
+    let bytes = std::fs::read(path).map_err(|source| ReadError::Open {
+        path: path.display().to_string(),
+        source,
+    })?;
+    scan(&bytes, &path.display().to_string(), on_record)
+}
+
+/// Scans an MCAP file's bytes, handing every decodable message to
+/// `on_record` in file order.
+pub fn scan(
+    bytes: &[u8],
+    name: &str,
+    on_record: &mut dyn FnMut(Record),
+) -> Result<LogScan, ReadError> {
+    if bytes.is_empty() {
+        return Err(ReadError::Empty(name.into()));
+    }
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(ReadError::NotMcap(name.into()));
+    }
+    let mut out = LogScan::default();
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, Channel> = BTreeMap::new();
+    let reader = match LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into()) {
+        Ok(r) => r,
+        Err(e) => {
+            out.problems.push(format!("cannot start reading: {e}"));
+            return Ok(out);
+        }
+    };
+    let mut undecodable = 0u64;
+    for rec in reader {
+        let rec = match rec {
+            Ok(r) => r,
+            Err(e) => {
+                out.problems.push(format!(
+                    "stopped after {} messages: {e} (truncated or damaged; `handful recover` rewrites what is readable)",
+                    out.messages
+                ));
+                break;
+            }
+        };
+        match rec {
+            McapRecord::Chunk { header, data } => {
+                // A damaged header can claim any size, and the decoder
+                // would try to allocate it: check it against the data.
+                if let Err(why) = plausible_chunk(&header, data.len()) {
+                    out.problems.push(format!("skipped a chunk: {why}"));
+                    continue;
+                }
+                let content = match decompress(&header, &data) {
+                    Ok(c) => c,
+                    Err(why) => {
+                        out.problems.push(format!("skipped a chunk: {why}"));
+                        continue;
+                    }
+                };
+                // Records inside are bounded by the chunk's own length.
+                for r in LinearReader::sans_magic(&content) {
+                    match r {
+                        Ok(r) => handle(
+                            r,
+                            &mut schemas,
+                            &mut channels,
+                            &mut out,
+                            &mut undecodable,
+                            on_record,
+                        ),
+                        Err(e) => {
+                            out.problems.push(format!("chunk cut short: {e}"));
+                            break;
+                        }
+                    }
+                }
+            }
+            McapRecord::Footer(_) => out.complete = true,
+            r => handle(
+                r,
+                &mut schemas,
+                &mut channels,
+                &mut out,
+                &mut undecodable,
+                on_record,
+            ),
+        }
+    }
+    if !out.complete && out.problems.is_empty() {
+        out.problems
+            .push("no footer: the file was not closed (truncated?)".into());
+    }
+    if undecodable > 0 {
+        out.problems.push(format!(
+            "{undecodable} messages did not decode against their schema"
+        ));
+    }
+    Ok(out)
+}
+
+/// Largest chunk the reader will decompress.
+const MAX_CHUNK: u64 = 1 << 30;
+
+fn plausible_chunk(h: &mcap::records::ChunkHeader, stored: usize) -> Result<(), String> {
+    let stored = stored as u64;
+    let ok = match h.compression.as_str() {
+        "" => h.uncompressed_size == stored,
+        "zstd" | "lz4" => {
+            h.uncompressed_size <= MAX_CHUNK.min(stored.saturating_mul(1024) + (1 << 20))
+        }
+        other => return Err(format!("unknown compression {other:?}")),
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "header claims {} bytes uncompressed from {stored} stored ({})",
+            h.uncompressed_size, h.compression
+        ))
+    }
+}
+
+/// A chunk's records, decompressed into at most its declared size.
+fn decompress(h: &mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let size = h.uncompressed_size as usize;
+    let out = match h.compression.as_str() {
+        "" => data.to_vec(),
+        "zstd" => zstd::bulk::decompress(data, size).map_err(|e| format!("zstd: {e}"))?,
+        "lz4" => {
+            let mut out = Vec::with_capacity(size);
+            lz4::Decoder::new(data)
+                .and_then(|d| d.take(size as u64 + 1).read_to_end(&mut out))
+                .map_err(|e| format!("lz4: {e}"))?;
+            out
+        }
+        other => return Err(format!("unknown compression {other:?}")),
+    };
+    if out.len() != size {
+        return Err(format!(
+            "{} bytes decompressed, header says {size}",
+            out.len()
+        ));
+    }
+    Ok(out)
+}
+
+fn decode<M: Message>(data: &[u8]) -> Option<M> {
+    serde_json::from_slice(data).ok()
+}
+
+fn handle(
+    rec: McapRecord<'_>,
+    schemas: &mut BTreeMap<u16, String>,
+    channels: &mut BTreeMap<u16, Channel>,
+    out: &mut LogScan,
+    undecodable: &mut u64,
+    on_record: &mut dyn FnMut(Record),
+) {
+    match rec {
+        McapRecord::Schema { header, .. } => {
+            schemas.entry(header.id).or_insert(header.name);
+        }
+        McapRecord::Channel(c) => {
+            // The summary section repeats every channel: keep the first.
+            if out.channels.contains_key(&c.id) {
+                return;
+            }
+            let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
+            out.channels.insert(
+                c.id,
+                ChannelInfo {
+                    id: c.id,
+                    topic: c.topic.clone(),
+                    schema,
+                    messages: 0,
+                    first_ns: None,
+                    last_ns: None,
+                },
+            );
+            channels.insert(
+                c.id,
+                Channel {
+                    topic: Topic::parse_key(&c.topic),
+                },
+            );
+        }
+        McapRecord::Message { header, data } => {
+            out.messages += 1;
+            if let Some(info) = out.channels.get_mut(&header.channel_id) {
+                info.messages += 1;
+                info.first_ns = Some(
+                    info.first_ns
+                        .map_or(header.log_time, |t| t.min(header.log_time)),
+                );
+                info.last_ns = Some(
+                    info.last_ns
+                        .map_or(header.log_time, |t| t.max(header.log_time)),
+                );
+            }
+            let Some(Channel {
+                topic: Some((robot, topic)),
+                ..
+            }) = channels.get(&header.channel_id)
+            else {
+                return;
+            };
+            let robot = robot.clone();
+            let record = match topic {
+                Topic::HandState => decode::<HandState>(&data).map(|m| Record::Hand(robot, m)),
+                Topic::ArmState => decode::<ArmState>(&data).map(|m| Record::Arm(robot, m)),
+                Topic::TrialEvent => decode::<TrialEvent>(&data).map(|m| Record::Event(robot, m)),
+                Topic::EstimateCount => {
+                    decode::<CountEstimate>(&data).map(|m| Record::Estimate(robot, m))
+                }
+                Topic::SimScene => {
+                    decode::<SceneState>(&data).map(|m| Record::Scene(robot, Box::new(m)))
+                }
+            };
+            match record {
+                Some(r) => on_record(r),
+                None => *undecodable += 1,
+            }
+        }
+        McapRecord::Metadata(m) => match m.name.as_str() {
+            SESSION_METADATA => match SessionInfo::from_metadata(&m.metadata) {
+                Ok(s) => out.session = Some(s),
+                Err(e) => out.problems.push(e.to_string()),
+            },
+            TRIAL_METADATA => match TrialRecord::from_metadata(&m.metadata) {
+                Ok(t) => {
+                    out.trials.insert((t.robot.to_string(), t.trial_id), t);
+                }
+                Err(e) => out.problems.push(e.to_string()),
+            },
+            _ => {}
+        },
+        _ => {}
+    }
+}

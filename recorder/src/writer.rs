@@ -1,0 +1,235 @@
+//! Writing trial logs.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::{BufWriter, Seek, Write};
+use std::path::Path;
+
+use handful_core::msg::{
+    ArmState, CountEstimate, HandState, Message, MessageInfo, SceneState, TrialEvent, TrialPhase,
+};
+use handful_core::sink::MessageSink;
+use handful_core::topic::{RobotName, Topic};
+
+use crate::format::{
+    Compression, SessionInfo, TrialRecord, MESSAGE_ENCODING, PROFILE, SCHEMA_ENCODING,
+    SESSION_METADATA, TRIAL_METADATA,
+};
+
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    #[error("trial log {path}: {source}")]
+    Create {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("trial log: {0}")]
+    Mcap(#[from] mcap::McapError),
+    #[error("trial log: encoding a {schema} message: {source}")]
+    Encode {
+        schema: &'static str,
+        source: serde_json::Error,
+    },
+}
+
+/// Uncompressed bytes per chunk. A chunk is the unit a crash can lose
+/// (an unfinished chunk is unreadable): 128 KiB is about a tenth of a second
+/// of one robot at full rate, and still compresses well.
+pub const CHUNK_SIZE: u64 = 128 * 1024;
+
+/// Counts of what has been written.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct WriteStats {
+    pub messages: u64,
+    pub trials: u64,
+}
+
+/// Writes one MCAP trial log: a channel per robot and topic, JSON
+/// messages with their JSON Schemas, a `handful.session` record, and a
+/// `handful.trial` record for every trial as soon as it ends or is
+/// relabelled.
+pub struct TrialLogWriter<W: Write + Seek> {
+    mcap: mcap::Writer<W>,
+    session: SessionInfo,
+    schemas: HashMap<Topic, u16>,
+    channels: HashMap<(RobotName, Topic), u16>,
+    sequence: HashMap<u16, u32>,
+    open: HashMap<(RobotName, u64), TrialRecord>,
+    stats: WriteStats,
+    /// The first error met through the `MessageSink` interface, which
+    /// cannot return one; `finish` reports it.
+    deferred: Option<WriteError>,
+}
+
+impl TrialLogWriter<BufWriter<File>> {
+    /// Creates `path` (replacing any file there).
+    pub fn create(
+        path: &Path,
+        session: SessionInfo,
+        compression: Compression,
+    ) -> Result<Self, WriteError> {
+        let file = File::create(path).map_err(|source| WriteError::Create {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::new(BufWriter::new(file), session, compression)
+    }
+}
+
+impl<W: Write + Seek> TrialLogWriter<W> {
+    pub fn new(w: W, session: SessionInfo, compression: Compression) -> Result<Self, WriteError> {
+        let mut mcap = mcap::WriteOptions::new()
+            .profile(PROFILE)
+            .library(format!("handful {}", env!("CARGO_PKG_VERSION")))
+            .compression(compression.to_mcap())
+            .chunk_size(Some(CHUNK_SIZE))
+            .create(w)?;
+        mcap.write_metadata(&mcap::records::Metadata {
+            name: SESSION_METADATA.into(),
+            metadata: session.to_metadata(),
+        })?;
+        Ok(TrialLogWriter {
+            mcap,
+            session,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            sequence: HashMap::new(),
+            open: HashMap::new(),
+            stats: WriteStats::default(),
+            deferred: None,
+        })
+    }
+
+    pub fn session(&self) -> &SessionInfo {
+        &self.session
+    }
+
+    pub fn stats(&self) -> &WriteStats {
+        &self.stats
+    }
+
+    fn channel(&mut self, robot: &RobotName, topic: Topic) -> Result<u16, WriteError> {
+        if let Some(id) = self.channels.get(&(robot.clone(), topic)) {
+            return Ok(*id);
+        }
+        let info = MessageInfo::for_topic(topic);
+        let schema = match self.schemas.get(&topic) {
+            Some(id) => *id,
+            None => {
+                let text = serde_json::to_vec(&(info.json_schema)()).expect("schemas serialise");
+                let id = self
+                    .mcap
+                    .add_schema(info.schema_name, SCHEMA_ENCODING, &text)?;
+                self.schemas.insert(topic, id);
+                id
+            }
+        };
+        let mut meta = BTreeMap::new();
+        meta.insert("robot".to_string(), robot.to_string());
+        meta.insert(
+            "schema_version".to_string(),
+            info.schema_version.to_string(),
+        );
+        let id = self
+            .mcap
+            .add_channel(schema, &topic.key(robot), MESSAGE_ENCODING, &meta)?;
+        self.channels.insert((robot.clone(), topic), id);
+        Ok(id)
+    }
+
+    /// Writes one message of `robot`, stamped with its sensor time.
+    pub fn write<M: Message>(&mut self, robot: &RobotName, m: &M) -> Result<(), WriteError> {
+        let channel_id = self.channel(robot, M::TOPIC)?;
+        let data = serde_json::to_vec(m).map_err(|source| WriteError::Encode {
+            schema: M::SCHEMA_NAME,
+            source,
+        })?;
+        let seq = self.sequence.entry(channel_id).or_insert(0);
+        let header = mcap::records::MessageHeader {
+            channel_id,
+            sequence: *seq,
+            log_time: m.stamp_ns(),
+            publish_time: m.stamp_ns(),
+        };
+        *seq = seq.wrapping_add(1);
+        self.mcap.write_to_known_channel(&header, &data)?;
+        self.stats.messages += 1;
+        Ok(())
+    }
+
+    /// Writes a trial event and keeps the trial's record up to date: the
+    /// `handful.trial` record goes out at `end` and again at every `label`.
+    pub fn write_event(&mut self, robot: &RobotName, e: &TrialEvent) -> Result<(), WriteError> {
+        self.write(robot, e)?;
+        let key = (robot.clone(), e.trial_id);
+        let rec = self
+            .open
+            .entry(key)
+            .or_insert_with(|| TrialRecord::started(robot.clone(), e));
+        rec.end_ns = rec.end_ns.max(e.stamp_ns);
+        if e.label.get().is_some() {
+            rec.label = e.label.get();
+            rec.label_source = e.source;
+        }
+        if matches!(e.phase, TrialPhase::End | TrialPhase::Label) {
+            let rec = rec.clone();
+            self.write_trial(&rec)?;
+        }
+        Ok(())
+    }
+
+    /// Writes a trial's ground-truth record now.
+    pub fn write_trial(&mut self, rec: &TrialRecord) -> Result<(), WriteError> {
+        self.mcap.write_metadata(&mcap::records::Metadata {
+            name: TRIAL_METADATA.into(),
+            metadata: rec.to_metadata(),
+        })?;
+        self.stats.trials += 1;
+        Ok(())
+    }
+
+    /// Writes the summary and indexes and closes the file.
+    pub fn finish(mut self) -> Result<WriteStats, WriteError> {
+        if let Some(e) = self.deferred.take() {
+            return Err(e);
+        }
+        self.mcap.finish()?;
+        Ok(self.stats)
+    }
+
+    fn defer(&mut self, r: Result<(), WriteError>) {
+        if let Err(e) = r {
+            tracing::error!("{e}");
+            self.deferred.get_or_insert(e);
+        }
+    }
+}
+
+/// Every message of the session's robot goes to the file.
+impl<W: Write + Seek> MessageSink for TrialLogWriter<W> {
+    fn hand_state(&mut self, m: &HandState) {
+        let robot = self.session.robot.clone();
+        let r = self.write(&robot, m);
+        self.defer(r);
+    }
+    fn arm_state(&mut self, m: &ArmState) {
+        let robot = self.session.robot.clone();
+        let r = self.write(&robot, m);
+        self.defer(r);
+    }
+    fn trial_event(&mut self, m: &TrialEvent) {
+        let robot = self.session.robot.clone();
+        let r = self.write_event(&robot, m);
+        self.defer(r);
+    }
+    fn count_estimate(&mut self, m: &CountEstimate) {
+        let robot = self.session.robot.clone();
+        let r = self.write(&robot, m);
+        self.defer(r);
+    }
+    fn scene_state(&mut self, m: &SceneState) {
+        let robot = self.session.robot.clone();
+        let r = self.write(&robot, m);
+        self.defer(r);
+    }
+}

@@ -1,0 +1,141 @@
+//! End-to-end: a simulated trial recorded to MCAP, read back by
+//! `handful inspect` and by the Python `mcap` reader with `jsonschema`.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn handful(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_handful"))
+        .args(args)
+        .output()
+        .expect("run handful")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("handful-e2e-rec-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+const PY_READ: &str = r#"
+import json, sys, collections, jsonschema
+from mcap.reader import make_reader
+counts = collections.Counter()
+validators = {}
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f)
+    for schema, channel, message in reader.iter_messages():
+        assert schema.encoding == "jsonschema", schema.encoding
+        assert channel.message_encoding == "json"
+        if schema.id not in validators:
+            validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+        validators[schema.id].validate(json.loads(message.data))
+        counts[channel.topic] += 1
+    trials = [dict(m.metadata) for m in reader.iter_metadata() if m.name == "handful.trial"]
+    session = [dict(m.metadata) for m in reader.iter_metadata() if m.name == "handful.session"]
+print(json.dumps({"counts": counts, "trials": trials, "session": session}))
+"#;
+
+#[test]
+fn a_recorded_trial_reads_the_same_in_handful_and_in_python() {
+    let dir = tmp("trial");
+    let log = dir.join("trial.mcap");
+    let log_s = log.to_str().unwrap();
+    let sim = handful(&[
+        "sim",
+        "trial",
+        "--count",
+        "60",
+        "--seed",
+        "4",
+        "--profile",
+        "bh8-real",
+        "--record",
+        log_s,
+        "--json",
+    ]);
+    assert!(
+        sim.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sim.stderr)
+    );
+    let sim: Value = serde_json::from_slice(&sim.stdout).unwrap();
+
+    let inspect = handful(&["inspect", log_s, "--json"]);
+    assert!(
+        inspect.status.success(),
+        "{}",
+        String::from_utf8_lossy(&inspect.stderr)
+    );
+    let reports: Value = serde_json::from_slice(&inspect.stdout).unwrap();
+    let r = &reports[0];
+    assert_eq!(r["complete"], true);
+    assert_eq!(r["problems"].as_array().unwrap().len(), 0, "{r}");
+    assert_eq!(r["trials"][0]["label"], sim["label"]);
+    assert_eq!(r["session"]["sensor_profile"], "bh8-real");
+
+    let py = Command::new("python3")
+        .args(["-c", PY_READ, log_s])
+        .output()
+        .expect("python3");
+    assert!(
+        py.status.success(),
+        "python mcap: {}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let py: Value = serde_json::from_slice(&py.stdout).unwrap();
+    for c in r["channels"].as_array().unwrap() {
+        let topic = c["topic"].as_str().unwrap();
+        assert_eq!(py["counts"][topic], c["messages"], "{topic}");
+    }
+    assert_eq!(py["counts"].as_object().unwrap().len(), 4);
+    assert_eq!(py["trials"].as_array().unwrap().len(), 1);
+    assert_eq!(py["trials"][0]["label"], sim["label"].to_string());
+    assert_eq!(py["session"][0]["robot"], "sim");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn inspect_names_bad_files_and_reads_truncated_ones() {
+    let dir = tmp("bad");
+    let empty = dir.join("empty.mcap");
+    std::fs::write(&empty, b"").unwrap();
+    let text = dir.join("notes.mcap");
+    std::fs::write(&text, b"these are not the bytes you are looking for").unwrap();
+    for (f, says) in [(&empty, "empty file"), (&text, "not an MCAP file")] {
+        let out = handful(&["inspect", f.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(says) && !err.contains("panicked"),
+            "{err}"
+        );
+    }
+    let missing = handful(&["inspect", dir.join("nope.mcap").to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("nope.mcap"));
+    // A recording cut short still shows what it holds.
+    let log = dir.join("cut.mcap");
+    let ok = handful(&[
+        "sim",
+        "trial",
+        "--count",
+        "60",
+        "--record",
+        log.to_str().unwrap(),
+    ]);
+    assert!(ok.status.success());
+    let bytes = std::fs::read(&log).unwrap();
+    std::fs::write(&log, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let out = handful(&["inspect", log.to_str().unwrap(), "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r[0]["complete"], false);
+    assert!(r[0]["messages"].as_u64().unwrap() > 100);
+    assert!(!r[0]["problems"].as_array().unwrap().is_empty());
+    std::fs::remove_dir_all(dir).unwrap();
+}
