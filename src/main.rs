@@ -21,6 +21,7 @@ use handful_core::report::{self, parse_list, AngleUnit};
 use handful_core::sink::NullSink;
 use handful_core::topic::Topic;
 use handful_recorder::inspect::inspect_file;
+use handful_recorder::recover::recover;
 use handful_recorder::{Compression, SessionInfo, TrialLogWriter};
 
 /// How many objects will a Barrett hand hold after the lift? Sensing,
@@ -50,6 +51,20 @@ enum Command {
     /// Summarise trial logs: channels, message counts, duration, trials
     /// with labels, label histogram, problems found.
     Inspect(InspectArgs),
+    /// Rewrite a truncated or unindexed trial log (a recorder killed
+    /// mid-write) into a complete one with every readable message.
+    Recover(RecoverArgs),
+}
+
+#[derive(Args)]
+struct RecoverArgs {
+    /// The damaged trial log.
+    input: PathBuf,
+    /// Where to write the recovered one.
+    output: PathBuf,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -377,6 +392,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let summary = sim_report::save_pile(&config, a.objects, a.count, a.seed, &a.out)?;
             out(&format!("{summary}\n"))
         }
+        Command::Recover(a) => print(&recover(&a.input, &a.output)?, a.json),
         Command::Inspect(a) => {
             let mut reports = Vec::new();
             for f in &a.files {

@@ -62,7 +62,10 @@ fn help_lists_only_working_commands() {
         .take_while(|l| l.starts_with("  "))
         .map(|l| l.split_whitespace().next().unwrap())
         .collect();
-    assert_eq!(commands, ["model", "schema", "sim", "inspect", "help"]);
+    assert_eq!(
+        commands,
+        ["model", "schema", "sim", "inspect", "recover", "help"]
+    );
     for sub in [
         &["model", "hand"][..],
         &["model", "arm"],

@@ -137,5 +137,29 @@ fn inspect_names_bad_files_and_reads_truncated_ones() {
     assert_eq!(r[0]["complete"], false);
     assert!(r[0]["messages"].as_u64().unwrap() > 100);
     assert!(!r[0]["problems"].as_array().unwrap().is_empty());
+    // `handful recover` makes it whole again with the same messages.
+    let fixed = dir.join("fixed.mcap");
+    let rec = handful(&[
+        "recover",
+        log.to_str().unwrap(),
+        fixed.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        rec.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rec.stderr)
+    );
+    let rec: Value = serde_json::from_slice(&rec.stdout).unwrap();
+    assert_eq!(rec["messages"], r[0]["messages"]);
+    let out = handful(&["inspect", fixed.to_str().unwrap(), "--json"]);
+    let f: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(f[0]["complete"], true);
+    assert_eq!(f[0]["messages"], r[0]["messages"]);
+    assert_eq!(f[0]["problems"].as_array().unwrap().len(), 0);
+    let bad = handful(&["recover", text.to_str().unwrap(), fixed.to_str().unwrap()]);
+    assert!(
+        !bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("not an MCAP file")
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }

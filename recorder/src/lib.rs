@@ -5,6 +5,7 @@
 pub mod format;
 pub mod inspect;
 pub mod reader;
+pub mod recover;
 pub mod writer;
 
 pub use format::{Compression, SessionInfo, TrialRecord};

@@ -209,3 +209,43 @@ fn truncated_and_damaged_files_give_their_readable_part() {
         let _ = scan(&damaged, "damaged", &mut |_| {});
     }
 }
+
+#[test]
+fn recovery_of_a_cut_file_keeps_every_message_before_the_cut_chunk() {
+    let (bytes, _, label) = trial_log(Compression::Zstd);
+    let (_, full) = read_all(&bytes);
+    let dir = std::env::temp_dir().join(format!("handful-recover-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    for frac in [0.3, 0.6, 0.95] {
+        let cut = dir.join("cut.mcap");
+        std::fs::write(&cut, &bytes[..(bytes.len() as f64 * frac) as usize]).unwrap();
+        let (_, readable) = read_all(&std::fs::read(&cut).unwrap());
+        let out = dir.join("recovered.mcap");
+        let rep = recover::recover(&cut, &out).unwrap();
+        assert!(!rep.input_was_complete && !rep.problems.is_empty());
+        let (scan, recs) = read_all(&std::fs::read(&out).unwrap());
+        assert!(
+            scan.complete && scan.problems.is_empty(),
+            "{:?}",
+            scan.problems
+        );
+        assert_eq!(recs, readable, "at {frac}");
+        assert_eq!(recs[..], full[..recs.len()]);
+        assert_eq!(rep.messages as usize, recs.len());
+        assert_eq!(scan.session.unwrap().robot.as_str(), "lab1");
+    }
+    // A complete file recovers to the same content, trial record included.
+    let whole = dir.join("whole.mcap");
+    std::fs::write(&whole, &bytes).unwrap();
+    let out = dir.join("again.mcap");
+    let rep = recover::recover(&whole, &out).unwrap();
+    assert!(rep.input_was_complete);
+    let (scan, recs) = read_all(&std::fs::read(&out).unwrap());
+    assert_eq!(recs, full);
+    assert_eq!(scan.trials.values().next().unwrap().label, Some(label));
+    assert!(matches!(
+        recover::recover(&whole, &whole),
+        Err(recover::RecoverError::SameFile(_))
+    ));
+    std::fs::remove_dir_all(dir).unwrap();
+}

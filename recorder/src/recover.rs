@@ -1,0 +1,92 @@
+//! `handful recover`: rewrites a truncated or unindexed trial log (a
+//! recorder killed mid-write) into a complete, indexed one holding every
+//! readable message and trial record.
+
+use std::fmt;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::format::{Compression, SessionInfo};
+use crate::reader::{scan_file, ReadError, Record};
+use crate::writer::{TrialLogWriter, WriteError};
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecoverError {
+    #[error(transparent)]
+    Read(#[from] ReadError),
+    #[error(transparent)]
+    Write(#[from] WriteError),
+    #[error("refusing to overwrite the input {0} with its own recovery")]
+    SameFile(String),
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct RecoverReport {
+    pub input: String,
+    pub output: String,
+    pub messages: u64,
+    pub trials: u64,
+    pub input_was_complete: bool,
+    pub problems: Vec<String>,
+}
+
+impl fmt::Display for RecoverReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "{} -> {}: {} messages and {} trials kept{}",
+            self.input,
+            self.output,
+            self.messages,
+            self.trials,
+            if self.input_was_complete {
+                " (the input was already complete)"
+            } else {
+                ""
+            }
+        )?;
+        for p in &self.problems {
+            writeln!(f, "  input problem: {p}")?;
+        }
+        Ok(())
+    }
+}
+
+pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, RecoverError> {
+    if input
+        .canonicalize()
+        .ok()
+        .is_some_and(|a| output.canonicalize().ok() == Some(a))
+    {
+        return Err(RecoverError::SameFile(input.display().to_string()));
+    }
+    let mut records = Vec::new();
+    let scan = scan_file(input, &mut |r| records.push(r))?;
+    let session = scan
+        .session
+        .clone()
+        .unwrap_or_else(|| SessionInfo::new("recovered".parse().expect("valid"), "unknown", None));
+    let mut w = TrialLogWriter::create(output, session, Compression::Zstd)?;
+    for r in &records {
+        match r {
+            Record::Hand(robot, m) => w.write(robot, m)?,
+            Record::Arm(robot, m) => w.write(robot, m)?,
+            Record::Event(robot, m) => w.write(robot, m)?,
+            Record::Estimate(robot, m) => w.write(robot, m)?,
+            Record::Scene(robot, m) => w.write(robot, m.as_ref())?,
+        }
+    }
+    for t in scan.trials.values() {
+        w.write_trial(t)?;
+    }
+    let stats = w.finish()?;
+    Ok(RecoverReport {
+        input: input.display().to_string(),
+        output: output.display().to_string(),
+        messages: stats.messages,
+        trials: stats.trials,
+        input_was_complete: scan.complete,
+        problems: scan.problems,
+    })
+}
