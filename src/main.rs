@@ -20,6 +20,7 @@ use handful_core::msg::{write_json_schemas, MessageInfo, ObjectKind};
 use handful_core::report::{self, parse_list, AngleUnit};
 use handful_core::sink::NullSink;
 use handful_core::topic::Topic;
+use handful_recorder::collect::{collect, CollectRequest, Grid, Shard};
 use handful_recorder::inspect::inspect_file;
 use handful_recorder::recover::recover;
 use handful_recorder::{Compression, SessionInfo, TrialLogWriter};
@@ -54,6 +55,58 @@ enum Command {
     /// Rewrite a truncated or unindexed trial log (a recorder killed
     /// mid-write) into a complete one with every readable message.
     Recover(RecoverArgs),
+    /// Run the paper's data collection with the simulator in-process on all
+    /// cores, into rolling MCAP trial logs and a manifest.json.
+    Collect(CollectArgs),
+}
+
+fn grid(s: &str) -> Result<Grid, String> {
+    s.parse()
+}
+
+fn shard(s: &str) -> Result<Shard, String> {
+    s.parse()
+}
+
+#[derive(Args)]
+struct CollectArgs {
+    #[arg(long, value_parser = object_kind, default_value = "ball")]
+    objects: ObjectKind,
+    /// Objects in each pile.
+    #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
+    count: usize,
+    /// Output directory (created; an existing run there is resumed).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// paper (7,260 pre-grasps, docs/datasets.md) or quick (9).
+    #[arg(long, value_parser = grid, default_value = "quick")]
+    grid: Grid,
+    /// Fresh piles per pre-grasp (the paper: 10 for balls, 6 for cubes).
+    #[arg(long, default_value_t = 1)]
+    repeats: u32,
+    /// Sensor profile: ideal or bh8-real.
+    #[arg(long, default_value = "ideal")]
+    profile: String,
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Worker threads (default: every core).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// This machine's part of the work, I/N.
+    #[arg(long, value_parser = shard, default_value = "1/1")]
+    shard: Shard,
+    /// Trials per file before the next file starts.
+    #[arg(long, default_value_t = 500)]
+    per_file: usize,
+    /// Chunk compression: zstd, lz4 or none.
+    #[arg(long, default_value = "zstd")]
+    compression: Compression,
+    /// Simulator configuration (JSON, as `handful sim config` prints it).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Print the manifest as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -393,6 +446,34 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out(&format!("{summary}\n"))
         }
         Command::Recover(a) => print(&recover(&a.input, &a.output)?, a.json),
+        Command::Collect(a) => {
+            let req = CollectRequest {
+                kind: a.objects,
+                count: a.count,
+                out: a.out,
+                grid: a.grid,
+                repeats: a.repeats,
+                profile: a.profile,
+                seed: a.seed,
+                jobs: a
+                    .jobs
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+                shard: a.shard,
+                per_file: a.per_file,
+                compression: a.compression,
+                config: sim_config(&a.config)?,
+            };
+            let bar = indicatif::ProgressBar::new(0);
+            if a.json {
+                bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+            }
+            let manifest = collect(&req, &|done, total| {
+                bar.set_length(total as u64);
+                bar.set_position(done as u64);
+            })?;
+            bar.finish_and_clear();
+            print(&manifest, a.json)
+        }
         Command::Inspect(a) => {
             let mut reports = Vec::new();
             for f in &a.files {

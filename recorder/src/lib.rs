@@ -1,7 +1,10 @@
 //! handful-recorder: the MCAP trial-log format (docs/format.md), as a
 //! library: [`writer::TrialLogWriter`] writes it, [`reader::scan`] reads it
-//! (tolerating truncation and damage), [`inspect`] summarises it.
+//! (tolerating truncation and damage), [`inspect`] summarises it,
+//! [`recover`] repairs it, and [`collect`] runs the paper's data collection
+//! with the simulator in-process into it.
 
+pub mod collect;
 pub mod format;
 pub mod inspect;
 pub mod reader;
