@@ -64,7 +64,7 @@ fn help_lists_only_working_commands() {
         .collect();
     assert_eq!(
         commands,
-        ["model", "schema", "sim", "inspect", "recover", "help"]
+        ["model", "schema", "sim", "inspect", "recover", "collect", "help"]
     );
     for sub in [
         &["model", "hand"][..],
@@ -72,6 +72,11 @@ fn help_lists_only_working_commands() {
         &["schema"],
         &["sim", "trial"],
         &["sim", "pile"],
+        &["sim", "sweep"],
+        &["sim", "config"],
+        &["inspect"],
+        &["recover"],
+        &["collect"],
     ] {
         let mut args = sub.to_vec();
         args.push("--help");

@@ -205,7 +205,7 @@ struct Buffered {
 }
 
 enum Msg {
-    Hand(HandState),
+    Hand(Box<HandState>),
     Arm(ArmState),
     Event(TrialEvent),
     Scene(Box<SceneState>),
@@ -213,7 +213,7 @@ enum Msg {
 
 impl MessageSink for Buffered {
     fn hand_state(&mut self, m: &HandState) {
-        self.messages.push(Msg::Hand(*m));
+        self.messages.push(Msg::Hand(Box::new(*m)));
     }
     fn arm_state(&mut self, m: &ArmState) {
         self.messages.push(Msg::Arm(*m));
@@ -416,7 +416,7 @@ pub fn collect(
                 let robot = session.robot.clone();
                 for m in &buf.messages {
                     match m {
-                        Msg::Hand(m) => w.write(&robot, m)?,
+                        Msg::Hand(m) => w.write(&robot, m.as_ref())?,
                         Msg::Arm(m) => w.write(&robot, m)?,
                         Msg::Event(m) => w.write_event(&robot, m)?,
                         Msg::Scene(m) => w.write(&robot, m.as_ref())?,
