@@ -357,3 +357,28 @@ fn a_sweep_of_the_default_grid_looks_like_the_papers() {
     assert!(r.support_error_median.abs() < 0.1, "{r:?}");
     assert!(r.support_within_10pct >= 0.5, "{r:?}");
 }
+
+#[test]
+fn no_two_hand_states_share_a_stamp() {
+    let (cfg, snap) = small_pile(60, 9);
+    let sim = Simulator::new(cfg.clone());
+    let mut sink = CollectSink::default();
+    let out = sim
+        .run_trial(
+            &snap,
+            &plan(&cfg),
+            &SensorProfile::ideal(),
+            TrialStart::new(0, 1, 0),
+            &mut sink,
+        )
+        .unwrap();
+    assert!(sink.hands.windows(2).all(|w| w[0].stamp_ns < w[1].stamp_ns));
+    // The before-lift frame is the hand state published at the close.
+    let closed = sink
+        .events
+        .iter()
+        .find(|e| e.phase == TrialPhase::Closed)
+        .unwrap();
+    assert_eq!(out.before_lift.hand.stamp_ns, closed.stamp_ns);
+    assert!(sink.hands.contains(&out.before_lift.hand));
+}

@@ -5,6 +5,7 @@
 //! with the simulator in-process into it.
 
 pub mod collect;
+pub mod dataset;
 pub mod format;
 pub mod inspect;
 pub mod reader;

@@ -464,10 +464,15 @@ impl Run<'_> {
         h
     }
 
-    /// Publishes a hand state now and returns it with the latest arm
+    /// The hand state now (published if it was not yet) with the latest arm
     /// state: a frame of the trial (before or after the lift).
     fn publish(&mut self) -> Frame {
-        let hand = self.publish_hand();
+        // A hand state already published at this instant is the frame: no
+        // second reading with the same stamp.
+        let hand = match self.last {
+            Some(f) if self.hand_seq > 0 && f.hand.stamp_ns == self.stamp() => f.hand,
+            _ => self.publish_hand(),
+        };
         let f = Frame {
             hand,
             arm: self.last.map(|f| f.arm).unwrap_or_default(),

@@ -1,0 +1,259 @@
+//! The dataset reader: from any set of trial logs, one row per labelled
+//! trial with the paper's inputs at the moment before the lift.
+//!
+//! Files are read one at a time in path order and each trial is emitted
+//! once its file is read (so a later `label` record wins), in the order
+//! the trials ended: memory holds one file and its rows, never the set.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use handful_core::msg::{ArmState, HandState, ObjectKind, PreGrasp, TrialPhase, CELLS_PER_PAD};
+
+use crate::reader::{scan_file, ReadError, Record};
+
+/// The hand and arm state at one moment.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Frame {
+    pub hand: HandState,
+    pub arm: ArmState,
+}
+
+/// One labelled trial.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrialRow {
+    pub file: String,
+    pub robot: String,
+    pub trial_id: u64,
+    pub pre_grasp: PreGrasp,
+    pub object_kind: ObjectKind,
+    pub pile_count: u32,
+    /// Objects that stayed in the hand.
+    pub label: u32,
+    /// The last hand and arm states at or before the `closed` event.
+    pub before_lift: Frame,
+    /// The last ones at or before the `settled` event.
+    pub after_lift: Option<Frame>,
+    /// With [`DatasetOptions::closing`]: every hand state from the
+    /// `approach` event to the `closed` one (the hand going down and
+    /// closing).
+    pub closing: Vec<HandState>,
+}
+
+/// Values per paper row: 7 joints, 96 tactile cells, 3 strain gauges.
+pub const PAPER_INPUTS: usize = 7 + 4 * CELLS_PER_PAD + 3;
+
+impl TrialRow {
+    /// The paper's 106 inputs before the lift: joints, tactile (palm, F1,
+    /// F2, F3), strain.
+    pub fn paper_inputs(&self) -> [f64; PAPER_INPUTS] {
+        let h = &self.before_lift.hand;
+        let mut out = [0.0; PAPER_INPUTS];
+        out[..7].copy_from_slice(&h.joints);
+        let t = &h.tactile;
+        for (k, pad) in [&t.palm, &t.f1, &t.f2, &t.f3].iter().enumerate() {
+            out[7 + k * CELLS_PER_PAD..7 + (k + 1) * CELLS_PER_PAD].copy_from_slice(&pad[..]);
+        }
+        out[PAPER_INPUTS - 3..].copy_from_slice(&h.strain);
+        out
+    }
+
+    /// The paper's data point: the 106 inputs and the label.
+    pub fn paper_row(&self) -> [f64; PAPER_INPUTS + 1] {
+        let mut out = [0.0; PAPER_INPUTS + 1];
+        out[..PAPER_INPUTS].copy_from_slice(&self.paper_inputs());
+        out[PAPER_INPUTS] = self.label as f64;
+        out
+    }
+
+    pub fn split(&self, fractions: SplitFractions) -> Split {
+        Split::of(&self.robot, self.trial_id, fractions)
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+pub struct DatasetOptions {
+    /// Keep the closing phase's hand states in each row.
+    pub closing: bool,
+}
+
+/// What a read found besides the rows.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct DatasetStats {
+    pub files: usize,
+    pub rows: u64,
+    /// Trials without a label or without a before-lift frame.
+    pub skipped: u64,
+    pub problems: Vec<String>,
+}
+
+/// Which part of the data a trial belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Split {
+    Train,
+    Validation,
+    Test,
+}
+
+/// Shares of train and validation; the rest is test.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SplitFractions {
+    pub train: f64,
+    pub validation: f64,
+}
+
+impl SplitFractions {
+    /// The paper's simulation split: 60 / 20 / 20.
+    pub const SIM: SplitFractions = SplitFractions {
+        train: 0.6,
+        validation: 0.2,
+    };
+    /// The paper's transfer-learning split: 40 / 10 / 50.
+    pub const TRANSFER: SplitFractions = SplitFractions {
+        train: 0.4,
+        validation: 0.1,
+    };
+}
+
+impl Split {
+    /// By a hash of robot and trial id: the same trial always lands in the
+    /// same split, whatever files it is read from and in what order.
+    pub fn of(robot: &str, trial_id: u64, f: SplitFractions) -> Split {
+        // FNV-1a: fixed, unlike std's randomised hasher.
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in robot.bytes().chain([b'/']).chain(trial_id.to_le_bytes()) {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        let u = (h >> 11) as f64 / (1u64 << 53) as f64;
+        if u < f.train {
+            Split::Train
+        } else if u < f.train + f.validation {
+            Split::Validation
+        } else {
+            Split::Test
+        }
+    }
+}
+
+/// A robot's latest hand and arm states and its open trial.
+type Latest = (Option<HandState>, Option<ArmState>, Option<u64>);
+
+/// One trial being put together while its file is read.
+#[derive(Default)]
+struct Partial {
+    order: usize,
+    pre_grasp: Option<PreGrasp>,
+    object_kind: ObjectKind,
+    pile_count: u32,
+    label: Option<u32>,
+    before: Option<Frame>,
+    after: Option<Frame>,
+    closing: Vec<HandState>,
+    in_closing: bool,
+}
+
+/// Reads `files` (in path order) and hands every labelled trial to
+/// `on_row`.
+pub fn read_trials(
+    files: &[PathBuf],
+    opts: DatasetOptions,
+    on_row: &mut dyn FnMut(TrialRow),
+) -> Result<DatasetStats, ReadError> {
+    let mut files = files.to_vec();
+    files.sort();
+    let mut stats = DatasetStats::default();
+    for path in &files {
+        let name = path.display().to_string();
+        let mut trials: BTreeMap<(String, u64), Partial> = BTreeMap::new();
+        // The latest hand and arm state of each robot, and its open trial.
+        let mut last: BTreeMap<String, Latest> = BTreeMap::new();
+        let mut ended = 0usize;
+        let scan = scan_file(path, &mut |r| match r {
+            Record::Hand(robot, m) => {
+                let e = last.entry(robot.to_string()).or_default();
+                e.0 = Some(m);
+                if let Some(id) = e.2 {
+                    if let Some(p) = trials.get_mut(&(robot.to_string(), id)) {
+                        if opts.closing && p.in_closing {
+                            p.closing.push(m);
+                        }
+                    }
+                }
+            }
+            Record::Arm(robot, m) => last.entry(robot.to_string()).or_default().1 = Some(m),
+            Record::Event(robot, e) => {
+                let robot = robot.to_string();
+                let state = last.entry(robot.clone()).or_default();
+                state.2 = Some(e.trial_id);
+                let frame = match (state.0, state.1) {
+                    (Some(hand), Some(arm)) => Some(Frame { hand, arm }),
+                    _ => None,
+                };
+                let p = trials.entry((robot, e.trial_id)).or_default();
+                p.pre_grasp = Some(e.pre_grasp);
+                p.object_kind = e.object_kind;
+                p.pile_count = e.pile_count;
+                if e.label.get().is_some() {
+                    p.label = e.label.get();
+                }
+                match e.phase {
+                    TrialPhase::Approach => p.in_closing = true,
+                    TrialPhase::Closed => {
+                        p.in_closing = false;
+                        p.before = frame;
+                    }
+                    TrialPhase::Settled => p.after = frame,
+                    TrialPhase::End => {
+                        p.order = ended;
+                        ended += 1;
+                    }
+                    _ => {}
+                }
+            }
+            Record::Estimate(..) | Record::Scene(..) => {}
+        })?;
+        stats.files += 1;
+        stats
+            .problems
+            .extend(scan.problems.iter().map(|p| format!("{name}: {p}")));
+        // Labels from the trial records win over the events'.
+        for ((robot, id), t) in &scan.trials {
+            if let Some(p) = trials.get_mut(&(robot.clone(), *id)) {
+                if t.label.is_some() {
+                    p.label = t.label;
+                }
+            }
+        }
+        let mut rows: Vec<(usize, TrialRow)> = Vec::new();
+        for ((robot, trial_id), p) in trials {
+            match (p.label, p.before, p.pre_grasp) {
+                (Some(label), Some(before_lift), Some(pre_grasp)) => rows.push((
+                    p.order,
+                    TrialRow {
+                        file: name.clone(),
+                        robot,
+                        trial_id,
+                        pre_grasp,
+                        object_kind: p.object_kind,
+                        pile_count: p.pile_count,
+                        label,
+                        before_lift,
+                        after_lift: p.after,
+                        closing: p.closing,
+                    },
+                )),
+                _ => stats.skipped += 1,
+            }
+        }
+        rows.sort_by_key(|(order, r)| (*order, r.trial_id));
+        for (_, row) in rows {
+            stats.rows += 1;
+            on_row(row);
+        }
+    }
+    Ok(stats)
+}
