@@ -20,6 +20,7 @@ use handful_core::msg::{write_json_schemas, MessageInfo, ObjectKind};
 use handful_core::report::{self, parse_list, AngleUnit};
 use handful_core::sink::NullSink;
 use handful_core::topic::Topic;
+use handful_recorder::bench::bench_trial_log;
 use handful_recorder::collect::{collect, CollectRequest, Grid, Shard};
 use handful_recorder::inspect::inspect_file;
 use handful_recorder::recover::recover;
@@ -58,6 +59,28 @@ enum Command {
     /// Run the paper's data collection with the simulator in-process on all
     /// cores, into rolling MCAP trial logs and a manifest.json.
     Collect(CollectArgs),
+    /// Benchmarks, each beside its reference in the same run.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Trial-log write (against the raw mcap crate), read and dataset speed.
+    TrialLog(BenchTrialLogArgs),
+}
+
+#[derive(Args)]
+struct BenchTrialLogArgs {
+    /// Simulated trials whose messages are written and read.
+    #[arg(long, default_value_t = 20)]
+    trials: usize,
+    /// Timings are the best of this many runs.
+    #[arg(long, default_value_t = 3)]
+    repeats: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 fn grid(s: &str) -> Result<Grid, String> {
@@ -446,6 +469,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out(&format!("{summary}\n"))
         }
         Command::Recover(a) => print(&recover(&a.input, &a.output)?, a.json),
+        Command::Bench(BenchCommand::TrialLog(a)) => {
+            print(&bench_trial_log(a.trials, a.repeats)?, a.json)
+        }
         Command::Collect(a) => {
             let req = CollectRequest {
                 kind: a.objects,

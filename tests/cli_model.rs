@@ -64,7 +64,7 @@ fn help_lists_only_working_commands() {
         .collect();
     assert_eq!(
         commands,
-        ["model", "schema", "sim", "inspect", "recover", "collect", "help"]
+        ["model", "schema", "sim", "inspect", "recover", "collect", "bench", "help"]
     );
     for sub in [
         &["model", "hand"][..],
@@ -77,6 +77,7 @@ fn help_lists_only_working_commands() {
         &["inspect"],
         &["recover"],
         &["collect"],
+        &["bench", "trial-log"],
     ] {
         let mut args = sub.to_vec();
         args.push("--help");

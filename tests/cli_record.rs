@@ -163,3 +163,123 @@ fn inspect_names_bad_files_and_reads_truncated_ones() {
     );
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+const PY_COLLECTION: &str = r#"
+import json, sys, glob, jsonschema
+from mcap.reader import make_reader
+trials = {}
+messages = 0
+for path in sorted(glob.glob(sys.argv[1] + "/*.mcap")):
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        validators = {}
+        for schema, channel, message in reader.iter_messages():
+            if schema.id not in validators:
+                validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            validators[schema.id].validate(json.loads(message.data))
+            messages += 1
+        for m in reader.iter_metadata():
+            if m.name == "handful.trial":
+                trials[m.metadata["trial_id"]] = int(m.metadata["label"])
+print(json.dumps({"trials": trials, "messages": messages}))
+"#;
+
+#[test]
+fn a_collection_reads_the_same_in_python_as_in_inspect() {
+    let dir = tmp("collect");
+    let out = dir.join("run");
+    let c = handful(&[
+        "collect",
+        "--out",
+        out.to_str().unwrap(),
+        "--grid",
+        "quick",
+        "--count",
+        "60",
+        "--per-file",
+        "4",
+        "--jobs",
+        "2",
+        "--json",
+    ]);
+    assert!(c.status.success(), "{}", String::from_utf8_lossy(&c.stderr));
+    let manifest: Value = serde_json::from_slice(&c.stdout).unwrap();
+    assert_eq!(manifest["trials"], 9);
+    let files: Vec<String> = manifest["files"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| out.join(f["name"].as_str().unwrap()).display().to_string())
+        .collect();
+    let mut args = vec!["inspect", "--json"];
+    args.extend(files.iter().map(String::as_str));
+    let inspect: Value = serde_json::from_slice(&handful(&args).stdout).unwrap();
+    let mut labels = serde_json::Map::new();
+    let mut messages = 0;
+    for r in inspect.as_array().unwrap() {
+        messages += r["messages"].as_u64().unwrap();
+        for t in r["trials"].as_array().unwrap() {
+            labels.insert(t["trial_id"].to_string(), t["label"].clone());
+        }
+    }
+    let py = Command::new("python3")
+        .args(["-c", PY_COLLECTION, out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let py: Value = serde_json::from_slice(&py.stdout).unwrap();
+    assert_eq!(py["trials"], Value::Object(labels));
+    assert_eq!(py["messages"], messages);
+    // Running it again resumes: nothing new to do.
+    let again = handful(&[
+        "collect",
+        "--out",
+        out.to_str().unwrap(),
+        "--grid",
+        "quick",
+        "--count",
+        "60",
+        "--json",
+    ]);
+    let again: Value = serde_json::from_slice(&again.stdout).unwrap();
+    assert_eq!(again["resumed"], 9);
+    assert_eq!(again["trials"], 9);
+    let bad = handful(&["collect", "--out", out.to_str().unwrap(), "--shard", "3/2"]);
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("shard \"3/2\""));
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn the_trial_log_bench_runs_and_compares_with_raw_mcap() {
+    let out = handful(&[
+        "bench",
+        "trial-log",
+        "--trials",
+        "2",
+        "--repeats",
+        "1",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in [
+        "write_mb_s",
+        "raw_mcap_write_mb_s",
+        "write_ratio",
+        "read_messages_per_s",
+        "dataset_rows_per_s",
+    ] {
+        assert!(v[key].as_f64().unwrap() > 0.0, "{key}: {v}");
+    }
+    assert!(v["messages"].as_u64().unwrap() > 1000);
+    let bad = handful(&["bench", "trial-log", "--trials", "0"]);
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("at least 1"));
+}

@@ -12,7 +12,8 @@ use serde::Serialize;
 
 use handful_core::msg::{ArmState, HandState, ObjectKind, PreGrasp, TrialPhase, CELLS_PER_PAD};
 
-use crate::reader::{scan_file, ReadError, Record};
+use crate::reader::{scan_file_raw, ReadError};
+use handful_core::topic::Topic;
 
 /// The hand and arm state at one moment.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -139,8 +140,24 @@ impl Split {
     }
 }
 
-/// A robot's latest hand and arm states and its open trial.
-type Latest = (Option<HandState>, Option<ArmState>, Option<u64>);
+/// A robot's latest hand and arm states, still as JSON (most are never
+/// needed: only the ones at the close and after the lift are decoded), and
+/// its open trial.
+#[derive(Default)]
+struct Latest {
+    hand: Vec<u8>,
+    arm: Vec<u8>,
+    trial: Option<u64>,
+}
+
+impl Latest {
+    fn frame(&self) -> Option<Frame> {
+        Some(Frame {
+            hand: serde_json::from_slice(&self.hand).ok()?,
+            arm: serde_json::from_slice(&self.arm).ok()?,
+        })
+    }
+}
 
 /// One trial being put together while its file is read.
 #[derive(Default)]
@@ -172,49 +189,62 @@ pub fn read_trials(
         // The latest hand and arm state of each robot, and its open trial.
         let mut last: BTreeMap<String, Latest> = BTreeMap::new();
         let mut ended = 0usize;
-        let scan = scan_file(path, &mut |r| match r {
-            Record::Hand(robot, m) => {
-                let e = last.entry(robot.to_string()).or_default();
-                e.0 = Some(m);
-                if let Some(id) = e.2 {
-                    if let Some(p) = trials.get_mut(&(robot.to_string(), id)) {
-                        if opts.closing && p.in_closing {
-                            p.closing.push(m);
+        let scan = scan_file_raw(path, &mut |m| {
+            let robot = m.robot.to_string();
+            match m.topic {
+                Topic::HandState => {
+                    let latest = last.entry(robot.clone()).or_default();
+                    latest.hand.clear();
+                    latest.hand.extend_from_slice(m.data);
+                    if opts.closing {
+                        if let Some(p) = latest.trial.and_then(|id| trials.get_mut(&(robot, id))) {
+                            if p.in_closing {
+                                match serde_json::from_slice(m.data) {
+                                    Ok(h) => p.closing.push(h),
+                                    Err(_) => return false,
+                                }
+                            }
                         }
                     }
+                    true
                 }
-            }
-            Record::Arm(robot, m) => last.entry(robot.to_string()).or_default().1 = Some(m),
-            Record::Event(robot, e) => {
-                let robot = robot.to_string();
-                let state = last.entry(robot.clone()).or_default();
-                state.2 = Some(e.trial_id);
-                let frame = match (state.0, state.1) {
-                    (Some(hand), Some(arm)) => Some(Frame { hand, arm }),
-                    _ => None,
-                };
-                let p = trials.entry((robot, e.trial_id)).or_default();
-                p.pre_grasp = Some(e.pre_grasp);
-                p.object_kind = e.object_kind;
-                p.pile_count = e.pile_count;
-                if e.label.get().is_some() {
-                    p.label = e.label.get();
+                Topic::ArmState => {
+                    let latest = last.entry(robot).or_default();
+                    latest.arm.clear();
+                    latest.arm.extend_from_slice(m.data);
+                    true
                 }
-                match e.phase {
-                    TrialPhase::Approach => p.in_closing = true,
-                    TrialPhase::Closed => {
-                        p.in_closing = false;
-                        p.before = frame;
+                Topic::TrialEvent => {
+                    let Ok(e) = serde_json::from_slice::<handful_core::msg::TrialEvent>(m.data)
+                    else {
+                        return false;
+                    };
+                    let latest = last.entry(robot.clone()).or_default();
+                    latest.trial = Some(e.trial_id);
+                    let p = trials.entry((robot, e.trial_id)).or_default();
+                    p.pre_grasp = Some(e.pre_grasp);
+                    p.object_kind = e.object_kind;
+                    p.pile_count = e.pile_count;
+                    if e.label.get().is_some() {
+                        p.label = e.label.get();
                     }
-                    TrialPhase::Settled => p.after = frame,
-                    TrialPhase::End => {
-                        p.order = ended;
-                        ended += 1;
+                    match e.phase {
+                        TrialPhase::Approach => p.in_closing = true,
+                        TrialPhase::Closed => {
+                            p.in_closing = false;
+                            p.before = latest.frame();
+                        }
+                        TrialPhase::Settled => p.after = latest.frame(),
+                        TrialPhase::End => {
+                            p.order = ended;
+                            ended += 1;
+                        }
+                        _ => {}
                     }
-                    _ => {}
+                    true
                 }
+                Topic::EstimateCount | Topic::SimScene => true,
             }
-            Record::Estimate(..) | Record::Scene(..) => {}
         })?;
         stats.files += 1;
         stats

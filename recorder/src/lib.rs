@@ -4,6 +4,7 @@
 //! [`recover`] repairs it, and [`collect`] runs the paper's data collection
 //! with the simulator in-process into it.
 
+pub mod bench;
 pub mod collect;
 pub mod dataset;
 pub mod format;

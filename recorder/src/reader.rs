@@ -71,11 +71,33 @@ struct Channel {
 
 /// Reads `path` whole and scans it.
 pub fn scan_file(path: &Path, on_record: &mut dyn FnMut(Record)) -> Result<LogScan, ReadError> {
+    scan_file_topics(path, &|_| true, on_record)
+}
+
+/// Like [`scan_file`], decoding only the messages of the topics `want`
+/// accepts (the others are still counted).
+pub fn scan_file_topics(
+    path: &Path,
+    want: &dyn Fn(Topic) -> bool,
+    on_record: &mut dyn FnMut(Record),
+) -> Result<LogScan, ReadError> {
     let bytes = std::fs::read(path).map_err(|source| ReadError::Open {
         path: path.display().to_string(),
         source,
     })?;
-    scan(&bytes, &path.display().to_string(), on_record)
+    scan_topics(&bytes, &path.display().to_string(), want, on_record)
+}
+
+/// Reads `path` whole and runs [`scan_raw`] over it.
+pub fn scan_file_raw(
+    path: &Path,
+    on_raw: &mut dyn FnMut(RawMessage) -> bool,
+) -> Result<LogScan, ReadError> {
+    let bytes = std::fs::read(path).map_err(|source| ReadError::Open {
+        path: path.display().to_string(),
+        source,
+    })?;
+    scan_raw(&bytes, &path.display().to_string(), on_raw)
 }
 
 /// Scans an MCAP file's bytes, handing every decodable message to
@@ -84,6 +106,64 @@ pub fn scan(
     bytes: &[u8],
     name: &str,
     on_record: &mut dyn FnMut(Record),
+) -> Result<LogScan, ReadError> {
+    scan_topics(bytes, name, &|_| true, on_record)
+}
+
+/// Like [`scan`], decoding only the messages of the topics `want` accepts.
+pub fn scan_topics(
+    bytes: &[u8],
+    name: &str,
+    want: &dyn Fn(Topic) -> bool,
+    on_record: &mut dyn FnMut(Record),
+) -> Result<LogScan, ReadError> {
+    scan_raw(bytes, name, &mut |m| {
+        if !want(m.topic) {
+            return true;
+        }
+        match m.decode() {
+            Some(r) => {
+                on_record(r);
+                true
+            }
+            None => false,
+        }
+    })
+}
+
+/// A message as stored: its channel's robot and topic, and the JSON bytes.
+pub struct RawMessage<'a> {
+    pub robot: &'a RobotName,
+    pub topic: Topic,
+    pub log_time: u64,
+    pub data: &'a [u8],
+}
+
+impl RawMessage<'_> {
+    /// Decodes it against its topic's message type.
+    pub fn decode(&self) -> Option<Record> {
+        let robot = self.robot.clone();
+        let data = self.data;
+        match self.topic {
+            Topic::HandState => decode::<HandState>(data).map(|m| Record::Hand(robot, m)),
+            Topic::ArmState => decode::<ArmState>(data).map(|m| Record::Arm(robot, m)),
+            Topic::TrialEvent => decode::<TrialEvent>(data).map(|m| Record::Event(robot, m)),
+            Topic::EstimateCount => {
+                decode::<CountEstimate>(data).map(|m| Record::Estimate(robot, m))
+            }
+            Topic::SimScene => {
+                decode::<SceneState>(data).map(|m| Record::Scene(robot, Box::new(m)))
+            }
+        }
+    }
+}
+
+/// The core pass: every message undecoded, in file order. `on_raw` says
+/// whether it could use the message (false counts it as undecodable).
+pub fn scan_raw(
+    bytes: &[u8],
+    name: &str,
+    on_raw: &mut dyn FnMut(RawMessage) -> bool,
 ) -> Result<LogScan, ReadError> {
     if bytes.is_empty() {
         return Err(ReadError::Empty(name.into()));
@@ -137,7 +217,7 @@ pub fn scan(
                             &mut channels,
                             &mut out,
                             &mut undecodable,
-                            on_record,
+                            on_raw,
                         ),
                         Err(e) => {
                             out.problems.push(format!("chunk cut short: {e}"));
@@ -153,7 +233,7 @@ pub fn scan(
                 &mut channels,
                 &mut out,
                 &mut undecodable,
-                on_record,
+                on_raw,
             ),
         }
     }
@@ -220,13 +300,14 @@ fn decode<M: Message>(data: &[u8]) -> Option<M> {
     serde_json::from_slice(data).ok()
 }
 
+#[allow(clippy::too_many_arguments)]
 fn handle(
     rec: McapRecord<'_>,
     schemas: &mut BTreeMap<u16, String>,
     channels: &mut BTreeMap<u16, Channel>,
     out: &mut LogScan,
     undecodable: &mut u64,
-    on_record: &mut dyn FnMut(Record),
+    on_raw: &mut dyn FnMut(RawMessage) -> bool,
 ) {
     match rec {
         McapRecord::Schema { header, .. } => {
@@ -276,21 +357,14 @@ fn handle(
             else {
                 return;
             };
-            let robot = robot.clone();
-            let record = match topic {
-                Topic::HandState => decode::<HandState>(&data).map(|m| Record::Hand(robot, m)),
-                Topic::ArmState => decode::<ArmState>(&data).map(|m| Record::Arm(robot, m)),
-                Topic::TrialEvent => decode::<TrialEvent>(&data).map(|m| Record::Event(robot, m)),
-                Topic::EstimateCount => {
-                    decode::<CountEstimate>(&data).map(|m| Record::Estimate(robot, m))
-                }
-                Topic::SimScene => {
-                    decode::<SceneState>(&data).map(|m| Record::Scene(robot, Box::new(m)))
-                }
+            let raw = RawMessage {
+                robot,
+                topic: *topic,
+                log_time: header.log_time,
+                data: &data,
             };
-            match record {
-                Some(r) => on_record(r),
-                None => *undecodable += 1,
+            if !on_raw(raw) {
+                *undecodable += 1;
             }
         }
         McapRecord::Metadata(m) => match m.name.as_str() {
