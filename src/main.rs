@@ -21,7 +21,7 @@ use handful_core::report::{self, parse_list, AngleUnit};
 use handful_core::sink::NullSink;
 use handful_core::topic::Topic;
 use handful_recorder::bench::bench_trial_log;
-use handful_recorder::collect::{collect, CollectRequest, Grid, Shard};
+use handful_recorder::collect::{collect, select_pre_grasps, CollectRequest, Grid, Shard};
 use handful_recorder::inspect::inspect_file;
 use handful_recorder::recover::recover;
 use handful_recorder::{Compression, SessionInfo, TrialLogWriter};
@@ -127,6 +127,13 @@ struct CollectArgs {
     /// Simulator configuration (JSON, as `handful sim config` prints it).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
+    /// The paper's second pass: collect on the K pre-grasps of the
+    /// collection in --from that most often held something.
+    #[arg(long, value_name = "K", requires = "from")]
+    select: Option<usize>,
+    /// The earlier collection --select chooses from.
+    #[arg(long, value_name = "DIR", requires = "select")]
+    from: Option<PathBuf>,
     /// Print the manifest as JSON.
     #[arg(long)]
     json: bool,
@@ -488,6 +495,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 per_file: a.per_file,
                 compression: a.compression,
                 config: sim_config(&a.config)?,
+                selected: match (a.select, &a.from) {
+                    (Some(k), Some(from)) => Some(select_pre_grasps(from, k)?),
+                    _ => None,
+                },
             };
             let bar = indicatif::ProgressBar::new(0);
             if a.json {

@@ -250,6 +250,36 @@ fn a_collection_reads_the_same_in_python_as_in_inspect() {
     assert_eq!(again["trials"], 9);
     let bad = handful(&["collect", "--out", out.to_str().unwrap(), "--shard", "3/2"]);
     assert!(String::from_utf8_lossy(&bad.stderr).contains("shard \"3/2\""));
+    // The second pass: the 2 best pre-grasps of the first.
+    let second = dir.join("second");
+    let sel = handful(&[
+        "collect",
+        "--out",
+        second.to_str().unwrap(),
+        "--select",
+        "2",
+        "--from",
+        out.to_str().unwrap(),
+        "--count",
+        "60",
+        "--json",
+    ]);
+    assert!(
+        sel.status.success(),
+        "{}",
+        String::from_utf8_lossy(&sel.stderr)
+    );
+    let sel: Value = serde_json::from_slice(&sel.stdout).unwrap();
+    assert_eq!(sel["pre_grasps"], 2);
+    assert_eq!(sel["selected"].as_array().unwrap().len(), 2);
+    let lone = handful(&[
+        "collect",
+        "--out",
+        second.to_str().unwrap(),
+        "--select",
+        "2",
+    ]);
+    assert!(String::from_utf8_lossy(&lone.stderr).contains("--from"));
     std::fs::remove_dir_all(dir).unwrap();
 }
 

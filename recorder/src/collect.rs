@@ -124,6 +124,66 @@ pub struct CollectRequest {
     pub per_file: usize,
     pub compression: Compression,
     pub config: SimConfig,
+    /// Pre-grasps to run instead of the grid's (the paper's second pass,
+    /// from [`select_pre_grasps`]).
+    pub selected: Option<Vec<SelectedPreGrasp>>,
+}
+
+/// A pre-grasp chosen for its success rate in an earlier collection.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SelectedPreGrasp {
+    /// Spread, F1, F2, F3, degrees.
+    pub shape: PreShape,
+    pub trials: u64,
+    /// Trials that held one or more objects.
+    pub successes: u64,
+    pub success_rate: f64,
+}
+
+/// The paper's second pass: the `k` pre-grasps of an earlier collection
+/// (every trial log in `from`) that most often held one or more objects;
+/// ties go to the one with more trials, then to the smaller angles.
+pub fn select_pre_grasps(from: &Path, k: usize) -> Result<Vec<SelectedPreGrasp>, CollectError> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(from)
+        .map_err(io_err(from))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(CollectError::Bad(format!(
+            "{} holds no trial logs to select from",
+            from.display()
+        )));
+    }
+    // Keyed by hundredths of a degree: the angles went through radians.
+    let mut by_shape: BTreeMap<[i64; 4], (u64, u64)> = BTreeMap::new();
+    crate::dataset::read_trials(&files, Default::default(), &mut |row| {
+        let g = row.pre_grasp;
+        let key = [g.spread, g.fingers[0], g.fingers[1], g.fingers[2]]
+            .map(|a| (a.to_degrees() * 100.0).round() as i64);
+        let e = by_shape.entry(key).or_default();
+        e.0 += 1;
+        e.1 += (row.label > 0) as u64;
+    })
+    .map_err(|e| CollectError::Bad(e.to_string()))?;
+    let mut all: Vec<SelectedPreGrasp> = by_shape
+        .into_iter()
+        .map(|(key, (trials, successes))| SelectedPreGrasp {
+            shape: key.map(|v| v as f64 / 100.0),
+            trials,
+            successes,
+            success_rate: successes as f64 / trials as f64,
+        })
+        .collect();
+    all.sort_by(|a, b| {
+        b.success_rate
+            .total_cmp(&a.success_rate)
+            .then(b.trials.cmp(&a.trials))
+            .then(a.shape.partial_cmp(&b.shape).expect("finite"))
+    });
+    all.truncate(k);
+    Ok(all)
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -152,6 +212,8 @@ pub struct Manifest {
     pub label_histogram: [u64; 5],
     /// Trials found already written (a resumed run).
     pub resumed: u64,
+    /// The pre-grasps of a second pass, with their first-pass success.
+    pub selected: Option<Vec<SelectedPreGrasp>>,
     pub wall_seconds: f64,
     pub trials_per_second: f64,
 }
@@ -328,7 +390,13 @@ pub fn collect(
     }
     let resumed = done.len() as u64;
 
-    let shapes = req.grid.pre_shapes();
+    let shapes: Vec<PreShape> = match &req.selected {
+        Some(sel) if sel.is_empty() => {
+            return Err(CollectError::Bad("no pre-grasps selected".into()))
+        }
+        Some(sel) => sel.iter().map(|s| s.shape).collect(),
+        None => req.grid.pre_shapes(),
+    };
     let total = shapes.len() * req.repeats as usize;
     let jobs: Vec<u64> = (0..total as u64)
         .filter(|i| i % req.shard.count as u64 == (req.shard.index - 1) as u64)
@@ -461,6 +529,7 @@ pub fn collect(
         refused,
         label_histogram: hist,
         resumed,
+        selected: req.selected.clone(),
         wall_seconds: seconds,
         trials_per_second: written as f64 / seconds.max(1e-9),
     };

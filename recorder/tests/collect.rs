@@ -22,6 +22,7 @@ fn request(out: &Path, jobs: usize, shard: Shard) -> CollectRequest {
         per_file: 4,
         compression: Compression::Zstd,
         config: SimConfig::default(),
+        selected: None,
     }
 }
 
@@ -151,4 +152,37 @@ fn bad_requests_are_refused() {
         .contains("noisy"));
     let _ = std::fs::remove_dir_all(d);
     assert_eq!(Grid::Paper.pre_shapes().len(), 7260);
+}
+
+#[test]
+fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
+    let (first, second) = (dir("pass1"), dir("pass2"));
+    collect(&request(&first, 2, Shard::default()), &|_, _| {}).unwrap();
+    let chosen = select_pre_grasps(&first, 3).unwrap();
+    assert_eq!(chosen.len(), 3);
+    assert!(chosen
+        .windows(2)
+        .all(|w| w[0].success_rate >= w[1].success_rate));
+    assert!(chosen.iter().all(|c| c.trials == 2));
+    // No pre-grasp left out did better than the last one chosen.
+    let all = select_pre_grasps(&first, 100).unwrap();
+    assert_eq!(all.len(), 9);
+    assert!(all[3..]
+        .iter()
+        .all(|c| c.success_rate <= chosen[2].success_rate));
+    let shapes: Vec<PreShape> = Grid::Quick.pre_shapes();
+    assert!(
+        chosen.iter().all(|c| shapes.contains(&c.shape)),
+        "{chosen:?}"
+    );
+    let mut req = request(&second, 2, Shard::default());
+    req.selected = Some(chosen.clone());
+    req.repeats = 1;
+    let m = collect(&req, &|_, _| {}).unwrap();
+    assert_eq!((m.pre_grasps, m.trials), (3, 3));
+    assert_eq!(m.selected.as_ref().unwrap(), &chosen);
+    assert!(select_pre_grasps(&second.join("nothing"), 3).is_err());
+    for d in [first, second] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
 }

@@ -24,6 +24,7 @@ fn collection(name: &str) -> (PathBuf, Manifest, Vec<PathBuf>) {
         per_file: 4,
         compression: Compression::Lz4,
         config: SimConfig::default(),
+        selected: None,
     };
     let m = collect(&req, &|_, _| {}).unwrap();
     let files = m.files.iter().map(|f| out.join(&f.name)).collect();
