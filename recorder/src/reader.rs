@@ -3,9 +3,11 @@
 //! gives what it holds and a list of problems, never a panic.
 
 use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, Read};
 use std::path::Path;
 
-use mcap::read::{LinearReader, Options};
+use mcap::read::LinearReader;
 use mcap::records::Record as McapRecord;
 use serde::Serialize;
 
@@ -69,7 +71,7 @@ struct Channel {
     topic: Option<(RobotName, Topic)>,
 }
 
-/// Reads `path` whole and scans it.
+/// Streams `path` and scans it.
 pub fn scan_file(path: &Path, on_record: &mut dyn FnMut(Record)) -> Result<LogScan, ReadError> {
     scan_file_topics(path, &|_| true, on_record)
 }
@@ -81,23 +83,19 @@ pub fn scan_file_topics(
     want: &dyn Fn(Topic) -> bool,
     on_record: &mut dyn FnMut(Record),
 ) -> Result<LogScan, ReadError> {
-    let bytes = std::fs::read(path).map_err(|source| ReadError::Open {
-        path: path.display().to_string(),
-        source,
-    })?;
-    scan_topics(&bytes, &path.display().to_string(), want, on_record)
+    scan_file_raw(path, &mut decoding(want, on_record))
 }
 
-/// Reads `path` whole and runs [`scan_raw`] over it.
+/// Streams `path` through [`scan_raw_from`], in constant memory.
 pub fn scan_file_raw(
     path: &Path,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
 ) -> Result<LogScan, ReadError> {
-    let bytes = std::fs::read(path).map_err(|source| ReadError::Open {
+    let file = File::open(path).map_err(|source| ReadError::Open {
         path: path.display().to_string(),
         source,
     })?;
-    scan_raw(&bytes, &path.display().to_string(), on_raw)
+    scan_raw_from(BufReader::new(file), &path.display().to_string(), on_raw)
 }
 
 /// Scans an MCAP file's bytes, handing every decodable message to
@@ -117,7 +115,15 @@ pub fn scan_topics(
     want: &dyn Fn(Topic) -> bool,
     on_record: &mut dyn FnMut(Record),
 ) -> Result<LogScan, ReadError> {
-    scan_raw(bytes, name, &mut |m| {
+    scan_raw(bytes, name, &mut decoding(want, on_record))
+}
+
+/// A raw-message callback that decodes the wanted topics for `on_record`.
+fn decoding<'a>(
+    want: &'a dyn Fn(Topic) -> bool,
+    on_record: &'a mut dyn FnMut(Record),
+) -> impl FnMut(RawMessage) -> bool + 'a {
+    move |m| {
         if !want(m.topic) {
             return true;
         }
@@ -128,7 +134,7 @@ pub fn scan_topics(
             }
             None => false,
         }
-    })
+    }
 }
 
 /// A message as stored: its channel's robot and topic, and the JSON bytes.
@@ -165,24 +171,69 @@ pub fn scan_raw(
     name: &str,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
 ) -> Result<LogScan, ReadError> {
-    if bytes.is_empty() {
+    scan_raw_from(bytes, name, on_raw)
+}
+
+/// Longest record the streaming reader accepts: a chunk is 128 KiB of
+/// messages; anything near this is damage.
+const MAX_RECORD: usize = 64 << 20;
+
+fn read_up_to(input: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match input.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
+
+/// [`scan_raw`] over any reader, in constant memory: one record (at most
+/// a chunk) at a time.
+pub fn scan_raw_from(
+    mut input: impl Read,
+    name: &str,
+    on_raw: &mut dyn FnMut(RawMessage) -> bool,
+) -> Result<LogScan, ReadError> {
+    let open_err = |source| ReadError::Open {
+        path: name.to_string(),
+        source,
+    };
+    let mut magic = [0u8; 8];
+    let n = read_up_to(&mut input, &mut magic).map_err(open_err)?;
+    if n == 0 {
         return Err(ReadError::Empty(name.into()));
     }
-    if !bytes.starts_with(mcap::MAGIC) {
+    if n < magic.len() || magic[..] != mcap::MAGIC[..] {
         return Err(ReadError::NotMcap(name.into()));
     }
     let mut out = LogScan::default();
     let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
     let mut channels: BTreeMap<u16, Channel> = BTreeMap::new();
-    let reader = match LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into()) {
-        Ok(r) => r,
-        Err(e) => {
-            out.problems.push(format!("cannot start reading: {e}"));
-            return Ok(out);
-        }
-    };
+    let mut reader = mcap::sans_io::LinearReader::new_with_options(
+        mcap::sans_io::LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_emit_chunks(true)
+            .with_record_length_limit(MAX_RECORD),
+    );
     let mut undecodable = 0u64;
-    for rec in reader {
+    while let Some(event) = reader.next_event() {
+        let rec = match event {
+            Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                let buf = reader.insert(need);
+                let got = read_up_to(&mut input, buf).map_err(open_err)?;
+                reader.notify_read(got);
+                continue;
+            }
+            Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data }) => {
+                mcap::read::parse_record(opcode, data).map(|r| r.into_owned())
+            }
+            Err(e) => Err(e),
+        };
         let rec = match rec {
             Ok(r) => r,
             Err(e) => {
