@@ -123,6 +123,8 @@ pub struct PhysicsSpec {
     pub angular_damping: f64,
     /// Natural frequency of the contact springs, Hz.
     pub contact_frequency: f64,
+    /// Freeze the pile once the lifted hand is clear of it.
+    pub freeze_cleared_pile: bool,
 }
 
 impl Default for PhysicsSpec {
@@ -138,6 +140,7 @@ impl Default for PhysicsSpec {
             linear_damping: 0.2,
             angular_damping: 0.5,
             contact_frequency: 300.0,
+            freeze_cleared_pile: true,
         }
     }
 }

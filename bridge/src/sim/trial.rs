@@ -13,7 +13,7 @@ use handful_core::fixed::Maybe;
 use handful_core::hand::{HandModel, Pad};
 use handful_core::msg::{
     ArmState, HandState, LabelSource, PreGrasp, SceneObject, SceneState, TrialEvent, TrialPhase,
-    CELLS_PER_PAD,
+    CELLS_PER_PAD, HAND_JOINTS,
 };
 use handful_core::sink::MessageSink;
 
@@ -316,12 +316,23 @@ impl Simulator {
         let in_contact = run.readout.touching.len() as u32;
         run.event(TrialPhase::Closed, None);
 
-        // Lift and hold.
+        // Lift and hold. Once the hand's lowest point is clear of the pile
+        // by one object, what stays in the pile can no longer support what
+        // the hand holds: the pile is frozen and only what the hand carries
+        // (or drops) moves on. (Labels over the default sweep are the same
+        // with and without.)
         run.event(TrialPhase::Lift, None);
+        let object = pile.pile.object;
+        let clear_z = pile.top_z() + object.size - probe_below(self, &run.hand.joints, plan);
+        let mut pile_frozen = !cfg.physics.freeze_cleared_pile;
         while z < lift_z {
             z = (z + cfg.protocol.lift_speed * dt).min(lift_z);
             let pose = self.hand_pose(plan.x, plan.y, z, plan.yaw);
             run.step_to(pose)?;
+            if !pile_frozen && z >= clear_z {
+                run.world.freeze_below(pile.top_z() - object.half_height());
+                pile_frozen = true;
+            }
         }
         let hold_steps = (cfg.protocol.hold_time / dt).ceil() as u64;
         let top = run.hand.pose;
@@ -360,6 +371,15 @@ impl Simulator {
             pile_count: pile.objects.len() as u32,
         })
     }
+}
+
+/// How far the hand (at `joints`) reaches below its frame.
+fn probe_below(sim: &Simulator, joints: &[f64; HAND_JOINTS], plan: &GraspPlan) -> f64 {
+    SimHand::probe_clearance(
+        &sim.hand,
+        &sim.hand_pose(plan.x, plan.y, 0.0, plan.yaw),
+        joints,
+    )
 }
 
 impl Run<'_> {

@@ -366,6 +366,16 @@ impl SimWorld {
         from_pose(self.world.bodies[self.objects[i].body].position())
     }
 
+    /// Freezes every object whose centre is below `z`.
+    pub fn freeze_below(&mut self, z: f64) {
+        for o in &self.objects {
+            let b = &mut self.world.bodies[o.body];
+            if (b.translation().z as f64) < z && b.body_type() == RigidBodyType::Dynamic {
+                b.set_body_type(RigidBodyType::Fixed, false);
+            }
+        }
+    }
+
     /// Freezes every object further than `radius` horizontally from
     /// `(x, y)`; returns how many stay dynamic.
     pub fn freeze_outside(&mut self, x: f64, y: f64, radius: f64) -> usize {
