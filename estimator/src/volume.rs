@@ -1,0 +1,106 @@
+//! The paper's grasp-volume bound: the convex hull of M1..M3, D1..D3 and
+//! P1..P3 holds at most `volume x packing density / object volume`
+//! objects.
+
+use handful_core::fixed::Maybe;
+use handful_core::hand::HandModel;
+use handful_core::msg::{CountEstimate, Method, ObjectKind};
+
+use crate::{finite_inputs, point_estimate, Estimator, TrialInput};
+
+/// Densest packings: spheres pi / (3 sqrt 2) (Kepler), cubes 1.
+pub fn max_packing_density(kind: ObjectKind) -> f64 {
+    match kind {
+        ObjectKind::Ball => std::f64::consts::PI / (3.0 * 2f64.sqrt()),
+        ObjectKind::Cube => 1.0,
+    }
+}
+
+/// Volume of the convex hull of `points`, m^3 (0 for fewer than 4 points
+/// or a flat set).
+pub fn hull_volume(points: &[[f64; 3]]) -> f64 {
+    if points.len() < 4 {
+        return 0.0;
+    }
+    // Centre the points: the hull is computed in f32.
+    let c: [f64; 3] =
+        std::array::from_fn(|k| points.iter().map(|p| p[k]).sum::<f64>() / points.len() as f64);
+    let pts: Vec<parry3d::math::Vector> = points
+        .iter()
+        .map(|p| {
+            parry3d::math::Vector::new(
+                (p[0] - c[0]) as f32,
+                (p[1] - c[1]) as f32,
+                (p[2] - c[2]) as f32,
+            )
+        })
+        .collect();
+    let hull = std::panic::catch_unwind(|| parry3d::transformation::convex_hull(&pts));
+    let Ok((vertices, triangles)) = hull else {
+        return 0.0;
+    };
+    // Signed tetrahedra from the origin (inside the hull: the centroid).
+    let v = |i: u32| {
+        let p = vertices[i as usize];
+        nalgebra::Vector3::new(p.x as f64, p.y as f64, p.z as f64)
+    };
+    triangles
+        .iter()
+        .map(|t| v(t[0]).dot(&v(t[1]).cross(&v(t[2]))) / 6.0)
+        .sum::<f64>()
+        .abs()
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct VolumeBound {
+    pub hand: HandModel,
+    /// Volume of one object, m^3.
+    pub object_volume: f64,
+    pub object_kind: ObjectKind,
+}
+
+impl VolumeBound {
+    pub fn new(object_kind: ObjectKind, object_volume: f64) -> Self {
+        VolumeBound {
+            hand: HandModel::default(),
+            object_volume,
+            object_kind,
+        }
+    }
+
+    /// The bound (not rounded) for a 7-joint reading.
+    pub fn bound(&self, joints: &[f64; 7]) -> f64 {
+        let pose = self.hand.forward(joints);
+        let pts: Vec<[f64; 3]> = self
+            .hand
+            .grasp_points(&pose)
+            .iter()
+            .map(|p| [p.x, p.y, p.z])
+            .collect();
+        hull_volume(&pts) * max_packing_density(self.object_kind) / self.object_volume
+    }
+}
+
+impl Estimator for VolumeBound {
+    fn method(&self) -> Method {
+        Method::Volume
+    }
+
+    /// The estimate is the whole number of objects that fit: the bound,
+    /// rounded down (count is capped at 4 = ">= 4"; `expected` is not).
+    fn estimate(&self, input: &TrialInput) -> CountEstimate {
+        let valid = finite_inputs(input) && input.object_kind == self.object_kind;
+        let bound = if valid {
+            self.bound(&input.hand.joints)
+        } else {
+            f64::NAN
+        };
+        let mut e = point_estimate(Method::Volume, "volume", input, bound.floor(), valid);
+        e.volume_bound = if valid {
+            Maybe::some(bound)
+        } else {
+            Maybe::none()
+        };
+        e
+    }
+}
