@@ -90,8 +90,10 @@ fn the_volume_bound_shrinks_as_the_hand_closes_and_flags_bad_input() {
     let half = v.bound(&deg([40.0, 90.0, 30.0, 90.0, 30.0, 90.0, 30.0]));
     let closed = v.bound(&deg([40.0, 140.0, 47.0, 140.0, 47.0, 140.0, 47.0]));
     assert!(open > half && half > closed, "{open} {half} {closed}");
-    let mut h = HandState::default();
-    h.joints = deg([40.0, 90.0, 30.0, 90.0, 30.0, 90.0, 30.0]);
+    let mut h = HandState {
+        joints: deg([40.0, 90.0, 30.0, 90.0, 30.0, 90.0, 30.0]),
+        ..Default::default()
+    };
     let e = v.estimate(&input(h, ArmState::default()));
     assert!(e.valid && e.method == Method::Volume);
     assert_eq!(e.expected, half.floor());
