@@ -1,48 +1,12 @@
 //! End-to-end: the real `handful` binary's model and schema commands, good
 //! input and bad.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
+use common::*;
+
+use std::process::Command;
 
 use serde_json::Value;
-
-fn handful(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_handful"))
-        .args(args)
-        .output()
-        .expect("run handful")
-}
-
-fn ok_json(args: &[&str]) -> Value {
-    let out = handful(args);
-    assert!(
-        out.status.success(),
-        "handful {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
-}
-
-/// A refused input: non-zero exit, no panic, and stderr says `needle`.
-fn refused(args: &[&str], needle: &str) {
-    let out = handful(args);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "handful {args:?} should fail");
-    assert!(
-        !err.contains("panicked"),
-        "handful {args:?} panicked: {err}"
-    );
-    assert!(
-        err.contains(needle),
-        "handful {args:?}: {err:?} lacks {needle:?}"
-    );
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("handful-e2e-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn close(v: &Value, want: [f64; 3]) {
     for i in 0..3 {

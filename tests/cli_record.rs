@@ -1,23 +1,12 @@
 //! End-to-end: a simulated trial recorded to MCAP, read back by
 //! `handful inspect` and by the Python `mcap` reader with `jsonschema`.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
+mod common;
+use common::*;
+
+use std::process::Command;
 
 use serde_json::Value;
-
-fn handful(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_handful"))
-        .args(args)
-        .output()
-        .expect("run handful")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("handful-e2e-rec-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 const PY_READ: &str = r#"
 import json, sys, collections, jsonschema

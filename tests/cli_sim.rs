@@ -1,29 +1,9 @@
 //! End-to-end: `handful sim trial` and `handful sim pile` as a user runs them.
 
-use std::process::{Command, Output};
+mod common;
+use common::*;
 
 use serde_json::Value;
-
-fn handful(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_handful"))
-        .args(args)
-        .output()
-        .expect("run handful")
-}
-
-fn refused(args: &[&str], needle: &str) {
-    let out = handful(args);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success(), "handful {args:?} should fail");
-    assert!(
-        !err.contains("panicked"),
-        "handful {args:?} panicked: {err}"
-    );
-    assert!(
-        err.contains(needle),
-        "handful {args:?}: {err:?} lacks {needle:?}"
-    );
-}
 
 #[test]
 fn sim_trial_prints_the_outcome_as_json() {
