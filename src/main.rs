@@ -93,11 +93,8 @@ fn shard(s: &str) -> Result<Shard, String> {
 
 #[derive(Args)]
 struct CollectArgs {
-    #[arg(long, value_parser = object_kind, default_value = "ball")]
-    objects: ObjectKind,
-    /// Objects in each pile.
-    #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
-    count: usize,
+    #[command(flatten)]
+    sim: PileArgs,
     /// Output directory (created; an existing run there is resumed).
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
@@ -124,9 +121,6 @@ struct CollectArgs {
     /// Chunk compression: zstd, lz4 or none.
     #[arg(long, default_value = "zstd")]
     compression: Compression,
-    /// Simulator configuration (JSON, as `handful sim config` prints it).
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
     /// The paper's second pass: collect on the K pre-grasps of the
     /// collection in --from that most often held something.
     #[arg(long, value_name = "K", requires = "from")]
@@ -175,6 +169,20 @@ enum SimCommand {
     Config,
 }
 
+/// The pile and simulator flags every simulating command shares.
+#[derive(Args)]
+struct PileArgs {
+    /// Object kind in the pile: ball or cube.
+    #[arg(long, value_parser = object_kind, default_value = "ball")]
+    objects: ObjectKind,
+    /// Objects in the pile.
+    #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
+    count: usize,
+    /// Simulator configuration (JSON, as `handful sim config` prints it).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+}
+
 fn sim_config(path: &Option<PathBuf>) -> anyhow::Result<SimConfig> {
     Ok(match path {
         Some(p) => load_json::<SimConfig>(p, "simulator config")?,
@@ -184,13 +192,8 @@ fn sim_config(path: &Option<PathBuf>) -> anyhow::Result<SimConfig> {
 
 #[derive(Args)]
 struct SimSweepArgs {
-    /// Simulator configuration (JSON, as `handful sim config` prints it).
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    #[arg(long, value_parser = object_kind, default_value = "ball")]
-    objects: ObjectKind,
-    #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
-    count: usize,
+    #[command(flatten)]
+    sim: PileArgs,
     /// Fresh piles; every pre-grasp of the grid runs on each.
     #[arg(long, default_value_t = 4)]
     piles: u64,
@@ -217,15 +220,8 @@ fn fingers3(s: &str) -> Result<[f64; 3], String> {
 
 #[derive(Args)]
 struct SimTrialArgs {
-    /// Simulator configuration (JSON, as `handful sim config` prints it).
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    /// Object kind in the pile: ball or cube.
-    #[arg(long, value_parser = object_kind, default_value = "ball")]
-    objects: ObjectKind,
-    /// Objects in the pile.
-    #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
-    count: usize,
+    #[command(flatten)]
+    sim: PileArgs,
     /// Seed of the pile and the sensor noise.
     #[arg(long, default_value_t = 7)]
     seed: u64,
@@ -268,13 +264,8 @@ fn offset2(s: &str) -> Result<[f64; 2], String> {
 
 #[derive(Args)]
 struct SimPileArgs {
-    /// Simulator configuration (JSON, as `handful sim config` prints it).
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
-    #[arg(long, value_parser = object_kind, default_value = "ball")]
-    objects: ObjectKind,
-    #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
-    count: usize,
+    #[command(flatten)]
+    sim: PileArgs,
     #[arg(long, default_value_t = 7)]
     seed: u64,
     /// Where to write the settled pile (JSON).
@@ -430,8 +421,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 None => None,
             };
             let req = TrialRequest {
-                kind: a.objects,
-                count: a.count,
+                kind: a.sim.objects,
+                count: a.sim.count,
                 seed: a.seed,
                 spread_deg: a.spread,
                 fingers_deg: a.fingers,
@@ -440,7 +431,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 depth: a.depth,
                 profile: a.profile,
                 pile,
-                config: sim_config(&a.config)?,
+                config: sim_config(&a.sim.config)?,
             };
             match &a.record {
                 Some(path) => {
@@ -458,9 +449,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Sim(SimCommand::Sweep(a)) => {
             let mut req =
-                SweepRequest::default_grid(a.objects, a.count, a.piles, a.seed, a.threads);
+                SweepRequest::default_grid(a.sim.objects, a.sim.count, a.piles, a.seed, a.threads);
             req.profile = a.profile;
-            req.config = sim_config(&a.config)?;
+            req.config = sim_config(&a.sim.config)?;
             let total = a.piles as usize * req.spreads_deg.len() * req.fingers_deg.len();
             let bar = indicatif::ProgressBar::new(total as u64);
             if a.json {
@@ -471,8 +462,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print(&report, a.json)
         }
         Command::Sim(SimCommand::Pile(a)) => {
-            let config = sim_config(&a.config)?;
-            let summary = sim_report::save_pile(&config, a.objects, a.count, a.seed, &a.out)?;
+            let config = sim_config(&a.sim.config)?;
+            let summary =
+                sim_report::save_pile(&config, a.sim.objects, a.sim.count, a.seed, &a.out)?;
             out(&format!("{summary}\n"))
         }
         Command::Recover(a) => print(&recover(&a.input, &a.output)?, a.json),
@@ -481,8 +473,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Collect(a) => {
             let req = CollectRequest {
-                kind: a.objects,
-                count: a.count,
+                kind: a.sim.objects,
+                count: a.sim.count,
                 out: a.out,
                 grid: a.grid,
                 repeats: a.repeats,
@@ -494,7 +486,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 shard: a.shard,
                 per_file: a.per_file,
                 compression: a.compression,
-                config: sim_config(&a.config)?,
+                config: sim_config(&a.sim.config)?,
                 selected: match (a.select, &a.from) {
                     (Some(k), Some(from)) => Some(select_pre_grasps(from, k)?),
                     _ => None,
