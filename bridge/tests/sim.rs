@@ -25,6 +25,27 @@ fn plan(cfg: &SimConfig) -> GraspPlan {
     }
 }
 
+/// One ideal trial of the default plan on a 60-ball pile, with everything
+/// it published.
+fn recorded_trial(
+    pile_seed: u64,
+    start: TrialStart,
+) -> (SimConfig, Simulator, TrialOutcome, CollectSink) {
+    let (cfg, snap) = small_pile(60, pile_seed);
+    let sim = Simulator::new(cfg.clone());
+    let mut sink = CollectSink::default();
+    let out = sim
+        .run_trial(
+            &snap,
+            &plan(&cfg),
+            &SensorProfile::ideal(),
+            start,
+            &mut sink,
+        )
+        .unwrap();
+    (cfg, sim, out, sink)
+}
+
 #[test]
 fn a_dropped_object_rests_at_its_half_size_above_the_table() {
     for kind in ObjectKind::ALL {
@@ -136,18 +157,7 @@ fn the_same_seed_gives_the_same_trial_bit_for_bit() {
 
 #[test]
 fn a_trial_walks_through_the_phases_and_the_arm_agrees_with_the_hand() {
-    let (cfg, snap) = small_pile(60, 8);
-    let sim = Simulator::new(cfg.clone());
-    let mut sink = CollectSink::default();
-    let out = sim
-        .run_trial(
-            &snap,
-            &plan(&cfg),
-            &SensorProfile::ideal(),
-            TrialStart::new(4, 1, 1_000),
-            &mut sink,
-        )
-        .unwrap();
+    let (cfg, sim, out, sink) = recorded_trial(8, TrialStart::new(4, 1, 1_000));
     let phases: Vec<TrialPhase> = sink.events.iter().map(|e| e.phase).collect();
     use TrialPhase::*;
     assert_eq!(phases, [Start, Approach, Closed, Lift, Settled, End]);
@@ -360,18 +370,7 @@ fn a_sweep_of_the_default_grid_looks_like_the_papers() {
 
 #[test]
 fn no_two_hand_states_share_a_stamp() {
-    let (cfg, snap) = small_pile(60, 9);
-    let sim = Simulator::new(cfg.clone());
-    let mut sink = CollectSink::default();
-    let out = sim
-        .run_trial(
-            &snap,
-            &plan(&cfg),
-            &SensorProfile::ideal(),
-            TrialStart::new(0, 1, 0),
-            &mut sink,
-        )
-        .unwrap();
+    let (_, _, out, sink) = recorded_trial(9, TrialStart::new(0, 1, 0));
     assert!(sink.hands.windows(2).all(|w| w[0].stamp_ns < w[1].stamp_ns));
     // The before-lift frame is the hand state published at the close.
     let closed = sink
