@@ -302,3 +302,34 @@ fn the_trial_log_bench_runs_and_compares_with_raw_mcap() {
     let bad = handful(&["bench", "trial-log", "--trials", "0"]);
     assert!(String::from_utf8_lossy(&bad.stderr).contains("at least 1"));
 }
+
+#[test]
+fn file_errors_say_it_once() {
+    let dir = tmp("errors");
+    let file = dir.join("afile");
+    std::fs::write(&file, b"x").unwrap();
+    let out = handful(&["collect", "--out", file.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("afile"), "{err}");
+    assert_eq!(err.matches("os error").count(), 1, "{err}");
+    let out = handful(&[
+        "sim",
+        "trial",
+        "--count",
+        "60",
+        "--record",
+        "/no/such/dir/x.mcap",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("/no/such/dir/x.mcap") && err.matches("os error").count() == 1,
+        "{err}"
+    );
+    let bad = dir.join("cfg.json");
+    std::fs::write(&bad, "{\"bin\": 3}").unwrap();
+    refused(
+        &["sim", "trial", "--config", bad.to_str().unwrap()],
+        "cfg.json, line 1",
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}

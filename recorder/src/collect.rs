@@ -251,11 +251,8 @@ pub enum CollectError {
     Sim(#[from] handful_bridge::sim::SimError),
     #[error(transparent)]
     Write(#[from] crate::writer::WriteError),
-    #[error("output directory {path}: {source}")]
-    Dir {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("output directory {path}: {error}")]
+    Dir { path: String, error: std::io::Error },
     #[error("bad request: {0}")]
     Bad(String),
 }
@@ -317,9 +314,9 @@ fn file_name(shard: Shard, k: usize) -> String {
 }
 
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> CollectError + '_ {
-    move |source| CollectError::Dir {
+    move |error| CollectError::Dir {
         path: path.display().to_string(),
-        source,
+        error,
     }
 }
 

@@ -31,11 +31,8 @@ pub enum Record {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError {
-    #[error("{path}: {source}")]
-    Open {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("{path}: {error}")]
+    Open { path: String, error: std::io::Error },
     #[error("{0}: empty file")]
     Empty(String),
     #[error("{0}: not an MCAP file (no MCAP magic at the start)")]
@@ -91,9 +88,9 @@ pub fn scan_file_raw(
     path: &Path,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
 ) -> Result<LogScan, ReadError> {
-    let file = File::open(path).map_err(|source| ReadError::Open {
+    let file = File::open(path).map_err(|error| ReadError::Open {
         path: path.display().to_string(),
-        source,
+        error,
     })?;
     scan_raw_from(BufReader::new(file), &path.display().to_string(), on_raw)
 }
@@ -198,9 +195,9 @@ pub fn scan_raw_from(
     name: &str,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
 ) -> Result<LogScan, ReadError> {
-    let open_err = |source| ReadError::Open {
+    let open_err = |error| ReadError::Open {
         path: name.to_string(),
-        source,
+        error,
     };
     let mut magic = [0u8; 8];
     let n = read_up_to(&mut input, &mut magic).map_err(open_err)?;

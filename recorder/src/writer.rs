@@ -18,17 +18,14 @@ use crate::format::{
 
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
-    #[error("trial log {path}: {source}")]
-    Create {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("trial log {path}: {error}")]
+    Create { path: String, error: std::io::Error },
     #[error("trial log: {0}")]
     Mcap(#[from] mcap::McapError),
-    #[error("trial log: encoding a {schema} message: {source}")]
+    #[error("trial log: encoding a {schema} message: {error}")]
     Encode {
         schema: &'static str,
-        source: serde_json::Error,
+        error: serde_json::Error,
     },
 }
 
@@ -68,9 +65,9 @@ impl TrialLogWriter<BufWriter<File>> {
         session: SessionInfo,
         compression: Compression,
     ) -> Result<Self, WriteError> {
-        let file = File::create(path).map_err(|source| WriteError::Create {
+        let file = File::create(path).map_err(|error| WriteError::Create {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
         Self::new(BufWriter::new(file), session, compression)
     }
@@ -140,9 +137,9 @@ impl<W: Write + Seek> TrialLogWriter<W> {
     /// Writes one message of `robot`, stamped with its sensor time.
     pub fn write<M: Message>(&mut self, robot: &RobotName, m: &M) -> Result<(), WriteError> {
         let channel_id = self.channel(robot, M::TOPIC)?;
-        let data = serde_json::to_vec(m).map_err(|source| WriteError::Encode {
+        let data = serde_json::to_vec(m).map_err(|error| WriteError::Encode {
             schema: M::SCHEMA_NAME,
-            source,
+            error,
         })?;
         let seq = self.sequence.entry(channel_id).or_insert(0);
         let header = mcap::records::MessageHeader {
