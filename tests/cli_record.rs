@@ -325,6 +325,36 @@ fn file_errors_say_it_once() {
         err.contains("/no/such/dir/x.mcap") && err.matches("os error").count() == 1,
         "{err}"
     );
+    // An existing recording is never overwritten.
+    let log = dir.join("kept.mcap");
+    std::fs::write(&log, b"precious").unwrap();
+    refused(
+        &[
+            "sim",
+            "trial",
+            "--count",
+            "60",
+            "--record",
+            log.to_str().unwrap(),
+        ],
+        "exists already",
+    );
+    let src = dir.join("src.mcap");
+    assert!(handful(&[
+        "sim",
+        "trial",
+        "--count",
+        "60",
+        "--record",
+        src.to_str().unwrap()
+    ])
+    .status
+    .success());
+    refused(
+        &["recover", src.to_str().unwrap(), log.to_str().unwrap()],
+        "exists already",
+    );
+    assert_eq!(std::fs::read(&log).unwrap(), b"precious");
     let bad = dir.join("cfg.json");
     std::fs::write(&bad, "{\"bin\": 3}").unwrap();
     refused(

@@ -20,6 +20,8 @@ use crate::format::{
 pub enum WriteError {
     #[error("trial log {path}: {error}")]
     Create { path: String, error: std::io::Error },
+    #[error("trial log {0} exists already: choose another name or move it away (nothing is overwritten)")]
+    Exists(String),
     #[error("trial log: {0}")]
     Mcap(#[from] mcap::McapError),
     #[error("trial log: encoding a {schema} message: {error}")]
@@ -59,16 +61,24 @@ pub struct TrialLogWriter<W: Write + Seek> {
 }
 
 impl TrialLogWriter<BufWriter<File>> {
-    /// Creates `path` (replacing any file there).
+    /// Creates `path`; refuses if a file is there already.
     pub fn create(
         path: &Path,
         session: SessionInfo,
         compression: Compression,
     ) -> Result<Self, WriteError> {
-        let file = File::create(path).map_err(|error| WriteError::Create {
-            path: path.display().to_string(),
-            error,
-        })?;
+        // Never over an existing recording: what is recorded stays.
+        let file = File::options()
+            .write(true)
+            .create_new(true)
+            .open(path)
+            .map_err(|error| match error.kind() {
+                std::io::ErrorKind::AlreadyExists => WriteError::Exists(path.display().to_string()),
+                _ => WriteError::Create {
+                    path: path.display().to_string(),
+                    error,
+                },
+            })?;
         Self::new(BufWriter::new(file), session, compression)
     }
 }

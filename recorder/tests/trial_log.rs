@@ -217,10 +217,10 @@ fn recovery_of_a_cut_file_keeps_every_message_before_the_cut_chunk() {
     let dir = std::env::temp_dir().join(format!("handful-recover-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     for frac in [0.3, 0.6, 0.95] {
-        let cut = dir.join("cut.mcap");
+        let cut = dir.join(format!("cut-{frac}.mcap"));
         std::fs::write(&cut, &bytes[..(bytes.len() as f64 * frac) as usize]).unwrap();
         let (_, readable) = read_all(&std::fs::read(&cut).unwrap());
-        let out = dir.join("recovered.mcap");
+        let out = dir.join(format!("recovered-{frac}.mcap"));
         let rep = recover::recover(&cut, &out).unwrap();
         assert!(!rep.input_was_complete && !rep.problems.is_empty());
         let (scan, recs) = read_all(&std::fs::read(&out).unwrap());
