@@ -4,11 +4,13 @@
 //! (the hand and arm state) to a [`CountEstimate`]. So far the paper's two
 //! analytical baselines: [`force::ForceRegression`] (vertical tactile force
 //! against the count) and [`volume::VolumeBound`] (the grasp's convex hull
-//! as an upper bound); [`eval`] computes the paper's tables.
+//! as an upper bound); [`eval`] computes the paper's tables; [`mlp`] is the
+//! candle classifier body the data-driven ensemble is built from.
 
 pub mod eval;
 pub mod features;
 pub mod force;
+pub mod mlp;
 pub mod volume;
 
 use handful_core::fixed::{FixedStr, Maybe};

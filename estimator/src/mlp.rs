@@ -1,0 +1,247 @@
+//! The paper's classifier body in candle: FC 256-128-64 with ReLU and
+//! dropout 0.5, then the output layer (5 classes, or 1 for regression);
+//! trained with Adam (lr 0.001, batch 500), cross-entropy and class-weight
+//! oversampling. Initialisation and dropout draw from a seeded stream, so
+//! training is reproducible (candle's own CPU generator cannot be seeded).
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{linear, Linear, Module, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// The hidden widths of the paper's classifiers.
+pub const HIDDEN: [usize; 3] = [256, 128, 64];
+
+pub struct Mlp {
+    layers: Vec<Linear>,
+    pub dropout: f32,
+}
+
+impl Mlp {
+    pub fn new(
+        vb: VarBuilder,
+        inputs: usize,
+        outputs: usize,
+        dropout: f32,
+    ) -> candle_core::Result<Self> {
+        let mut dims = vec![inputs];
+        dims.extend(HIDDEN);
+        dims.push(outputs);
+        let layers = dims
+            .windows(2)
+            .enumerate()
+            .map(|(i, w)| linear(w[0], w[1], vb.pp(format!("fc{i}"))))
+            .collect::<candle_core::Result<_>>()?;
+        Ok(Mlp { layers, dropout })
+    }
+
+    /// Logits (or the regression output). `masks` supplies dropout in
+    /// training; None at inference.
+    pub fn forward(
+        &self,
+        x: &Tensor,
+        mut masks: Option<&mut DropoutMasks>,
+    ) -> candle_core::Result<Tensor> {
+        let mut h = x.clone();
+        let last = self.layers.len() - 1;
+        for (i, l) in self.layers.iter().enumerate() {
+            h = l.forward(&h)?;
+            if i < last {
+                h = h.relu()?;
+                if let Some(m) = masks.as_deref_mut() {
+                    h = m.apply(&h, self.dropout)?;
+                }
+            }
+        }
+        Ok(h)
+    }
+}
+
+/// Seeded dropout masks.
+pub struct DropoutMasks {
+    rng: ChaCha8Rng,
+}
+
+impl DropoutMasks {
+    pub fn new(seed: u64) -> Self {
+        DropoutMasks {
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0d40_5eed),
+        }
+    }
+
+    fn apply(&mut self, h: &Tensor, p: f32) -> candle_core::Result<Tensor> {
+        if p <= 0.0 {
+            return Ok(h.clone());
+        }
+        let keep = 1.0 - p;
+        let n = h.elem_count();
+        let mask: Vec<f32> = (0..n)
+            .map(|_| {
+                if self.rng.random::<f32>() < keep {
+                    1.0 / keep
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        h * Tensor::from_vec(mask, h.shape(), h.device())?
+    }
+}
+
+/// Re-initialises every variable (in name order) from `seed`: weights and
+/// biases uniform in +-1/sqrt(fan in), like candle's default but
+/// reproducible.
+pub fn seed_vars(varmap: &VarMap, seed: u64) -> candle_core::Result<()> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let data = varmap.data().lock().expect("var map lock");
+    let mut names: Vec<&String> = data.keys().collect();
+    names.sort();
+    for name in names {
+        let var: &Var = &data[name];
+        let dims = var.dims().to_vec();
+        // Linear weights are (out, in); biases (out): fan in is the last
+        // weight dimension.
+        let fan_in = if dims.len() == 2 {
+            dims[1]
+        } else {
+            dims[0].max(1)
+        };
+        let bound = 1.0 / (fan_in as f32).sqrt();
+        let values: Vec<f32> = (0..var.elem_count())
+            .map(|_| rng.random_range(-bound..bound))
+            .collect();
+        var.set(&Tensor::from_vec(values, dims.as_slice(), var.device())?)?;
+    }
+    Ok(())
+}
+
+/// Training settings, the paper's by default (but fewer epochs).
+#[derive(Clone, Debug)]
+pub struct TrainConfig {
+    pub epochs: usize,
+    pub batch: usize,
+    pub learning_rate: f64,
+    pub dropout: f32,
+    /// Draw each epoch's samples with weights inverse to their class's
+    /// frequency (the paper's oversampling).
+    pub oversample: bool,
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            epochs: 3000,
+            batch: 500,
+            learning_rate: 1e-3,
+            dropout: 0.5,
+            oversample: true,
+            seed: 1,
+        }
+    }
+}
+
+/// A trained classifier and its loss per epoch.
+pub struct Trained {
+    pub varmap: VarMap,
+    pub model: Mlp,
+    pub losses: Vec<f32>,
+}
+
+/// Trains a classifier over `classes` classes on rows `x` (each `inputs`
+/// long, already normalised) and labels `y` (class indices).
+pub fn train_classifier(
+    x: &[Vec<f32>],
+    y: &[u32],
+    classes: usize,
+    cfg: &TrainConfig,
+) -> candle_core::Result<Trained> {
+    if x.is_empty() || x.len() != y.len() {
+        candle_core::bail!(
+            "need as many labels as rows, and at least one ({} rows, {} labels)",
+            x.len(),
+            y.len()
+        );
+    }
+    let inputs = x[0].len();
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+    let model = Mlp::new(vb, inputs, classes, cfg.dropout)?;
+    seed_vars(&varmap, cfg.seed)?;
+    let mut opt = candle_nn::AdamW::new(
+        varmap.all_vars(),
+        ParamsAdamW {
+            lr: cfg.learning_rate,
+            weight_decay: 0.0,
+            ..ParamsAdamW::default()
+        },
+    )?;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(1));
+    let mut masks = DropoutMasks::new(cfg.seed);
+    // Sampling weights: inverse class frequency.
+    let mut freq = vec![0usize; classes];
+    for &c in y {
+        freq[c as usize] += 1;
+    }
+    let weights: Vec<f64> = y
+        .iter()
+        .map(|&c| {
+            if cfg.oversample {
+                1.0 / freq[c as usize] as f64
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let total: f64 = weights.iter().sum();
+    let mut cumulative = Vec::with_capacity(weights.len());
+    let mut acc = 0.0;
+    for w in &weights {
+        acc += w / total;
+        cumulative.push(acc);
+    }
+    let mut losses = Vec::with_capacity(cfg.epochs);
+    for _ in 0..cfg.epochs {
+        let order: Vec<usize> = (0..x.len())
+            .map(|_| {
+                let u: f64 = rng.random();
+                cumulative.partition_point(|c| *c < u).min(x.len() - 1)
+            })
+            .collect();
+        let mut epoch_loss = 0.0;
+        let mut batches = 0;
+        for chunk in order.chunks(cfg.batch.max(1)) {
+            let flat: Vec<f32> = chunk.iter().flat_map(|&i| x[i].iter().copied()).collect();
+            let xb = Tensor::from_vec(flat, (chunk.len(), inputs), &dev)?;
+            let yb = Tensor::from_vec(
+                chunk.iter().map(|&i| y[i]).collect::<Vec<u32>>(),
+                chunk.len(),
+                &dev,
+            )?;
+            let logits = model.forward(&xb, Some(&mut masks))?;
+            let loss = candle_nn::loss::cross_entropy(&logits, &yb)?;
+            opt.backward_step(&loss)?;
+            epoch_loss += loss.to_scalar::<f32>()?;
+            batches += 1;
+        }
+        losses.push(epoch_loss / batches as f32);
+    }
+    Ok(Trained {
+        varmap,
+        model,
+        losses,
+    })
+}
+
+/// Class probabilities for rows `x`.
+pub fn predict(model: &Mlp, x: &[Vec<f32>]) -> candle_core::Result<Vec<Vec<f32>>> {
+    if x.is_empty() {
+        return Ok(Vec::new());
+    }
+    let inputs = x[0].len();
+    let flat: Vec<f32> = x.iter().flat_map(|r| r.iter().copied()).collect();
+    let xb = Tensor::from_vec(flat, (x.len(), inputs), &Device::Cpu)?;
+    let probs = candle_nn::ops::softmax_last_dim(&model.forward(&xb, None)?)?;
+    probs.to_vec2::<f32>()
+}
