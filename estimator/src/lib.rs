@@ -7,6 +7,7 @@
 //! as an upper bound); [`eval`] computes the paper's tables; [`mlp`] is the
 //! candle classifier body the data-driven ensemble is built from.
 
+pub mod autoencoder;
 pub mod eval;
 pub mod features;
 pub mod force;

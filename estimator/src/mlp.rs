@@ -69,7 +69,7 @@ impl DropoutMasks {
         }
     }
 
-    fn apply(&mut self, h: &Tensor, p: f32) -> candle_core::Result<Tensor> {
+    pub fn apply(&mut self, h: &Tensor, p: f32) -> candle_core::Result<Tensor> {
         if p <= 0.0 {
             return Ok(h.clone());
         }
