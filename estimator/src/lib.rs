@@ -4,10 +4,13 @@
 //! (the hand and arm state) to a [`CountEstimate`]. So far the paper's two
 //! analytical baselines: [`force::ForceRegression`] (vertical tactile force
 //! against the count) and [`volume::VolumeBound`] (the grasp's convex hull
-//! as an upper bound); [`eval`] computes the paper's tables; [`mlp`] is the
-//! candle classifier body the data-driven ensemble is built from.
+//! as an upper bound); [`eval`] computes the paper's tables. The paper's
+//! data-driven ensemble is built in candle: [`mlp`] (the classifiers'
+//! body), [`autoencoder`] (the pad autoencoders) and [`ensemble`] (the
+//! three classifiers on raw and encoded inputs, averaged).
 
 pub mod autoencoder;
+pub mod ensemble;
 pub mod eval;
 pub mod features;
 pub mod force;

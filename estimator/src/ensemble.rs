@@ -1,0 +1,334 @@
+//! The paper's data-driven ensemble: three pad autoencoders (palm; the
+//! fixed finger F3; F1 and F2 sharing one) give 4 x 6 codes; three
+//! classifiers (naive on the 106 raw inputs, encoder on 34 inputs: the 7
+//! joints, the 24 codes and the 3 strain gauges, encoder-regression on the
+//! same 34 with one output); P is the mean of their distributions.
+//!
+//! The regression output r becomes a distribution by splitting its mass
+//! between the two classes around it: r clamped to [0, 4], P(floor r) =
+//! 1 - frac(r), P(ceil r) = frac(r). Its mean is then r itself, so the
+//! ensemble's expected count keeps the regressor's information.
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use handful_core::msg::{HandState, COUNT_CLASSES};
+
+use crate::autoencoder::{pad_image, train_autoencoder, Autoencoder, PadKind, TrainedAutoencoder};
+use crate::mlp::{predict, seed_vars, train_classifier, DropoutMasks, Mlp, TrainConfig};
+
+/// Per-input z-score normalisation, fitted on training rows.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Normaliser {
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+impl Normaliser {
+    pub fn fit(rows: &[Vec<f32>]) -> Self {
+        let n = rows.len().max(1) as f32;
+        let k = rows.first().map_or(0, Vec::len);
+        let mean: Vec<f32> = (0..k)
+            .map(|j| rows.iter().map(|r| r[j]).sum::<f32>() / n)
+            .collect();
+        let std = (0..k)
+            .map(|j| {
+                let v = rows.iter().map(|r| (r[j] - mean[j]).powi(2)).sum::<f32>() / n;
+                // Constant inputs pass through unscaled.
+                if v > 1e-12 {
+                    v.sqrt()
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        Normaliser { mean, std }
+    }
+
+    pub fn apply(&self, row: &[f32]) -> Vec<f32> {
+        row.iter()
+            .zip(self.mean.iter().zip(&self.std))
+            .map(|(v, (m, s))| (v - m) / s)
+            .collect()
+    }
+}
+
+/// A regression output as a distribution over the count classes.
+pub fn regression_distribution(r: f32) -> [f32; COUNT_CLASSES] {
+    let top = (COUNT_CLASSES - 1) as f32;
+    let r = if r.is_finite() {
+        r.clamp(0.0, top)
+    } else {
+        0.0
+    };
+    let lo = r.floor();
+    let frac = r - lo;
+    let mut p = [0.0; COUNT_CLASSES];
+    p[lo as usize] += 1.0 - frac;
+    if frac > 0.0 {
+        p[lo as usize + 1] += frac;
+    }
+    p
+}
+
+/// The paper's 106 raw inputs of a hand state.
+pub fn raw_inputs(h: &HandState) -> Vec<f32> {
+    let t = &h.tactile;
+    h.joints
+        .iter()
+        .chain(t.palm.iter().chain(&t.f1).chain(&t.f2).chain(&t.f3))
+        .chain(&h.strain)
+        .map(|v| *v as f32)
+        .collect()
+}
+
+/// Training settings of the whole ensemble.
+#[derive(Clone, Debug)]
+pub struct EnsembleConfig {
+    pub classifier: TrainConfig,
+    pub autoencoder_epochs: usize,
+}
+
+pub struct Ensemble {
+    pub palm: TrainedAutoencoder,
+    pub f3: TrainedAutoencoder,
+    pub f12: TrainedAutoencoder,
+    pub naive: (VarMap, Mlp),
+    pub encoder: (VarMap, Mlp),
+    pub regression: (VarMap, Mlp),
+    pub raw_norm: Normaliser,
+    pub coded_norm: Normaliser,
+    /// Normalisation of the tactile images fed to the autoencoders.
+    pub pad_scale: f32,
+}
+
+fn codes(ae: &Autoencoder, images: &[[f32; 24]]) -> candle_core::Result<Vec<Vec<f32>>> {
+    let flat: Vec<f32> = images.iter().flat_map(|i| i.iter().copied()).collect();
+    let x = Tensor::from_vec(flat, (images.len(), 24), &Device::Cpu)?;
+    ae.encode(&x, None)?.to_vec2::<f32>()
+}
+
+impl Ensemble {
+    fn pads(&self, h: &HandState) -> [[f32; 24]; 4] {
+        let s = self.pad_scale;
+        let t = &h.tactile;
+        let img = |k, c| pad_image(k, c).map(|v| v / s);
+        [
+            img(PadKind::Palm, &t.palm),
+            img(PadKind::Finger, &t.f1),
+            img(PadKind::Finger, &t.f2),
+            img(PadKind::Finger, &t.f3),
+        ]
+    }
+
+    /// The 34 encoder inputs: 7 joints, palm/F1/F2/F3 codes, 3 strain.
+    pub fn coded_inputs(&self, hands: &[HandState]) -> candle_core::Result<Vec<Vec<f32>>> {
+        let pads: Vec<[[f32; 24]; 4]> = hands.iter().map(|h| self.pads(h)).collect();
+        let pick = |k: usize| pads.iter().map(|p| p[k]).collect::<Vec<_>>();
+        let (palm, f1, f2, f3) = (
+            codes(&self.palm.model, &pick(0))?,
+            codes(&self.f12.model, &pick(1))?,
+            codes(&self.f12.model, &pick(2))?,
+            codes(&self.f3.model, &pick(3))?,
+        );
+        Ok(hands
+            .iter()
+            .enumerate()
+            .map(|(i, h)| {
+                let mut v: Vec<f32> = h.joints.iter().map(|x| *x as f32).collect();
+                for c in [&palm[i], &f1[i], &f2[i], &f3[i]] {
+                    v.extend_from_slice(c);
+                }
+                v.extend(h.strain.iter().map(|x| *x as f32));
+                v
+            })
+            .collect())
+    }
+
+    /// P for each hand state: the mean of the three distributions.
+    pub fn predict(&self, hands: &[HandState]) -> candle_core::Result<Vec<[f32; COUNT_CLASSES]>> {
+        let raw: Vec<Vec<f32>> = hands
+            .iter()
+            .map(|h| self.raw_norm.apply(&raw_inputs(h)))
+            .collect();
+        let coded: Vec<Vec<f32>> = self
+            .coded_inputs(hands)?
+            .iter()
+            .map(|r| self.coded_norm.apply(r))
+            .collect();
+        let pn = predict(&self.naive.1, &raw)?;
+        let pe = predict(&self.encoder.1, &coded)?;
+        let flat: Vec<f32> = coded.iter().flatten().copied().collect();
+        let x = Tensor::from_vec(flat, (coded.len(), 34), &Device::Cpu)?;
+        let r = self
+            .regression
+            .1
+            .forward(&x, None)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        Ok((0..hands.len())
+            .map(|i| {
+                let pr = regression_distribution(r[i]);
+                std::array::from_fn(|k| (pn[i][k] + pe[i][k] + pr[k]) / 3.0)
+            })
+            .collect())
+    }
+}
+
+/// Trains the regressor (34 inputs, one output) with MSE.
+fn train_regressor(
+    x: &[Vec<f32>],
+    y: &[u32],
+    cfg: &TrainConfig,
+) -> candle_core::Result<(VarMap, Mlp)> {
+    let dev = Device::Cpu;
+    let varmap = VarMap::new();
+    let model = Mlp::new(
+        VarBuilder::from_varmap(&varmap, DType::F32, &dev),
+        x[0].len(),
+        1,
+        cfg.dropout,
+    )?;
+    seed_vars(&varmap, cfg.seed ^ 0x5e_9e55)?;
+    let mut opt = candle_nn::AdamW::new(
+        varmap.all_vars(),
+        ParamsAdamW {
+            lr: cfg.learning_rate,
+            weight_decay: 0.0,
+            ..ParamsAdamW::default()
+        },
+    )?;
+    let mut masks = DropoutMasks::new(cfg.seed ^ 0x5e_9e55);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5e_9e55);
+    for _ in 0..cfg.epochs {
+        let mut order: Vec<usize> = (0..x.len()).collect();
+        for i in (1..order.len()).rev() {
+            order.swap(i, rng.random_range(0..=i));
+        }
+        for chunk in order.chunks(cfg.batch.max(1)) {
+            let flat: Vec<f32> = chunk.iter().flat_map(|&i| x[i].iter().copied()).collect();
+            let xb = Tensor::from_vec(flat, (chunk.len(), x[0].len()), &dev)?;
+            let yb = Tensor::from_vec(
+                chunk.iter().map(|&i| y[i] as f32).collect::<Vec<_>>(),
+                (chunk.len(), 1),
+                &dev,
+            )?;
+            let loss = candle_nn::loss::mse(&model.forward(&xb, Some(&mut masks))?, &yb)?;
+            opt.backward_step(&loss)?;
+        }
+    }
+    Ok((varmap, model))
+}
+
+/// Trains the whole ensemble on before-lift hand states and labels (class
+/// indices: counts of 4 or more are class 4).
+pub fn train_ensemble(
+    hands: &[HandState],
+    labels: &[u32],
+    cfg: &EnsembleConfig,
+) -> candle_core::Result<Ensemble> {
+    if hands.is_empty() || hands.len() != labels.len() {
+        candle_core::bail!(
+            "need one label per hand state, and at least one ({} and {})",
+            hands.len(),
+            labels.len()
+        );
+    }
+    let classes: Vec<u32> = labels
+        .iter()
+        .map(|l| (*l).min(COUNT_CLASSES as u32 - 1))
+        .collect();
+    // One scale for all pads: their largest reading.
+    let pad_scale = hands
+        .iter()
+        .flat_map(|h| {
+            h.tactile
+                .palm
+                .iter()
+                .chain(&h.tactile.f1)
+                .chain(&h.tactile.f2)
+                .chain(&h.tactile.f3)
+        })
+        .fold(0.0f64, |m, v| m.max(*v))
+        .max(1e-6) as f32;
+    let scaled = |k, c: &[f64; 24]| pad_image(k, c).map(|v| v / pad_scale);
+    let palm_imgs: Vec<[f32; 24]> = hands
+        .iter()
+        .map(|h| scaled(PadKind::Palm, &h.tactile.palm))
+        .collect();
+    let f3_imgs: Vec<[f32; 24]> = hands
+        .iter()
+        .map(|h| scaled(PadKind::Finger, &h.tactile.f3))
+        .collect();
+    let f12_imgs: Vec<[f32; 24]> = hands
+        .iter()
+        .flat_map(|h| {
+            [
+                scaled(PadKind::Finger, &h.tactile.f1),
+                scaled(PadKind::Finger, &h.tactile.f2),
+            ]
+        })
+        .collect();
+    let (e, b, s) = (
+        cfg.autoencoder_epochs,
+        cfg.classifier.batch,
+        cfg.classifier.seed,
+    );
+    let palm = train_autoencoder(&palm_imgs, e, b, s)?;
+    let f3 = train_autoencoder(&f3_imgs, e, b, s + 1)?;
+    let f12 = train_autoencoder(&f12_imgs, e, b, s + 2)?;
+    let raw: Vec<Vec<f32>> = hands.iter().map(raw_inputs).collect();
+    let raw_norm = Normaliser::fit(&raw);
+    let raw: Vec<Vec<f32>> = raw.iter().map(|r| raw_norm.apply(r)).collect();
+    let naive = train_classifier(&raw, &classes, COUNT_CLASSES, &cfg.classifier)?;
+    let mut ens = Ensemble {
+        palm,
+        f3,
+        f12,
+        naive: (naive.varmap, naive.model),
+        encoder: (
+            VarMap::new(),
+            Mlp::new(
+                VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
+                34,
+                COUNT_CLASSES,
+                0.5,
+            )?,
+        ),
+        regression: (
+            VarMap::new(),
+            Mlp::new(
+                VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
+                34,
+                1,
+                0.5,
+            )?,
+        ),
+        raw_norm,
+        coded_norm: Normaliser {
+            mean: vec![0.0; 34],
+            std: vec![1.0; 34],
+        },
+        pad_scale,
+    };
+    let coded = ens.coded_inputs(hands)?;
+    ens.coded_norm = Normaliser::fit(&coded);
+    let coded: Vec<Vec<f32>> = coded.iter().map(|r| ens.coded_norm.apply(r)).collect();
+    let enc_cfg = TrainConfig {
+        seed: s + 3,
+        ..cfg.classifier.clone()
+    };
+    let encoder = train_classifier(&coded, &classes, COUNT_CLASSES, &enc_cfg)?;
+    ens.encoder = (encoder.varmap, encoder.model);
+    ens.regression = train_regressor(
+        &coded,
+        &classes,
+        &TrainConfig {
+            seed: s + 4,
+            ..cfg.classifier.clone()
+        },
+    )?;
+    Ok(ens)
+}

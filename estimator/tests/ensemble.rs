@@ -1,0 +1,90 @@
+//! The ensemble end to end on simulated trials.
+
+use handful_core::msg::ObjectKind;
+use handful_estimator::ensemble::*;
+use handful_estimator::mlp::TrainConfig;
+use handful_recorder::collect::*;
+use handful_recorder::dataset::*;
+
+#[test]
+fn the_regression_becomes_a_distribution_with_its_mean() {
+    assert_eq!(regression_distribution(1.25), [0.0, 0.75, 0.25, 0.0, 0.0]);
+    assert_eq!(regression_distribution(-3.0), [1.0, 0.0, 0.0, 0.0, 0.0]);
+    assert_eq!(regression_distribution(9.0), [0.0, 0.0, 0.0, 0.0, 1.0]);
+    assert_eq!(regression_distribution(f32::NAN), [1.0, 0.0, 0.0, 0.0, 0.0]);
+    let p = regression_distribution(2.6);
+    let mean: f32 = p.iter().enumerate().map(|(k, v)| k as f32 * v).sum();
+    assert!((mean - 2.6).abs() < 1e-6);
+}
+
+#[test]
+fn normalising_centres_and_scales_and_leaves_constants_alone() {
+    let rows = vec![vec![1.0, 5.0], vec![3.0, 5.0]];
+    let n = Normaliser::fit(&rows);
+    assert_eq!(n.apply(&[1.0, 5.0]), vec![-1.0, 0.0]);
+    assert_eq!(n.apply(&[3.0, 7.0]), vec![1.0, 2.0]);
+}
+
+#[test]
+fn the_ensemble_trains_on_trials_and_gives_distributions() {
+    let out = std::env::temp_dir().join(format!("handful-ensemble-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let req = CollectRequest {
+        kind: ObjectKind::Ball,
+        count: 150,
+        out: out.clone(),
+        grid: Grid::Quick,
+        repeats: 3,
+        profile: "bh8-real".into(),
+        seed: 21,
+        jobs: 2,
+        shard: Shard::default(),
+        per_file: 100,
+        compression: handful_recorder::Compression::Zstd,
+        config: handful_bridge::sim::SimConfig::default(),
+        selected: None,
+    };
+    let m = collect(&req, &|_, _| {}).unwrap();
+    let files: Vec<_> = m.files.iter().map(|f| out.join(&f.name)).collect();
+    let (mut hands, mut labels) = (Vec::new(), Vec::new());
+    read_trials(&files, DatasetOptions::default(), &mut |r| {
+        hands.push(r.before_lift.hand);
+        labels.push(r.label);
+    })
+    .unwrap();
+    assert_eq!(hands.len(), 27);
+    let cfg = EnsembleConfig {
+        classifier: TrainConfig {
+            epochs: 30,
+            batch: 16,
+            ..TrainConfig::default()
+        },
+        autoencoder_epochs: 5,
+    };
+    let ens = train_ensemble(&hands, &labels, &cfg).unwrap();
+    let p = ens.predict(&hands).unwrap();
+    assert_eq!(p.len(), 27);
+    for d in &p {
+        assert!((d.iter().sum::<f32>() - 1.0).abs() < 1e-4, "{d:?}");
+        assert!(d.iter().all(|v| *v >= 0.0));
+    }
+    assert_eq!(ens.coded_inputs(&hands[..1]).unwrap()[0].len(), 34);
+    // Trained on these trials, it beats always answering "0".
+    let right = p
+        .iter()
+        .zip(&labels)
+        .filter(|(d, l)| {
+            (0..5).max_by(|&a, &b| d[a].total_cmp(&d[b])).unwrap() as u32 == (**l).min(4)
+        })
+        .count();
+    let zeros = labels.iter().filter(|l| **l == 0).count();
+    assert!(right >= zeros, "{right} right vs {zeros} zeros");
+    // Same seeds, same ensemble.
+    let again = train_ensemble(&hands, &labels, &cfg).unwrap();
+    assert_eq!(
+        again.predict(&hands[..3]).unwrap(),
+        ens.predict(&hands[..3]).unwrap()
+    );
+    assert!(train_ensemble(&[], &[], &cfg).is_err());
+    std::fs::remove_dir_all(out).unwrap();
+}
