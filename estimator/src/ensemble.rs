@@ -332,3 +332,172 @@ pub fn train_ensemble(
     )?;
     Ok(ens)
 }
+
+/// What a saved ensemble says about itself (`card.json`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModelCard {
+    pub format: String,
+    pub version: u32,
+    pub object_kind: handful_core::msg::ObjectKind,
+    pub raw_inputs: usize,
+    pub coded_inputs: usize,
+    pub classes: Vec<String>,
+    pub raw_mean: Vec<f32>,
+    pub raw_std: Vec<f32>,
+    pub coded_mean: Vec<f32>,
+    pub coded_std: Vec<f32>,
+    pub pad_scale: f32,
+}
+
+pub const CARD_FORMAT: &str = "handful-ensemble";
+pub const CARD_VERSION: u32 = 1;
+const PARTS: [&str; 6] = ["palm", "f3", "f12", "naive", "encoder", "regression"];
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("model {path}: {why}")]
+    Bad { path: String, why: String },
+    #[error("model {path} is for {found:?} objects, the data are {wanted:?}")]
+    WrongKind {
+        path: String,
+        found: handful_core::msg::ObjectKind,
+        wanted: handful_core::msg::ObjectKind,
+    },
+}
+
+impl Ensemble {
+    fn vars(&self) -> [&VarMap; 6] {
+        [
+            &self.palm.varmap,
+            &self.f3.varmap,
+            &self.f12.varmap,
+            &self.naive.0,
+            &self.encoder.0,
+            &self.regression.0,
+        ]
+    }
+
+    /// Writes the weights (safetensors, one file per part) and `card.json`.
+    pub fn save(
+        &self,
+        dir: &std::path::Path,
+        object_kind: handful_core::msg::ObjectKind,
+    ) -> Result<(), ModelError> {
+        let bad = |why: String| ModelError::Bad {
+            path: dir.display().to_string(),
+            why,
+        };
+        std::fs::create_dir_all(dir).map_err(|e| bad(e.to_string()))?;
+        for (name, vars) in PARTS.iter().zip(self.vars()) {
+            vars.save(dir.join(format!("{name}.safetensors")))
+                .map_err(|e| bad(e.to_string()))?;
+        }
+        let card = ModelCard {
+            format: CARD_FORMAT.into(),
+            version: CARD_VERSION,
+            object_kind,
+            raw_inputs: self.raw_norm.mean.len(),
+            coded_inputs: self.coded_norm.mean.len(),
+            classes: ["0", "1", "2", "3", ">=4"].map(String::from).to_vec(),
+            raw_mean: self.raw_norm.mean.clone(),
+            raw_std: self.raw_norm.std.clone(),
+            coded_mean: self.coded_norm.mean.clone(),
+            coded_std: self.coded_norm.std.clone(),
+            pad_scale: self.pad_scale,
+        };
+        std::fs::write(
+            dir.join("card.json"),
+            serde_json::to_string_pretty(&card).expect("serialises"),
+        )
+        .map_err(|e| bad(e.to_string()))
+    }
+
+    /// Loads a saved ensemble, refusing one made for another object kind,
+    /// another format version or other input sizes, and naming the file
+    /// that is missing or corrupt.
+    pub fn load(
+        dir: &std::path::Path,
+        object_kind: handful_core::msg::ObjectKind,
+    ) -> Result<(Ensemble, ModelCard), ModelError> {
+        let card_path = dir.join("card.json");
+        let bad = |path: &std::path::Path, why: String| ModelError::Bad {
+            path: path.display().to_string(),
+            why,
+        };
+        let text =
+            std::fs::read_to_string(&card_path).map_err(|e| bad(&card_path, e.to_string()))?;
+        let card: ModelCard =
+            serde_json::from_str(&text).map_err(|e| bad(&card_path, e.to_string()))?;
+        if card.format != CARD_FORMAT || card.version > CARD_VERSION {
+            return Err(bad(
+                &card_path,
+                format!(
+                    "format {} v{} is not {CARD_FORMAT} v{CARD_VERSION} or older",
+                    card.format, card.version
+                ),
+            ));
+        }
+        if card.raw_inputs != 106
+            || card.coded_inputs != 34
+            || card.raw_mean.len() != 106
+            || card.coded_mean.len() != 34
+        {
+            return Err(bad(
+                &card_path,
+                format!(
+                    "inputs {} and {}, expected 106 and 34",
+                    card.raw_inputs, card.coded_inputs
+                ),
+            ));
+        }
+        if card.object_kind != object_kind {
+            return Err(ModelError::WrongKind {
+                path: dir.display().to_string(),
+                found: card.object_kind,
+                wanted: object_kind,
+            });
+        }
+        let dev = Device::Cpu;
+        let mut maps: Vec<VarMap> = (0..6).map(|_| VarMap::new()).collect();
+        let vb = |m: &VarMap| VarBuilder::from_varmap(m, DType::F32, &dev);
+        let shape_err = |e: candle_core::Error| bad(dir, e.to_string());
+        let palm = Autoencoder::new(vb(&maps[0]), 0.5).map_err(shape_err)?;
+        let f3 = Autoencoder::new(vb(&maps[1]), 0.5).map_err(shape_err)?;
+        let f12 = Autoencoder::new(vb(&maps[2]), 0.5).map_err(shape_err)?;
+        let naive = Mlp::new(vb(&maps[3]), 106, COUNT_CLASSES, 0.5).map_err(shape_err)?;
+        let encoder = Mlp::new(vb(&maps[4]), 34, COUNT_CLASSES, 0.5).map_err(shape_err)?;
+        let regression = Mlp::new(vb(&maps[5]), 34, 1, 0.5).map_err(shape_err)?;
+        for (name, map) in PARTS.iter().zip(maps.iter_mut()) {
+            let path = dir.join(format!("{name}.safetensors"));
+            if !path.exists() {
+                return Err(bad(&path, "missing".into()));
+            }
+            map.load(&path).map_err(|e| bad(&path, e.to_string()))?;
+        }
+        let mut maps = maps.into_iter();
+        let mut next = || maps.next().expect("six parts");
+        let ae = |varmap, model| TrainedAutoencoder {
+            varmap,
+            model,
+            losses: Vec::new(),
+        };
+        let ens = Ensemble {
+            palm: ae(next(), palm),
+            f3: ae(next(), f3),
+            f12: ae(next(), f12),
+            naive: (next(), naive),
+            encoder: (next(), encoder),
+            regression: (next(), regression),
+            raw_norm: Normaliser {
+                mean: card.raw_mean.clone(),
+                std: card.raw_std.clone(),
+            },
+            coded_norm: Normaliser {
+                mean: card.coded_mean.clone(),
+                std: card.coded_std.clone(),
+            },
+            pad_scale: card.pad_scale,
+        };
+        Ok((ens, card))
+    }
+}

@@ -86,5 +86,46 @@ fn the_ensemble_trains_on_trials_and_gives_distributions() {
         ens.predict(&hands[..3]).unwrap()
     );
     assert!(train_ensemble(&[], &[], &cfg).is_err());
+
+    // Saved and loaded, it predicts the same; bad model files are named.
+    let dir = out.join("model");
+    ens.save(&dir, ObjectKind::Ball).unwrap();
+    let (loaded, card) = Ensemble::load(&dir, ObjectKind::Ball).unwrap();
+    assert_eq!(card.raw_inputs, 106);
+    assert_eq!(
+        loaded.predict(&hands[..5]).unwrap(),
+        ens.predict(&hands[..5]).unwrap()
+    );
+    let e = Ensemble::load(&dir, ObjectKind::Cube)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("Ball") && e.contains("Cube"), "{e}");
+    std::fs::write(dir.join("encoder.safetensors"), b"not tensors").unwrap();
+    let e = Ensemble::load(&dir, ObjectKind::Ball)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("encoder.safetensors"), "{e}");
+    std::fs::remove_file(dir.join("encoder.safetensors")).unwrap();
+    let e = Ensemble::load(&dir, ObjectKind::Ball)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("encoder.safetensors") && e.contains("missing"),
+        "{e}"
+    );
+    let card_text = std::fs::read_to_string(dir.join("card.json")).unwrap();
+    std::fs::write(
+        dir.join("card.json"),
+        card_text.replace("\"version\": 1", "\"version\": 9"),
+    )
+    .unwrap();
+    let e = Ensemble::load(&dir, ObjectKind::Ball)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("card.json") && e.contains("v9"), "{e}");
     std::fs::remove_dir_all(out).unwrap();
 }
