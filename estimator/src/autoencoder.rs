@@ -17,12 +17,12 @@
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{
     conv2d, conv_transpose2d, linear, Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig,
-    Linear, Module, Optimizer, ParamsAdamW, VarBuilder, VarMap,
+    Linear, Module, Optimizer, VarBuilder, VarMap,
 };
 
 use handful_core::msg::CELLS_PER_PAD;
 
-use crate::mlp::{seed_vars, DropoutMasks};
+use crate::mlp::{adam, seed_vars, DropoutMasks};
 
 /// Which layout a pad's cells come in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -138,14 +138,7 @@ pub fn train_autoencoder(
     let varmap = VarMap::new();
     let model = Autoencoder::new(VarBuilder::from_varmap(&varmap, DType::F32, &dev), 0.5)?;
     seed_vars(&varmap, seed)?;
-    let mut opt = candle_nn::AdamW::new(
-        varmap.all_vars(),
-        ParamsAdamW {
-            lr: 1e-3,
-            weight_decay: 0.0,
-            ..ParamsAdamW::default()
-        },
-    )?;
+    let mut opt = adam(&varmap, 1e-3)?;
     let mut masks = DropoutMasks::new(seed);
     let mut losses = Vec::with_capacity(epochs);
     for _ in 0..epochs {

@@ -10,14 +10,14 @@
 //! ensemble's expected count keeps the regressor's information.
 
 use candle_core::{DType, Device, Tensor};
-use candle_nn::{Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use candle_nn::{Optimizer, VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use handful_core::msg::{HandState, COUNT_CLASSES};
 
 use crate::autoencoder::{pad_image, train_autoencoder, Autoencoder, PadKind, TrainedAutoencoder};
-use crate::mlp::{predict, seed_vars, train_classifier, DropoutMasks, Mlp, TrainConfig};
+use crate::mlp::{adam, predict, seed_vars, train_classifier, DropoutMasks, Mlp, TrainConfig};
 
 /// Per-input z-score normalisation, fitted on training rows.
 #[derive(Clone, Debug, PartialEq)]
@@ -192,14 +192,7 @@ fn train_regressor(
         cfg.dropout,
     )?;
     seed_vars(&varmap, cfg.seed ^ 0x5e_9e55)?;
-    let mut opt = candle_nn::AdamW::new(
-        varmap.all_vars(),
-        ParamsAdamW {
-            lr: cfg.learning_rate,
-            weight_decay: 0.0,
-            ..ParamsAdamW::default()
-        },
-    )?;
+    let mut opt = adam(&varmap, cfg.learning_rate)?;
     let mut masks = DropoutMasks::new(cfg.seed ^ 0x5e_9e55);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5e_9e55);
     for _ in 0..cfg.epochs {

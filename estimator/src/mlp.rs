@@ -115,6 +115,18 @@ pub fn seed_vars(varmap: &VarMap, seed: u64) -> candle_core::Result<()> {
     Ok(())
 }
 
+/// The paper's optimiser: Adam (candle's AdamW without weight decay).
+pub fn adam(varmap: &VarMap, learning_rate: f64) -> candle_core::Result<candle_nn::AdamW> {
+    candle_nn::AdamW::new(
+        varmap.all_vars(),
+        ParamsAdamW {
+            lr: learning_rate,
+            weight_decay: 0.0,
+            ..ParamsAdamW::default()
+        },
+    )
+}
+
 /// Training settings, the paper's by default (but fewer epochs).
 #[derive(Clone, Debug)]
 pub struct TrainConfig {
@@ -169,14 +181,7 @@ pub fn train_classifier(
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
     let model = Mlp::new(vb, inputs, classes, cfg.dropout)?;
     seed_vars(&varmap, cfg.seed)?;
-    let mut opt = candle_nn::AdamW::new(
-        varmap.all_vars(),
-        ParamsAdamW {
-            lr: cfg.learning_rate,
-            weight_decay: 0.0,
-            ..ParamsAdamW::default()
-        },
-    )?;
+    let mut opt = adam(&varmap, cfg.learning_rate)?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(1));
     let mut masks = DropoutMasks::new(cfg.seed);
     // Sampling weights: inverse class frequency.
