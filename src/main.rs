@@ -472,17 +472,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print(&bench_trial_log(a.trials, a.repeats)?, a.json)
         }
         Command::Collect(a) => {
+            let defaults = CollectRequest::new(a.sim.objects, a.sim.count, a.out);
             let req = CollectRequest {
-                kind: a.sim.objects,
-                count: a.sim.count,
-                out: a.out,
                 grid: a.grid,
                 repeats: a.repeats,
                 profile: a.profile,
                 seed: a.seed,
-                jobs: a
-                    .jobs
-                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+                jobs: a.jobs.unwrap_or(defaults.jobs),
                 shard: a.shard,
                 per_file: a.per_file,
                 compression: a.compression,
@@ -491,6 +487,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     (Some(k), Some(from)) => Some(select_pre_grasps(from, k)?),
                     _ => None,
                 },
+                ..defaults
             };
             let bar = indicatif::ProgressBar::new(0);
             if a.json {

@@ -131,19 +131,11 @@ fn force_regression_fits_simulated_trials() {
     let out = std::env::temp_dir().join(format!("handful-force-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let req = CollectRequest {
-        kind: ObjectKind::Ball,
-        count: 150,
-        out: out.clone(),
-        grid: Grid::Quick,
         repeats: 2,
-        profile: "ideal".into(),
         seed: 3,
         jobs: 2,
-        shard: Shard::default(),
         per_file: 100,
-        compression: handful_recorder::Compression::Zstd,
-        config: handful_bridge::sim::SimConfig::default(),
-        selected: None,
+        ..CollectRequest::new(ObjectKind::Ball, 150, out.clone())
     };
     let m = collect(&req, &|_, _| {}).unwrap();
     let files: Vec<_> = m.files.iter().map(|f| out.join(&f.name)).collect();

@@ -30,19 +30,12 @@ fn the_ensemble_trains_on_trials_and_gives_distributions() {
     let out = std::env::temp_dir().join(format!("handful-ensemble-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let req = CollectRequest {
-        kind: ObjectKind::Ball,
-        count: 150,
-        out: out.clone(),
-        grid: Grid::Quick,
         repeats: 3,
         profile: "bh8-real".into(),
         seed: 21,
         jobs: 2,
-        shard: Shard::default(),
         per_file: 100,
-        compression: handful_recorder::Compression::Zstd,
-        config: handful_bridge::sim::SimConfig::default(),
-        selected: None,
+        ..CollectRequest::new(ObjectKind::Ball, 150, out.clone())
     };
     let m = collect(&req, &|_, _| {}).unwrap();
     let files: Vec<_> = m.files.iter().map(|f| out.join(&f.name)).collect();

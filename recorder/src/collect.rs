@@ -129,6 +129,29 @@ pub struct CollectRequest {
     pub selected: Option<Vec<SelectedPreGrasp>>,
 }
 
+impl CollectRequest {
+    /// The command line's defaults: the quick grid, one repeat, `ideal`
+    /// sensors, seed 7, every core, 500 trials per file, zstd, the default
+    /// simulator, no selection.
+    pub fn new(kind: ObjectKind, count: usize, out: PathBuf) -> Self {
+        CollectRequest {
+            kind,
+            count,
+            out,
+            grid: Grid::Quick,
+            repeats: 1,
+            profile: "ideal".into(),
+            seed: 7,
+            jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            shard: Shard::default(),
+            per_file: 500,
+            compression: Compression::Zstd,
+            config: SimConfig::default(),
+            selected: None,
+        }
+    }
+}
+
 /// A pre-grasp chosen for its success rate in an earlier collection.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SelectedPreGrasp {

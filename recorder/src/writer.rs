@@ -204,6 +204,13 @@ impl<W: Write + Seek> TrialLogWriter<W> {
         Ok(self.stats)
     }
 
+    /// Writes a message of the session's robot, keeping the first error.
+    fn write_own<M: Message>(&mut self, m: &M) {
+        let robot = self.session.robot.clone();
+        let r = self.write(&robot, m);
+        self.defer(r);
+    }
+
     fn defer(&mut self, r: Result<(), WriteError>) {
         if let Err(e) = r {
             tracing::error!("{e}");
@@ -215,14 +222,10 @@ impl<W: Write + Seek> TrialLogWriter<W> {
 /// Every message of the session's robot goes to the file.
 impl<W: Write + Seek> MessageSink for TrialLogWriter<W> {
     fn hand_state(&mut self, m: &HandState) {
-        let robot = self.session.robot.clone();
-        let r = self.write(&robot, m);
-        self.defer(r);
+        self.write_own(m);
     }
     fn arm_state(&mut self, m: &ArmState) {
-        let robot = self.session.robot.clone();
-        let r = self.write(&robot, m);
-        self.defer(r);
+        self.write_own(m);
     }
     fn trial_event(&mut self, m: &TrialEvent) {
         let robot = self.session.robot.clone();
@@ -230,13 +233,9 @@ impl<W: Write + Seek> MessageSink for TrialLogWriter<W> {
         self.defer(r);
     }
     fn count_estimate(&mut self, m: &CountEstimate) {
-        let robot = self.session.robot.clone();
-        let r = self.write(&robot, m);
-        self.defer(r);
+        self.write_own(m);
     }
     fn scene_state(&mut self, m: &SceneState) {
-        let robot = self.session.robot.clone();
-        let r = self.write(&robot, m);
-        self.defer(r);
+        self.write_own(m);
     }
 }

@@ -3,26 +3,19 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use handful_bridge::sim::SimConfig;
 use handful_core::msg::ObjectKind;
 use handful_recorder::collect::*;
 use handful_recorder::*;
 
 fn request(out: &Path, jobs: usize, shard: Shard) -> CollectRequest {
     CollectRequest {
-        kind: ObjectKind::Ball,
-        count: 60,
-        out: out.to_path_buf(),
-        grid: Grid::Quick,
         repeats: 2,
         profile: "bh8-real".into(),
         seed: 11,
         jobs,
         shard,
         per_file: 4,
-        compression: Compression::Zstd,
-        config: SimConfig::default(),
-        selected: None,
+        ..CollectRequest::new(ObjectKind::Ball, 60, out.to_path_buf())
     }
 }
 

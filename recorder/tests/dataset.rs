@@ -2,7 +2,6 @@
 
 use std::path::PathBuf;
 
-use handful_bridge::sim::SimConfig;
 use handful_core::msg::ObjectKind;
 use handful_recorder::collect::*;
 use handful_recorder::dataset::*;
@@ -12,19 +11,13 @@ fn collection(name: &str) -> (PathBuf, Manifest, Vec<PathBuf>) {
     let out = std::env::temp_dir().join(format!("handful-dataset-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let req = CollectRequest {
-        kind: ObjectKind::Ball,
-        count: 60,
-        out: out.clone(),
-        grid: Grid::Quick,
         repeats: 1,
         profile: "bh8-real".into(),
         seed: 5,
         jobs: 2,
-        shard: Shard::default(),
         per_file: 4,
         compression: Compression::Lz4,
-        config: SimConfig::default(),
-        selected: None,
+        ..CollectRequest::new(ObjectKind::Ball, 60, out.clone())
     };
     let m = collect(&req, &|_, _| {}).unwrap();
     let files = m.files.iter().map(|f| out.join(&f.name)).collect();
