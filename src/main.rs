@@ -20,6 +20,8 @@ use handful_core::msg::{write_json_schemas, MessageInfo, ObjectKind};
 use handful_core::report::{self, parse_list, AngleUnit};
 use handful_core::sink::NullSink;
 use handful_core::topic::Topic;
+use handful_estimator::evaluate::EvalSplit;
+use handful_estimator::train::{train, Progress, TrainRequest};
 use handful_recorder::bench::bench_trial_log;
 use handful_recorder::collect::{collect, select_pre_grasps, CollectRequest, Grid, Shard};
 use handful_recorder::inspect::inspect_file;
@@ -59,15 +61,114 @@ enum Command {
     /// Run the paper's data collection with the simulator in-process on all
     /// cores, into rolling MCAP trial logs and a manifest.json.
     Collect(CollectArgs),
+    /// Train every estimator of a model (force, volume, the paper's
+    /// ensemble, ours) on labelled trial logs; --from fine-tunes a model.
+    Train(TrainArgs),
+    /// Score a model's methods on labelled trial logs: the paper's tables,
+    /// confusion matrices, a Markdown report.
+    Evaluate(EvaluateArgs),
+    /// Write labelled trials as CSV (one row per trial: split, label, the
+    /// paper's 106 inputs, the wrist, the closing phase) for other tools.
+    Export(ExportArgs),
     /// Benchmarks, each beside its reference in the same run.
     #[command(subcommand)]
     Bench(BenchCommand),
+}
+
+#[derive(Args)]
+struct ExportArgs {
+    /// Object kind of the trials: ball, cube or foam-cube.
+    #[arg(long)]
+    objects: ObjectKind,
+    /// Trial logs (.mcap files, or directories of them).
+    #[arg(long, num_args = 1.., required = true)]
+    data: Vec<PathBuf>,
+    /// The CSV file to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// Object kind the model is for: ball, cube or foam-cube.
+    #[arg(long)]
+    objects: ObjectKind,
+    /// Trial logs (.mcap files, or directories of them).
+    #[arg(long, num_args = 1.., required = true)]
+    data: Vec<PathBuf>,
+    /// The model directory to write (must not hold a model yet).
+    #[arg(long)]
+    out: PathBuf,
+    /// Epochs of each classifier (the paper: 3000).
+    #[arg(long, default_value_t = 3000)]
+    epochs: usize,
+    /// Epochs of each autoencoder (default: --epochs).
+    #[arg(long)]
+    autoencoder_epochs: Option<usize>,
+    /// Fine-tune this model (transfer learning; split 40/10/50).
+    #[arg(long)]
+    from: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, default_value_t = 500)]
+    batch: usize,
+    /// Ball diameter or cube edge for the volume bound, m (default: the
+    /// kind's nominal size).
+    #[arg(long)]
+    object_size: Option<f64>,
+    /// Print the test split's evaluation as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct EvaluateArgs {
+    /// The model directory.
+    #[arg(long)]
+    model: PathBuf,
+    /// Trial logs (.mcap files, or directories of them).
+    #[arg(long, num_args = 1.., required = true)]
+    data: Vec<PathBuf>,
+    /// Which trials: all, or one split of the model's own split.
+    #[arg(long, default_value = "all")]
+    split: EvalSplit,
+    /// Write report.md and confusion matrices (PNG) here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Print exactly one JSON object.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Subcommand)]
 enum BenchCommand {
     /// Trial-log write (against the raw mcap crate), read and dataset speed.
     TrialLog(BenchTrialLogArgs),
+    /// Training time per epoch in candle beside PyTorch on the same data,
+    /// and a model's per-frame inference latency.
+    Estimator(BenchEstimatorArgs),
+}
+
+#[derive(Args)]
+struct BenchEstimatorArgs {
+    /// A trained model directory (for inference latency).
+    #[arg(long)]
+    model: PathBuf,
+    /// Trial logs to train and infer on.
+    #[arg(long, num_args = 1.., required = true)]
+    data: Vec<PathBuf>,
+    /// Training epochs timed in each framework.
+    #[arg(long, default_value_t = 10)]
+    epochs: usize,
+    /// A Python with torch and safetensors, for the PyTorch reference.
+    #[arg(long)]
+    python: Option<String>,
+    /// Frames timed one at a time.
+    #[arg(long, default_value_t = 2000)]
+    frames: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -471,6 +572,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(BenchCommand::TrialLog(a)) => {
             print(&bench_trial_log(a.trials, a.repeats)?, a.json)
         }
+        Command::Bench(BenchCommand::Estimator(a)) => {
+            let req = handful_estimator::bench::EstimatorBenchRequest {
+                model: a.model,
+                data: a.data,
+                epochs: a.epochs,
+                python: a.python,
+                frames: a.frames,
+            };
+            print(&handful_estimator::bench::bench_estimator(&req)?, a.json)
+        }
         Command::Collect(a) => {
             let defaults = CollectRequest::new(a.sim.objects, a.sim.count, a.out);
             let req = CollectRequest {
@@ -499,6 +610,91 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             })?;
             bar.finish_and_clear();
             print(&manifest, a.json)
+        }
+        Command::Train(a) => {
+            let mut req = TrainRequest::new(a.objects, a.data, a.out);
+            req.epochs = a.epochs;
+            req.autoencoder_epochs = a.autoencoder_epochs.unwrap_or(a.epochs);
+            req.from = a.from;
+            req.seed = a.seed;
+            req.batch = a.batch;
+            req.object_size = a.object_size;
+            req.command = std::env::args().collect::<Vec<_>>().join(" ");
+            let bar = indicatif::ProgressBar::new(0);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{msg:28} {wide_bar} {pos}/{len} {eta}")
+                    .expect("template"),
+            );
+            if a.json {
+                bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+            }
+            let trained = train(&req, &mut |p| match p {
+                Progress::Reading { file, files, path } => {
+                    bar.set_length(files as u64);
+                    bar.set_position(file as u64);
+                    bar.set_message(format!("reading {}", path.display()));
+                }
+                Progress::Epoch {
+                    part,
+                    epoch,
+                    epochs,
+                    loss,
+                } => {
+                    bar.set_length(epochs as u64);
+                    bar.set_position(epoch as u64 + 1);
+                    bar.set_message(format!("{part} {loss:.4}"));
+                }
+            })?;
+            bar.finish_and_clear();
+            let card = &trained.model.card;
+            if a.json {
+                return out(&(serde_json::to_string(&card.metrics)? + "\n"));
+            }
+            let mut text = format!(
+                "model {} written: {} trials ({} train, {} validation, {} test), {:.0} s\n",
+                req.out.display(),
+                card.training.trials.train
+                    + card.training.trials.validation
+                    + card.training.trials.test,
+                card.training.trials.train,
+                card.training.trials.validation,
+                card.training.trials.test,
+                card.training.wall_seconds
+            );
+            if let Some(ev) = &trained.test {
+                text += &format!("\ntest split:\n{}", ev.markdown());
+            }
+            out(&text)
+        }
+        Command::Export(a) => {
+            use handful_estimator::samples::{load_samples, write_csv};
+            let loaded = load_samples(&a.data, a.objects, &mut |_, _, _| {})?;
+            let volume = handful_estimator::volume::VolumeBound::new(
+                a.objects,
+                a.objects.volume_of(a.objects.nominal_size()),
+            );
+            write_csv(
+                &a.out,
+                &loaded.samples,
+                handful_recorder::dataset::SplitFractions::SIM,
+                &volume,
+            )?;
+            out(&format!(
+                "{} trials written to {}\n",
+                loaded.samples.len(),
+                a.out.display()
+            ))
+        }
+        Command::Evaluate(a) => {
+            let (ev, _) = handful_estimator::evaluate::evaluate_model(&a.model, &a.data, a.split)?;
+            if let Some(dir) = &a.report {
+                handful_estimator::evaluate::write_evaluation_report(&a.model, dir, &ev)?;
+            }
+            if a.json {
+                out(&(serde_json::to_string(&ev.to_json())? + "\n"))
+            } else {
+                out(&ev.markdown())
+            }
         }
         Command::Inspect(a) => {
             let mut reports = Vec::new();

@@ -28,7 +28,10 @@ fn help_lists_only_working_commands() {
         .collect();
     assert_eq!(
         commands,
-        ["model", "schema", "sim", "inspect", "recover", "collect", "bench", "help"]
+        [
+            "model", "schema", "sim", "inspect", "recover", "collect", "train", "evaluate",
+            "export", "bench", "help"
+        ]
     );
     for sub in [
         &["model", "hand"][..],
@@ -41,7 +44,11 @@ fn help_lists_only_working_commands() {
         &["inspect"],
         &["recover"],
         &["collect"],
+        &["train"],
+        &["evaluate"],
+        &["export"],
         &["bench", "trial-log"],
+        &["bench", "estimator"],
     ] {
         let mut args = sub.to_vec();
         args.push("--help");

@@ -184,6 +184,9 @@ payload! {
         #[default]
         Ball,
         Cube,
+        /// A light, grippy foam cube: with the `bh8-real` sensor profile,
+        /// the stand-in for the paper's real-system target domain.
+        FoamCube,
     }
 }
 
@@ -235,6 +238,10 @@ payload! {
         Encoder,
         EncoderRegression,
         Ensemble,
+        /// Ours (docs/estimators.md): the before-lift inputs, the wrist
+        /// wrench and the closing phase's time series into one calibrated
+        /// classifier.
+        Closing,
     }
 }
 
@@ -367,12 +374,37 @@ pub fn write_json_schemas(dir: &std::path::Path) -> std::io::Result<Vec<std::pat
 mod tests;
 
 impl ObjectKind {
-    pub const ALL: [ObjectKind; 2] = [ObjectKind::Ball, ObjectKind::Cube];
+    pub const ALL: [ObjectKind; 3] = [ObjectKind::Ball, ObjectKind::Cube, ObjectKind::FoamCube];
 
     pub fn name(self) -> &'static str {
         match self {
             ObjectKind::Ball => "ball",
             ObjectKind::Cube => "cube",
+            ObjectKind::FoamCube => "foam-cube",
+        }
+    }
+
+    /// Whether the object is a sphere (else a cube).
+    pub fn is_sphere(self) -> bool {
+        self == ObjectKind::Ball
+    }
+
+    /// The default ball diameter or cube edge, m (docs/simulator.md): the
+    /// simulator's default and the volume bound's unless configured.
+    pub fn nominal_size(self) -> f64 {
+        match self {
+            ObjectKind::Ball => 0.040,
+            ObjectKind::Cube => 0.025,
+            ObjectKind::FoamCube => 0.030,
+        }
+    }
+
+    /// Volume of one object of `size` (diameter or edge), m^3.
+    pub fn volume_of(self, size: f64) -> f64 {
+        if self.is_sphere() {
+            std::f64::consts::PI / 6.0 * size.powi(3)
+        } else {
+            size.powi(3)
         }
     }
 }
@@ -382,7 +414,7 @@ impl std::str::FromStr for ObjectKind {
     fn from_str(s: &str) -> Result<Self, String> {
         ObjectKind::ALL
             .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| format!("unknown object kind {s:?} (known: ball, cube)"))
+            .find(|k| k.name() == s || k.name().replace('-', "_") == s)
+            .ok_or_else(|| format!("unknown object kind {s:?} (known: ball, cube, foam-cube)"))
     }
 }

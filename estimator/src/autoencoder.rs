@@ -15,14 +15,11 @@
 //! 0.5 on the code path while training.
 
 use candle_core::{DType, Device, Tensor};
-use candle_nn::{
-    conv2d, conv_transpose2d, linear, Conv2d, Conv2dConfig, ConvTranspose2d, ConvTranspose2dConfig,
-    Linear, Module, Optimizer, VarBuilder, VarMap,
-};
+use candle_nn::{linear, Init, Linear, Module, Optimizer, VarBuilder, VarMap};
 
 use handful_core::msg::CELLS_PER_PAD;
 
-use crate::mlp::{adam, seed_vars, DropoutMasks};
+use crate::mlp::{adam, copy_vars, seed_vars, DropoutMasks};
 
 /// Which layout a pad's cells come in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -55,35 +52,121 @@ pub fn pad_image(kind: PadKind, cells: &[f64; CELLS_PER_PAD]) -> [f32; CELLS_PER
 
 pub const CODE: usize = 6;
 
+/// A 3x3, stride 1, padding 1 convolution (or transposed convolution) on
+/// a fixed `h` x `w` grid, computed as one matrix product: on grids this
+/// small the whole layer is a (c_in h w) x (c_out h w) matrix gathered from
+/// the kernel, which is several times faster to train than im2col per
+/// call. Weights are stored as candle's conv2d (c_out, c_in, 3, 3) and
+/// conv_transpose2d (c_in, c_out, 3, 3) store them, with the same names,
+/// and the result equals theirs (tested).
+pub struct GridConv {
+    weight: Tensor,
+    bias: Tensor,
+    /// For each entry of the layer matrix, the kernel element it takes
+    /// (or the appended zero).
+    gather: Tensor,
+    c_in: usize,
+    c_out: usize,
+    cells: usize,
+}
+
+impl GridConv {
+    /// A convolution (`transposed` false) or transposed convolution.
+    pub fn new(
+        vb: VarBuilder,
+        c_in: usize,
+        c_out: usize,
+        (h, w): (usize, usize),
+        transposed: bool,
+    ) -> candle_core::Result<Self> {
+        let shape = if transposed {
+            (c_in, c_out, 3, 3)
+        } else {
+            (c_out, c_in, 3, 3)
+        };
+        let weight = vb.get_with_hints(shape, "weight", Init::Const(0.0))?;
+        let bias = vb.get_with_hints(c_out, "bias", Init::Const(0.0))?;
+        let cells = h * w;
+        let zero = (c_in * c_out * 9) as u32;
+        let mut gather = Vec::with_capacity(c_in * cells * c_out * cells);
+        for ci in 0..c_in {
+            for i in 0..cells {
+                let (iy, ix) = ((i / w) as isize, (i % w) as isize);
+                for co in 0..c_out {
+                    for o in 0..cells {
+                        let (oy, ox) = ((o / w) as isize, (o % w) as isize);
+                        // conv2d: input (oy + ky - 1); transposed: output (iy + ky - 1).
+                        let (ky, kx) = if transposed {
+                            (oy - iy + 1, ox - ix + 1)
+                        } else {
+                            (iy - oy + 1, ix - ox + 1)
+                        };
+                        gather.push(if (0..3).contains(&ky) && (0..3).contains(&kx) {
+                            let (a, b) = if transposed { (ci, co) } else { (co, ci) };
+                            (((a * if transposed { c_out } else { c_in } + b) * 3 + ky as usize)
+                                * 3
+                                + kx as usize) as u32
+                        } else {
+                            zero
+                        });
+                    }
+                }
+            }
+        }
+        let n = gather.len();
+        Ok(GridConv {
+            weight,
+            bias,
+            gather: Tensor::from_vec(gather, n, vb.device())?,
+            c_in,
+            c_out,
+            cells,
+        })
+    }
+
+    /// (batch, c_in, h, w) -> (batch, c_out, h, w).
+    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let (b, c, h, w) = x.dims4()?;
+        debug_assert_eq!((c, h * w), (self.c_in, self.cells));
+        let k = Tensor::cat(
+            &[
+                self.weight.flatten_all()?,
+                Tensor::zeros(1, self.weight.dtype(), self.weight.device())?,
+            ],
+            0,
+        )?;
+        let m = k
+            .index_select(&self.gather, 0)?
+            .reshape((self.c_in * self.cells, self.c_out * self.cells))?;
+        let y = x.reshape((b, self.c_in * self.cells))?.matmul(&m)?;
+        y.reshape((b, self.c_out, self.cells))?
+            .broadcast_add(&self.bias.reshape((1, self.c_out, 1))?)?
+            .reshape((b, self.c_out, h, w))
+    }
+}
+
 pub struct Autoencoder {
-    conv1: Conv2d,
-    conv2: Conv2d,
+    conv1: GridConv,
+    conv2: GridConv,
     code: Linear,
     expand: Linear,
-    up1: ConvTranspose2d,
-    up2: ConvTranspose2d,
-    up3: ConvTranspose2d,
+    up1: GridConv,
+    up2: GridConv,
+    up3: GridConv,
     pub dropout: f32,
 }
 
 impl Autoencoder {
     pub fn new(vb: VarBuilder, dropout: f32) -> candle_core::Result<Self> {
-        let c = Conv2dConfig {
-            padding: 1,
-            ..Default::default()
-        };
-        let t = ConvTranspose2dConfig {
-            padding: 1,
-            ..Default::default()
-        };
+        let g = (4, 6);
         Ok(Autoencoder {
-            conv1: conv2d(1, 12, 3, c, vb.pp("conv1"))?,
-            conv2: conv2d(12, 6, 3, c, vb.pp("conv2"))?,
+            conv1: GridConv::new(vb.pp("conv1"), 1, 12, g, false)?,
+            conv2: GridConv::new(vb.pp("conv2"), 12, 6, g, false)?,
             code: linear(36, CODE, vb.pp("code"))?,
             expand: linear(CODE, 36, vb.pp("expand"))?,
-            up1: conv_transpose2d(6, 6, 3, t, vb.pp("up1"))?,
-            up2: conv_transpose2d(6, 12, 3, t, vb.pp("up2"))?,
-            up3: conv_transpose2d(12, 1, 3, t, vb.pp("up3"))?,
+            up1: GridConv::new(vb.pp("up1"), 6, 6, g, true)?,
+            up2: GridConv::new(vb.pp("up2"), 6, 12, g, true)?,
+            up3: GridConv::new(vb.pp("up3"), 12, 1, g, true)?,
             dropout,
         })
     }
@@ -131,6 +214,19 @@ pub fn train_autoencoder(
     batch: usize,
     seed: u64,
 ) -> candle_core::Result<TrainedAutoencoder> {
+    train_autoencoder_from(images, epochs, batch, seed, None, &mut |_, _| {})
+}
+
+/// [`train_autoencoder`] starting from `init`'s weights when given, calling
+/// `on_epoch(epoch, mean loss)` after each epoch.
+pub fn train_autoencoder_from(
+    images: &[[f32; CELLS_PER_PAD]],
+    epochs: usize,
+    batch: usize,
+    seed: u64,
+    init: Option<&VarMap>,
+    on_epoch: &mut dyn FnMut(usize, f32),
+) -> candle_core::Result<TrainedAutoencoder> {
     if images.is_empty() {
         candle_core::bail!("no pad images to train on");
     }
@@ -138,10 +234,13 @@ pub fn train_autoencoder(
     let varmap = VarMap::new();
     let model = Autoencoder::new(VarBuilder::from_varmap(&varmap, DType::F32, &dev), 0.5)?;
     seed_vars(&varmap, seed)?;
+    if let Some(init) = init {
+        copy_vars(init, &varmap)?;
+    }
     let mut opt = adam(&varmap, 1e-3)?;
     let mut masks = DropoutMasks::new(seed);
     let mut losses = Vec::with_capacity(epochs);
-    for _ in 0..epochs {
+    for epoch in 0..epochs {
         let (mut sum, mut n) = (0.0, 0);
         for chunk in images.chunks(batch.max(1)) {
             let flat: Vec<f32> = chunk.iter().flat_map(|i| i.iter().copied()).collect();
@@ -153,6 +252,7 @@ pub fn train_autoencoder(
             n += 1;
         }
         losses.push(sum / n as f32);
+        on_epoch(epoch, sum / n as f32);
     }
     Ok(TrainedAutoencoder {
         varmap,

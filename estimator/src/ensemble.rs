@@ -16,8 +16,12 @@ use rand_chacha::ChaCha8Rng;
 
 use handful_core::msg::{HandState, COUNT_CLASSES};
 
-use crate::autoencoder::{pad_image, train_autoencoder, Autoencoder, PadKind, TrainedAutoencoder};
-use crate::mlp::{adam, predict, seed_vars, train_classifier, DropoutMasks, Mlp, TrainConfig};
+use crate::autoencoder::{
+    pad_image, train_autoencoder_from, Autoencoder, PadKind, TrainedAutoencoder,
+};
+use crate::mlp::{
+    adam, copy_vars, predict, seed_vars, train_classifier_from, DropoutMasks, Mlp, TrainConfig,
+};
 
 /// Per-input z-score normalisation, fitted on training rows.
 #[derive(Clone, Debug, PartialEq)]
@@ -102,6 +106,8 @@ pub struct Ensemble {
     pub coded_norm: Normaliser,
     /// Normalisation of the tactile images fed to the autoencoders.
     pub pad_scale: f32,
+    /// Training loss per epoch of each part (empty for a loaded model).
+    pub losses: Vec<(String, Vec<f32>)>,
 }
 
 fn codes(ae: &Autoencoder, images: &[[f32; 24]]) -> candle_core::Result<Vec<Vec<f32>>> {
@@ -149,6 +155,18 @@ impl Ensemble {
 
     /// P for each hand state: the mean of the three distributions.
     pub fn predict(&self, hands: &[HandState]) -> candle_core::Result<Vec<[f32; COUNT_CLASSES]>> {
+        Ok(self
+            .predict_parts(hands)?
+            .iter()
+            .map(PartOutputs::ensemble)
+            .collect())
+    }
+
+    /// The three classifiers' outputs for each hand state.
+    pub fn predict_parts(&self, hands: &[HandState]) -> candle_core::Result<Vec<PartOutputs>> {
+        if hands.is_empty() {
+            return Ok(Vec::new());
+        }
         let raw: Vec<Vec<f32>> = hands
             .iter()
             .map(|h| self.raw_norm.apply(&raw_inputs(h)))
@@ -168,12 +186,40 @@ impl Ensemble {
             .forward(&x, None)?
             .flatten_all()?
             .to_vec1::<f32>()?;
+        let arr = |v: &[f32]| -> [f32; COUNT_CLASSES] { std::array::from_fn(|k| v[k]) };
         Ok((0..hands.len())
-            .map(|i| {
-                let pr = regression_distribution(r[i]);
-                std::array::from_fn(|k| (pn[i][k] + pe[i][k] + pr[k]) / 3.0)
+            .map(|i| PartOutputs {
+                naive: arr(&pn[i]),
+                encoder: arr(&pe[i]),
+                regression: r[i],
             })
             .collect())
+    }
+}
+
+/// The ensemble's three members' outputs for one hand state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PartOutputs {
+    pub naive: [f32; COUNT_CLASSES],
+    pub encoder: [f32; COUNT_CLASSES],
+    /// The encoder-regression's count.
+    pub regression: f32,
+}
+
+impl PartOutputs {
+    /// P: the mean of the three distributions.
+    pub fn ensemble(&self) -> [f32; COUNT_CLASSES] {
+        let pr = regression_distribution(self.regression);
+        std::array::from_fn(|k| (self.naive[k] + self.encoder[k] + pr[k]) / 3.0)
+    }
+
+    pub fn all_finite(&self) -> bool {
+        self.regression.is_finite()
+            && self
+                .naive
+                .iter()
+                .chain(&self.encoder)
+                .all(|v| v.is_finite())
     }
 }
 
@@ -182,7 +228,9 @@ fn train_regressor(
     x: &[Vec<f32>],
     y: &[u32],
     cfg: &TrainConfig,
-) -> candle_core::Result<(VarMap, Mlp)> {
+    init: Option<&VarMap>,
+    on_epoch: &mut dyn FnMut(usize, f32),
+) -> candle_core::Result<(VarMap, Mlp, Vec<f32>)> {
     let dev = Device::Cpu;
     let varmap = VarMap::new();
     let model = Mlp::new(
@@ -192,14 +240,19 @@ fn train_regressor(
         cfg.dropout,
     )?;
     seed_vars(&varmap, cfg.seed ^ 0x5e_9e55)?;
+    if let Some(init) = init {
+        copy_vars(init, &varmap)?;
+    }
     let mut opt = adam(&varmap, cfg.learning_rate)?;
     let mut masks = DropoutMasks::new(cfg.seed ^ 0x5e_9e55);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5e_9e55);
-    for _ in 0..cfg.epochs {
+    let mut losses = Vec::with_capacity(cfg.epochs);
+    for epoch in 0..cfg.epochs {
         let mut order: Vec<usize> = (0..x.len()).collect();
         for i in (1..order.len()).rev() {
             order.swap(i, rng.random_range(0..=i));
         }
+        let (mut sum, mut n) = (0.0, 0);
         for chunk in order.chunks(cfg.batch.max(1)) {
             let flat: Vec<f32> = chunk.iter().flat_map(|&i| x[i].iter().copied()).collect();
             let xb = Tensor::from_vec(flat, (chunk.len(), x[0].len()), &dev)?;
@@ -210,9 +263,30 @@ fn train_regressor(
             )?;
             let loss = candle_nn::loss::mse(&model.forward(&xb, Some(&mut masks))?, &yb)?;
             opt.backward_step(&loss)?;
+            sum += loss.to_scalar::<f32>()?;
+            n += 1;
         }
+        losses.push(sum / n as f32);
+        on_epoch(epoch, sum / n as f32);
     }
-    Ok((varmap, model))
+    Ok((varmap, model, losses))
+}
+
+/// The largest tactile reading of any pad of any hand state (the pads'
+/// common scale; at least 1e-6).
+fn largest_reading(hands: &[HandState]) -> f32 {
+    hands
+        .iter()
+        .flat_map(|h| {
+            h.tactile
+                .palm
+                .iter()
+                .chain(&h.tactile.f1)
+                .chain(&h.tactile.f2)
+                .chain(&h.tactile.f3)
+        })
+        .fold(0.0f64, |m, v| m.max(*v))
+        .max(1e-6) as f32
 }
 
 /// Trains the whole ensemble on before-lift hand states and labels (class
@@ -221,6 +295,29 @@ pub fn train_ensemble(
     hands: &[HandState],
     labels: &[u32],
     cfg: &EnsembleConfig,
+) -> candle_core::Result<Ensemble> {
+    train_ensemble_from(hands, labels, cfg, None, &mut |_, _, _| {})
+}
+
+/// The parts of the ensemble in training order, as `on_epoch` names them.
+pub const ENSEMBLE_PARTS: [&str; 6] = [
+    "autoencoder palm",
+    "autoencoder f3",
+    "autoencoder f1/f2",
+    "naive",
+    "encoder",
+    "encoder-regression",
+];
+
+/// [`train_ensemble`], fine-tuning `init` when given (its normalisation
+/// and pad scale are kept, so its weights keep their meaning), calling
+/// `on_epoch(part, epoch, loss)` after each epoch of each part.
+pub fn train_ensemble_from(
+    hands: &[HandState],
+    labels: &[u32],
+    cfg: &EnsembleConfig,
+    init: Option<&Ensemble>,
+    on_epoch: &mut dyn FnMut(&str, usize, f32),
 ) -> candle_core::Result<Ensemble> {
     if hands.is_empty() || hands.len() != labels.len() {
         candle_core::bail!(
@@ -234,18 +331,7 @@ pub fn train_ensemble(
         .map(|l| (*l).min(COUNT_CLASSES as u32 - 1))
         .collect();
     // One scale for all pads: their largest reading.
-    let pad_scale = hands
-        .iter()
-        .flat_map(|h| {
-            h.tactile
-                .palm
-                .iter()
-                .chain(&h.tactile.f1)
-                .chain(&h.tactile.f2)
-                .chain(&h.tactile.f3)
-        })
-        .fold(0.0f64, |m, v| m.max(*v))
-        .max(1e-6) as f32;
+    let pad_scale = init.map_or_else(|| largest_reading(hands), |e| e.pad_scale);
     let scaled = |k, c: &[f64; 24]| pad_image(k, c).map(|v| v / pad_scale);
     let palm_imgs: Vec<[f32; 24]> = hands
         .iter()
@@ -269,66 +355,89 @@ pub fn train_ensemble(
         cfg.classifier.batch,
         cfg.classifier.seed,
     );
-    let palm = train_autoencoder(&palm_imgs, e, b, s)?;
-    let f3 = train_autoencoder(&f3_imgs, e, b, s + 1)?;
-    let f12 = train_autoencoder(&f12_imgs, e, b, s + 2)?;
+    let mut losses = Vec::new();
+    let mut ae = |k: usize, imgs: &[[f32; 24]], init: Option<&VarMap>| {
+        let part = ENSEMBLE_PARTS[k];
+        let t = train_autoencoder_from(imgs, e, b, s + k as u64, init, &mut |ep, l| {
+            on_epoch(part, ep, l)
+        })?;
+        losses.push((part.to_string(), t.losses.clone()));
+        candle_core::Result::Ok(t)
+    };
+    let palm = ae(0, &palm_imgs, init.map(|i| &i.palm.varmap))?;
+    let f3 = ae(1, &f3_imgs, init.map(|i| &i.f3.varmap))?;
+    let f12 = ae(2, &f12_imgs, init.map(|i| &i.f12.varmap))?;
     let raw: Vec<Vec<f32>> = hands.iter().map(raw_inputs).collect();
-    let raw_norm = Normaliser::fit(&raw);
+    let raw_norm = init.map_or_else(|| Normaliser::fit(&raw), |i| i.raw_norm.clone());
     let raw: Vec<Vec<f32>> = raw.iter().map(|r| raw_norm.apply(r)).collect();
-    let naive = train_classifier(&raw, &classes, COUNT_CLASSES, &cfg.classifier)?;
+    let naive = train_classifier_from(
+        &raw,
+        &classes,
+        COUNT_CLASSES,
+        &cfg.classifier,
+        init.map(|i| &i.naive.0),
+        &mut |ep, l| on_epoch(ENSEMBLE_PARTS[3], ep, l),
+    )?;
+    losses.push((ENSEMBLE_PARTS[3].to_string(), naive.losses.clone()));
+    let blank = |outputs| {
+        Mlp::new(
+            VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
+            34,
+            outputs,
+            0.5,
+        )
+    };
     let mut ens = Ensemble {
         palm,
         f3,
         f12,
         naive: (naive.varmap, naive.model),
-        encoder: (
-            VarMap::new(),
-            Mlp::new(
-                VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
-                34,
-                COUNT_CLASSES,
-                0.5,
-            )?,
-        ),
-        regression: (
-            VarMap::new(),
-            Mlp::new(
-                VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
-                34,
-                1,
-                0.5,
-            )?,
-        ),
+        encoder: (VarMap::new(), blank(COUNT_CLASSES)?),
+        regression: (VarMap::new(), blank(1)?),
         raw_norm,
         coded_norm: Normaliser {
             mean: vec![0.0; 34],
             std: vec![1.0; 34],
         },
         pad_scale,
+        losses: Vec::new(),
     };
     let coded = ens.coded_inputs(hands)?;
-    ens.coded_norm = Normaliser::fit(&coded);
+    ens.coded_norm = init.map_or_else(|| Normaliser::fit(&coded), |i| i.coded_norm.clone());
     let coded: Vec<Vec<f32>> = coded.iter().map(|r| ens.coded_norm.apply(r)).collect();
     let enc_cfg = TrainConfig {
         seed: s + 3,
         ..cfg.classifier.clone()
     };
-    let encoder = train_classifier(&coded, &classes, COUNT_CLASSES, &enc_cfg)?;
+    let encoder = train_classifier_from(
+        &coded,
+        &classes,
+        COUNT_CLASSES,
+        &enc_cfg,
+        init.map(|i| &i.encoder.0),
+        &mut |ep, l| on_epoch(ENSEMBLE_PARTS[4], ep, l),
+    )?;
+    losses.push((ENSEMBLE_PARTS[4].to_string(), encoder.losses.clone()));
     ens.encoder = (encoder.varmap, encoder.model);
-    ens.regression = train_regressor(
+    let (rv, rm, rl) = train_regressor(
         &coded,
         &classes,
         &TrainConfig {
             seed: s + 4,
             ..cfg.classifier.clone()
         },
+        init.map(|i| &i.regression.0),
+        &mut |ep, l| on_epoch(ENSEMBLE_PARTS[5], ep, l),
     )?;
+    losses.push((ENSEMBLE_PARTS[5].to_string(), rl));
+    ens.regression = (rv, rm);
+    ens.losses = losses;
     Ok(ens)
 }
 
-/// What a saved ensemble says about itself (`card.json`).
+/// What a saved ensemble says about itself (`ensemble.json`).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct ModelCard {
+pub struct EnsembleCard {
     pub format: String,
     pub version: u32,
     pub object_kind: handful_core::msg::ObjectKind,
@@ -343,6 +452,8 @@ pub struct ModelCard {
 }
 
 pub const CARD_FORMAT: &str = "handful-ensemble";
+/// The ensemble's own card in a model directory (weights' normalisation).
+pub const ENSEMBLE_CARD: &str = "ensemble.json";
 pub const CARD_VERSION: u32 = 1;
 const PARTS: [&str; 6] = ["palm", "f3", "f12", "naive", "encoder", "regression"];
 
@@ -385,7 +496,7 @@ impl Ensemble {
             vars.save(dir.join(format!("{name}.safetensors")))
                 .map_err(|e| bad(e.to_string()))?;
         }
-        let card = ModelCard {
+        let card = EnsembleCard {
             format: CARD_FORMAT.into(),
             version: CARD_VERSION,
             object_kind,
@@ -399,7 +510,7 @@ impl Ensemble {
             pad_scale: self.pad_scale,
         };
         std::fs::write(
-            dir.join("card.json"),
+            dir.join(ENSEMBLE_CARD),
             serde_json::to_string_pretty(&card).expect("serialises"),
         )
         .map_err(|e| bad(e.to_string()))
@@ -411,15 +522,15 @@ impl Ensemble {
     pub fn load(
         dir: &std::path::Path,
         object_kind: handful_core::msg::ObjectKind,
-    ) -> Result<(Ensemble, ModelCard), ModelError> {
-        let card_path = dir.join("card.json");
+    ) -> Result<(Ensemble, EnsembleCard), ModelError> {
+        let card_path = dir.join(ENSEMBLE_CARD);
         let bad = |path: &std::path::Path, why: String| ModelError::Bad {
             path: path.display().to_string(),
             why,
         };
         let text =
             std::fs::read_to_string(&card_path).map_err(|e| bad(&card_path, e.to_string()))?;
-        let card: ModelCard =
+        let card: EnsembleCard =
             serde_json::from_str(&text).map_err(|e| bad(&card_path, e.to_string()))?;
         if card.format != CARD_FORMAT || card.version > CARD_VERSION {
             return Err(bad(
@@ -490,6 +601,7 @@ impl Ensemble {
                 std: card.coded_std.clone(),
             },
             pad_scale: card.pad_scale,
+            losses: Vec::new(),
         };
         Ok((ens, card))
     }

@@ -10,11 +10,19 @@
 //! three classifiers on raw and encoded inputs, averaged).
 
 pub mod autoencoder;
+pub mod bench;
+pub mod closing;
 pub mod ensemble;
 pub mod eval;
+pub mod evaluate;
 pub mod features;
 pub mod force;
+pub mod gbdt;
 pub mod mlp;
+pub mod model;
+pub mod plots;
+pub mod samples;
+pub mod train;
 pub mod volume;
 
 use handful_core::fixed::{FixedStr, Maybe};

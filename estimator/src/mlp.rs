@@ -101,10 +101,12 @@ pub fn seed_vars(varmap: &VarMap, seed: u64) -> candle_core::Result<()> {
         let dims = var.dims().to_vec();
         // Linear weights are (out, in); biases (out): fan in is the last
         // weight dimension.
-        let fan_in = if dims.len() == 2 {
-            dims[1]
-        } else {
-            dims[0].max(1)
+        // Convolution kernels (out, in, 3, 3) or transposed (in, out, 3, 3):
+        // the fan in is dims 1..; biases: their length.
+        let fan_in = match dims.len() {
+            2 => dims[1],
+            4 => dims[1] * dims[2] * dims[3],
+            _ => dims[0].max(1),
         };
         let bound = 1.0 / (fan_in as f32).sqrt();
         let values: Vec<f32> = (0..var.elem_count())
@@ -168,6 +170,41 @@ pub fn train_classifier(
     classes: usize,
     cfg: &TrainConfig,
 ) -> candle_core::Result<Trained> {
+    train_classifier_from(x, y, classes, cfg, None, &mut |_, _| {})
+}
+
+/// Copies every variable of `from` into the same-named one of `to`
+/// (fine-tuning starts from the source model's weights); a variable
+/// missing from `from` or of another shape is an error.
+pub fn copy_vars(from: &VarMap, to: &VarMap) -> candle_core::Result<()> {
+    let src = from.data().lock().expect("var map lock");
+    let dst = to.data().lock().expect("var map lock");
+    for (name, var) in dst.iter() {
+        let Some(s) = src.get(name) else {
+            candle_core::bail!("the source model has no variable {name}");
+        };
+        if s.dims() != var.dims() {
+            candle_core::bail!(
+                "variable {name} is {:?} in the source model, {:?} here",
+                s.dims(),
+                var.dims()
+            );
+        }
+        var.set(s.as_tensor())?;
+    }
+    Ok(())
+}
+
+/// [`train_classifier`] starting from `init`'s weights when given, calling
+/// `on_epoch(epoch, mean loss)` after each epoch.
+pub fn train_classifier_from(
+    x: &[Vec<f32>],
+    y: &[u32],
+    classes: usize,
+    cfg: &TrainConfig,
+    init: Option<&VarMap>,
+    on_epoch: &mut dyn FnMut(usize, f32),
+) -> candle_core::Result<Trained> {
     if x.is_empty() || x.len() != y.len() {
         candle_core::bail!(
             "need as many labels as rows, and at least one ({} rows, {} labels)",
@@ -181,6 +218,9 @@ pub fn train_classifier(
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
     let model = Mlp::new(vb, inputs, classes, cfg.dropout)?;
     seed_vars(&varmap, cfg.seed)?;
+    if let Some(init) = init {
+        copy_vars(init, &varmap)?;
+    }
     let mut opt = adam(&varmap, cfg.learning_rate)?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed.wrapping_add(1));
     let mut masks = DropoutMasks::new(cfg.seed);
@@ -207,7 +247,7 @@ pub fn train_classifier(
         cumulative.push(acc);
     }
     let mut losses = Vec::with_capacity(cfg.epochs);
-    for _ in 0..cfg.epochs {
+    for epoch in 0..cfg.epochs {
         let order: Vec<usize> = (0..x.len())
             .map(|_| {
                 let u: f64 = rng.random();
@@ -231,12 +271,23 @@ pub fn train_classifier(
             batches += 1;
         }
         losses.push(epoch_loss / batches as f32);
+        on_epoch(epoch, epoch_loss / batches as f32);
     }
     Ok(Trained {
         varmap,
         model,
         losses,
     })
+}
+
+/// The raw outputs (logits) for rows `x`.
+pub fn predict_logits(model: &Mlp, x: &[Vec<f32>]) -> candle_core::Result<Vec<Vec<f32>>> {
+    if x.is_empty() {
+        return Ok(Vec::new());
+    }
+    let flat: Vec<f32> = x.iter().flat_map(|r| r.iter().copied()).collect();
+    let xb = Tensor::from_vec(flat, (x.len(), x[0].len()), &Device::Cpu)?;
+    model.forward(&xb, None)?.to_vec2::<f32>()
 }
 
 /// Class probabilities for rows `x`.

@@ -10,9 +10,10 @@ use crate::{finite_inputs, point_estimate, Estimator, TrialInput};
 
 /// Densest packings: spheres pi / (3 sqrt 2) (Kepler), cubes 1.
 pub fn max_packing_density(kind: ObjectKind) -> f64 {
-    match kind {
-        ObjectKind::Ball => std::f64::consts::PI / (3.0 * 2f64.sqrt()),
-        ObjectKind::Cube => 1.0,
+    if kind.is_sphere() {
+        std::f64::consts::PI / (3.0 * 2f64.sqrt())
+    } else {
+        1.0
     }
 }
 

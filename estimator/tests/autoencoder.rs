@@ -81,3 +81,64 @@ fn it_encodes_to_six_and_learns_to_reconstruct() {
     assert_eq!(c.losses, d.losses, "same seed, same training");
     assert!(train_autoencoder(&[], 1, 10, 1).is_err());
 }
+
+#[test]
+fn grid_convolutions_equal_candles_convolutions() {
+    use candle_nn::{Conv2dConfig, ConvTranspose2dConfig, VarBuilder, VarMap};
+    let dev = Device::Cpu;
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for (c_in, c_out) in [(1, 12), (12, 6), (6, 6), (6, 12), (12, 1)] {
+        for transposed in [false, true] {
+            let varmap = VarMap::new();
+            let vb = VarBuilder::from_varmap(&varmap, candle_core::DType::F32, &dev);
+            let g = GridConv::new(vb, c_in, c_out, (4, 6), transposed).unwrap();
+            let mut rand =
+                |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
+            // Random weights into the grid layer, the same into candle's.
+            let data = varmap.data().lock().unwrap();
+            let (w, b) = (&data["weight"], &data["bias"]);
+            w.set(&Tensor::from_vec(rand(w.elem_count()), w.dims(), &dev).unwrap())
+                .unwrap();
+            b.set(&Tensor::from_vec(rand(c_out), c_out, &dev).unwrap())
+                .unwrap();
+            let x = Tensor::from_vec(rand(3 * c_in * 24), (3, c_in, 4, 6), &dev).unwrap();
+            let ours = g.forward(&x).unwrap();
+            let theirs = if transposed {
+                let c = candle_nn::ConvTranspose2d::new(
+                    w.as_tensor().clone(),
+                    Some(b.as_tensor().clone()),
+                    ConvTranspose2dConfig {
+                        padding: 1,
+                        ..Default::default()
+                    },
+                );
+                candle_nn::Module::forward(&c, &x).unwrap()
+            } else {
+                let c = candle_nn::Conv2d::new(
+                    w.as_tensor().clone(),
+                    Some(b.as_tensor().clone()),
+                    Conv2dConfig {
+                        padding: 1,
+                        ..Default::default()
+                    },
+                );
+                candle_nn::Module::forward(&c, &x).unwrap()
+            };
+            assert_eq!(ours.dims(), theirs.dims());
+            let diff = (ours - theirs)
+                .unwrap()
+                .abs()
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .max(0)
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap();
+            assert!(
+                diff < 1e-5,
+                "{c_in}->{c_out} transposed {transposed}: {diff}"
+            );
+        }
+    }
+}

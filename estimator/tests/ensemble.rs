@@ -109,9 +109,9 @@ fn the_ensemble_trains_on_trials_and_gives_distributions() {
         e.contains("encoder.safetensors") && e.contains("missing"),
         "{e}"
     );
-    let card_text = std::fs::read_to_string(dir.join("card.json")).unwrap();
+    let card_text = std::fs::read_to_string(dir.join("ensemble.json")).unwrap();
     std::fs::write(
-        dir.join("card.json"),
+        dir.join("ensemble.json"),
         card_text.replace("\"version\": 1", "\"version\": 9"),
     )
     .unwrap();
@@ -119,6 +119,6 @@ fn the_ensemble_trains_on_trials_and_gives_distributions() {
         .err()
         .unwrap()
         .to_string();
-    assert!(e.contains("card.json") && e.contains("v9"), "{e}");
+    assert!(e.contains("ensemble.json") && e.contains("v9"), "{e}");
     std::fs::remove_dir_all(out).unwrap();
 }

@@ -22,21 +22,33 @@ impl ObjectSpec {
     pub fn ball() -> Self {
         ObjectSpec {
             kind: ObjectKind::Ball,
-            size: 0.040,
+            size: ObjectKind::Ball.nominal_size(),
             mass: 0.0027,
             friction: 0.4,
             restitution: 0.5,
         }
     }
 
-    /// A 25 mm foam cube (the paper gives no size or mass): 5 g.
+    /// The paper's simulated cube (it gives no size or mass): 25 mm, 5 g.
     pub fn cube() -> Self {
         ObjectSpec {
             kind: ObjectKind::Cube,
-            size: 0.025,
+            size: ObjectKind::Cube.nominal_size(),
             mass: 0.005,
             friction: 0.7,
             restitution: 0.1,
+        }
+    }
+
+    /// The target domain's foam cube (the paper's real objects, "light"):
+    /// 30 mm, 2 g, grippy and dead (foam barely bounces).
+    pub fn foam_cube() -> Self {
+        ObjectSpec {
+            kind: ObjectKind::FoamCube,
+            size: ObjectKind::FoamCube.nominal_size(),
+            mass: 0.002,
+            friction: 0.9,
+            restitution: 0.05,
         }
     }
 
@@ -44,15 +56,13 @@ impl ObjectSpec {
         match kind {
             ObjectKind::Ball => Self::ball(),
             ObjectKind::Cube => Self::cube(),
+            ObjectKind::FoamCube => Self::foam_cube(),
         }
     }
 
     /// Volume of one object, m^3.
     pub fn volume(&self) -> f64 {
-        match self.kind {
-            ObjectKind::Ball => std::f64::consts::PI / 6.0 * self.size.powi(3),
-            ObjectKind::Cube => self.size.powi(3),
-        }
+        self.kind.volume_of(self.size)
     }
 
     /// Distance from the centre to the lowest point when resting flat.

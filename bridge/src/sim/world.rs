@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use handful_core::msg::{ObjectKind, MAX_SCENE_OBJECTS};
+use handful_core::msg::MAX_SCENE_OBJECTS;
 
 use super::config::{BinSpec, PhysicsSpec, PileSpec, GRAVITY};
 use super::SimError;
@@ -246,12 +246,11 @@ impl SimWorld {
             .linear_damping(self.physics.linear_damping as f32)
             .angular_damping(self.physics.angular_damping as f32)
             .build();
-        let shape = match o.kind {
-            ObjectKind::Ball => ColliderBuilder::ball((o.size / 2.0) as f32),
-            ObjectKind::Cube => {
-                let h = (o.size / 2.0) as f32;
-                ColliderBuilder::cuboid(h, h, h)
-            }
+        let h = (o.size / 2.0) as f32;
+        let shape = if o.kind.is_sphere() {
+            ColliderBuilder::ball(h)
+        } else {
+            ColliderBuilder::cuboid(h, h, h)
         };
         let collider = shape
             .mass(o.mass as f32)

@@ -381,6 +381,20 @@ fn enum_discriminants_are_pinned() {
     }
     assert_eq!(Method::Ensemble as u32, 5);
     assert_eq!(ObjectKind::Cube as u32, 1);
+    assert_eq!(ObjectKind::FoamCube as u32, 2);
+    assert_eq!(Method::Closing as u32, 6);
+    for kind in ObjectKind::ALL {
+        assert_eq!(kind.name().parse::<ObjectKind>(), Ok(kind));
+        // The JSON name is the snake_case spelling of the CLI name.
+        assert_eq!(
+            serde_json::to_value(kind).unwrap(),
+            serde_json::json!(kind.name().replace('-', "_"))
+        );
+    }
+    assert!("sphere"
+        .parse::<ObjectKind>()
+        .unwrap_err()
+        .contains("sphere"));
     assert_eq!(LabelSource::Operator as u32, 1);
 }
 

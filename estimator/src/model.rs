@@ -1,0 +1,264 @@
+//! A model directory, as `handful train` writes it and every consumer
+//! (evaluate, the live estimator, re-estimation) loads it:
+//!
+//! - `card.json`: the [`ModelCard`]: object kind, the fitted force lines,
+//!   the volume bound's constants, the closing model's normalisation and
+//!   calibration, the training settings, the data manifest (files with
+//!   size, SHA-256 and trials; the split) and the metrics on the test split;
+//! - `ensemble.json` and six safetensors files: the paper's ensemble;
+//! - `closing.json`: ours (boosted trees);
+//! - `losses.png`, `report.md` and `confusion-*.png` for a person.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use handful_core::msg::{CountEstimate, Method, ObjectKind, COUNT_CLASSES};
+
+use crate::closing::{closing_inputs, ClosingCard, ClosingModel, CLOSING_FEATURES};
+use crate::ensemble::{regression_distribution, Ensemble, ModelError};
+use crate::evaluate::TrialEstimates;
+use crate::force::ForceRegression;
+use crate::samples::{DataFile, Sample};
+use crate::volume::VolumeBound;
+use crate::{class_of, finite_inputs, point_estimate, Estimator, TrialInput};
+
+pub const MODEL_FORMAT: &str = "handful-model";
+pub const MODEL_VERSION: u32 = 1;
+/// Our estimator's trees.
+pub const CLOSING_FILE: &str = "closing.json";
+
+/// Training settings as the card records them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainingInfo {
+    /// The command that trained it.
+    pub command: String,
+    pub epochs: usize,
+    pub autoencoder_epochs: usize,
+    pub batch: usize,
+    pub learning_rate: f64,
+    pub dropout: f32,
+    pub seed: u64,
+    /// Shares of train and validation; the rest is test.
+    pub split: [f64; 2],
+    /// The model fine-tuned from (transfer learning), if any.
+    pub from: Option<String>,
+    pub trials: SplitCounts,
+    pub label_histogram: [u64; COUNT_CLASSES],
+    pub wall_seconds: f64,
+    /// Wall time of each part, s.
+    pub part_seconds: Vec<(String, f64)>,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SplitCounts {
+    pub train: usize,
+    pub validation: usize,
+    pub test: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelCard {
+    pub format: String,
+    pub version: u32,
+    pub name: String,
+    pub object_kind: ObjectKind,
+    pub classes: Vec<String>,
+    /// Ball diameter or cube edge the volume bound assumes, m.
+    pub object_size: f64,
+    pub force_before: ForceRegression,
+    pub force_after: Option<ForceRegression>,
+    pub closing: ClosingCard,
+    pub training: TrainingInfo,
+    pub data: Vec<DataFile>,
+    /// `handful evaluate --json` on the test split, at training time.
+    pub metrics: serde_json::Value,
+}
+
+/// Every method of one trained model.
+pub struct Model {
+    pub dir: PathBuf,
+    pub card: ModelCard,
+    pub force_before: ForceRegression,
+    pub force_after: Option<ForceRegression>,
+    pub volume: VolumeBound,
+    pub ensemble: Ensemble,
+    pub closing: ClosingModel,
+}
+
+fn bad(path: &Path, why: impl ToString) -> ModelError {
+    ModelError::Bad {
+        path: path.display().to_string(),
+        why: why.to_string(),
+    }
+}
+
+impl Model {
+    /// Loads `dir`, refusing a model for another object kind, of another
+    /// format or a newer version, or with missing or corrupt files (the
+    /// error names which).
+    pub fn load(dir: &Path, kind: ObjectKind) -> Result<Model, ModelError> {
+        let card_path = dir.join("card.json");
+        let text = std::fs::read_to_string(&card_path).map_err(|e| bad(&card_path, e))?;
+        let head: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| bad(&card_path, e))?;
+        let (format, version) = (head["format"].as_str(), head["version"].as_u64());
+        if format != Some(MODEL_FORMAT) || version.is_none_or(|v| v > MODEL_VERSION as u64) {
+            return Err(bad(
+                &card_path,
+                format!(
+                    "format {} v{} is not {MODEL_FORMAT} v{MODEL_VERSION} or older",
+                    format.unwrap_or("?"),
+                    version.map_or("?".into(), |v| v.to_string())
+                ),
+            ));
+        }
+        let card: ModelCard = serde_json::from_value(head).map_err(|e| bad(&card_path, e))?;
+        if card.object_kind != kind {
+            return Err(ModelError::WrongKind {
+                path: dir.display().to_string(),
+                found: card.object_kind,
+                wanted: kind,
+            });
+        }
+        let (ensemble, _) = Ensemble::load(dir, kind)?;
+        let closing_path = dir.join(CLOSING_FILE);
+        if !closing_path.exists() {
+            return Err(bad(&closing_path, "missing"));
+        }
+        let closing = ClosingModel::load(&closing_path, card.closing.clone())
+            .map_err(|e| bad(&closing_path, e))?;
+        let volume = VolumeBound::new(kind, kind.volume_of(card.object_size));
+        Ok(Model {
+            dir: dir.to_path_buf(),
+            force_before: card.force_before.clone(),
+            force_after: card.force_after.clone(),
+            volume,
+            ensemble,
+            closing,
+            card,
+        })
+    }
+
+    /// Loads `dir` for the object kind its card names.
+    pub fn open(dir: &Path) -> Result<Model, ModelError> {
+        let card_path = dir.join("card.json");
+        let text = std::fs::read_to_string(&card_path).map_err(|e| bad(&card_path, e))?;
+        let head: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| bad(&card_path, e))?;
+        let kind = serde_json::from_value(head["object_kind"].clone())
+            .map_err(|e| bad(&card_path, format!("object_kind: {e}")))?;
+        Model::load(dir, kind)
+    }
+
+    /// Writes `card.json` and the weights into `dir` (created).
+    pub fn save(&self, dir: &Path) -> Result<(), ModelError> {
+        self.ensemble.save(dir, self.card.object_kind)?;
+        let closing_path = dir.join(CLOSING_FILE);
+        self.closing
+            .save(&closing_path)
+            .map_err(|e| bad(&closing_path, e))?;
+        let card_path = dir.join("card.json");
+        let text = serde_json::to_string_pretty(&self.card).expect("serialises");
+        std::fs::write(&card_path, text + "\n").map_err(|e| bad(&card_path, e))
+    }
+
+    /// The model's name in estimates (at most 32 bytes).
+    pub fn label(&self) -> String {
+        let n = &self.card.name;
+        n[..n.len().min(32)].to_string()
+    }
+
+    /// Every method's estimate of each sample (batched through candle).
+    pub fn estimate_samples(&self, samples: &[Sample]) -> candle_core::Result<Vec<TrialEstimates>> {
+        let inputs: Vec<TrialInput> = samples.iter().map(Sample::before_input).collect();
+        let hands: Vec<_> = samples.iter().map(|s| s.before.0).collect();
+        let ok: Vec<bool> = inputs.iter().map(finite_inputs).collect();
+        let probs = self.ensemble.predict_parts(&hands)?;
+        let closing_rows: Vec<Vec<f32>> = samples
+            .iter()
+            .zip(&inputs)
+            .map(|(s, i)| self.closing_row(i, &s.closing))
+            .collect();
+        let closing = self.closing.predict(&closing_rows);
+        let name = self.label();
+        Ok(samples
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let input = &inputs[i];
+                let mut est = std::collections::BTreeMap::new();
+                est.insert("force_before", self.force_before.estimate(input));
+                if let (Some(f), Some(after)) = (&self.force_after, s.after_input()) {
+                    est.insert("force_after", f.estimate(&after));
+                }
+                est.insert("volume", self.volume.estimate(input));
+                let p = &probs[i];
+                let valid = ok[i] && p.all_finite();
+                let dist = |m: Method, probs: [f32; COUNT_CLASSES]| {
+                    distribution_estimate(m, &name, input, probs, valid)
+                };
+                est.insert("naive", dist(Method::Naive, p.naive));
+                est.insert("encoder", dist(Method::Encoder, p.encoder));
+                let mut r = dist(
+                    Method::EncoderRegression,
+                    regression_distribution(p.regression),
+                );
+                if valid {
+                    r.expected = p.regression.max(0.0) as f64;
+                    r.count = class_of(r.expected) as u32;
+                }
+                est.insert("encoder_regression", r);
+                let ens = dist(Method::Ensemble, p.ensemble());
+                est.insert("ensemble", ens);
+                est.insert("ensemble_mean", ens);
+                let (cp, mean) = closing[i];
+                let valid_c = ok[i] && cp.iter().all(|v| v.is_finite());
+                let mut c = distribution_estimate(Method::Closing, &name, input, cp, valid_c);
+                if valid_c {
+                    c.expected = mean;
+                }
+                est.insert("closing", c);
+                TrialEstimates {
+                    trial_id: s.trial_id,
+                    label: s.label,
+                    estimates: est,
+                }
+            })
+            .collect())
+    }
+
+    fn closing_row(&self, input: &TrialInput, closing: &[f32; CLOSING_FEATURES]) -> Vec<f32> {
+        let bound = self.volume.bound(&input.hand.joints);
+        closing_inputs(&input.hand, &input.arm, bound, closing)
+    }
+}
+
+/// A CountEstimate from a distribution: count = the likeliest class,
+/// expected = the distribution's mean (class 4 counted as 4).
+pub fn distribution_estimate(
+    method: Method,
+    model: &str,
+    input: &TrialInput,
+    probs: [f32; COUNT_CLASSES],
+    valid: bool,
+) -> CountEstimate {
+    let mut e = point_estimate(method, model, input, 0.0, valid);
+    if valid {
+        e.probs = probs.map(|p| p as f64);
+        let (arg, _) = probs
+            .iter()
+            .enumerate()
+            .fold(
+                (0, f32::NEG_INFINITY),
+                |b, (k, p)| if *p > b.1 { (k, *p) } else { b },
+            );
+        e.count = arg as u32;
+        e.expected = probs
+            .iter()
+            .enumerate()
+            .map(|(k, p)| k as f64 * *p as f64)
+            .sum();
+    }
+    e
+}

@@ -1,0 +1,288 @@
+//! `handful train` and `handful evaluate` end to end: a real collection,
+//! a real (tiny) training, the model directory, the JSON tables, transfer,
+//! and every refusal.
+
+mod common;
+use common::{handful, ok_json, refused, tmp};
+
+use serde_json::Value;
+
+/// A small collection: the quick grid, 3 fresh 60-ball piles each.
+fn collection(dir: &std::path::Path, objects: &str) -> String {
+    let out = dir.join(format!("data-{objects}"));
+    ok_json(&[
+        "collect",
+        "--objects",
+        objects,
+        "--count",
+        "60",
+        "--grid",
+        "quick",
+        "--repeats",
+        "3",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    out.display().to_string()
+}
+
+fn train(data: &str, out: &str, extra: &[&str]) -> Value {
+    let mut args = vec![
+        "train",
+        "--objects",
+        "ball",
+        "--data",
+        data,
+        "--out",
+        out,
+        "--epochs",
+        "4",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    ok_json(&args)
+}
+
+#[test]
+fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
+    let dir = tmp("train");
+    let data = collection(&dir, "ball");
+    let model = dir.join("ball").display().to_string();
+    let metrics = train(&data, &model, &[]);
+    // The model directory: card, ensemble, weights, pictures, report.
+    let m = std::path::Path::new(&model);
+    for f in [
+        "card.json",
+        "ensemble.json",
+        "palm.safetensors",
+        "f3.safetensors",
+        "f12.safetensors",
+        "naive.safetensors",
+        "encoder.safetensors",
+        "regression.safetensors",
+        "closing.json",
+        "losses.png",
+        "report.md",
+    ] {
+        assert!(m.join(f).exists(), "{f} missing");
+    }
+    let png = std::fs::read(m.join("losses.png")).unwrap();
+    assert_eq!(&png[..4], b"\x89PNG");
+    let card: Value =
+        serde_json::from_str(&std::fs::read_to_string(m.join("card.json")).unwrap()).unwrap();
+    assert_eq!(card["object_kind"], "ball");
+    assert_eq!(card["training"]["epochs"], 4);
+    assert_eq!(card["training"]["split"], serde_json::json!([0.6, 0.2]));
+    let files = card["data"].as_array().unwrap();
+    assert!(!files.is_empty());
+    assert_eq!(files[0]["sha256"].as_str().unwrap().len(), 64);
+    let t = &card["training"]["trials"];
+    let total = t["train"].as_u64().unwrap()
+        + t["validation"].as_u64().unwrap()
+        + t["test"].as_u64().unwrap();
+    assert_eq!(total, 27);
+    assert_eq!(
+        card["metrics"], metrics,
+        "the card holds the printed metrics"
+    );
+    assert_eq!(metrics["n"], t["test"]);
+
+    // Training is deterministic: the same data and seed, the same model.
+    let again = dir.join("again").display().to_string();
+    assert_eq!(train(&data, &again, &[]), metrics);
+
+    // evaluate --json: exactly one JSON object of the shape.
+    let report = dir.join("report");
+    let out = handful(&[
+        "evaluate",
+        "--model",
+        &model,
+        "--data",
+        &data,
+        "--report",
+        report.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ev: Value = serde_json::from_slice(&out.stdout).expect("one JSON object");
+    assert_eq!(ev["n"], 27);
+    for method in [
+        "force_before",
+        "force_after",
+        "volume",
+        "ensemble",
+        "closing",
+    ] {
+        let r = &ev["methods"][method]["rmse"];
+        for k in ["0", "1", "2", "3", "4+", "overall"] {
+            assert!(r.get(k).is_some(), "{method} lacks rmse {k}");
+        }
+        assert!(r["overall"].as_f64().is_some(), "{method}");
+    }
+    assert!(ev["methods"]["ensemble"]["accuracy"].as_f64().is_some());
+    let v = ev["methods"]["volume"]["upper_bound_violations"]
+        .as_f64()
+        .unwrap();
+    assert!((0.0..=1.0).contains(&v));
+    let md = std::fs::read_to_string(report.join("report.md")).unwrap();
+    assert!(md.contains("| ensemble |") && md.contains("confusion-ensemble.png"));
+    assert!(report.join("confusion-ensemble.png").exists());
+    // The text form is the same table.
+    let text = String::from_utf8(handful(&["evaluate", "--model", &model, "--data", &data]).stdout)
+        .unwrap();
+    assert!(text.contains("| closing |"), "{text}");
+
+    // Transfer: fine-tune from the model, on the 40/10/50 split.
+    let tuned = dir.join("tuned").display().to_string();
+    train(&data, &tuned, &["--from", &model]);
+    let card: Value = serde_json::from_str(
+        &std::fs::read_to_string(std::path::Path::new(&tuned).join("card.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(card["training"]["split"], serde_json::json!([0.4, 0.1]));
+    assert_eq!(card["training"]["from"], model.as_str());
+
+    // Refusals, each naming what is wrong.
+    refused(
+        &[
+            "train",
+            "--objects",
+            "ball",
+            "--data",
+            &data,
+            "--out",
+            &model,
+            "--epochs",
+            "1",
+        ],
+        "already holds a model",
+    );
+    refused(
+        &[
+            "train",
+            "--objects",
+            "ball",
+            "--data",
+            "/nonexistent/x.mcap",
+            "--out",
+            "/tmp/never",
+            "--epochs",
+            "1",
+        ],
+        "/nonexistent/x.mcap",
+    );
+    refused(
+        &[
+            "train",
+            "--objects",
+            "cube",
+            "--data",
+            &data,
+            "--out",
+            dir.join("c").to_str().unwrap(),
+            "--epochs",
+            "1",
+        ],
+        "holds ball trials, the model is for cube",
+    );
+    refused(
+        &[
+            "train",
+            "--objects",
+            "cube",
+            "--data",
+            &data,
+            "--out",
+            dir.join("c").to_str().unwrap(),
+            "--from",
+            &model,
+        ],
+        "is for Ball objects, the data are Cube",
+    );
+    // A damaged model: the file is named.
+    let broken = dir.join("broken");
+    std::fs::create_dir_all(&broken).unwrap();
+    for f in std::fs::read_dir(m).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, broken.join(f.file_name().unwrap())).unwrap();
+    }
+    std::fs::write(broken.join("closing.json"), b"not weights").unwrap();
+    refused(
+        &[
+            "evaluate",
+            "--model",
+            broken.to_str().unwrap(),
+            "--data",
+            &data,
+        ],
+        "closing.json",
+    );
+    std::fs::remove_file(broken.join("encoder.safetensors")).unwrap();
+    refused(
+        &[
+            "evaluate",
+            "--model",
+            broken.to_str().unwrap(),
+            "--data",
+            &data,
+        ],
+        "encoder.safetensors: missing",
+    );
+    let card_text = std::fs::read_to_string(m.join("card.json")).unwrap();
+    std::fs::write(
+        broken.join("card.json"),
+        card_text.replace("\"version\": 1", "\"version\": 7"),
+    )
+    .unwrap();
+    refused(
+        &[
+            "evaluate",
+            "--model",
+            broken.to_str().unwrap(),
+            "--data",
+            &data,
+        ],
+        "v7 is not handful-model v1",
+    );
+    refused(
+        &["evaluate", "--model", "/nonexistent/model", "--data", &data],
+        "/nonexistent/model/card.json",
+    );
+    // No trials to evaluate on: a directory without trial logs, and a log
+    // whose trials have no labels.
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    refused(
+        &[
+            "evaluate",
+            "--model",
+            &model,
+            "--data",
+            empty.to_str().unwrap(),
+        ],
+        "no trial logs",
+    );
+    let first = std::fs::read_dir(&data)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .unwrap();
+    let head = std::fs::read(first).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &head[..2000]).unwrap();
+    refused(
+        &[
+            "evaluate",
+            "--model",
+            &model,
+            "--data",
+            cut.to_str().unwrap(),
+        ],
+        "no labelled trials",
+    );
+}
