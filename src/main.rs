@@ -628,20 +628,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if a.json {
                 bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
             }
-            let trained = train(&req, &mut |p| match p {
+            // The ensemble's six parts train two at a time: the bar counts
+            // their epochs together; the trees' rounds show in the message.
+            let ensemble_epochs = 3 * (req.autoencoder_epochs + req.epochs) as u64;
+            let trained = train(&req, &|p| match p {
                 Progress::Reading { file, files, path } => {
                     bar.set_length(files as u64);
                     bar.set_position(file as u64);
                     bar.set_message(format!("reading {}", path.display()));
                 }
                 Progress::Epoch {
-                    part,
-                    epoch,
-                    epochs,
-                    loss,
-                } => {
-                    bar.set_length(epochs as u64);
-                    bar.set_position(epoch as u64 + 1);
+                    part, epoch, loss, ..
+                } if part.starts_with("closing") => {
+                    bar.set_message(format!("{part} round {epoch} {loss:.4}"));
+                }
+                Progress::Epoch { part, loss, .. } => {
+                    if bar.length() != Some(ensemble_epochs) {
+                        bar.set_length(ensemble_epochs);
+                        bar.set_position(0);
+                    }
+                    bar.inc(1);
                     bar.set_message(format!("{part} {loss:.4}"));
                 }
             })?;
@@ -735,6 +741,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
+    // The estimators' networks are small: candle's matrix products run
+    // fastest on one thread each, and training puts independent parts on
+    // the cores instead (docs/benchmarks.md). An explicit setting wins.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
     let cli = Cli::parse();
     if let Err(e) = cli.log.init() {
         eprintln!("handful: {e:#}");

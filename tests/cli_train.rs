@@ -137,6 +137,40 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
         .unwrap();
     assert!(text.contains("| closing |"), "{text}");
 
+    // The estimator benchmark runs on the model (PyTorch is optional).
+    let b = ok_json(&[
+        "bench",
+        "estimator",
+        "--model",
+        &model,
+        "--data",
+        &data,
+        "--epochs",
+        "1",
+        "--frames",
+        "20",
+        "--json",
+    ]);
+    assert_eq!(b["rows"], 27);
+    assert!(b["ensemble"]["p50_us"].as_f64().unwrap() > 0.0);
+    assert!(b["candle"]["autoencoder_s_per_epoch"].as_f64().unwrap() > 0.0);
+    assert!(b["torch"].is_null());
+    refused(
+        &[
+            "bench",
+            "estimator",
+            "--model",
+            &model,
+            "--data",
+            &data,
+            "--epochs",
+            "1",
+            "--python",
+            "/nonexistent/python",
+        ],
+        "/nonexistent/python",
+    );
+
     // Transfer: fine-tune from the model, on the 40/10/50 split.
     let tuned = dir.join("tuned").display().to_string();
     train(&data, &tuned, &["--from", &model]);

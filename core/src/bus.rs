@@ -10,6 +10,8 @@ use serde::Serialize;
 
 use crate::topic::RobotName;
 
+pub mod ipc;
+
 /// Zenoh session mode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]

@@ -68,6 +68,9 @@ pub struct GridConv {
     c_in: usize,
     c_out: usize,
     cells: usize,
+    /// The layer matrix, once the weights are final ([`GridConv::freeze`]):
+    /// inference then skips the gather.
+    frozen: std::sync::OnceLock<Tensor>,
 }
 
 impl GridConv {
@@ -121,13 +124,11 @@ impl GridConv {
             c_in,
             c_out,
             cells,
+            frozen: std::sync::OnceLock::new(),
         })
     }
 
-    /// (batch, c_in, h, w) -> (batch, c_out, h, w).
-    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let (b, c, h, w) = x.dims4()?;
-        debug_assert_eq!((c, h * w), (self.c_in, self.cells));
+    fn matrix(&self) -> candle_core::Result<Tensor> {
         let k = Tensor::cat(
             &[
                 self.weight.flatten_all()?,
@@ -135,9 +136,27 @@ impl GridConv {
             ],
             0,
         )?;
-        let m = k
-            .index_select(&self.gather, 0)?
-            .reshape((self.c_in * self.cells, self.c_out * self.cells))?;
+        k.index_select(&self.gather, 0)?
+            .reshape((self.c_in * self.cells, self.c_out * self.cells))
+    }
+
+    /// Computes the layer matrix once from the current weights and uses it
+    /// from now on (for a trained or loaded model: later weight changes
+    /// are not seen, and gradients no longer reach the weights).
+    pub fn freeze(&self) -> candle_core::Result<()> {
+        let m = self.matrix()?.detach();
+        let _ = self.frozen.set(m);
+        Ok(())
+    }
+
+    /// (batch, c_in, h, w) -> (batch, c_out, h, w).
+    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let (b, c, h, w) = x.dims4()?;
+        debug_assert_eq!((c, h * w), (self.c_in, self.cells));
+        let m = match self.frozen.get() {
+            Some(m) => m.clone(),
+            None => self.matrix()?,
+        };
         let y = x.reshape((b, self.c_in * self.cells))?.matmul(&m)?;
         y.reshape((b, self.c_out, self.cells))?
             .broadcast_add(&self.bias.reshape((1, self.c_out, 1))?)?
@@ -169,6 +188,14 @@ impl Autoencoder {
             up3: GridConv::new(vb.pp("up3"), 12, 1, g, true)?,
             dropout,
         })
+    }
+
+    /// Freezes every convolution (inference only from now on).
+    pub fn freeze(&self) -> candle_core::Result<()> {
+        for c in [&self.conv1, &self.conv2, &self.up1, &self.up2, &self.up3] {
+            c.freeze()?;
+        }
+        Ok(())
     }
 
     /// Codes (batch, 6) of images (batch, 24).

@@ -200,7 +200,11 @@ pub fn bench_estimator(req: &EstimatorBenchRequest) -> anyhow::Result<EstimatorB
     };
     let ratio = |c: f64, t: Option<f64>| t.map(|t| c / t);
 
-    // Inference, one frame at a time, cycling through the trials.
+    // Inference, one frame at a time, cycling through the trials, after a
+    // warm-up (first calls allocate and fault pages in).
+    for s in samples.iter().take(50) {
+        std::hint::black_box(model.estimate_samples(std::slice::from_ref(s))?);
+    }
     let frames = req.frames.max(10);
     let (mut ens, mut clo, mut all) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..frames {

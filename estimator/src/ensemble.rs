@@ -117,6 +117,14 @@ fn codes(ae: &Autoencoder, images: &[[f32; 24]]) -> candle_core::Result<Vec<Vec<
 }
 
 impl Ensemble {
+    /// Freezes the autoencoders' convolutions: the model is final.
+    pub fn freeze(&self) -> candle_core::Result<()> {
+        for ae in [&self.palm, &self.f3, &self.f12] {
+            ae.model.freeze()?;
+        }
+        Ok(())
+    }
+
     fn pads(&self, h: &HandState) -> [[f32; 24]; 4] {
         let s = self.pad_scale;
         let t = &h.tactile;
@@ -296,7 +304,7 @@ pub fn train_ensemble(
     labels: &[u32],
     cfg: &EnsembleConfig,
 ) -> candle_core::Result<Ensemble> {
-    train_ensemble_from(hands, labels, cfg, None, &mut |_, _, _| {})
+    train_ensemble_from(hands, labels, cfg, None, &|_, _, _| {})
 }
 
 /// The parts of the ensemble in training order, as `on_epoch` names them.
@@ -317,7 +325,7 @@ pub fn train_ensemble_from(
     labels: &[u32],
     cfg: &EnsembleConfig,
     init: Option<&Ensemble>,
-    on_epoch: &mut dyn FnMut(&str, usize, f32),
+    on_epoch: &(dyn Fn(&str, usize, f32) + Sync),
 ) -> candle_core::Result<Ensemble> {
     if hands.is_empty() || hands.len() != labels.len() {
         candle_core::bail!(
@@ -355,30 +363,49 @@ pub fn train_ensemble_from(
         cfg.classifier.batch,
         cfg.classifier.seed,
     );
-    let mut losses = Vec::new();
-    let mut ae = |k: usize, imgs: &[[f32; 24]], init: Option<&VarMap>| {
+    // The parts are small: each trains fastest on one core (docs/
+    // benchmarks.md), so independent parts train side by side, two at a
+    // time. Each has its own seeded streams: the result does not depend on
+    // the order they finish in.
+    let ae = |k: usize, imgs: &[[f32; 24]], init: Option<&VarMap>| {
         let part = ENSEMBLE_PARTS[k];
-        let t = train_autoencoder_from(imgs, e, b, s + k as u64, init, &mut |ep, l| {
+        train_autoencoder_from(imgs, e, b, s + k as u64, init, &mut |ep, l| {
             on_epoch(part, ep, l)
-        })?;
-        losses.push((part.to_string(), t.losses.clone()));
-        candle_core::Result::Ok(t)
+        })
     };
-    let palm = ae(0, &palm_imgs, init.map(|i| &i.palm.varmap))?;
-    let f3 = ae(1, &f3_imgs, init.map(|i| &i.f3.varmap))?;
-    let f12 = ae(2, &f12_imgs, init.map(|i| &i.f12.varmap))?;
     let raw: Vec<Vec<f32>> = hands.iter().map(raw_inputs).collect();
     let raw_norm = init.map_or_else(|| Normaliser::fit(&raw), |i| i.raw_norm.clone());
     let raw: Vec<Vec<f32>> = raw.iter().map(|r| raw_norm.apply(r)).collect();
-    let naive = train_classifier_from(
-        &raw,
-        &classes,
-        COUNT_CLASSES,
-        &cfg.classifier,
-        init.map(|i| &i.naive.0),
-        &mut |ep, l| on_epoch(ENSEMBLE_PARTS[3], ep, l),
-    )?;
-    losses.push((ENSEMBLE_PARTS[3].to_string(), naive.losses.clone()));
+    let (first, second) = std::thread::scope(|scope| {
+        let a = scope.spawn(|| {
+            let palm = ae(0, &palm_imgs, init.map(|i| &i.palm.varmap))?;
+            let f3 = ae(1, &f3_imgs, init.map(|i| &i.f3.varmap))?;
+            candle_core::Result::Ok((palm, f3))
+        });
+        let b = scope.spawn(|| {
+            let f12 = ae(2, &f12_imgs, init.map(|i| &i.f12.varmap))?;
+            let naive = train_classifier_from(
+                &raw,
+                &classes,
+                COUNT_CLASSES,
+                &cfg.classifier,
+                init.map(|i| &i.naive.0),
+                &mut |ep, l| on_epoch(ENSEMBLE_PARTS[3], ep, l),
+            )?;
+            candle_core::Result::Ok((f12, naive))
+        });
+        (
+            a.join().expect("autoencoder thread"),
+            b.join().expect("autoencoder thread"),
+        )
+    });
+    let ((palm, f3), (f12, naive)) = (first?, second?);
+    let mut losses: Vec<(String, Vec<f32>)> =
+        [&palm.losses, &f3.losses, &f12.losses, &naive.losses]
+            .iter()
+            .zip(ENSEMBLE_PARTS)
+            .map(|(l, p)| (p.to_string(), l.to_vec()))
+            .collect();
     let blank = |outputs| {
         Mlp::new(
             VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
@@ -409,29 +436,42 @@ pub fn train_ensemble_from(
         seed: s + 3,
         ..cfg.classifier.clone()
     };
-    let encoder = train_classifier_from(
-        &coded,
-        &classes,
-        COUNT_CLASSES,
-        &enc_cfg,
-        init.map(|i| &i.encoder.0),
-        &mut |ep, l| on_epoch(ENSEMBLE_PARTS[4], ep, l),
-    )?;
+    let reg_cfg = TrainConfig {
+        seed: s + 4,
+        ..cfg.classifier.clone()
+    };
+    let (encoder, regression) = std::thread::scope(|scope| {
+        let a = scope.spawn(|| {
+            train_classifier_from(
+                &coded,
+                &classes,
+                COUNT_CLASSES,
+                &enc_cfg,
+                init.map(|i| &i.encoder.0),
+                &mut |ep, l| on_epoch(ENSEMBLE_PARTS[4], ep, l),
+            )
+        });
+        let b = scope.spawn(|| {
+            train_regressor(
+                &coded,
+                &classes,
+                &reg_cfg,
+                init.map(|i| &i.regression.0),
+                &mut |ep, l| on_epoch(ENSEMBLE_PARTS[5], ep, l),
+            )
+        });
+        (
+            a.join().expect("classifier thread"),
+            b.join().expect("classifier thread"),
+        )
+    });
+    let (encoder, (rv, rm, rl)) = (encoder?, regression?);
     losses.push((ENSEMBLE_PARTS[4].to_string(), encoder.losses.clone()));
-    ens.encoder = (encoder.varmap, encoder.model);
-    let (rv, rm, rl) = train_regressor(
-        &coded,
-        &classes,
-        &TrainConfig {
-            seed: s + 4,
-            ..cfg.classifier.clone()
-        },
-        init.map(|i| &i.regression.0),
-        &mut |ep, l| on_epoch(ENSEMBLE_PARTS[5], ep, l),
-    )?;
     losses.push((ENSEMBLE_PARTS[5].to_string(), rl));
+    ens.encoder = (encoder.varmap, encoder.model);
     ens.regression = (rv, rm);
     ens.losses = losses;
+    ens.freeze()?;
     Ok(ens)
 }
 
@@ -603,6 +643,7 @@ impl Ensemble {
             pad_scale: card.pad_scale,
             losses: Vec::new(),
         };
+        ens.freeze().map_err(|e| bad(dir, e.to_string()))?;
         Ok((ens, card))
     }
 }

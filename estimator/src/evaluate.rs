@@ -94,6 +94,12 @@ pub fn score_points(rows: &[(u32, f64, usize)], invalid: usize) -> MethodScores 
     }
 }
 
+/// Scores `(true count, point)` pairs, each point's class by rounding.
+pub fn score(pairs: &[(u32, f64)]) -> MethodScores {
+    let rows: Vec<(u32, f64, usize)> = pairs.iter().map(|&(t, p)| (t, p, class_of(p))).collect();
+    score_points(&rows, 0)
+}
+
 /// All methods' scores over a set of trials.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Evaluation {

@@ -1,19 +1,21 @@
 //! handful-estimator: how many objects will stay in the hand.
 //!
 //! Every method is an [`Estimator`]: from one trial's inputs at a moment
-//! (the hand and arm state) to a [`CountEstimate`]. So far the paper's two
+//! (the hand and arm state) to a [`CountEstimate`]. The paper's two
 //! analytical baselines: [`force::ForceRegression`] (vertical tactile force
 //! against the count) and [`volume::VolumeBound`] (the grasp's convex hull
-//! as an upper bound); [`eval`] computes the paper's tables. The paper's
-//! data-driven ensemble is built in candle: [`mlp`] (the classifiers'
-//! body), [`autoencoder`] (the pad autoencoders) and [`ensemble`] (the
-//! three classifiers on raw and encoded inputs, averaged).
+//! as an upper bound); its data-driven ensemble in candle: [`mlp`] (the
+//! classifiers' body), [`autoencoder`] (the pad autoencoders) and
+//! [`ensemble`] (the three classifiers on raw and encoded inputs,
+//! averaged); and ours, [`closing`] (boosted trees, [`gbdt`], on the
+//! closing phase). [`samples`] reads labelled trials, [`train`] fits a
+//! [`model`] directory, [`evaluate`] computes the paper's tables, [`plots`]
+//! draws them, [`bench`] times all of it against PyTorch.
 
 pub mod autoencoder;
 pub mod bench;
 pub mod closing;
 pub mod ensemble;
-pub mod eval;
 pub mod evaluate;
 pub mod features;
 pub mod force;

@@ -127,14 +127,16 @@ fn fit_err(part: &str) -> impl Fn(candle_core::Error) -> TrainError + '_ {
 
 pub fn train(
     req: &TrainRequest,
-    progress: &mut dyn FnMut(Progress),
+    progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Trained, TrainError> {
     let started = Instant::now();
     if req.out.join("card.json").exists() {
         return Err(TrainError::Exists(req.out.display().to_string()));
     }
+    // The source may be for another kind: the paper fine-tunes its
+    // simulated-cube model on real foam cubes.
     let source = match &req.from {
-        Some(dir) => Some(Model::load(dir, req.objects)?),
+        Some(dir) => Some(Model::open(dir)?),
         None => None,
     };
     let loaded = load_samples(&req.data, req.objects, &mut |file, files, path| {
@@ -202,7 +204,7 @@ pub fn train(
         &labels,
         &cfg,
         source.as_ref().map(|m| &m.ensemble),
-        &mut |part, epoch, loss| {
+        &|part, epoch, loss| {
             let epochs = if part.starts_with("autoencoder") {
                 cfg.autoencoder_epochs
             } else {

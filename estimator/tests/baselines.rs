@@ -3,7 +3,7 @@
 use handful_core::arm::{pose_to_iso, ArmModel};
 use handful_core::hand::HandModel;
 use handful_core::msg::{ArmState, HandState, Method, ObjectKind};
-use handful_estimator::eval::score;
+use handful_estimator::evaluate::score;
 use handful_estimator::features::vertical_tactile_force;
 use handful_estimator::force::{least_squares, FitError, ForceRegression};
 use handful_estimator::volume::{hull_volume, max_packing_density, VolumeBound};

@@ -23,7 +23,7 @@ fn a_trained_model_loads_predicts_alike_and_flags_nan_inputs() {
     t.epochs = 3;
     t.autoencoder_epochs = 2;
     t.batch = 8;
-    let trained = train(&t, &mut |_| {}).unwrap();
+    let trained = train(&t, &|_| {}).unwrap();
 
     let samples = load_samples(&[data], ObjectKind::Ball, &mut |_, _, _| {})
         .unwrap()

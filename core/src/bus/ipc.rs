@@ -1,0 +1,228 @@
+//! On one host: the core messages over iceoryx2 publish-subscribe,
+//! zero-copy (each message's `#[repr(C)]` layout is the payload), one
+//! service per topic named `handful/<robot>/<topic>`.
+//!
+//! Every service is opened with the same settings ([`ServiceLimits`]), so
+//! any handful process can create it or join it. Publishers choose what a
+//! full subscriber queue means ([`Delivery`]): `Reliable` waits for the
+//! subscriber (the recorder loses nothing), `Latest` drops for that
+//! subscriber (a slow consumer never stalls the source).
+
+use std::marker::PhantomData;
+
+use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
+use iceoryx2::prelude::*;
+
+use crate::msg::Message;
+use crate::topic::RobotName;
+
+/// Limits every handful service is created with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ServiceLimits {
+    /// Messages a subscriber may hold unread.
+    pub subscriber_buffer: usize,
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    pub max_nodes: usize,
+}
+
+impl Default for ServiceLimits {
+    fn default() -> Self {
+        // 1024 HandStates are 4 s at 250 Hz; 16 publishers: several robots'
+        // gateways and bridges on one host.
+        ServiceLimits {
+            subscriber_buffer: 1024,
+            max_publishers: 16,
+            max_subscribers: 16,
+            max_nodes: 32,
+        }
+    }
+}
+
+/// What a publisher does when a subscriber's queue is full.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Delivery {
+    /// Wait until the subscriber has room: nothing is lost.
+    Reliable,
+    /// Drop the message for that subscriber: the source never waits.
+    Latest,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    #[error("iceoryx2 node for robot {robot}: {why}")]
+    Node { robot: String, why: String },
+    #[error("iceoryx2 service {service}: {why}")]
+    Service { service: String, why: String },
+    #[error("iceoryx2 {port} on {service}: {why}")]
+    Port {
+        port: &'static str,
+        service: String,
+        why: String,
+    },
+    #[error("iceoryx2 on {service}: {why}")]
+    Io { service: String, why: String },
+}
+
+/// One process's iceoryx2 node, for one robot's topics.
+pub struct IpcNode {
+    node: Node<ipc::Service>,
+    robot: RobotName,
+    limits: ServiceLimits,
+}
+
+impl IpcNode {
+    /// A node named `role` (shown by iceoryx2's tools). Signal handling is
+    /// left to the process (it decides how to stop cleanly).
+    pub fn new(robot: &RobotName, role: &str) -> Result<Self, IpcError> {
+        let err = |why: String| IpcError::Node {
+            robot: robot.to_string(),
+            why,
+        };
+        let name = NodeName::new(role).map_err(|e| err(format!("node name {role:?}: {e:?}")))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| err(format!("{e:?}")))?;
+        Ok(IpcNode {
+            node,
+            robot: robot.clone(),
+            limits: ServiceLimits::default(),
+        })
+    }
+
+    pub fn robot(&self) -> &RobotName {
+        &self.robot
+    }
+
+    fn service<M: Message>(
+        &self,
+    ) -> Result<
+        (
+            String,
+            iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, M, ()>,
+        ),
+        IpcError,
+    > {
+        let key = M::TOPIC.key(&self.robot);
+        let err = |why: String| IpcError::Service {
+            service: key.clone(),
+            why,
+        };
+        let name = ServiceName::new(&key).map_err(|e| err(format!("{e:?}")))?;
+        let l = self.limits;
+        let factory = self
+            .node
+            .service_builder(&name)
+            .publish_subscribe::<M>()
+            .enable_safe_overflow(false)
+            .history_size(0)
+            .subscriber_max_buffer_size(l.subscriber_buffer)
+            .max_publishers(l.max_publishers)
+            .max_subscribers(l.max_subscribers)
+            .max_nodes(l.max_nodes)
+            .open_or_create()
+            .map_err(|e| {
+                err(format!(
+                    "{e:?} (another program may hold this name with other settings)"
+                ))
+            })?;
+        Ok((key, factory))
+    }
+
+    pub fn publisher<M: Message>(&self, delivery: Delivery) -> Result<IpcPublisher<M>, IpcError> {
+        let (service, factory) = self.service::<M>()?;
+        let port = factory
+            .publisher_builder()
+            .backpressure_strategy(match delivery {
+                Delivery::Reliable => BackpressureStrategy::RetryUntilDelivered,
+                Delivery::Latest => BackpressureStrategy::DiscardData,
+            })
+            .create()
+            .map_err(|e| IpcError::Port {
+                port: "publisher",
+                service: service.clone(),
+                why: format!("{e:?}"),
+            })?;
+        Ok(IpcPublisher {
+            port,
+            service,
+            _factory: factory,
+        })
+    }
+
+    pub fn subscriber<M: Message>(&self) -> Result<IpcSubscriber<M>, IpcError> {
+        let (service, factory) = self.service::<M>()?;
+        let port = factory
+            .subscriber_builder()
+            .buffer_size(self.limits.subscriber_buffer)
+            .create()
+            .map_err(|e| IpcError::Port {
+                port: "subscriber",
+                service: service.clone(),
+                why: format!("{e:?}"),
+            })?;
+        Ok(IpcSubscriber {
+            port,
+            service,
+            _factory: factory,
+            _m: PhantomData,
+        })
+    }
+}
+
+pub struct IpcPublisher<M: Message> {
+    port: iceoryx2::port::publisher::Publisher<ipc::Service, M, ()>,
+    service: String,
+    _factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, M, ()>,
+}
+
+impl<M: Message> IpcPublisher<M> {
+    /// Writes `msg` straight into shared memory and delivers it; returns
+    /// how many subscribers got it.
+    pub fn send(&self, msg: &M) -> Result<usize, IpcError> {
+        let io = |why: String| IpcError::Io {
+            service: self.service.clone(),
+            why,
+        };
+        let sample = self
+            .port
+            .loan_uninit()
+            .map_err(|e| io(format!("loan: {e:?}")))?;
+        sample
+            .write_payload(*msg)
+            .send()
+            .map_err(|e| io(format!("send: {e:?}")))
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+pub struct IpcSubscriber<M: Message> {
+    port: iceoryx2::port::subscriber::Subscriber<ipc::Service, M, ()>,
+    service: String,
+    _factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, M, ()>,
+    _m: PhantomData<M>,
+}
+
+impl<M: Message> IpcSubscriber<M> {
+    /// The next message, if one is waiting (a copy: the shared-memory
+    /// sample is released at once, so publishers never wait on us).
+    pub fn receive(&self) -> Result<Option<M>, IpcError> {
+        match self.port.receive() {
+            Ok(Some(sample)) => Ok(Some(*sample)),
+            Ok(None) => Ok(None),
+            Err(e) => Err(IpcError::Io {
+                service: self.service.clone(),
+                why: format!("receive: {e:?}"),
+            }),
+        }
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
