@@ -10,7 +10,9 @@ use serde::Serialize;
 
 use crate::topic::RobotName;
 
+pub mod gateway;
 pub mod ipc;
+pub mod net;
 
 /// Zenoh session mode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]

@@ -72,15 +72,37 @@ pub struct IpcNode {
 }
 
 impl IpcNode {
-    /// A node named `role` (shown by iceoryx2's tools). Signal handling is
-    /// left to the process (it decides how to stop cleanly).
+    /// A node named `role` (shown by iceoryx2's tools) in this host's
+    /// domain ([`crate::bus::net::host_id`]: shared memory is per machine,
+    /// so hosts simulated on one machine, as the tests do, each get their
+    /// own resource prefix). Signal handling is left to the process (it
+    /// decides how to stop cleanly).
     pub fn new(robot: &RobotName, role: &str) -> Result<Self, IpcError> {
+        Self::in_domain(robot, role, &crate::bus::net::host_id())
+    }
+
+    /// A node in the iceoryx2 domain of `host`.
+    pub fn in_domain(robot: &RobotName, role: &str, host: &str) -> Result<Self, IpcError> {
         let err = |why: String| IpcError::Node {
             robot: robot.to_string(),
             why,
         };
         let name = NodeName::new(role).map_err(|e| err(format!("node name {role:?}: {e:?}")))?;
+        let mut config = iceoryx2::config::Config::global_config().clone();
+        let prefix: String = format!("hf_{host}_")
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        config.global.prefix = iceoryx2::prelude::FileName::new(prefix.as_bytes())
+            .map_err(|e| err(format!("domain {prefix:?}: {e:?}")))?;
         let node = NodeBuilder::new()
+            .config(&config)
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
@@ -199,6 +221,11 @@ impl<M: Message> IpcPublisher<M> {
     pub fn service(&self) -> &str {
         &self.service
     }
+
+    /// This port's id, as the samples it sends carry it.
+    pub fn id(&self) -> iceoryx2::identifiers::UniquePublisherId {
+        self.port.id()
+    }
 }
 
 pub struct IpcSubscriber<M: Message> {
@@ -224,5 +251,20 @@ impl<M: Message> IpcSubscriber<M> {
 
     pub fn service(&self) -> &str {
         &self.service
+    }
+
+    /// [`IpcSubscriber::receive`] with the id of the publisher that sent
+    /// it (the gateway skips what it injected itself).
+    pub fn receive_from(
+        &self,
+    ) -> Result<Option<(M, iceoryx2::identifiers::UniquePublisherId)>, IpcError> {
+        match self.port.receive() {
+            Ok(Some(sample)) => Ok(Some((*sample, sample.header().publisher_id()))),
+            Ok(None) => Ok(None),
+            Err(e) => Err(IpcError::Io {
+                service: self.service.clone(),
+                why: format!("receive: {e:?}"),
+            }),
+        }
     }
 }

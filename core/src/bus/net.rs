@@ -1,0 +1,311 @@
+//! Across hosts: the core messages over Zenoh, as JSON (encoding
+//! `application/json`), key expressions `handful/<robot>/<topic>`, so any
+//! Zenoh client (Python eclipse-zenoh, the zenoh tools) reads and writes
+//! them. Each message carries an attachment, itself JSON:
+//! `{"schema": "handful.HandState/v1", "host": "<origin host id>"}`: what
+//! it is, and where it entered the bus (the gateways' loop prevention).
+//!
+//! A received payload is checked before it is believed: the attachment's
+//! schema (when there is one: plain Zenoh clients may send none), the size,
+//! the JSON, and finite numbers. What fails is counted by reason
+//! ([`Rejects`]) and dropped: a bad peer never crashes a handful process.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::sample::{Locality, Sample};
+use zenoh::{Session, Wait};
+
+use crate::bus::BusArgs;
+use crate::msg::Message;
+use crate::topic::RobotName;
+
+/// Largest payload accepted (a SceneState of 256 objects is about 60 KB
+/// of JSON).
+pub const MAX_PAYLOAD: usize = 1 << 20;
+
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    #[error("Zenoh config {path}: {why}")]
+    Config { path: String, why: String },
+    #[error("Zenoh setting {key} = {value}: {why}")]
+    Setting {
+        key: String,
+        value: String,
+        why: String,
+    },
+    #[error("opening the Zenoh session: {0}")]
+    Open(String),
+    #[error("Zenoh {what} on {key}: {why}")]
+    Declare {
+        what: &'static str,
+        key: String,
+        why: String,
+    },
+    #[error("publishing on {key}: {why}")]
+    Put { key: String, why: String },
+}
+
+/// The Zenoh configuration of `args`: the file, then the flags on top.
+pub fn zenoh_config(args: &BusArgs) -> Result<zenoh::Config, NetError> {
+    let mut config = match &args.config {
+        Some(path) => zenoh::Config::from_file(path).map_err(|e| NetError::Config {
+            path: path.display().to_string(),
+            why: e.to_string(),
+        })?,
+        None => zenoh::Config::default(),
+    };
+    for (key, value) in args.zenoh_overrides() {
+        let text = value.to_string();
+        config
+            .insert_json5(key, &text)
+            .map_err(|e| NetError::Setting {
+                key: key.to_string(),
+                value: text.clone(),
+                why: e.to_string(),
+            })?;
+    }
+    Ok(config)
+}
+
+/// Opens the session `args` describe.
+pub fn open_session(args: &BusArgs) -> Result<Session, NetError> {
+    let config = zenoh_config(args)?;
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| NetError::Open(e.to_string()))
+}
+
+/// The attachment every handful message carries on Zenoh.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Attachment {
+    /// `<schema name>/v<version>`, e.g. `handful.HandState/v1`.
+    pub schema: String,
+    /// The host the message entered the bus on.
+    pub host: String,
+}
+
+impl Attachment {
+    pub fn of<M: Message>(host: &str) -> Self {
+        Attachment {
+            schema: format!("{}/v{}", M::SCHEMA_NAME, M::SCHEMA_VERSION),
+            host: host.to_string(),
+        }
+    }
+}
+
+/// This machine's identity on the bus: `HANDFUL_HOST` if set (tests give
+/// each network namespace its own), else the hostname.
+pub fn host_id() -> String {
+    if let Ok(h) = std::env::var("HANDFUL_HOST") {
+        if !h.is_empty() {
+            return h;
+        }
+    }
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .ok()
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "localhost".into())
+}
+
+pub struct NetPublisher<M: Message> {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    key: String,
+    attachment: Vec<u8>,
+    _m: std::marker::PhantomData<M>,
+}
+
+impl<M: Message> NetPublisher<M> {
+    /// A publisher for `M` of `robot`, stamping `host` as the origin.
+    pub fn new(session: &Session, robot: &RobotName, host: &str) -> Result<Self, NetError> {
+        let key = M::TOPIC.key(robot);
+        let publisher = session
+            .declare_publisher(key.clone())
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+            // Wait rather than drop when the link is congested: the
+            // recorder on the far side must get everything.
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .map_err(|e| NetError::Declare {
+                what: "publisher",
+                key: key.clone(),
+                why: e.to_string(),
+            })?;
+        Ok(NetPublisher {
+            publisher,
+            attachment: serde_json::to_vec(&Attachment::of::<M>(host)).expect("serialises"),
+            key,
+            _m: std::marker::PhantomData,
+        })
+    }
+
+    pub fn send(&self, msg: &M) -> Result<(), NetError> {
+        let payload = serde_json::to_vec(msg).expect("messages serialise");
+        self.send_json(payload, &self.attachment)
+    }
+
+    /// Sends an already encoded message with the given attachment (the
+    /// gateway forwards others' messages with their origin kept).
+    pub fn send_json(&self, payload: Vec<u8>, attachment: &[u8]) -> Result<(), NetError> {
+        self.publisher
+            .put(payload)
+            .attachment(attachment.to_vec())
+            .wait()
+            .map_err(|e| NetError::Put {
+                key: self.key.clone(),
+                why: e.to_string(),
+            })
+    }
+
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+}
+
+/// Why received payloads were dropped, counted.
+#[derive(Debug, Default)]
+pub struct Rejects {
+    pub wrong_schema: AtomicU64,
+    pub oversized: AtomicU64,
+    pub bad_json: AtomicU64,
+    pub not_finite: AtomicU64,
+}
+
+impl Rejects {
+    pub fn total(&self) -> u64 {
+        [
+            &self.wrong_schema,
+            &self.oversized,
+            &self.bad_json,
+            &self.not_finite,
+        ]
+        .iter()
+        .map(|c| c.load(Ordering::Relaxed))
+        .sum()
+    }
+}
+
+/// A received message with where it came from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Received<M> {
+    pub msg: M,
+    /// The origin host from the attachment (None: a plain Zenoh client).
+    pub host: Option<String>,
+}
+
+pub struct NetSubscriber<M: Message> {
+    subscriber: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    key: String,
+    pub rejects: Arc<Rejects>,
+    _m: std::marker::PhantomData<M>,
+}
+
+/// Whether every number in a JSON value is finite (serde_json reads NaN
+/// and infinities as null, which then fails to parse into a float field;
+/// huge exponents overflow to infinity: caught here).
+fn all_finite(v: &serde_json::Value) -> bool {
+    match v {
+        serde_json::Value::Number(n) => n.as_f64().is_none_or(f64::is_finite),
+        serde_json::Value::Array(a) => a.iter().all(all_finite),
+        serde_json::Value::Object(o) => o.values().all(all_finite),
+        _ => true,
+    }
+}
+
+impl<M: Message> NetSubscriber<M> {
+    /// Subscribes to `M` of `robot`. `remote_only` skips this session's
+    /// own publications (the gateway).
+    pub fn new(session: &Session, robot: &RobotName, remote_only: bool) -> Result<Self, NetError> {
+        let key = M::TOPIC.key(robot);
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .allowed_origin(if remote_only {
+                Locality::Remote
+            } else {
+                Locality::Any
+            })
+            .wait()
+            .map_err(|e| NetError::Declare {
+                what: "subscriber",
+                key: key.clone(),
+                why: e.to_string(),
+            })?;
+        Ok(NetSubscriber {
+            subscriber,
+            key,
+            rejects: Arc::new(Rejects::default()),
+            _m: std::marker::PhantomData,
+        })
+    }
+
+    /// Checks and decodes one sample; None (counted) if it is not a valid
+    /// `M`.
+    pub fn decode(&self, sample: &Sample) -> Option<(Received<M>, Vec<u8>)> {
+        let r = &self.rejects;
+        let attachment: Option<Attachment> = sample
+            .attachment()
+            .and_then(|a| serde_json::from_slice(&a.to_bytes()).ok());
+        let want = Attachment::of::<M>("");
+        if let Some(a) = &attachment {
+            if a.schema != want.schema {
+                r.wrong_schema.fetch_add(1, Ordering::Relaxed);
+                tracing::debug!(key = %self.key, schema = %a.schema, "dropped: wrong schema");
+                return None;
+            }
+        }
+        let bytes = sample.payload().to_bytes();
+        if bytes.len() > MAX_PAYLOAD {
+            r.oversized.fetch_add(1, Ordering::Relaxed);
+            return None;
+        }
+        let value: serde_json::Value = match serde_json::from_slice(&bytes) {
+            Ok(v) => v,
+            Err(_) => {
+                r.bad_json.fetch_add(1, Ordering::Relaxed);
+                return None;
+            }
+        };
+        if !all_finite(&value) {
+            r.not_finite.fetch_add(1, Ordering::Relaxed);
+            return None;
+        }
+        match serde_json::from_value::<M>(value) {
+            Ok(msg) => Some((
+                Received {
+                    msg,
+                    host: attachment.map(|a| a.host),
+                },
+                bytes.to_vec(),
+            )),
+            Err(_) => {
+                r.bad_json.fetch_add(1, Ordering::Relaxed);
+                None
+            }
+        }
+    }
+
+    /// The next valid message within `timeout` (None on timeout).
+    pub fn recv_timeout(&self, timeout: Duration) -> Option<Received<M>> {
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            let sample = self.subscriber.recv_timeout(left).ok().flatten()?;
+            if let Some((m, _)) = self.decode(&sample) {
+                return Some(m);
+            }
+        }
+    }
+
+    /// The next sample waiting, valid or not (None when none waits).
+    pub fn try_sample(&self) -> Option<Sample> {
+        self.subscriber.try_recv().ok().flatten()
+    }
+
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+}
