@@ -9,14 +9,20 @@ use anyhow::Context;
 use clap::{ArgGroup, Args, Parser, Subcommand};
 
 use handful_bridge::sim::config::DEFAULT_PILE_COUNT;
+use handful_bridge::sim::live::{rates, run_live, LiveRequest, Rate};
 use handful_bridge::sim::report::{self as sim_report, TrialRequest};
 use handful_bridge::sim::sweep::{run_sweep, SweepRequest};
 use handful_bridge::sim::{PileSnapshot, SimConfig};
 use handful_core::arm::{ArmModel, UrPose};
+use handful_core::bus::gateway::run_gateway;
+use handful_core::bus::ipc::{Delivery, IpcNode, IpcSink};
+use handful_core::bus::net::{host_id, open_session};
+use handful_core::bus::BusArgs;
 use handful_core::config::load_json;
 use handful_core::hand::HandModel;
 use handful_core::logging::LogArgs;
 use handful_core::msg::{write_json_schemas, MessageInfo, ObjectKind};
+use handful_core::process::stop_flag;
 use handful_core::report::{self, parse_list, AngleUnit};
 use handful_core::sink::NullSink;
 use handful_core::topic::Topic;
@@ -25,6 +31,7 @@ use handful_estimator::train::{train, Progress, TrainRequest};
 use handful_recorder::bench::bench_trial_log;
 use handful_recorder::collect::{collect, select_pre_grasps, CollectRequest, Grid, Shard};
 use handful_recorder::inspect::inspect_file;
+use handful_recorder::live::{record, RecordRequest, SplitFiles};
 use handful_recorder::recover::recover;
 use handful_recorder::{Compression, SessionInfo, TrialLogWriter};
 
@@ -61,6 +68,15 @@ enum Command {
     /// Run the paper's data collection with the simulator in-process on all
     /// cores, into rolling MCAP trial logs and a manifest.json.
     Collect(CollectArgs),
+    /// Sources of hand and arm data, publishing on the bus.
+    #[command(subcommand)]
+    Bridge(BridgeCommand),
+    /// Write the bus (this host's, for one robot) into an MCAP trial log;
+    /// a clean finish on SIGINT or SIGTERM.
+    Record(RecordArgs),
+    /// Bridge this host's iceoryx2 topics and Zenoh, both ways, with loop
+    /// prevention (one per host and robot).
+    Gateway(GatewayArgs),
     /// Train every estimator of a model (force, volume, the paper's
     /// ensemble, ours) on labelled trial logs; --from fine-tunes a model.
     Train(TrainArgs),
@@ -86,6 +102,71 @@ struct ExportArgs {
     /// The CSV file to write.
     #[arg(long)]
     out: PathBuf,
+}
+
+#[derive(Subcommand)]
+enum BridgeCommand {
+    /// The embedded simulator as a live source: trials round the quick
+    /// grid, each on a fresh pile; HandState, ArmState, TrialEvent and
+    /// SceneState on the bus.
+    Sim(BridgeSimArgs),
+}
+
+#[derive(Args)]
+struct BridgeSimArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    #[command(flatten)]
+    sim: PileArgs,
+    /// Trials to run (default: until stopped).
+    #[arg(long)]
+    trials: Option<u64>,
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// realtime paces simulated time to wall time; max runs as fast as the
+    /// subscribers keep up (back-pressure, no loss).
+    #[arg(long, value_enum, default_value_t = Rate::Realtime)]
+    rate: Rate,
+    /// Hand state rate, Hz (divides the 250 Hz physics step).
+    #[arg(long, default_value_t = 250.0)]
+    hand_hz: f64,
+    /// Arm state rate, Hz (a multiple of 250).
+    #[arg(long, default_value_t = 500.0)]
+    arm_hz: f64,
+    /// Sensor profile: ideal or bh8-real.
+    #[arg(long, default_value = "ideal")]
+    profile: String,
+}
+
+#[derive(Args)]
+struct RecordArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// The trial log to write (a directory with --split per-trial).
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, value_enum, default_value_t = SplitFiles::None)]
+    split: SplitFiles,
+    /// Topics to record (default: all), e.g. hand/state arm/state.
+    #[arg(long, num_args = 1.., value_parser = topic_path)]
+    topics: Vec<Topic>,
+    #[arg(long, default_value = "zstd")]
+    compression: Compression,
+    /// The sensor profile to note in the session header.
+    #[arg(long, default_value = "unknown")]
+    profile: String,
+    /// Print the report as JSON at the end.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct GatewayArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// Print the per-topic counts as JSON at the end.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -273,15 +354,16 @@ enum SimCommand {
 /// The pile and simulator flags every simulating command shares.
 #[derive(Args)]
 struct PileArgs {
-    /// Object kind in the pile: ball or cube.
+    /// Object kind in the pile: ball, cube or foam-cube.
     #[arg(long, value_parser = object_kind, default_value = "ball")]
     objects: ObjectKind,
     /// Objects in the pile.
     #[arg(long, default_value_t = DEFAULT_PILE_COUNT)]
     count: usize,
-    /// Simulator configuration (JSON, as `handful sim config` prints it).
-    #[arg(long, value_name = "FILE")]
-    config: Option<PathBuf>,
+    /// Simulator configuration (JSON, as `handful sim config` prints it;
+    /// -c/--config is the Zenoh configuration, on every bus process).
+    #[arg(long = "sim-config", value_name = "FILE")]
+    sim_config: Option<PathBuf>,
 }
 
 fn sim_config(path: &Option<PathBuf>) -> anyhow::Result<SimConfig> {
@@ -309,6 +391,10 @@ struct SimSweepArgs {
     /// Print JSON.
     #[arg(long)]
     json: bool,
+}
+
+fn topic_path(s: &str) -> Result<Topic, String> {
+    s.parse()
 }
 
 fn object_kind(s: &str) -> Result<ObjectKind, String> {
@@ -532,7 +618,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 depth: a.depth,
                 profile: a.profile,
                 pile,
-                config: sim_config(&a.sim.config)?,
+                config: sim_config(&a.sim.sim_config)?,
             };
             match &a.record {
                 Some(path) => {
@@ -552,7 +638,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let mut req =
                 SweepRequest::default_grid(a.sim.objects, a.sim.count, a.piles, a.seed, a.threads);
             req.profile = a.profile;
-            req.config = sim_config(&a.sim.config)?;
+            req.config = sim_config(&a.sim.sim_config)?;
             let total = a.piles as usize * req.spreads_deg.len() * req.fingers_deg.len();
             let bar = indicatif::ProgressBar::new(total as u64);
             if a.json {
@@ -563,7 +649,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print(&report, a.json)
         }
         Command::Sim(SimCommand::Pile(a)) => {
-            let config = sim_config(&a.sim.config)?;
+            let config = sim_config(&a.sim.sim_config)?;
             let summary =
                 sim_report::save_pile(&config, a.sim.objects, a.sim.count, a.seed, &a.out)?;
             out(&format!("{summary}\n"))
@@ -593,7 +679,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 shard: a.shard,
                 per_file: a.per_file,
                 compression: a.compression,
-                config: sim_config(&a.sim.config)?,
+                config: sim_config(&a.sim.sim_config)?,
                 selected: match (a.select, &a.from) {
                     (Some(k), Some(from)) => Some(select_pre_grasps(from, k)?),
                     _ => None,
@@ -610,6 +696,89 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             })?;
             bar.finish_and_clear();
             print(&manifest, a.json)
+        }
+        Command::Bridge(BridgeCommand::Sim(a)) => {
+            a.bus.validate()?;
+            let mut config = sim_config(&a.sim.sim_config)?;
+            rates(&mut config, a.hand_hz, a.arm_hz)?;
+            let req = LiveRequest {
+                objects: a.sim.objects,
+                count: a.sim.count,
+                trials: a.trials,
+                seed: a.seed,
+                rate: a.rate,
+                profile: a.profile,
+                config,
+            };
+            let stop = stop_flag()?;
+            let node = IpcNode::new(&a.bus.robot, "bridge-sim")?;
+            let mut sink = IpcSink::new(&node, Delivery::Reliable)?;
+            tracing::info!(robot = %a.bus.robot, "bridge sim publishing");
+            let report = run_live(&req, &mut sink, &stop, &mut |trial, label| {
+                tracing::info!(trial, label, "trial done")
+            })?;
+            if let Some(e) = &sink.first_error {
+                anyhow::bail!(
+                    "{} messages could not be published; the first: {e}",
+                    sink.errors
+                );
+            }
+            out(&(serde_json::to_string(&report)? + "\n"))
+        }
+        Command::Record(a) => {
+            a.bus.validate()?;
+            let req = RecordRequest {
+                out: a.out,
+                split: a.split,
+                robot: a.bus.robot.clone(),
+                topics: a.topics,
+                compression: a.compression,
+                sensor_profile: a.profile,
+            };
+            let stop = stop_flag()?;
+            let report = record(
+                &req,
+                &stop,
+                &mut || tracing::info!(out = %req.out.display(), "recording"),
+            )?;
+            if a.json {
+                out(&(serde_json::to_string(&report)? + "\n"))
+            } else {
+                out(&format!(
+                    "{} messages, {} trial records in {}\n",
+                    report.messages,
+                    report.trials,
+                    report.files.join(", ")
+                ))
+            }
+        }
+        Command::Gateway(a) => {
+            a.bus.validate()?;
+            let stop = stop_flag()?;
+            let session = open_session(&a.bus)?;
+            let host = host_id();
+            let counts = run_gateway(
+                &session,
+                &a.bus.robot,
+                &host,
+                &stop,
+                &mut |_| tracing::info!(robot = %a.bus.robot, host = %host, "gateway up"),
+            )?;
+            let report = counts.report();
+            if a.json {
+                out(&(serde_json::to_string(&report)? + "\n"))
+            } else {
+                let lines: Vec<String> = report
+                    .iter()
+                    .map(|t| {
+                        format!(
+                            "{}: {} out, {} in, {} own dropped, {} rejected",
+                            t.topic, t.to_net, t.from_net, t.own_host, t.rejected
+                        )
+                    })
+                    .collect();
+                out(&(lines.join("\n") + "\n"))
+            }
         }
         Command::Train(a) => {
             let mut req = TrainRequest::new(a.objects, a.data, a.out);

@@ -29,8 +29,8 @@ fn help_lists_only_working_commands() {
     assert_eq!(
         commands,
         [
-            "model", "schema", "sim", "inspect", "recover", "collect", "train", "evaluate",
-            "export", "bench", "help"
+            "model", "schema", "sim", "inspect", "recover", "collect", "bridge", "record",
+            "gateway", "train", "evaluate", "export", "bench", "help"
         ]
     );
     for sub in [
@@ -44,6 +44,9 @@ fn help_lists_only_working_commands() {
         &["inspect"],
         &["recover"],
         &["collect"],
+        &["bridge", "sim"],
+        &["record"],
+        &["gateway"],
         &["train"],
         &["evaluate"],
         &["export"],

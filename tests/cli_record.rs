@@ -358,7 +358,7 @@ fn file_errors_say_it_once() {
     let bad = dir.join("cfg.json");
     std::fs::write(&bad, "{\"bin\": 3}").unwrap();
     refused(
-        &["sim", "trial", "--config", bad.to_str().unwrap()],
+        &["sim", "trial", "--sim-config", bad.to_str().unwrap()],
         "cfg.json, line 1",
     );
     std::fs::remove_dir_all(dir).unwrap();

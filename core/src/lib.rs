@@ -16,6 +16,7 @@ pub mod fixed;
 pub mod hand;
 pub mod logging;
 pub mod msg;
+pub mod process;
 pub mod report;
 pub mod sink;
 pub mod topic;

@@ -57,6 +57,20 @@ impl Topic {
     }
 }
 
+impl FromStr for Topic {
+    type Err = String;
+    /// A topic by its path, e.g. `hand/state`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        Topic::ALL
+            .into_iter()
+            .find(|t| t.path() == s)
+            .ok_or_else(|| {
+                let known: Vec<&str> = Topic::ALL.iter().map(|t| t.path()).collect();
+                format!("unknown topic {s:?} (known: {})", known.join(", "))
+            })
+    }
+}
+
 impl fmt::Display for Topic {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.path())

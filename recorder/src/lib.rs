@@ -9,6 +9,7 @@ pub mod collect;
 pub mod dataset;
 pub mod format;
 pub mod inspect;
+pub mod live;
 pub mod reader;
 pub mod recover;
 pub mod writer;

@@ -3,7 +3,9 @@
 //! protocol. See docs/simulator.md.
 
 pub mod config;
+pub mod grid;
 pub mod hand;
+pub mod live;
 pub mod report;
 pub mod sensors;
 pub mod sweep;

@@ -268,3 +268,68 @@ impl<M: Message> IpcSubscriber<M> {
         }
     }
 }
+
+/// A [`MessageSink`](crate::sink::MessageSink) that publishes every message
+/// on its iceoryx2 service (reliable: a source waits for a full subscriber
+/// rather than lose data). Errors are counted and the first kept.
+pub struct IpcSink {
+    hand: IpcPublisher<crate::msg::HandState>,
+    arm: IpcPublisher<crate::msg::ArmState>,
+    event: IpcPublisher<crate::msg::TrialEvent>,
+    estimate: IpcPublisher<crate::msg::CountEstimate>,
+    scene: IpcPublisher<crate::msg::SceneState>,
+    pub sent: u64,
+    pub errors: u64,
+    pub first_error: Option<String>,
+}
+
+impl IpcSink {
+    pub fn new(node: &IpcNode, delivery: Delivery) -> Result<Self, IpcError> {
+        Ok(IpcSink {
+            hand: node.publisher(delivery)?,
+            arm: node.publisher(delivery)?,
+            event: node.publisher(delivery)?,
+            estimate: node.publisher(delivery)?,
+            scene: node.publisher(delivery)?,
+            sent: 0,
+            errors: 0,
+            first_error: None,
+        })
+    }
+
+    fn done(&mut self, r: Result<usize, IpcError>) {
+        match r {
+            Ok(_) => self.sent += 1,
+            Err(e) => {
+                self.errors += 1;
+                if self.first_error.is_none() {
+                    tracing::error!("{e}");
+                    self.first_error = Some(e.to_string());
+                }
+            }
+        }
+    }
+}
+
+impl crate::sink::MessageSink for IpcSink {
+    fn hand_state(&mut self, m: &crate::msg::HandState) {
+        let r = self.hand.send(m);
+        self.done(r);
+    }
+    fn arm_state(&mut self, m: &crate::msg::ArmState) {
+        let r = self.arm.send(m);
+        self.done(r);
+    }
+    fn trial_event(&mut self, m: &crate::msg::TrialEvent) {
+        let r = self.event.send(m);
+        self.done(r);
+    }
+    fn count_estimate(&mut self, m: &crate::msg::CountEstimate) {
+        let r = self.estimate.send(m);
+        self.done(r);
+    }
+    fn scene_state(&mut self, m: &crate::msg::SceneState) {
+        let r = self.scene.send(m);
+        self.done(r);
+    }
+}

@@ -1,0 +1,241 @@
+//! `handful record`: the bus (this host's iceoryx2 services of one robot)
+//! into MCAP trial logs, as the collector writes them. Every message
+//! subscribed to is written as it arrives (each topic in its publish
+//! order); trial records (labels) are written at each trial's end and
+//! again whenever a label comes, late ones included.
+//!
+//! On stop (SIGINT, SIGTERM) the waiting messages are drained and the file
+//! is finished with its summary and indexes. A recorder killed outright
+//! leaves a file without them; `handful recover` restores everything up to
+//! its last complete chunk.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use handful_core::bus::ipc::{IpcError, IpcNode, IpcSubscriber};
+use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent, TrialPhase};
+use handful_core::topic::{RobotName, Topic};
+
+use crate::format::{Compression, SessionInfo};
+use crate::writer::{TrialLogWriter, WriteError};
+
+/// How a recording is cut into files.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum SplitFiles {
+    /// One file: `--out` is the file.
+    None,
+    /// One file per trial: `--out` is a directory of `trial-<id>.mcap`.
+    PerTrial,
+}
+
+#[derive(Clone, Debug)]
+pub struct RecordRequest {
+    pub out: PathBuf,
+    pub split: SplitFiles,
+    pub robot: RobotName,
+    /// Topics recorded (default: all).
+    pub topics: Vec<Topic>,
+    pub compression: Compression,
+    pub sensor_profile: String,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RecordReport {
+    pub files: Vec<String>,
+    pub messages: u64,
+    pub trials: u64,
+    pub wall_seconds: f64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Write(#[from] WriteError),
+    #[error("{path}: {why}")]
+    Io { path: String, why: String },
+}
+
+struct Subs {
+    hand: Option<IpcSubscriber<HandState>>,
+    arm: Option<IpcSubscriber<ArmState>>,
+    event: Option<IpcSubscriber<TrialEvent>>,
+    estimate: Option<IpcSubscriber<CountEstimate>>,
+    scene: Option<IpcSubscriber<SceneState>>,
+}
+
+/// One message of any topic, as a round of draining collects them (hand
+/// states dominate a round: boxing them would only add allocations).
+#[allow(clippy::large_enum_variant)]
+enum Item {
+    Hand(HandState),
+    Arm(ArmState),
+    Event(TrialEvent),
+    Estimate(CountEstimate),
+    // 20 KB against the others' 1 KB: boxed, so a round's vector stays small.
+    Scene(Box<SceneState>),
+}
+
+impl Item {
+    fn stamp_ns(&self) -> u64 {
+        match self {
+            Item::Hand(m) => m.stamp_ns,
+            Item::Arm(m) => m.stamp_ns,
+            Item::Event(m) => m.stamp_ns,
+            Item::Estimate(m) => m.stamp_ns,
+            Item::Scene(m) => m.stamp_ns,
+        }
+    }
+}
+
+struct Files {
+    req: RecordRequest,
+    writer: Option<TrialLogWriter<std::io::BufWriter<std::fs::File>>>,
+    report: RecordReport,
+}
+
+impl Files {
+    fn path_for(&self, trial: u64) -> PathBuf {
+        match self.req.split {
+            SplitFiles::None => self.req.out.clone(),
+            SplitFiles::PerTrial => self.req.out.join(format!("trial-{trial:06}.mcap")),
+        }
+    }
+
+    fn open(
+        &mut self,
+        trial: u64,
+    ) -> Result<&mut TrialLogWriter<std::io::BufWriter<std::fs::File>>, RecordError> {
+        if self.writer.is_none() {
+            let path = self.path_for(trial);
+            let session = SessionInfo::new(self.req.robot.clone(), &self.req.sensor_profile, None);
+            self.writer = Some(TrialLogWriter::create(
+                &path,
+                session,
+                self.req.compression,
+            )?);
+            self.report.files.push(path.display().to_string());
+        }
+        Ok(self.writer.as_mut().expect("just opened"))
+    }
+
+    fn close(&mut self) -> Result<(), RecordError> {
+        if let Some(w) = self.writer.take() {
+            let stats = w.finish()?;
+            self.report.messages += stats.messages;
+            self.report.trials += stats.trials;
+        }
+        Ok(())
+    }
+}
+
+/// Records until `stop` is set. `ready` is called once every subscription
+/// exists (what is published before that is not seen: iceoryx2 keeps no
+/// history for late subscribers).
+pub fn record(
+    req: &RecordRequest,
+    stop: &AtomicBool,
+    ready: &mut dyn FnMut(),
+) -> Result<RecordReport, RecordError> {
+    let started = Instant::now();
+    if req.split == SplitFiles::PerTrial {
+        std::fs::create_dir_all(&req.out).map_err(|e| RecordError::Io {
+            path: req.out.display().to_string(),
+            why: e.to_string(),
+        })?;
+    } else if req.out.exists() {
+        return Err(WriteError::Exists(req.out.display().to_string()).into());
+    }
+    let node = IpcNode::new(&req.robot, "recorder")?;
+    let want = |t: Topic| req.topics.is_empty() || req.topics.contains(&t);
+    let subs = Subs {
+        hand: want(Topic::HandState)
+            .then(|| node.subscriber())
+            .transpose()?,
+        arm: want(Topic::ArmState)
+            .then(|| node.subscriber())
+            .transpose()?,
+        event: want(Topic::TrialEvent)
+            .then(|| node.subscriber())
+            .transpose()?,
+        estimate: want(Topic::EstimateCount)
+            .then(|| node.subscriber())
+            .transpose()?,
+        scene: want(Topic::SimScene)
+            .then(|| node.subscriber())
+            .transpose()?,
+    };
+    let mut files = Files {
+        req: req.clone(),
+        writer: None,
+        report: RecordReport::default(),
+    };
+    ready();
+    let robot = req.robot.clone();
+    let mut current_trial = 0u64;
+    let mut round: Vec<Item> = Vec::new();
+    loop {
+        // Read the flag before draining: what was sent before the stop is
+        // still written.
+        let stopping = stop.load(Ordering::Relaxed);
+        round.clear();
+        macro_rules! drain {
+            ($sub:expr, $variant:ident) => {
+                if let Some(s) = &$sub {
+                    while let Some(m) = s.receive()? {
+                        round.push(Item::$variant(m));
+                    }
+                }
+            };
+        }
+        drain!(subs.event, Event);
+        drain!(subs.hand, Hand);
+        drain!(subs.arm, Arm);
+        drain!(subs.estimate, Estimate);
+        if let Some(s) = &subs.scene {
+            while let Some(m) = s.receive()? {
+                round.push(Item::Scene(Box::new(m)));
+            }
+        }
+        // Across topics, in stamp order (stable: each topic keeps its own
+        // order), so a per-trial split cuts at the right message.
+        round.sort_by_key(Item::stamp_ns);
+        for item in &round {
+            if let Item::Event(e) = item {
+                if req.split == SplitFiles::PerTrial
+                    && e.phase == TrialPhase::Approach
+                    && e.trial_id != current_trial
+                {
+                    files.close()?;
+                    current_trial = e.trial_id;
+                }
+                if files.writer.is_none() {
+                    current_trial = e.trial_id;
+                }
+            }
+            let w = files.open(current_trial)?;
+            match item {
+                Item::Event(e) => w.write_event(&robot, e)?,
+                Item::Hand(m) => w.write(&robot, m)?,
+                Item::Arm(m) => w.write(&robot, m)?,
+                Item::Estimate(m) => w.write(&robot, m)?,
+                Item::Scene(m) => w.write(&robot, m.as_ref())?,
+            }
+        }
+        if stopping {
+            break;
+        }
+        if round.is_empty() {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+    files.close()?;
+    let mut report = files.report;
+    report.wall_seconds = started.elapsed().as_secs_f64();
+    Ok(report)
+}

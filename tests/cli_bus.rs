@@ -1,0 +1,147 @@
+//! Processes on the bus, for real: `handful record` and `handful bridge
+//! sim` as separate processes over iceoryx2 on this host; the recording
+//! holds every published message, each topic in order, checked by the
+//! Python mcap reader; SIGINT finishes the file cleanly.
+
+mod common;
+use common::{handful, tmp};
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+
+fn robot(name: &str) -> String {
+    format!("e{}-{name}", std::process::id())
+}
+
+/// Starts `handful record` and waits until it has subscribed.
+fn start_recorder(args: &[&str]) -> std::process::Child {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_handful"))
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    loop {
+        line.clear();
+        assert!(
+            err.read_line(&mut line).unwrap() > 0,
+            "recorder ended early"
+        );
+        if line.contains("recording") {
+            break;
+        }
+    }
+    // Keep draining its log so it never blocks on a full pipe.
+    std::thread::spawn(move || for _ in err.lines() {});
+    child
+}
+
+const CHECK: &str = r#"
+import json, sys, collections
+from mcap.reader import make_reader
+counts = collections.Counter()
+last = {}
+gaps = 0
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f)
+    for schema, channel, message in reader.iter_messages(log_time_order=False):
+        counts[channel.topic] += 1
+        if channel.topic.endswith("hand/state") or channel.topic.endswith("arm/state"):
+            seq = json.loads(message.data)["seq"]
+            if channel.topic in last and seq != last[channel.topic] + 1 and seq != 0:
+                gaps += 1
+            last[channel.topic] = seq
+    summary = reader.get_summary()
+print(json.dumps({"counts": counts, "gaps": gaps, "indexed": summary is not None}))
+"#;
+
+#[test]
+fn bridge_to_recorder_over_iceoryx2_loses_nothing_and_sigint_finishes_the_file() {
+    let dir = tmp("bus");
+    let r = robot("rec");
+    let file = dir.join("run.mcap");
+    let rec = start_recorder(&[
+        "record",
+        "--robot",
+        &r,
+        "--out",
+        file.to_str().unwrap(),
+        "--json",
+    ]);
+    let out = handful(&[
+        "bridge", "sim", "--robot", &r, "--trials", "2", "--rate", "max", "--count", "60",
+        "--seed", "3",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bridge: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(bridge["trials"], 2);
+    let published = bridge["messages"].as_u64().unwrap();
+    assert!(published > 1000);
+
+    // SIGINT: the recorder drains, finishes and reports.
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    send_signal(rec.id(), 2);
+    let done = rec.wait_with_output().unwrap();
+    assert!(done.status.success(), "recorder: {:?}", done.status);
+    let report: serde_json::Value = serde_json::from_slice(&done.stdout).unwrap();
+    assert_eq!(
+        report["messages"], published,
+        "every published message recorded"
+    );
+    assert_eq!(report["trials"], 2);
+
+    let py = Command::new("python3")
+        .args(["-c", CHECK, file.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&py.stdout).unwrap();
+    let total: u64 = v["counts"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c.as_u64().unwrap())
+        .sum();
+    assert_eq!(total, published);
+    assert_eq!(v["gaps"], 0, "each topic in publish order: {v}");
+    assert_eq!(v["indexed"], true);
+    assert!(
+        v["counts"][format!("handful/{r}/hand/state")]
+            .as_u64()
+            .unwrap()
+            > 100
+    );
+}
+
+#[test]
+fn bad_bus_arguments_are_refused_before_anything_runs() {
+    let out = handful(&["bridge", "sim", "--hand-hz", "300", "--trials", "1"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--hand-hz 300"), "{err}");
+    let out = handful(&["record", "--out", "/tmp/x.mcap", "--topics", "hand/nope"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("unknown topic \"hand/nope\""));
+    let out = handful(&["gateway", "-e", "tcp/nohost"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("tcp/nohost"));
+}
+
+/// Sends a signal with the kill command.
+fn send_signal(pid: u32, sig: i32) {
+    let ok = Command::new("kill")
+        .args([format!("-{sig}"), pid.to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+}
