@@ -17,6 +17,7 @@ use handful_core::arm::{ArmModel, UrPose};
 use handful_core::bus::gateway::run_gateway;
 use handful_core::bus::ipc::{Delivery, IpcNode, IpcSink};
 use handful_core::bus::net::{host_id, open_session};
+use handful_core::bus::tools::{echo, hz, EchoFormat};
 use handful_core::bus::BusArgs;
 use handful_core::config::load_json;
 use handful_core::hand::HandModel;
@@ -77,6 +78,10 @@ enum Command {
     /// Bridge this host's iceoryx2 topics and Zenoh, both ways, with loop
     /// prevention (one per host and robot).
     Gateway(GatewayArgs),
+    /// Print one topic's messages on this host's bus, as ros2 topic echo.
+    Echo(EchoArgs),
+    /// Measure one topic's rate on this host's bus, as ros2 topic hz.
+    Hz(HzArgs),
     /// Train every estimator of a model (force, volume, the paper's
     /// ensemble, ours) on labelled trial logs; --from fine-tunes a model.
     Train(TrainArgs),
@@ -156,6 +161,39 @@ struct RecordArgs {
     #[arg(long, default_value = "unknown")]
     profile: String,
     /// Print the report as JSON at the end.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct EchoArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// The topic, e.g. hand/state.
+    #[arg(value_parser = topic_path)]
+    topic: Topic,
+    /// Stop after this many messages.
+    #[arg(long, short = 'n')]
+    count: Option<u64>,
+    /// One JSON object per line.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct HzArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// The topic, e.g. hand/state.
+    #[arg(value_parser = topic_path)]
+    topic: Topic,
+    /// Seconds per report.
+    #[arg(long, default_value_t = 1.0)]
+    window: f64,
+    /// Stop after this many reports.
+    #[arg(long)]
+    windows: Option<u64>,
+    /// One JSON object per report.
     #[arg(long)]
     json: bool,
 }
@@ -751,6 +789,55 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     report.files.join(", ")
                 ))
             }
+        }
+        Command::Echo(a) => {
+            a.bus.validate()?;
+            let stop = stop_flag()?;
+            let format = if a.json {
+                EchoFormat::Json
+            } else {
+                EchoFormat::Text
+            };
+            let stdout = std::io::stdout();
+            echo(
+                &a.bus.robot,
+                a.topic,
+                format,
+                a.count,
+                &stop,
+                &mut stdout.lock(),
+            )?;
+            Ok(())
+        }
+        Command::Hz(a) => {
+            a.bus.validate()?;
+            if !(a.window > 0.0 && a.window.is_finite()) {
+                anyhow::bail!("--window {}: give a positive number of seconds", a.window);
+            }
+            let stop = stop_flag()?;
+            hz(
+                &a.bus.robot,
+                a.topic,
+                std::time::Duration::from_secs_f64(a.window),
+                a.windows,
+                &stop,
+                &mut |r| {
+                    let line = if a.json {
+                        serde_json::to_string(r).expect("serialises")
+                    } else {
+                        format!(
+                            "{}: {:.1} Hz ({} in {:.2} s; {} by stamps)",
+                            r.topic,
+                            r.hz,
+                            r.messages,
+                            r.seconds,
+                            r.stamp_hz.map_or("-".into(), |h| format!("{h:.1} Hz"))
+                        )
+                    };
+                    let _ = out(&(line + "\n"));
+                },
+            )?;
+            Ok(())
         }
         Command::Gateway(a) => {
             a.bus.validate()?;

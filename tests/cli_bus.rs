@@ -13,6 +13,18 @@ fn robot(name: &str) -> String {
     format!("e{}-{name}", std::process::id())
 }
 
+/// A child process killed if the test fails before it ends.
+struct Guard(Option<std::process::Child>);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 /// Starts `handful record` and waits until it has subscribed.
 fn start_recorder(args: &[&str]) -> std::process::Child {
     let mut child = Command::new(env!("CARGO_BIN_EXE_handful"))
@@ -62,14 +74,38 @@ fn bridge_to_recorder_over_iceoryx2_loses_nothing_and_sigint_finishes_the_file()
     let dir = tmp("bus");
     let r = robot("rec");
     let file = dir.join("run.mcap");
-    let rec = start_recorder(&[
+    let mut rec = Guard(Some(start_recorder(&[
         "record",
         "--robot",
         &r,
         "--out",
         file.to_str().unwrap(),
         "--json",
+    ])));
+    // echo and hz listen too.
+    let spawn = |args: &[&str]| {
+        Guard(Some(
+            Command::new(env!("CARGO_BIN_EXE_handful"))
+                .args(args)
+                .stdout(Stdio::piped())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        ))
+    };
+    let mut echo = spawn(&["echo", "hand/state", "--robot", &r, "-n", "5", "--json"]);
+    let mut hz = spawn(&[
+        "hz",
+        "arm/state",
+        "--robot",
+        &r,
+        "--window",
+        "3",
+        "--windows",
+        "1",
+        "--json",
     ]);
+    std::thread::sleep(std::time::Duration::from_millis(500));
     let out = handful(&[
         "bridge", "sim", "--robot", &r, "--trials", "2", "--rate", "max", "--count", "60",
         "--seed", "3",
@@ -84,8 +120,25 @@ fn bridge_to_recorder_over_iceoryx2_loses_nothing_and_sigint_finishes_the_file()
     let published = bridge["messages"].as_u64().unwrap();
     assert!(published > 1000);
 
+    let echoed = echo.0.take().unwrap().wait_with_output().unwrap();
+    let lines: Vec<serde_json::Value> = String::from_utf8(echoed.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 5);
+    assert_eq!(lines[0]["tactile"]["palm"].as_array().unwrap().len(), 24);
+    let rate = hz.0.take().unwrap().wait_with_output().unwrap();
+    let rate: serde_json::Value = serde_json::from_slice(&rate.stdout).unwrap();
+    let by_stamps = rate["stamp_hz"].as_f64().unwrap();
+    assert!(
+        (by_stamps - 500.0).abs() < 5.0,
+        "arm state at 500 Hz by stamps: {rate}"
+    );
+
     // SIGINT: the recorder drains, finishes and reports.
     std::thread::sleep(std::time::Duration::from_millis(500));
+    let rec = rec.0.take().unwrap();
     send_signal(rec.id(), 2);
     let done = rec.wait_with_output().unwrap();
     assert!(done.status.success(), "recorder: {:?}", done.status);

@@ -30,7 +30,7 @@ fn help_lists_only_working_commands() {
         commands,
         [
             "model", "schema", "sim", "inspect", "recover", "collect", "bridge", "record",
-            "gateway", "train", "evaluate", "export", "bench", "help"
+            "gateway", "echo", "hz", "train", "evaluate", "export", "bench", "help"
         ]
     );
     for sub in [
@@ -47,6 +47,8 @@ fn help_lists_only_working_commands() {
         &["bridge", "sim"],
         &["record"],
         &["gateway"],
+        &["echo"],
+        &["hz"],
         &["train"],
         &["evaluate"],
         &["export"],

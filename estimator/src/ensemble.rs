@@ -141,10 +141,14 @@ impl Ensemble {
     pub fn coded_inputs(&self, hands: &[HandState]) -> candle_core::Result<Vec<Vec<f32>>> {
         let pads: Vec<[[f32; 24]; 4]> = hands.iter().map(|h| self.pads(h)).collect();
         let pick = |k: usize| pads.iter().map(|p| p[k]).collect::<Vec<_>>();
-        let (palm, f1, f2, f3) = (
+        // F1 and F2 share an autoencoder: one call for both.
+        let mut moving = pick(1);
+        moving.extend(pick(2));
+        let mut f12 = codes(&self.f12.model, &moving)?;
+        let f2 = f12.split_off(hands.len());
+        let (palm, f1, f3) = (
             codes(&self.palm.model, &pick(0))?,
-            codes(&self.f12.model, &pick(1))?,
-            codes(&self.f12.model, &pick(2))?,
+            f12,
             codes(&self.f3.model, &pick(3))?,
         );
         Ok(hands
