@@ -16,7 +16,8 @@ use handful_bridge::sim::{PileSnapshot, SimConfig};
 use handful_core::arm::{ArmModel, UrPose};
 use handful_core::bus::gateway::run_gateway;
 use handful_core::bus::ipc::{Delivery, IpcNode, IpcSink};
-use handful_core::bus::net::{host_id, open_session};
+use handful_core::bus::net::open_session;
+use handful_core::bus::presence::{join, list};
 use handful_core::bus::tools::{echo, hz, EchoFormat};
 use handful_core::bus::BusArgs;
 use handful_core::config::load_json;
@@ -82,6 +83,8 @@ enum Command {
     Echo(EchoArgs),
     /// Measure one topic's rate on this host's bus, as ros2 topic hz.
     Hz(HzArgs),
+    /// List the live handful processes the bus reaches (host, role, pid).
+    Ps(PsArgs),
     /// Train every estimator of a model (force, volume, the paper's
     /// ensemble, ours) on labelled trial logs; --from fine-tunes a model.
     Train(TrainArgs),
@@ -194,6 +197,17 @@ struct HzArgs {
     #[arg(long)]
     windows: Option<u64>,
     /// One JSON object per report.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct PsArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// How long to wait for answers, seconds.
+    #[arg(long, default_value_t = 1.0)]
+    timeout: f64,
     #[arg(long)]
     json: bool,
 }
@@ -749,6 +763,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 config,
             };
             let stop = stop_flag()?;
+            let _bus = join(&a.bus, "bridge-sim")?;
             let node = IpcNode::new(&a.bus.robot, "bridge-sim")?;
             let mut sink = IpcSink::new(&node, Delivery::Reliable)?;
             tracing::info!(robot = %a.bus.robot, "bridge sim publishing");
@@ -774,6 +789,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 sensor_profile: a.profile,
             };
             let stop = stop_flag()?;
+            let _bus = join(&a.bus, "recorder")?;
             let report = record(
                 &req,
                 &stop,
@@ -793,6 +809,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Echo(a) => {
             a.bus.validate()?;
             let stop = stop_flag()?;
+            let _bus = join(&a.bus, "echo")?;
             let format = if a.json {
                 EchoFormat::Json
             } else {
@@ -815,6 +832,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 anyhow::bail!("--window {}: give a positive number of seconds", a.window);
             }
             let stop = stop_flag()?;
+            let _bus = join(&a.bus, "hz")?;
             hz(
                 &a.bus.robot,
                 a.topic,
@@ -839,13 +857,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             )?;
             Ok(())
         }
+        Command::Ps(a) => {
+            a.bus.validate()?;
+            if !(a.timeout > 0.0 && a.timeout.is_finite()) {
+                anyhow::bail!("--timeout {}: give a positive number of seconds", a.timeout);
+            }
+            let session = open_session(&a.bus)?;
+            let live = list(&session, std::time::Duration::from_secs_f64(a.timeout))?;
+            if a.json {
+                out(&(serde_json::to_string(&live)? + "\n"))
+            } else {
+                let mut text = String::from("ROBOT HOST ROLE PID\n");
+                for p in &live {
+                    text += &format!("{} {} {} {}\n", p.robot, p.host, p.role, p.pid);
+                }
+                out(&text)
+            }
+        }
         Command::Gateway(a) => {
             a.bus.validate()?;
             let stop = stop_flag()?;
-            let session = open_session(&a.bus)?;
-            let host = host_id();
+            let bus = join(&a.bus, "gateway")?;
+            let (session, host) = (&bus.session, bus.host.clone());
             let counts = run_gateway(
-                &session,
+                session,
                 &a.bus.robot,
                 &host,
                 &stop,

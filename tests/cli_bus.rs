@@ -198,3 +198,98 @@ fn send_signal(pid: u32, sig: i32) {
         .success();
     assert!(ok);
 }
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn ps_lists_live_processes_and_a_killed_one_is_gone_within_a_second() {
+    let dir = tmp("ps");
+    let r = robot("ps");
+    let port = free_port();
+    let meet = format!("tcp/127.0.0.1:{port}");
+    // The gateway listens; the recorder and ps connect to it.
+    let spawn = |args: &[&str]| {
+        Guard(Some(
+            Command::new(env!("CARGO_BIN_EXE_handful"))
+                .args(args)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        ))
+    };
+    let _gateway = spawn(&[
+        "gateway",
+        "--robot",
+        &r,
+        "-l",
+        &meet,
+        "--no-multicast-scouting",
+    ]);
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let file = dir.join("ps.mcap");
+    let mut rec = Guard(Some(start_recorder(&[
+        "record",
+        "--robot",
+        &r,
+        "--out",
+        file.to_str().unwrap(),
+        "-e",
+        &meet,
+        "--no-multicast-scouting",
+    ])));
+    let pid = rec.0.as_ref().unwrap().id();
+    let ps = || -> Vec<serde_json::Value> {
+        let out = handful(&[
+            "ps",
+            "-e",
+            &meet,
+            "--no-multicast-scouting",
+            "--timeout",
+            "0.3",
+            "--json",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<Vec<serde_json::Value>>(&out.stdout)
+            .unwrap()
+            .into_iter()
+            .filter(|p| p["robot"] == r.as_str())
+            .collect()
+    };
+    let roles = |v: &[serde_json::Value]| -> Vec<String> {
+        v.iter()
+            .map(|p| p["role"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let start = std::time::Instant::now();
+    let live = loop {
+        let live = ps();
+        if live.len() == 2 || start.elapsed().as_secs() > 5 {
+            break live;
+        }
+    };
+    assert_eq!(roles(&live), ["gateway", "recorder"], "{live:?}");
+    assert!(live.iter().any(|p| p["pid"] == pid));
+
+    // kill -9: the recorder's token goes with its transport.
+    send_signal(pid, 9);
+    rec.0.take().unwrap().wait().unwrap();
+    let gone = std::time::Instant::now();
+    loop {
+        let live = ps();
+        if roles(&live) == ["gateway"] {
+            break;
+        }
+        assert!(gone.elapsed().as_secs_f64() < 1.0, "still listed: {live:?}");
+    }
+}

@@ -13,6 +13,7 @@ use crate::topic::RobotName;
 pub mod gateway;
 pub mod ipc;
 pub mod net;
+pub mod presence;
 pub mod tools;
 
 /// Zenoh session mode.
