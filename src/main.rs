@@ -18,7 +18,7 @@ use handful_core::bus::gateway::run_gateway;
 use handful_core::bus::ipc::{Delivery, IpcNode, IpcSink};
 use handful_core::bus::net::open_session;
 use handful_core::bus::presence::{join, list};
-use handful_core::bus::tools::{echo, hz, EchoFormat};
+use handful_core::bus::tools::{echo, hz, label, EchoFormat};
 use handful_core::bus::BusArgs;
 use handful_core::config::load_json;
 use handful_core::hand::HandModel;
@@ -83,6 +83,9 @@ enum Command {
     Echo(EchoArgs),
     /// Measure one topic's rate on this host's bus, as ros2 topic hz.
     Hz(HzArgs),
+    /// Publish an operator's label for a trial (how many objects stayed);
+    /// the recorder attaches it to that trial, late labels included.
+    Label(LabelArgs),
     /// List the live handful processes the bus reaches (host, role, pid).
     Ps(PsArgs),
     /// Train every estimator of a model (force, volume, the paper's
@@ -199,6 +202,18 @@ struct HzArgs {
     /// One JSON object per report.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Args)]
+struct LabelArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// The trial id.
+    #[arg(long)]
+    trial: u64,
+    /// Objects that stayed in the hand.
+    #[arg(long)]
+    count: u32,
 }
 
 #[derive(Args)]
@@ -770,6 +785,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let report = run_live(&req, &mut sink, &stop, &mut |trial, label| {
                 tracing::info!(trial, label, "trial done")
             })?;
+            // Let the subscribers take the last messages before we go.
+            std::thread::sleep(handful_core::bus::ipc::LINGER);
             if let Some(e) = &sink.first_error {
                 anyhow::bail!(
                     "{} messages could not be published; the first: {e}",
@@ -856,6 +873,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 },
             )?;
             Ok(())
+        }
+        Command::Label(a) => {
+            a.bus.validate()?;
+            let _bus = join(&a.bus, "label")?;
+            let n = label(
+                &a.bus.robot,
+                a.trial,
+                a.count,
+                std::time::Duration::from_secs(2),
+            )?;
+            out(&format!(
+                "label {} for trial {} taken by {n} subscriber(s)\n",
+                a.count, a.trial
+            ))
         }
         Command::Ps(a) => {
             a.bus.validate()?;

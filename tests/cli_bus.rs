@@ -136,6 +136,14 @@ fn bridge_to_recorder_over_iceoryx2_loses_nothing_and_sigint_finishes_the_file()
         "arm state at 500 Hz by stamps: {rate}"
     );
 
+    // An operator's late label for trial 1 reaches the recorder.
+    let labelled = handful(&["label", "--robot", &r, "--trial", "1", "--count", "4"]);
+    assert!(
+        labelled.status.success(),
+        "{}",
+        String::from_utf8_lossy(&labelled.stderr)
+    );
+
     // SIGINT: the recorder drains, finishes and reports.
     std::thread::sleep(std::time::Duration::from_millis(500));
     let rec = rec.0.take().unwrap();
@@ -143,11 +151,19 @@ fn bridge_to_recorder_over_iceoryx2_loses_nothing_and_sigint_finishes_the_file()
     let done = rec.wait_with_output().unwrap();
     assert!(done.status.success(), "recorder: {:?}", done.status);
     let report: serde_json::Value = serde_json::from_slice(&done.stdout).unwrap();
+    // Every published message, and the label event.
     assert_eq!(
-        report["messages"], published,
+        report["messages"],
+        published + 1,
         "every published message recorded"
     );
-    assert_eq!(report["trials"], 2);
+    // Trial records: one at each end, one more at the label.
+    assert_eq!(report["trials"], 3);
+    let inspected = handful(&["inspect", file.to_str().unwrap(), "--json"]);
+    let files: serde_json::Value = serde_json::from_slice(&inspected.stdout).unwrap();
+    let trials = files[0]["trials"].as_array().unwrap();
+    let t1 = trials.iter().find(|t| t["trial_id"] == 1).unwrap();
+    assert_eq!(t1["label"], 4, "the operator's late label wins: {t1}");
 
     let py = Command::new("python3")
         .args(["-c", CHECK, file.to_str().unwrap()])
@@ -165,7 +181,7 @@ fn bridge_to_recorder_over_iceoryx2_loses_nothing_and_sigint_finishes_the_file()
         .values()
         .map(|c| c.as_u64().unwrap())
         .sum();
-    assert_eq!(total, published);
+    assert_eq!(total, published + 1, "{v}");
     assert_eq!(v["gaps"], 0, "each topic in publish order: {v}");
     assert_eq!(v["indexed"], true);
     assert!(

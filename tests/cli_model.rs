@@ -30,7 +30,7 @@ fn help_lists_only_working_commands() {
         commands,
         [
             "model", "schema", "sim", "inspect", "recover", "collect", "bridge", "record",
-            "gateway", "echo", "hz", "ps", "train", "evaluate", "export", "bench", "help"
+            "gateway", "echo", "hz", "label", "ps", "train", "evaluate", "export", "bench", "help"
         ]
     );
     for sub in [
@@ -49,6 +49,7 @@ fn help_lists_only_working_commands() {
         &["gateway"],
         &["echo"],
         &["hz"],
+        &["label"],
         &["ps"],
         &["train"],
         &["evaluate"],

@@ -16,6 +16,11 @@ use iceoryx2::prelude::*;
 use crate::msg::Message;
 use crate::topic::RobotName;
 
+/// How long a publishing process stays after its last message before it
+/// exits: iceoryx2 drops the unread samples of a publisher that is gone,
+/// and handful subscribers poll every few hundred microseconds.
+pub const LINGER: std::time::Duration = std::time::Duration::from_millis(300);
+
 /// Limits every handful service is created with.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ServiceLimits {

@@ -149,3 +149,50 @@ pub fn hz(
         Topic::SimScene => hz_typed::<SceneState>(&node, topic, window, windows, stop, on_window),
     }
 }
+
+/// Publishes an operator's label for `trial_id` on trial/event; the
+/// recorder attaches it to that trial (late labels included). Waits up to
+/// `timeout` for a subscriber to take it: a label nobody hears is an error.
+pub fn label(
+    robot: &RobotName,
+    trial_id: u64,
+    count: u32,
+    timeout: Duration,
+) -> Result<usize, LabelError> {
+    let node = IpcNode::new(robot, "label")?;
+    let publisher = node.publisher::<TrialEvent>(crate::bus::ipc::Delivery::Reliable)?;
+    let event = TrialEvent {
+        stamp_ns: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64),
+        trial_id,
+        phase: crate::msg::TrialPhase::Label,
+        label: crate::fixed::Maybe::some(count),
+        source: crate::msg::LabelSource::Operator,
+        ..TrialEvent::default()
+    };
+    let start = Instant::now();
+    loop {
+        // Subscribers connect to a new publisher within moments.
+        let n = publisher.send(&event)?;
+        if n > 0 {
+            // iceoryx2 drops a departed publisher's unread samples: stay a
+            // moment so the subscribers (which poll every few hundred
+            // microseconds) take it.
+            std::thread::sleep(crate::bus::ipc::LINGER);
+            return Ok(n);
+        }
+        if start.elapsed() > timeout {
+            return Err(LabelError::Unheard(publisher.service().to_string()));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LabelError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error("no one on {0} took the label: start a recorder (or a gateway to one) first")]
+    Unheard(String),
+}
