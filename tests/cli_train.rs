@@ -228,15 +228,15 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
         &[
             "train",
             "--objects",
-            "cube",
+            "ball",
             "--data",
             &data,
             "--out",
             dir.join("c").to_str().unwrap(),
             "--from",
-            &model,
+            "/nonexistent/m",
         ],
-        "is for Ball objects, the data are Cube",
+        "/nonexistent/m/card.json",
     );
     // A damaged model: the file is named.
     let broken = dir.join("broken");
