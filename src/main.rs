@@ -292,9 +292,24 @@ struct EvaluateArgs {
 enum BenchCommand {
     /// Trial-log write (against the raw mcap crate), read and dataset speed.
     TrialLog(BenchTrialLogArgs),
+    /// HandState latency on one host (beside raw iceoryx2) and through two
+    /// gateways (beside raw Zenoh), in the same run.
+    Bus(BenchBusArgs),
     /// Training time per epoch in candle beside PyTorch on the same data,
     /// and a model's per-frame inference latency.
     Estimator(BenchEstimatorArgs),
+}
+
+#[derive(Args)]
+struct BenchBusArgs {
+    /// Messages per path.
+    #[arg(long, default_value_t = 5000)]
+    messages: usize,
+    /// Publish rate, Hz.
+    #[arg(long, default_value_t = 1000.0)]
+    rate: f64,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -724,6 +739,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Recover(a) => print(&recover(&a.input, &a.output)?, a.json),
         Command::Bench(BenchCommand::TrialLog(a)) => {
             print(&bench_trial_log(a.trials, a.repeats)?, a.json)
+        }
+        Command::Bench(BenchCommand::Bus(a)) => {
+            if !(a.rate > 0.0 && a.rate <= 100_000.0) || a.messages == 0 {
+                anyhow::bail!("--rate must be in (0, 100000] Hz and --messages at least 1");
+            }
+            print(
+                &handful_core::bus::bench::bench_bus(a.messages, a.rate)?,
+                a.json,
+            )
         }
         Command::Bench(BenchCommand::Estimator(a)) => {
             let req = handful_estimator::bench::EstimatorBenchRequest {

@@ -309,3 +309,32 @@ fn ps_lists_live_processes_and_a_killed_one_is_gone_within_a_second() {
         assert!(gone.elapsed().as_secs_f64() < 1.0, "still listed: {live:?}");
     }
 }
+
+#[test]
+fn the_bus_bench_runs_every_path_beside_its_reference() {
+    let out = handful(&[
+        "bench",
+        "bus",
+        "--messages",
+        "50",
+        "--rate",
+        "500",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for path in [
+        "handful_ipc",
+        "raw_iceoryx2",
+        "through_gateways",
+        "raw_zenoh",
+    ] {
+        assert_eq!(v[path]["messages"], 50, "{path}: {v}");
+        assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0, "{path}");
+    }
+    assert!(v["ipc_ratio_p50"].as_f64().unwrap() > 0.0);
+}

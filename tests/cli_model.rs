@@ -56,6 +56,7 @@ fn help_lists_only_working_commands() {
         &["export"],
         &["bench", "trial-log"],
         &["bench", "estimator"],
+        &["bench", "bus"],
     ] {
         let mut args = sub.to_vec();
         args.push("--help");

@@ -10,6 +10,7 @@ use serde::Serialize;
 
 use crate::topic::RobotName;
 
+pub mod bench;
 pub mod gateway;
 pub mod ipc;
 pub mod net;
