@@ -243,23 +243,47 @@ impl ClosingModel {
         let vcounts: Vec<f64> = validation.iter().map(|r| r.1 as f64).collect();
         let classes: Vec<f64> = train.iter().map(|r| r.1.min(top) as f64).collect();
         let vclasses: Vec<f64> = validation.iter().map(|r| r.1.min(top) as f64).collect();
-        let count = Gbdt::fit(
+        // With a source model, both continuing its boosting and starting
+        // afresh are fitted; the validation split picks (a source whose
+        // sensors differ a lot can be a worse start than none).
+        let fit = |loss: Loss,
+                   y: &[f64],
+                   vy: &[f64],
+                   src: Option<&Gbdt>,
+                   part: &str,
+                   on_round: &mut dyn FnMut(&str, usize, f64)|
+         -> Result<Gbdt, String> {
+            let fresh = Gbdt::fit(loss, &x, y, (&vx, vy), cfg, None, &mut |r, l| {
+                on_round(part, r, l)
+            })?;
+            let Some(src) = src else {
+                return Ok(fresh);
+            };
+            let tuned = Gbdt::fit(loss, &x, y, (&vx, vy), cfg, Some(src), &mut |r, l| {
+                on_round(part, r, l)
+            })?;
+            let best = |m: &Gbdt| m.validation_loss.iter().copied().fold(f64::INFINITY, f64::min);
+            Ok(if vx.is_empty() || best(&tuned) <= best(&fresh) {
+                tuned
+            } else {
+                fresh
+            })
+        };
+        let count = fit(
             Loss::Squared,
-            &x,
             &counts,
-            (&vx, &vcounts),
-            cfg,
+            &vcounts,
             init.map(|i| &i.count),
-            &mut |r, l| on_round("closing count", r, l),
+            "closing count",
+            on_round,
         )?;
-        let class_model = Gbdt::fit(
+        let class_model = fit(
             Loss::Softmax(COUNT_CLASSES),
-            &x,
             &classes,
-            (&vx, &vclasses),
-            cfg,
+            &vclasses,
             init.map(|i| &i.classes),
-            &mut |r, l| on_round("closing classes", r, l),
+            "closing classes",
+            on_round,
         )?;
         let scores: Vec<Vec<f32>> = vx
             .iter()

@@ -321,8 +321,8 @@ pub const ENSEMBLE_PARTS: [&str; 6] = [
     "encoder-regression",
 ];
 
-/// [`train_ensemble`], fine-tuning `init` when given (its normalisation
-/// and pad scale are kept, so its weights keep their meaning), calling
+/// [`train_ensemble`], fine-tuning `init` when given (its weights are the
+/// start; normalisation and pad scale are fitted anew), calling
 /// `on_epoch(part, epoch, loss)` after each epoch of each part.
 pub fn train_ensemble_from(
     hands: &[HandState],
@@ -343,7 +343,12 @@ pub fn train_ensemble_from(
         .map(|l| (*l).min(COUNT_CLASSES as u32 - 1))
         .collect();
     // One scale for all pads: their largest reading.
-    let pad_scale = init.map_or_else(|| largest_reading(hands), |e| e.pad_scale);
+    // Normalisation is always fitted on the data trained on: a target
+    // domain's sensors (offsets, noise, dead cells) differ from the
+    // source's, and the source's scales can blow the new readings up
+    // until every unit saturates (seen: a foam-cube transfer that
+    // answered one class for everything). The weights carry over.
+    let pad_scale = largest_reading(hands);
     let scaled = |k, c: &[f64; 24]| pad_image(k, c).map(|v| v / pad_scale);
     let palm_imgs: Vec<[f32; 24]> = hands
         .iter()
@@ -378,7 +383,7 @@ pub fn train_ensemble_from(
         })
     };
     let raw: Vec<Vec<f32>> = hands.iter().map(raw_inputs).collect();
-    let raw_norm = init.map_or_else(|| Normaliser::fit(&raw), |i| i.raw_norm.clone());
+    let raw_norm = Normaliser::fit(&raw);
     let raw: Vec<Vec<f32>> = raw.iter().map(|r| raw_norm.apply(r)).collect();
     let (first, second) = std::thread::scope(|scope| {
         let a = scope.spawn(|| {
@@ -434,7 +439,7 @@ pub fn train_ensemble_from(
         losses: Vec::new(),
     };
     let coded = ens.coded_inputs(hands)?;
-    ens.coded_norm = init.map_or_else(|| Normaliser::fit(&coded), |i| i.coded_norm.clone());
+    ens.coded_norm = Normaliser::fit(&coded);
     let coded: Vec<Vec<f32>> = coded.iter().map(|r| ens.coded_norm.apply(r)).collect();
     let enc_cfg = TrainConfig {
         seed: s + 3,
