@@ -262,7 +262,12 @@ impl ClosingModel {
             let tuned = Gbdt::fit(loss, &x, y, (&vx, vy), cfg, Some(src), &mut |r, l| {
                 on_round(part, r, l)
             })?;
-            let best = |m: &Gbdt| m.validation_loss.iter().copied().fold(f64::INFINITY, f64::min);
+            let best = |m: &Gbdt| {
+                m.validation_loss
+                    .iter()
+                    .copied()
+                    .fold(f64::INFINITY, f64::min)
+            };
             Ok(if vx.is_empty() || best(&tuned) <= best(&fresh) {
                 tuned
             } else {
