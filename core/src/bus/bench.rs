@@ -106,11 +106,15 @@ pub fn bench_bus(n: usize, rate_hz: f64) -> anyhow::Result<BusBench> {
         let node = NodeBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()?;
+        // The same service settings as handful's (no overflow, a deep
+        // queue, a publisher that waits): the same work, without handful.
         let service = node
             .service_builder(&ServiceName::new(&name)?)
             .publish_subscribe::<[u64; 108]>()
+            .enable_safe_overflow(false)
+            .subscriber_max_buffer_size(1024)
             .open_or_create()?;
-        let sub = service.subscriber_builder().create()?;
+        let sub = service.subscriber_builder().buffer_size(1024).create()?;
         let sender = std::thread::spawn(move || -> anyhow::Result<()> {
             let node = NodeBuilder::new()
                 .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -118,8 +122,15 @@ pub fn bench_bus(n: usize, rate_hz: f64) -> anyhow::Result<BusBench> {
             let service = node
                 .service_builder(&ServiceName::new(&name)?)
                 .publish_subscribe::<[u64; 108]>()
+                .enable_safe_overflow(false)
+                .subscriber_max_buffer_size(1024)
                 .open_or_create()?;
-            let publisher = service.publisher_builder().create()?;
+            let publisher = service
+                .publisher_builder()
+                .backpressure_strategy(
+                    iceoryx2::port::backpressure_strategy::BackpressureStrategy::RetryUntilDelivered,
+                )
+                .create()?;
             std::thread::sleep(Duration::from_millis(100));
             for _ in 0..n {
                 let mut payload = [0u64; 108];
