@@ -253,6 +253,7 @@ pub fn bench_bus(n: usize, rate_hz: f64) -> anyhow::Result<BusBench> {
         let sender = std::thread::spawn(move || -> anyhow::Result<()> {
             let publisher = sa
                 .declare_publisher(k)
+                .congestion_control(zenoh::qos::CongestionControl::Block)
                 .wait()
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             for _ in 0..200 {
