@@ -338,3 +338,98 @@ fn the_bus_bench_runs_every_path_beside_its_reference() {
     }
     assert!(v["ipc_ratio_p50"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn per_trial_split_writes_one_complete_file_per_trial() {
+    let dir = tmp("split");
+    let r = robot("split");
+    let out_dir = dir.join("trials");
+    let mut rec = Guard(Some(start_recorder(&[
+        "record",
+        "--robot",
+        &r,
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--split",
+        "per-trial",
+        "--json",
+    ])));
+    let out = handful(&[
+        "bridge", "sim", "--robot", &r, "--trials", "2", "--rate", "max", "--count", "60",
+        "--seed", "5",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let published = serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["messages"]
+        .as_u64()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let rec = rec.0.take().unwrap();
+    send_signal(rec.id(), 15);
+    let done = rec.wait_with_output().unwrap();
+    assert!(done.status.success(), "SIGTERM finishes cleanly too");
+    let report: serde_json::Value = serde_json::from_slice(&done.stdout).unwrap();
+    assert_eq!(report["messages"], published);
+    let mut files: Vec<_> = std::fs::read_dir(&out_dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    files.sort();
+    assert_eq!(files, ["trial-000000.mcap", "trial-000001.mcap"]);
+    for (i, f) in files.iter().enumerate() {
+        let v = handful(&["inspect", out_dir.join(f).to_str().unwrap(), "--json"]);
+        let v: serde_json::Value = serde_json::from_slice(&v.stdout).unwrap();
+        let trials = v[0]["trials"].as_array().unwrap();
+        assert_eq!(trials.len(), 1, "{f}: {trials:?}");
+        assert_eq!(trials[0]["trial_id"], i as u64);
+        assert_eq!(v[0]["complete"], true, "{f}");
+    }
+}
+
+#[test]
+fn a_recorder_killed_outright_leaves_a_file_that_recovers() {
+    let dir = tmp("kill9");
+    let r = robot("kill9");
+    let file = dir.join("cut.mcap");
+    let mut rec = Guard(Some(start_recorder(&[
+        "record",
+        "--robot",
+        &r,
+        "--out",
+        file.to_str().unwrap(),
+    ])));
+    let out = handful(&[
+        "bridge", "sim", "--robot", &r, "--trials", "3", "--rate", "max", "--count", "60",
+        "--seed", "9",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let rec = rec.0.take().unwrap();
+    send_signal(rec.id(), 9);
+    let _ = rec.wait_with_output();
+    let fixed = dir.join("fixed.mcap");
+    let v: serde_json::Value = serde_json::from_slice(
+        &handful(&[
+            "recover",
+            file.to_str().unwrap(),
+            fixed.to_str().unwrap(),
+            "--json",
+        ])
+        .stdout,
+    )
+    .unwrap();
+    assert_eq!(v["input_was_complete"], false);
+    // Whole chunks survive: at least the first trial's messages.
+    assert!(v["messages"].as_u64().unwrap() > 500, "{v}");
+    let inspected = handful(&["inspect", fixed.to_str().unwrap(), "--json"]);
+    let i: serde_json::Value = serde_json::from_slice(&inspected.stdout).unwrap();
+    assert_eq!(i[0]["complete"], true);
+    assert!(!i[0]["trials"].as_array().unwrap().is_empty());
+}
