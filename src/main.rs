@@ -79,6 +79,9 @@ enum Command {
     /// Bridge this host's iceoryx2 topics and Zenoh, both ways, with loop
     /// prevention (one per host and robot).
     Gateway(GatewayArgs),
+    /// Start the processes a launch file lists, and this host's gateway;
+    /// forward their logs; stop them all on Ctrl-C; report one that dies.
+    Up(UpArgs),
     /// Print one topic's messages on this host's bus, as ros2 topic echo.
     Echo(EchoArgs),
     /// Measure one topic's rate on this host's bus, as ros2 topic hz.
@@ -169,6 +172,15 @@ struct RecordArgs {
     /// Print the report as JSON at the end.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Args)]
+struct UpArgs {
+    /// The launch file (TOML: [[process]] name, args, wait).
+    file: PathBuf,
+    /// Bus flags for every process (--listen goes to the gateway only).
+    #[command(flatten)]
+    bus: BusArgs,
 }
 
 #[derive(Args)]
@@ -846,6 +858,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     report.files.join(", ")
                 ))
             }
+        }
+        Command::Up(a) => {
+            a.bus.validate()?;
+            let file = handful_core::launch::LaunchFile::load(&a.file)?;
+            let stop = stop_flag()?;
+            let exe = std::env::current_exe()?;
+            handful_core::launch::run(&exe, &file, &a.bus, &stop, &|line| eprintln!("{line}"))?;
+            Ok(())
         }
         Command::Echo(a) => {
             a.bus.validate()?;

@@ -433,3 +433,77 @@ fn a_recorder_killed_outright_leaves_a_file_that_recovers() {
     assert_eq!(i[0]["complete"], true);
     assert!(!i[0]["trials"].as_array().unwrap().is_empty());
 }
+
+#[test]
+fn up_runs_a_launch_file_and_reports_a_process_that_dies() {
+    let dir = tmp("up");
+    let r = robot("up");
+    let file = dir.join("run.mcap");
+    let launch = dir.join("launch.toml");
+    std::fs::write(
+        &launch,
+        format!(
+            r#"
+[[process]]
+name = "recorder"
+args = ["record", "--out", "{}"]
+
+[[process]]
+name = "bridge"
+args = ["bridge", "sim", "--trials", "2", "--rate", "max", "--count", "60"]
+wait = true
+"#,
+            file.display()
+        ),
+    )
+    .unwrap();
+    let out = handful(&[
+        "up",
+        launch.to_str().unwrap(),
+        "--robot",
+        &r,
+        "--no-multicast-scouting",
+    ]);
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    assert!(
+        log.contains("[bridge]") && log.contains("[recorder]") && log.contains("[gateway]"),
+        "{log}"
+    );
+    assert!(log.contains("[up] bridge finished"), "{log}");
+    // The recorder was stopped cleanly: its file is complete.
+    let v = handful(&["inspect", file.to_str().unwrap(), "--json"]);
+    let v: serde_json::Value = serde_json::from_slice(&v.stdout).unwrap();
+    assert_eq!(v[0]["complete"], true);
+    assert_eq!(v[0]["trials"].as_array().unwrap().len(), 2);
+
+    // A process that dies: named, the others stopped, non-zero exit.
+    std::fs::write(
+        &launch,
+        r#"
+[[process]]
+name = "bad-bridge"
+args = ["bridge", "sim", "--hand-hz", "300"]
+wait = true
+"#,
+    )
+    .unwrap();
+    let out = handful(&[
+        "up",
+        launch.to_str().unwrap(),
+        "--robot",
+        &r,
+        "--no-multicast-scouting",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("process bad-bridge died"), "{err}");
+    // A bad launch file is named with the problem.
+    std::fs::write(&launch, "[[process]]\nname = \"x\"\nargz = []\n").unwrap();
+    let out = handful(&["up", launch.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("launch.toml") && err.contains("argz"),
+        "{err}"
+    );
+}

@@ -30,7 +30,8 @@ fn help_lists_only_working_commands() {
         commands,
         [
             "model", "schema", "sim", "inspect", "recover", "collect", "bridge", "record",
-            "gateway", "echo", "hz", "label", "ps", "train", "evaluate", "export", "bench", "help"
+            "gateway", "up", "echo", "hz", "label", "ps", "train", "evaluate", "export", "bench",
+            "help"
         ]
     );
     for sub in [
@@ -47,6 +48,7 @@ fn help_lists_only_working_commands() {
         &["bridge", "sim"],
         &["record"],
         &["gateway"],
+        &["up"],
         &["echo"],
         &["hz"],
         &["label"],

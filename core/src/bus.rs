@@ -195,6 +195,32 @@ impl BusArgs {
         Ok(())
     }
 
+    /// The flags as a command line again (for the processes a launcher
+    /// starts); `--listen` only when `listen` (one listener per endpoint).
+    pub fn to_args(&self, listen: bool) -> Vec<String> {
+        let mut a = vec![
+            "--robot".to_string(),
+            self.robot.to_string(),
+            "-m".into(),
+            self.mode.as_str().into(),
+        ];
+        for e in &self.connect {
+            a.extend(["-e".to_string(), e.to_string()]);
+        }
+        if listen {
+            for e in &self.listen {
+                a.extend(["-l".to_string(), e.to_string()]);
+            }
+        }
+        if self.no_multicast_scouting {
+            a.push("--no-multicast-scouting".into());
+        }
+        if let Some(c) = &self.config {
+            a.extend(["-c".to_string(), c.display().to_string()]);
+        }
+        a
+    }
+
     /// The flags as Zenoh configuration keys and JSON values, applied on
     /// top of the config file (so flags win, as in Zenoh's tools).
     pub fn zenoh_overrides(&self) -> Vec<(&'static str, serde_json::Value)> {

@@ -14,6 +14,7 @@ pub mod bus;
 pub mod config;
 pub mod fixed;
 pub mod hand;
+pub mod launch;
 pub mod logging;
 pub mod msg;
 pub mod process;
