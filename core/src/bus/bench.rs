@@ -62,6 +62,24 @@ fn now_ns(t0: Instant) -> u64 {
     t0.elapsed().as_nanos() as u64
 }
 
+/// Polls `next` (the send time of a message that arrived, if one did)
+/// until `n` arrived or `wait` is over; the latencies in us.
+fn receive_latencies(
+    n: usize,
+    wait: Duration,
+    t0: Instant,
+    mut next: impl FnMut() -> anyhow::Result<Option<u64>>,
+) -> anyhow::Result<Vec<f64>> {
+    let mut us = Vec::with_capacity(n);
+    let deadline = Instant::now() + wait;
+    while us.len() < n && Instant::now() < deadline {
+        if let Some(sent) = next()? {
+            us.push((now_ns(t0) - sent) as f64 / 1e3);
+        }
+    }
+    Ok(us)
+}
+
 /// The benchmark, `n` messages per path at `rate_hz`.
 pub fn bench_bus(n: usize, rate_hz: f64) -> anyhow::Result<BusBench> {
     let t0 = Instant::now();
@@ -89,13 +107,9 @@ pub fn bench_bus(n: usize, rate_hz: f64) -> anyhow::Result<BusBench> {
             std::thread::sleep(crate::bus::ipc::LINGER);
             Ok(())
         });
-        let mut us = Vec::with_capacity(n);
-        let deadline = Instant::now() + period * n as u32 + Duration::from_secs(5);
-        while us.len() < n && Instant::now() < deadline {
-            if let Some(h) = sub.receive()? {
-                us.push((now_ns(t0) - h.seq) as f64 / 1e3);
-            }
-        }
+        let us = receive_latencies(n, period * n as u32 + Duration::from_secs(5), t0, || {
+            Ok(sub.receive()?.map(|h| h.seq))
+        })?;
         sender.join().expect("sender")?;
         latency(us)
     };
@@ -141,13 +155,9 @@ pub fn bench_bus(n: usize, rate_hz: f64) -> anyhow::Result<BusBench> {
             std::thread::sleep(crate::bus::ipc::LINGER);
             Ok(())
         });
-        let mut us = Vec::with_capacity(n);
-        let deadline = Instant::now() + period * n as u32 + Duration::from_secs(5);
-        while us.len() < n && Instant::now() < deadline {
-            if let Some(s) = sub.receive()? {
-                us.push((now_ns(t0) - s[0]) as f64 / 1e3);
-            }
-        }
+        let us = receive_latencies(n, period * n as u32 + Duration::from_secs(5), t0, || {
+            Ok(sub.receive()?.map(|s| s[0]))
+        })?;
         sender.join().expect("sender")?;
         latency(us)
     };
@@ -211,14 +221,10 @@ pub fn bench_bus(n: usize, rate_hz: f64) -> anyhow::Result<BusBench> {
             std::thread::sleep(crate::bus::ipc::LINGER);
             Ok(())
         });
-        let mut us = Vec::with_capacity(n);
-        let deadline = Instant::now() + period * n as u32 + Duration::from_secs(10);
-        while us.len() < n && Instant::now() < deadline {
-            match sub.receive()? {
-                Some(h) if h.stamp_ns == 1 => us.push((now_ns(t0) - h.seq) as f64 / 1e3),
-                _ => {}
-            }
-        }
+        // Warm-up messages carry stamp 0: skipped.
+        let us = receive_latencies(n, period * n as u32 + Duration::from_secs(10), t0, || {
+            Ok(sub.receive()?.filter(|h| h.stamp_ns == 1).map(|h| h.seq))
+        })?;
         sender.join().expect("sender")?;
         stop.store(true, Ordering::Relaxed);
         for g in gateways {
@@ -278,16 +284,13 @@ pub fn bench_bus(n: usize, rate_hz: f64) -> anyhow::Result<BusBench> {
             }
             Ok(())
         });
-        let mut us = Vec::with_capacity(n);
-        let deadline = Instant::now() + period * n as u32 + Duration::from_secs(10);
-        while us.len() < n && Instant::now() < deadline {
-            if let Ok(Some(s)) = sub.try_recv() {
-                let bytes = s.payload().to_bytes();
-                if let Ok(h) = serde_json::from_slice::<HandState>(&bytes) {
-                    us.push((now_ns(t0) - h.seq) as f64 / 1e3);
-                }
-            }
-        }
+        let us = receive_latencies(n, period * n as u32 + Duration::from_secs(10), t0, || {
+            Ok(sub.try_recv().ok().flatten().and_then(|s| {
+                serde_json::from_slice::<HandState>(&s.payload().to_bytes())
+                    .ok()
+                    .map(|h| h.seq)
+            }))
+        })?;
         sender.join().expect("sender")?;
         latency(us)
     };
