@@ -17,7 +17,7 @@ use handful_core::arm::{ArmModel, UrPose};
 use handful_core::bus::gateway::run_gateway;
 use handful_core::bus::ipc::{Delivery, IpcNode, IpcSink};
 use handful_core::bus::net::open_session;
-use handful_core::bus::presence::{join, list};
+use handful_core::bus::presence::{join, status};
 use handful_core::bus::tools::{echo, hz, label, EchoFormat};
 use handful_core::bus::BusArgs;
 use handful_core::config::load_json;
@@ -235,6 +235,9 @@ struct PsArgs {
     /// How long to wait for answers, seconds.
     #[arg(long, default_value_t = 1.0)]
     timeout: f64,
+    /// Rates are measured over this many seconds.
+    #[arg(long, default_value_t = 1.0)]
+    window: f64,
     #[arg(long)]
     json: bool,
 }
@@ -307,6 +310,9 @@ enum BenchCommand {
     /// HandState latency on one host (beside raw iceoryx2) and through two
     /// gateways (beside raw Zenoh), in the same run.
     Bus(BenchBusArgs),
+    /// HandState at a fixed rate through both gateways into a recorder
+    /// process, counted in its file; then the ceiling at full speed.
+    Throughput(BenchThroughputArgs),
     /// Training time per epoch in candle beside PyTorch on the same data,
     /// and a model's per-frame inference latency.
     Estimator(BenchEstimatorArgs),
@@ -320,6 +326,24 @@ struct BenchBusArgs {
     /// Publish rate, Hz.
     #[arg(long, default_value_t = 1000.0)]
     rate: f64,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct BenchThroughputArgs {
+    /// Publish rate, Hz.
+    #[arg(long, default_value_t = 10_000.0)]
+    rate: f64,
+    /// How long to publish at that rate, seconds.
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f64,
+    /// How long the full-speed (ceiling) run lasts; 0 skips it.
+    #[arg(long, default_value_t = 10.0)]
+    ceiling_seconds: f64,
+    /// Where the recorder's files go.
+    #[arg(long, default_value = "runs/bench-throughput")]
+    out: PathBuf,
     #[arg(long)]
     json: bool,
 }
@@ -761,6 +785,29 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 a.json,
             )
         }
+        Command::Bench(BenchCommand::Throughput(a)) => {
+            anyhow::ensure!(
+                a.rate > 0.0 && a.rate.is_finite(),
+                "--rate {}: give a positive rate in Hz",
+                a.rate
+            );
+            anyhow::ensure!(
+                a.ceiling_seconds >= 0.0 && a.ceiling_seconds.is_finite(),
+                "--ceiling-seconds {}: give 0 (skip) or a positive number",
+                a.ceiling_seconds
+            );
+            let exe = std::env::current_exe()?;
+            let run = |hz, s| handful_core::bus::throughput::bench_throughput(&exe, &a.out, hz, s);
+            let report = handful_core::bus::throughput::ThroughputBench {
+                at_rate: run(a.rate, a.seconds)?,
+                ceiling: if a.ceiling_seconds > 0.0 {
+                    Some(run(0.0, a.ceiling_seconds)?)
+                } else {
+                    None
+                },
+            };
+            print(&report, a.json)
+        }
         Command::Bench(BenchCommand::Estimator(a)) => {
             let req = handful_estimator::bench::EstimatorBenchRequest {
                 model: a.model,
@@ -934,19 +981,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Ps(a) => {
             a.bus.validate()?;
-            if !(a.timeout > 0.0 && a.timeout.is_finite()) {
-                anyhow::bail!("--timeout {}: give a positive number of seconds", a.timeout);
+            for (flag, v) in [("--timeout", a.timeout), ("--window", a.window)] {
+                if !(v > 0.0 && v.is_finite()) {
+                    anyhow::bail!("{flag} {v}: give a positive number of seconds");
+                }
             }
             let session = open_session(&a.bus)?;
-            let live = list(&session, std::time::Duration::from_secs_f64(a.timeout))?;
+            let live = status(
+                &session,
+                std::time::Duration::from_secs_f64(a.timeout),
+                std::time::Duration::from_secs_f64(a.window),
+            )?;
             if a.json {
                 out(&(serde_json::to_string(&live)? + "\n"))
             } else {
-                let mut text = String::from("ROBOT HOST ROLE PID\n");
-                for p in &live {
-                    text += &format!("{} {} {} {}\n", p.robot, p.host, p.role, p.pid);
-                }
-                out(&text)
+                out(&handful_core::bus::presence::table(&live))
             }
         }
         Command::Gateway(a) => {

@@ -257,6 +257,23 @@ fn ps_lists_live_processes_and_drops_a_killed_one() {
         "--no-multicast-scouting",
     ])));
     let pid = rec.0.as_ref().unwrap().id();
+    // A bridge paced to wall time: ps shows its publish rates.
+    let _bridge = spawn(
+        &[
+            "bridge",
+            "sim",
+            "--robot",
+            &r,
+            "--rate",
+            "realtime",
+            "--trials",
+            "1000",
+            "-e",
+            &meet,
+            "--no-multicast-scouting",
+        ],
+        Stdio::null(),
+    );
     let ps = || -> Vec<serde_json::Value> {
         let out = handful(&[
             "ps",
@@ -265,6 +282,8 @@ fn ps_lists_live_processes_and_drops_a_killed_one() {
             "--no-multicast-scouting",
             "--timeout",
             "0.3",
+            "--window",
+            "1",
             "--json",
         ]);
         assert!(
@@ -286,12 +305,53 @@ fn ps_lists_live_processes_and_drops_a_killed_one() {
     let start = std::time::Instant::now();
     let live = loop {
         let live = ps();
-        if live.len() == 2 || start.elapsed().as_secs() > 5 {
+        let publishing = live
+            .iter()
+            .any(|p| p["role"] == "bridge-sim" && p["topics"]["hand/state"]["sent_hz"].is_number());
+        if (live.len() == 3 && publishing) || start.elapsed().as_secs() > 20 {
             break live;
         }
     };
-    assert_eq!(roles(&live), ["gateway", "recorder"], "{live:?}");
+    assert_eq!(
+        roles(&live),
+        ["bridge-sim", "gateway", "recorder"],
+        "{live:?}"
+    );
     assert!(live.iter().any(|p| p["pid"] == pid));
+    // The bridge publishes hand/state at 250 Hz of simulated time, paced to
+    // wall time: its measured rate is of that order (loose: CI is shared),
+    // and the recorder's received rate on the same topic too.
+    let rate = |role: &str, dir: &str| -> f64 {
+        live.iter().find(|p| p["role"] == role).unwrap()["topics"]["hand/state"][dir]
+            .as_f64()
+            .unwrap_or(0.0)
+    };
+    let sent = rate("bridge-sim", "sent_hz");
+    assert!(
+        (50.0..400.0).contains(&sent),
+        "bridge hand/state {sent}/s: {live:?}"
+    );
+    let received = rate("recorder", "received_hz");
+    assert!(
+        received > 25.0,
+        "recorder hand/state {received}/s: {live:?}"
+    );
+    let text = handful(&[
+        "ps",
+        "-e",
+        &meet,
+        "--no-multicast-scouting",
+        "--timeout",
+        "0.3",
+        "--window",
+        "0.5",
+    ]);
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(
+        text.contains(" bridge-sim ") && text.contains("hand/state out "),
+        "{text}"
+    );
+    drop(_bridge);
 
     // kill -9: the recorder's token goes with its transport (here the very
     // next ps no longer lists it; the bound is generous for loaded CI).
@@ -334,6 +394,58 @@ fn the_bus_bench_runs_every_path_beside_its_reference() {
         assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0, "{path}");
     }
     assert!(v["ipc_ratio_p50"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn the_throughput_bench_counts_what_the_far_recorder_filed() {
+    let dir = tmp("throughput");
+    let out = handful(&[
+        "bench",
+        "throughput",
+        "--rate",
+        "1000",
+        "--seconds",
+        "1",
+        "--ceiling-seconds",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for run in ["at_rate", "ceiling"] {
+        let r = &v[run];
+        assert!(r["sent"].as_u64().unwrap() > 500, "{run}: {v}");
+        assert_eq!(r["recorded"], r["sent"], "{run}: {v}");
+        assert_eq!(r["lost"], 0, "{run}: {v}");
+        assert!(r["file_bytes"].as_u64().unwrap() > 0);
+    }
+    // What it counted is in the file, by the Python reader.
+    let py = Command::new("python3")
+        .args([
+            "-c",
+            CHECK,
+            dir.join("throughput-1000.mcap").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let c: serde_json::Value = serde_json::from_slice(&py.stdout).unwrap();
+    let in_file: u64 = c["counts"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|n| n.as_u64().unwrap())
+        .sum();
+    // The file also holds the probes sent before the path was up.
+    assert!(in_file >= v["at_rate"]["sent"].as_u64().unwrap(), "{c}");
+    let bad = handful(&["bench", "throughput", "--rate", "0"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--rate 0: give a positive rate"));
 }
 
 #[test]

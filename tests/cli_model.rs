@@ -59,6 +59,7 @@ fn help_lists_only_working_commands() {
         &["bench", "trial-log"],
         &["bench", "estimator"],
         &["bench", "bus"],
+        &["bench", "throughput"],
     ] {
         let mut args = sub.to_vec();
         args.push("--help");

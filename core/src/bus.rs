@@ -15,6 +15,8 @@ pub mod gateway;
 pub mod ipc;
 pub mod net;
 pub mod presence;
+pub mod stats;
+pub mod throughput;
 pub mod tools;
 
 /// Zenoh session mode.

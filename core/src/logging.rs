@@ -39,6 +39,14 @@ impl LogArgs {
                 .map_err(|e| anyhow::anyhow!("RUST_LOG={v:?} is not a valid filter: {e}"))?,
             _ => EnvFilter::new(self.directive()),
         };
+        // iceoryx2 logs to stderr itself; its warnings (e.g. that no config
+        // file exists: we configure it in code) are noise unless asked for
+        // with IOX2_LOG_LEVEL or -vv.
+        iceoryx2::prelude::set_log_level_from_env_or(if self.verbose >= 2 {
+            iceoryx2::prelude::LogLevel::Debug
+        } else {
+            iceoryx2::prelude::LogLevel::Error
+        });
         let builder = tracing_subscriber::fmt()
             .with_env_filter(filter)
             .with_writer(std::io::stderr);

@@ -6,7 +6,8 @@ use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
 use handful_core::msg::{
-    ArmState, CountEstimate, HandState, Message, MessageInfo, SceneState, TrialEvent, TrialPhase,
+    ArmState, CountEstimate, HandState, LabelSource, Message, MessageInfo, SceneState, TrialEvent,
+    TrialPhase,
 };
 use handful_core::sink::MessageSink;
 use handful_core::topic::{RobotName, Topic};
@@ -174,7 +175,11 @@ impl<W: Write + Seek> TrialLogWriter<W> {
             .entry(key)
             .or_insert_with(|| TrialRecord::started(robot.clone(), e));
         rec.end_ns = rec.end_ns.max(e.stamp_ns);
-        if e.label.get().is_some() {
+        // An operator's label wins over the simulator's, whichever comes
+        // first (an operator may label while the trial still runs).
+        let overrides_operator =
+            rec.label_source == LabelSource::Operator && e.source != LabelSource::Operator;
+        if e.label.get().is_some() && !(overrides_operator && rec.label.is_some()) {
             rec.label = e.label.get();
             rec.label_source = e.source;
         }
@@ -237,5 +242,52 @@ impl<W: Write + Seek> MessageSink for TrialLogWriter<W> {
     }
     fn scene_state(&mut self, m: &SceneState) {
         self.write_own(m);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use handful_core::fixed::Maybe;
+
+    #[test]
+    fn an_operator_label_wins_over_the_simulators_in_either_order() {
+        let robot: RobotName = "r1".parse().unwrap();
+        let session = SessionInfo::new(robot.clone(), "ideal", None);
+        let mut w =
+            TrialLogWriter::new(std::io::Cursor::new(Vec::new()), session, Compression::None)
+                .unwrap();
+        let event = |trial_id, phase, label, source| TrialEvent {
+            trial_id,
+            phase,
+            label: Maybe::some(label),
+            source,
+            ..TrialEvent::default()
+        };
+        // Early: the operator labels trial 0 while it runs.
+        w.write_event(
+            &robot,
+            &event(0, TrialPhase::Label, 2, LabelSource::Operator),
+        )
+        .unwrap();
+        w.write_event(&robot, &event(0, TrialPhase::End, 0, LabelSource::Sim))
+            .unwrap();
+        // Late: trial 1 ends, then the operator labels it.
+        w.write_event(&robot, &event(1, TrialPhase::End, 1, LabelSource::Sim))
+            .unwrap();
+        w.write_event(
+            &robot,
+            &event(1, TrialPhase::Label, 3, LabelSource::Operator),
+        )
+        .unwrap();
+        for (trial, want) in [(0, 2), (1, 3)] {
+            let rec = &w.open[&(robot.clone(), trial)];
+            assert_eq!(rec.label, Some(want), "trial {trial}");
+            assert_eq!(rec.label_source, LabelSource::Operator);
+        }
+        // A sim label alone stands.
+        w.write_event(&robot, &event(2, TrialPhase::End, 1, LabelSource::Sim))
+            .unwrap();
+        assert_eq!(w.open[&(robot.clone(), 2)].label, Some(1));
     }
 }

@@ -18,8 +18,10 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use zenoh::Session;
 
+use iceoryx2::identifiers::UniquePublisherId;
+
 use crate::bus::ipc::{Delivery, IpcError, IpcNode, IpcPublisher, IpcSubscriber};
-use crate::bus::net::{NetError, NetPublisher, NetSubscriber, Rejects};
+use crate::bus::net::{declare_subscriber, Decoder, NetError, NetPublisher, Rejects};
 use crate::msg::{ArmState, CountEstimate, HandState, Message, SceneState, TrialEvent};
 use crate::topic::{RobotName, Topic};
 
@@ -29,6 +31,8 @@ pub enum GatewayError {
     Ipc(#[from] IpcError),
     #[error(transparent)]
     Net(#[from] NetError),
+    #[error("gateway inbound side: {0}")]
+    Inbound(String),
 }
 
 /// Counts of one topic through the gateway.
@@ -50,74 +54,91 @@ pub struct TopicReport {
     pub rejected: u64,
 }
 
-/// Messages taken from Zenoh per topic per round (well below the
-/// subscriber buffer of 1024).
-const BATCH: usize = 64;
+/// Samples from Zenoh waiting for the inbound thread; when it is full the
+/// Zenoh receive path waits (back-pressure to the sender), nothing drops.
+const INBOUND_QUEUE: usize = 4096;
 
-/// One topic's four ports.
-struct Lane<M: Message> {
-    from_ipc: IpcSubscriber<M>,
-    to_ipc: IpcPublisher<M>,
-    from_net: NetSubscriber<M>,
-    to_net: NetPublisher<M>,
-    counts: Arc<TopicCounts>,
-    host: String,
+/// How long a gateway direction keeps polling after its last message
+/// before it rests (blocks or sleeps).
+const SPIN_AFTER_TRAFFIC: Duration = Duration::from_millis(5);
+
+/// A sample from Zenoh and the topic it came on.
+struct Inbound {
+    topic: Topic,
+    sample: zenoh::sample::Sample,
 }
 
-impl<M: Message> Lane<M> {
+/// Outbound, one topic: this host's iceoryx2 -> Zenoh.
+struct OutLane<M: Message> {
+    from_ipc: IpcSubscriber<M>,
+    to_net: NetPublisher<M>,
+    counts: Arc<TopicCounts>,
+}
+
+impl<M: Message> OutLane<M> {
     fn new(
         node: &IpcNode,
         session: &Session,
         robot: &RobotName,
         host: &str,
+        counts: Arc<TopicCounts>,
     ) -> Result<Self, GatewayError> {
-        let from_net = NetSubscriber::new(session, robot, true)?;
-        let counts = Arc::new(TopicCounts {
-            rejects: from_net.rejects.clone(),
-            ..TopicCounts::default()
-        });
-        Ok(Lane {
+        Ok(OutLane {
             from_ipc: node.subscriber()?,
-            to_ipc: node.publisher(Delivery::Reliable)?,
             to_net: NetPublisher::new(session, robot, host)?,
-            from_net,
             counts,
-            host: host.to_string(),
         })
     }
 
-    /// Moves what is waiting both ways; returns how many messages moved.
-    /// At most [`BATCH`] come in from Zenoh per call: each one injected
-    /// also lands in the gateway's own iceoryx2 subscriber, which must be
-    /// drained before it fills, or the reliable publisher would wait on
-    /// the gateway itself.
-    fn pump(&self) -> Result<usize, GatewayError> {
+    /// Sends on what waits, skipping what the inbound side injected (its
+    /// publishers' ids in `own`); how many moved.
+    fn pump(&self, own: &[UniquePublisherId]) -> Result<usize, GatewayError> {
         let mut moved = 0;
-        let own = self.to_ipc.id();
         while let Some((m, from)) = self.from_ipc.receive_from()? {
-            if from == own {
+            // What the inbound side injected is not traffic of this
+            // direction: skipping it must not keep this thread spinning.
+            if own.contains(&from) {
                 continue;
             }
+            moved += 1;
             self.to_net.send(&m)?;
             self.counts.to_net.fetch_add(1, Ordering::Relaxed);
-            moved += 1;
-        }
-        for _ in 0..BATCH {
-            let Some(sample) = self.from_net.try_sample() else {
-                break;
-            };
-            moved += 1;
-            let Some((r, _)) = self.from_net.decode(&sample) else {
-                continue;
-            };
-            if r.host.as_deref() == Some(self.host.as_str()) {
-                self.counts.own_host.fetch_add(1, Ordering::Relaxed);
-                continue;
-            }
-            self.to_ipc.send(&r.msg)?;
-            self.counts.from_net.fetch_add(1, Ordering::Relaxed);
         }
         Ok(moved)
+    }
+}
+
+/// Inbound, one topic: Zenoh -> this host's iceoryx2.
+struct InLane<M: Message> {
+    decoder: Decoder<M>,
+    to_ipc: IpcPublisher<M>,
+    counts: Arc<TopicCounts>,
+}
+
+impl<M: Message> InLane<M> {
+    fn new(
+        node: &IpcNode,
+        robot: &RobotName,
+        counts: Arc<TopicCounts>,
+    ) -> Result<Self, GatewayError> {
+        Ok(InLane {
+            decoder: Decoder::with_rejects(robot, counts.rejects.clone()),
+            to_ipc: node.publisher(Delivery::Reliable)?,
+            counts,
+        })
+    }
+
+    fn take(&self, sample: &zenoh::sample::Sample, host: &str) -> Result<(), GatewayError> {
+        let Some((r, _)) = self.decoder.decode(sample) else {
+            return Ok(());
+        };
+        if r.host.as_deref() == Some(host) {
+            self.counts.own_host.fetch_add(1, Ordering::Relaxed);
+            return Ok(());
+        }
+        self.to_ipc.send(&r.msg)?;
+        self.counts.from_net.fetch_add(1, Ordering::Relaxed);
+        Ok(())
     }
 }
 
@@ -140,10 +161,94 @@ impl GatewayCounts {
             })
             .collect()
     }
+
+    fn of(&self, topic: Topic) -> Arc<TopicCounts> {
+        self.topics
+            .iter()
+            .find(|(t, _)| *t == topic)
+            .map(|(_, c)| c.clone())
+            .expect("every topic is counted")
+    }
+}
+
+/// The inbound side, on its own thread (iceoryx2 ports stay on the thread
+/// that made them): waits on the Zenoh samples and publishes them into
+/// iceoryx2. Sends its publishers' ids to `ids` once they exist.
+fn run_inbound(
+    robot: &RobotName,
+    host: &str,
+    counts: &GatewayCounts,
+    samples: std::sync::mpsc::Receiver<Inbound>,
+    ids: std::sync::mpsc::Sender<Result<Vec<UniquePublisherId>, String>>,
+    stop: &AtomicBool,
+) -> Result<(), GatewayError> {
+    let made = (|| -> Result<_, GatewayError> {
+        let node = IpcNode::in_domain(robot, "gateway-in", host)?;
+        Ok((
+            InLane::<HandState>::new(&node, robot, counts.of(Topic::HandState))?,
+            InLane::<ArmState>::new(&node, robot, counts.of(Topic::ArmState))?,
+            InLane::<TrialEvent>::new(&node, robot, counts.of(Topic::TrialEvent))?,
+            InLane::<CountEstimate>::new(&node, robot, counts.of(Topic::EstimateCount))?,
+            InLane::<SceneState>::new(&node, robot, counts.of(Topic::SimScene))?,
+            node,
+        ))
+    })();
+    let (hand, arm, event, estimate, scene, _node) = match made {
+        Ok(lanes) => lanes,
+        Err(e) => {
+            let _ = ids.send(Err(e.to_string()));
+            return Err(e);
+        }
+    };
+    let _ = ids.send(Ok(vec![
+        hand.to_ipc.id(),
+        arm.to_ipc.id(),
+        event.to_ipc.id(),
+        estimate.to_ipc.id(),
+        scene.to_ipc.id(),
+    ]));
+    while !stop.load(Ordering::Relaxed) {
+        // Blocking with a short timeout: no spinning while Zenoh is quiet
+        // (on two cores a spinning thread here slows everything else on
+        // the path more than the wake-up costs), a prompt stop.
+        let Ok(Inbound { topic, sample }) = samples.recv_timeout(Duration::from_millis(20)) else {
+            continue;
+        };
+        match topic {
+            Topic::HandState => hand.take(&sample, host)?,
+            Topic::ArmState => arm.take(&sample, host)?,
+            Topic::TrialEvent => event.take(&sample, host)?,
+            Topic::EstimateCount => estimate.take(&sample, host)?,
+            Topic::SimScene => scene.take(&sample, host)?,
+        }
+    }
+    Ok(())
+}
+
+/// Declares the Zenoh subscriber of `M` feeding the inbound queue.
+fn subscribe<M: Message>(
+    session: &Session,
+    robot: &RobotName,
+    queue: &std::sync::mpsc::SyncSender<Inbound>,
+) -> Result<zenoh::pubsub::Subscriber<()>, GatewayError> {
+    let queue = queue.clone();
+    let callback = zenoh::handlers::Callback::from(move |sample| {
+        // Blocks while the queue is full; fails only once the gateway is
+        // stopping.
+        let _ = queue.send(Inbound {
+            topic: M::TOPIC,
+            sample,
+        });
+    });
+    Ok(declare_subscriber::<M, _>(session, robot, true, callback)?)
 }
 
 /// Runs the gateway for `robot` until `stop` is set. `ready` is called
 /// once every port exists, with the counts to watch.
+///
+/// Outbound (this thread) polls the local iceoryx2 subscribers, spinning
+/// while traffic flows and sleeping briefly when idle; inbound (a second
+/// thread) blocks on the Zenoh samples, so a quiet direction costs no CPU.
 pub fn run_gateway(
     session: &Session,
     robot: &RobotName,
@@ -151,33 +256,72 @@ pub fn run_gateway(
     stop: &AtomicBool,
     ready: &mut dyn FnMut(&GatewayCounts),
 ) -> Result<GatewayCounts, GatewayError> {
-    let node = IpcNode::in_domain(robot, "gateway", host)?;
-    let hand = Lane::<HandState>::new(&node, session, robot, host)?;
-    let arm = Lane::<ArmState>::new(&node, session, robot, host)?;
-    let event = Lane::<TrialEvent>::new(&node, session, robot, host)?;
-    let estimate = Lane::<CountEstimate>::new(&node, session, robot, host)?;
-    let scene = Lane::<SceneState>::new(&node, session, robot, host)?;
     let counts = GatewayCounts {
-        topics: vec![
-            (Topic::HandState, hand.counts.clone()),
-            (Topic::ArmState, arm.counts.clone()),
-            (Topic::TrialEvent, event.counts.clone()),
-            (Topic::EstimateCount, estimate.counts.clone()),
-            (Topic::SimScene, scene.counts.clone()),
-        ],
+        topics: Topic::ALL
+            .iter()
+            .map(|t| (*t, Arc::new(TopicCounts::default())))
+            .collect(),
     };
-    ready(&counts);
-    let mut idle_since = Instant::now();
-    while !stop.load(Ordering::Relaxed) {
-        let moved = hand.pump()? + arm.pump()? + event.pump()? + estimate.pump()? + scene.pump()?;
-        if moved > 0 {
-            idle_since = Instant::now();
-        } else if idle_since.elapsed() > Duration::from_millis(5) {
-            // Idle for a while: poll gently. While busy, spin.
-            std::thread::sleep(Duration::from_micros(200));
-        } else {
-            std::thread::yield_now();
-        }
-    }
+    let (queue, samples) = std::sync::mpsc::sync_channel(INBOUND_QUEUE);
+    let (ids_tx, ids_rx) = std::sync::mpsc::channel();
+    let inbound_stop = AtomicBool::new(false);
+    std::thread::scope(|scope| {
+        let inbound = std::thread::Builder::new()
+            .name("gateway-in".into())
+            .spawn_scoped(scope, || {
+                run_inbound(robot, host, &counts, samples, ids_tx, &inbound_stop)
+            })
+            .expect("spawning the inbound thread");
+        let result = (|| -> Result<(), GatewayError> {
+            let own = ids_rx
+                .recv()
+                .map_err(|_| GatewayError::Inbound("ended before it started".into()))?
+                .map_err(GatewayError::Inbound)?;
+            let node = IpcNode::in_domain(robot, "gateway", host)?;
+            let out = |t| counts.of(t);
+            let hand =
+                OutLane::<HandState>::new(&node, session, robot, host, out(Topic::HandState))?;
+            let arm = OutLane::<ArmState>::new(&node, session, robot, host, out(Topic::ArmState))?;
+            let event =
+                OutLane::<TrialEvent>::new(&node, session, robot, host, out(Topic::TrialEvent))?;
+            let estimate = OutLane::<CountEstimate>::new(
+                &node,
+                session,
+                robot,
+                host,
+                out(Topic::EstimateCount),
+            )?;
+            let scene =
+                OutLane::<SceneState>::new(&node, session, robot, host, out(Topic::SimScene))?;
+            let _subscribers = [
+                subscribe::<HandState>(session, robot, &queue)?,
+                subscribe::<ArmState>(session, robot, &queue)?,
+                subscribe::<TrialEvent>(session, robot, &queue)?,
+                subscribe::<CountEstimate>(session, robot, &queue)?,
+                subscribe::<SceneState>(session, robot, &queue)?,
+            ];
+            ready(&counts);
+            let mut idle_since = Instant::now();
+            while !stop.load(Ordering::Relaxed) {
+                let moved = hand.pump(&own)?
+                    + arm.pump(&own)?
+                    + event.pump(&own)?
+                    + estimate.pump(&own)?
+                    + scene.pump(&own)?;
+                if moved > 0 {
+                    idle_since = Instant::now();
+                } else if idle_since.elapsed() > SPIN_AFTER_TRAFFIC {
+                    // Idle for a while: poll gently. While busy, spin.
+                    std::thread::sleep(Duration::from_micros(200));
+                } else {
+                    std::thread::yield_now();
+                }
+            }
+            Ok(())
+        })();
+        inbound_stop.store(true, Ordering::Relaxed);
+        let inbound = inbound.join().expect("the inbound thread panicked");
+        result.and(inbound)
+    })?;
     Ok(counts)
 }

@@ -9,10 +9,12 @@
 //! subscriber (a slow consumer never stalls the source).
 
 use std::marker::PhantomData;
+use std::sync::Arc;
 
 use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
 use iceoryx2::prelude::*;
 
+use crate::bus::stats::TopicStats;
 use crate::msg::Message;
 use crate::topic::RobotName;
 
@@ -174,6 +176,7 @@ impl IpcNode {
             })?;
         Ok(IpcPublisher {
             port,
+            stats: crate::bus::stats::topic(M::TOPIC.path()),
             service,
             _factory: factory,
         })
@@ -192,6 +195,7 @@ impl IpcNode {
             })?;
         Ok(IpcSubscriber {
             port,
+            stats: crate::bus::stats::topic(M::TOPIC.path()),
             service,
             _factory: factory,
             _m: PhantomData,
@@ -202,6 +206,7 @@ impl IpcNode {
 pub struct IpcPublisher<M: Message> {
     port: iceoryx2::port::publisher::Publisher<ipc::Service, M, ()>,
     service: String,
+    stats: Arc<TopicStats>,
     _factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, M, ()>,
 }
 
@@ -217,10 +222,12 @@ impl<M: Message> IpcPublisher<M> {
             .port
             .loan_uninit()
             .map_err(|e| io(format!("loan: {e:?}")))?;
-        sample
+        let delivered = sample
             .write_payload(*msg)
             .send()
-            .map_err(|e| io(format!("send: {e:?}")))
+            .map_err(|e| io(format!("send: {e:?}")))?;
+        self.stats.add_sent(1);
+        Ok(delivered)
     }
 
     pub fn service(&self) -> &str {
@@ -236,6 +243,7 @@ impl<M: Message> IpcPublisher<M> {
 pub struct IpcSubscriber<M: Message> {
     port: iceoryx2::port::subscriber::Subscriber<ipc::Service, M, ()>,
     service: String,
+    stats: Arc<TopicStats>,
     _factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, M, ()>,
     _m: PhantomData<M>,
 }
@@ -245,7 +253,10 @@ impl<M: Message> IpcSubscriber<M> {
     /// sample is released at once, so publishers never wait on us).
     pub fn receive(&self) -> Result<Option<M>, IpcError> {
         match self.port.receive() {
-            Ok(Some(sample)) => Ok(Some(*sample)),
+            Ok(Some(sample)) => {
+                self.stats.add_received(1);
+                Ok(Some(*sample))
+            }
             Ok(None) => Ok(None),
             Err(e) => Err(IpcError::Io {
                 service: self.service.clone(),
@@ -264,7 +275,10 @@ impl<M: Message> IpcSubscriber<M> {
         &self,
     ) -> Result<Option<(M, iceoryx2::identifiers::UniquePublisherId)>, IpcError> {
         match self.port.receive() {
-            Ok(Some(sample)) => Ok(Some((*sample, sample.header().publisher_id()))),
+            Ok(Some(sample)) => {
+                self.stats.add_received(1);
+                Ok(Some((*sample, sample.header().publisher_id())))
+            }
             Ok(None) => Ok(None),
             Err(e) => Err(IpcError::Io {
                 service: self.service.clone(),

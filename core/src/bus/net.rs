@@ -19,6 +19,7 @@ use zenoh::handlers::FifoChannelHandler;
 use zenoh::sample::{Locality, Sample};
 use zenoh::{Session, Wait};
 
+use crate::bus::stats::TopicStats;
 use crate::bus::BusArgs;
 use crate::msg::Message;
 use crate::topic::RobotName;
@@ -114,6 +115,7 @@ pub fn host_id() -> String {
 
 pub struct NetPublisher<M: Message> {
     publisher: zenoh::pubsub::Publisher<'static>,
+    stats: Arc<TopicStats>,
     key: String,
     attachment: Vec<u8>,
     _m: std::marker::PhantomData<M>,
@@ -137,6 +139,7 @@ impl<M: Message> NetPublisher<M> {
             })?;
         Ok(NetPublisher {
             publisher,
+            stats: crate::bus::stats::topic(M::TOPIC.path()),
             attachment: serde_json::to_vec(&Attachment::of::<M>(host)).expect("serialises"),
             key,
             _m: std::marker::PhantomData,
@@ -158,7 +161,9 @@ impl<M: Message> NetPublisher<M> {
             .map_err(|e| NetError::Put {
                 key: self.key.clone(),
                 why: e.to_string(),
-            })
+            })?;
+        self.stats.add_sent(1);
+        Ok(())
     }
 
     pub fn key(&self) -> &str {
@@ -197,16 +202,15 @@ pub struct Received<M> {
     pub host: Option<String>,
 }
 
-pub struct NetSubscriber<M: Message> {
-    subscriber: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+/// Checks and decodes the samples of one topic, counting what it drops.
+pub struct Decoder<M: Message> {
     key: String,
+    stats: Arc<TopicStats>,
     pub rejects: Arc<Rejects>,
     _m: std::marker::PhantomData<M>,
 }
 
-/// Whether every number in a JSON value is finite (serde_json reads NaN
-/// and infinities as null, which then fails to parse into a float field;
-/// huge exponents overflow to infinity: caught here).
+/// Whether every number in a JSON value is finite.
 fn all_finite(v: &serde_json::Value) -> bool {
     match v {
         serde_json::Value::Number(n) => n.as_f64().is_none_or(f64::is_finite),
@@ -216,35 +220,34 @@ fn all_finite(v: &serde_json::Value) -> bool {
     }
 }
 
-impl<M: Message> NetSubscriber<M> {
-    /// Subscribes to `M` of `robot`. `remote_only` skips this session's
-    /// own publications (the gateway).
-    pub fn new(session: &Session, robot: &RobotName, remote_only: bool) -> Result<Self, NetError> {
-        let key = M::TOPIC.key(robot);
-        let subscriber = session
-            .declare_subscriber(key.clone())
-            .allowed_origin(if remote_only {
-                Locality::Remote
-            } else {
-                Locality::Any
-            })
-            .wait()
-            .map_err(|e| NetError::Declare {
-                what: "subscriber",
-                key: key.clone(),
-                why: e.to_string(),
-            })?;
-        Ok(NetSubscriber {
-            subscriber,
-            key,
-            rejects: Arc::new(Rejects::default()),
+impl<M: Message> Decoder<M> {
+    pub fn new(robot: &RobotName) -> Self {
+        Self::with_rejects(robot, Arc::new(Rejects::default()))
+    }
+
+    /// A decoder counting its drops into `rejects`.
+    pub fn with_rejects(robot: &RobotName, rejects: Arc<Rejects>) -> Self {
+        Decoder {
+            key: M::TOPIC.key(robot),
+            stats: crate::bus::stats::topic(M::TOPIC.path()),
+            rejects,
             _m: std::marker::PhantomData,
-        })
+        }
     }
 
     /// Checks and decodes one sample; None (counted) if it is not a valid
-    /// `M`.
+    /// `M`. Also returns the payload's bytes.
     pub fn decode(&self, sample: &Sample) -> Option<(Received<M>, Vec<u8>)> {
+        let decoded = self.check(sample);
+        if decoded.is_some() {
+            self.stats.add_received(1);
+        } else {
+            self.stats.add_rejected(1);
+        }
+        decoded
+    }
+
+    fn check(&self, sample: &Sample) -> Option<(Received<M>, Vec<u8>)> {
         let r = &self.rejects;
         let attachment: Option<Attachment> = sample
             .attachment()
@@ -262,18 +265,10 @@ impl<M: Message> NetSubscriber<M> {
             r.oversized.fetch_add(1, Ordering::Relaxed);
             return None;
         }
-        let value: serde_json::Value = match serde_json::from_slice(&bytes) {
-            Ok(v) => v,
-            Err(_) => {
-                r.bad_json.fetch_add(1, Ordering::Relaxed);
-                return None;
-            }
-        };
-        if !all_finite(&value) {
-            r.not_finite.fetch_add(1, Ordering::Relaxed);
-            return None;
-        }
-        match serde_json::from_value::<M>(value) {
+        // Straight into the message (JSON text cannot hold NaN, and
+        // serde_json refuses numbers that overflow a float); only a
+        // failure is looked at again to say why.
+        match serde_json::from_slice::<M>(&bytes) {
             Ok(msg) => Some((
                 Received {
                     msg,
@@ -282,10 +277,80 @@ impl<M: Message> NetSubscriber<M> {
                 bytes.to_vec(),
             )),
             Err(_) => {
-                r.bad_json.fetch_add(1, Ordering::Relaxed);
+                let why = match serde_json::from_slice::<serde_json::Value>(&bytes) {
+                    Ok(v) if !all_finite(&v) => &r.not_finite,
+                    _ => &r.bad_json,
+                };
+                why.fetch_add(1, Ordering::Relaxed);
+                tracing::debug!(key = %self.key, "dropped: not a valid message");
                 None
             }
         }
+    }
+
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+}
+
+pub struct NetSubscriber<M: Message> {
+    subscriber: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    decoder: Decoder<M>,
+    pub rejects: Arc<Rejects>,
+}
+
+/// Declares a subscriber to `M` of `robot` with `handler` (a Zenoh
+/// handler or callback). `remote_only` skips this session's own
+/// publications (the gateway).
+pub fn declare_subscriber<M: Message, H>(
+    session: &Session,
+    robot: &RobotName,
+    remote_only: bool,
+    handler: H,
+) -> Result<zenoh::pubsub::Subscriber<H::Handler>, NetError>
+where
+    H: zenoh::handlers::IntoHandler<Sample> + Send,
+    H::Handler: Send,
+{
+    let key = M::TOPIC.key(robot);
+    session
+        .declare_subscriber(key.clone())
+        .allowed_origin(if remote_only {
+            Locality::Remote
+        } else {
+            Locality::Any
+        })
+        .with(handler)
+        .wait()
+        .map_err(|e| NetError::Declare {
+            what: "subscriber",
+            key,
+            why: e.to_string(),
+        })
+}
+
+impl<M: Message> NetSubscriber<M> {
+    /// Subscribes to `M` of `robot`. `remote_only` skips this session's
+    /// own publications (the gateway).
+    pub fn new(session: &Session, robot: &RobotName, remote_only: bool) -> Result<Self, NetError> {
+        let subscriber = declare_subscriber::<M, _>(
+            session,
+            robot,
+            remote_only,
+            zenoh::handlers::FifoChannel::default(),
+        )?;
+        let decoder = Decoder::new(robot);
+        Ok(NetSubscriber {
+            subscriber,
+            rejects: decoder.rejects.clone(),
+            decoder,
+        })
+    }
+
+    /// Checks and decodes one sample; None (counted) if it is not a valid
+    /// `M`.
+    pub fn decode(&self, sample: &Sample) -> Option<(Received<M>, Vec<u8>)> {
+        self.decoder.decode(sample)
     }
 
     /// The next valid message within `timeout` (None on timeout).
@@ -306,6 +371,6 @@ impl<M: Message> NetSubscriber<M> {
     }
 
     pub fn key(&self) -> &str {
-        &self.key
+        self.decoder.key()
     }
 }

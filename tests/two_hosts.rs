@@ -1,0 +1,642 @@
+//! Across hosts, for real: two Linux network namespaces joined by a veth
+//! pair stand for the robot PC and a lab PC (each with its own host id and
+//! so its own iceoryx2 domain); the bridge runs on one, the recorder on
+//! the other, the gateways carry everything over Zenoh TCP, both ways.
+//! And a plain Python eclipse-zenoh client on our keys: it validates
+//! hand/state against the JSON Schema and publishes a label the recorder
+//! stores. Needs root for `ip netns` (CI runs as root).
+
+mod common;
+use common::{handful, tmp};
+
+use std::io::{BufRead, BufReader, Read};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_handful")
+}
+
+fn run(cmd: &str, args: &[&str]) {
+    let out = Command::new(cmd).args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{cmd} {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Two network namespaces and the veth pair between them, removed on drop.
+struct Hosts {
+    a: String,
+    b: String,
+    ip_a: String,
+}
+
+impl Hosts {
+    fn new() -> Hosts {
+        let pid = std::process::id();
+        let (a, b) = (format!("hfa{pid}"), format!("hfb{pid}"));
+        let net = format!("10.{}.{}", 200 + pid % 50, (pid / 50) % 250);
+        let (ip_a, ip_b) = (format!("{net}.1"), format!("{net}.2"));
+        let hosts = Hosts {
+            a: a.clone(),
+            b: b.clone(),
+            ip_a: ip_a.clone(),
+        };
+        run("ip", &["netns", "add", &a]);
+        run("ip", &["netns", "add", &b]);
+        let (va, vb) = (format!("va{pid}"), format!("vb{pid}"));
+        run(
+            "ip",
+            &["link", "add", &va, "type", "veth", "peer", "name", &vb],
+        );
+        for (ns, dev, ip) in [(&a, &va, &ip_a), (&b, &vb, &ip_b)] {
+            run("ip", &["link", "set", dev, "netns", ns]);
+            run(
+                "ip",
+                &["-n", ns, "addr", "add", &format!("{ip}/24"), "dev", dev],
+            );
+            run("ip", &["-n", ns, "link", "set", dev, "up"]);
+            run("ip", &["-n", ns, "link", "set", "lo", "up"]);
+        }
+        hosts
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        // Deleting a namespace removes its end of the veth pair, and so both.
+        for ns in [&self.a, &self.b] {
+            let _ = Command::new("ip").args(["netns", "del", ns]).status();
+        }
+    }
+}
+
+/// A process killed if the test fails before it ends.
+struct Guard(Option<Child>);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Guard {
+    fn take(&mut self) -> Child {
+        self.0.take().unwrap()
+    }
+}
+
+/// `handful args` inside namespace `ns` as host `host`; stdout piped,
+/// stderr forwarded to a thread that waits for `ready` (if given) and
+/// then keeps draining.
+fn start_in(ns: &str, host: &str, args: &[&str], ready: Option<&str>) -> Guard {
+    let mut child = Command::new("ip")
+        .args(["netns", "exec", ns, bin()])
+        .args(args)
+        .env("HANDFUL_HOST", host)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    if let Some(word) = ready {
+        let mut line = String::new();
+        loop {
+            line.clear();
+            assert!(
+                err.read_line(&mut line).unwrap() > 0,
+                "{args:?} ended before {word:?}"
+            );
+            if line.contains(word) {
+                break;
+            }
+        }
+    }
+    std::thread::spawn(move || for _ in err.lines() {});
+    Guard(Some(child))
+}
+
+fn in_ns(ns: &str, host: &str, args: &[&str]) -> std::process::Output {
+    Command::new("ip")
+        .args(["netns", "exec", ns, bin()])
+        .args(args)
+        .env("HANDFUL_HOST", host)
+        .output()
+        .unwrap()
+}
+
+fn signal(child: &Child, sig: i32) {
+    run("kill", &[&format!("-{sig}"), &child.id().to_string()]);
+}
+
+fn stdout_json(child: Child) -> serde_json::Value {
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "exit {:?}", out.status);
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!("{e}: {}", String::from_utf8_lossy(&out.stdout));
+    })
+}
+
+/// Per-topic counts of an MCAP file, and whether each sensor topic's seq
+/// runs without gaps or repeats, by the Python mcap reader.
+const COUNT: &str = r#"
+import json, sys, collections
+from mcap.reader import make_reader
+counts = collections.Counter()
+last = {}
+bad = 0
+with open(sys.argv[1], "rb") as f:
+    for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+        topic = channel.topic.split("/", 2)[2]
+        counts[topic] += 1
+        if topic in ("hand/state", "arm/state"):
+            seq = json.loads(message.data)["seq"]
+            # seq restarts at each trial
+            if topic in last and seq != last[topic] + 1 and seq != 0:
+                bad += 1
+            last[topic] = seq
+print(json.dumps({"counts": counts, "seq_breaks": bad}))
+"#;
+
+fn mcap_counts(file: &std::path::Path) -> serde_json::Value {
+    let py = Command::new("python3")
+        .args(["-c", COUNT, file.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    serde_json::from_slice(&py.stdout).unwrap()
+}
+
+/// `handful ps --json` from `ns`, until `roles` are all listed.
+fn wait_for_roles(ns: &str, host: &str, connect: &str, robot: &str, roles: &[&str]) {
+    let start = Instant::now();
+    loop {
+        let out = in_ns(
+            ns,
+            host,
+            &[
+                "ps",
+                "-e",
+                connect,
+                "--no-multicast-scouting",
+                "--timeout",
+                "0.5",
+                "--window",
+                "0.1",
+                "--json",
+            ],
+        );
+        let live: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap_or_default();
+        let have: Vec<&str> = live
+            .iter()
+            .filter(|p| p["robot"] == robot)
+            .filter_map(|p| p["role"].as_str())
+            .collect();
+        if roles.iter().all(|r| have.contains(r)) {
+            return;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "waiting for {roles:?}, have {have:?}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+#[test]
+fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
+    let hosts = Hosts::new();
+    let pid = std::process::id();
+    let robot = format!("n{pid}");
+    let (host_a, host_b) = (format!("robot-pc-{pid}"), format!("lab-pc-{pid}"));
+    let at_a = format!("tcp/{}:7447", hosts.ip_a);
+    let local_b = "tcp/127.0.0.1:7448";
+    let (a, b) = (hosts.a.as_str(), hosts.b.as_str());
+    let file = tmp("two-hosts").join("far.mcap");
+
+    // Host A (the robot PC): its gateway listens on the link.
+    let mut gw_a = start_in(
+        a,
+        &host_a,
+        &[
+            "gateway",
+            "--robot",
+            &robot,
+            "-l",
+            &at_a,
+            "--no-multicast-scouting",
+            "--json",
+        ],
+        Some("gateway up"),
+    );
+    // Host B (the lab PC): its gateway connects across and listens locally.
+    let mut gw_b = start_in(
+        b,
+        &host_b,
+        &[
+            "gateway",
+            "--robot",
+            &robot,
+            "-e",
+            &at_a,
+            "-l",
+            local_b,
+            "--no-multicast-scouting",
+            "--json",
+        ],
+        Some("gateway up"),
+    );
+    let mut rec = start_in(
+        b,
+        &host_b,
+        &[
+            "record",
+            "--robot",
+            &robot,
+            "--out",
+            file.to_str().unwrap(),
+            "-e",
+            local_b,
+            "--no-multicast-scouting",
+            "--json",
+        ],
+        Some("recording"),
+    );
+    // On A, an echo of trial events shows what comes back from B.
+    let mut echo = start_in(
+        a,
+        &host_a,
+        &[
+            "echo",
+            "trial/event",
+            "--robot",
+            &robot,
+            "-e",
+            &at_a,
+            "--no-multicast-scouting",
+            "--json",
+        ],
+        None,
+    );
+    // A sees B's recorder: B's declarations have crossed the link.
+    wait_for_roles(a, &host_a, &at_a, &robot, &["gateway", "recorder", "echo"]);
+
+    let bridge = in_ns(
+        a,
+        &host_a,
+        &[
+            "bridge",
+            "sim",
+            "--robot",
+            &robot,
+            "--trials",
+            "2",
+            "--rate",
+            "max",
+            "--count",
+            "40",
+            "--seed",
+            "5",
+            "-e",
+            &at_a,
+            "--no-multicast-scouting",
+        ],
+    );
+    assert!(
+        bridge.status.success(),
+        "{}",
+        String::from_utf8_lossy(&bridge.stderr)
+    );
+    let bridge: serde_json::Value = serde_json::from_slice(&bridge.stdout).unwrap();
+    let published = bridge["messages"].as_u64().unwrap();
+
+    // A label from the far side: B's recorder takes it, and it crosses
+    // back to the bridge's host.
+    let label = in_ns(
+        b,
+        &host_b,
+        &[
+            "label",
+            "--robot",
+            &robot,
+            "--trial",
+            "1",
+            "--count",
+            "3",
+            "-e",
+            local_b,
+            "--no-multicast-scouting",
+        ],
+    );
+    assert!(
+        label.status.success(),
+        "{}",
+        String::from_utf8_lossy(&label.stderr)
+    );
+
+    // Wait for the recorder to have everything, then stop all cleanly.
+    std::thread::sleep(Duration::from_secs(1));
+    let rec_child = rec.take();
+    signal(&rec_child, 2);
+    let report = stdout_json(rec_child);
+    let echo_child = echo.take();
+    signal(&echo_child, 2);
+    let echoed = echo_child.wait_with_output().unwrap();
+    let (ga, gb) = (gw_a.take(), gw_b.take());
+    signal(&ga, 2);
+    signal(&gb, 2);
+    let (counts_a, counts_b) = (stdout_json(ga), stdout_json(gb));
+
+    // Everything published on A is recorded on B once, in order, plus the label.
+    assert_eq!(report["messages"], published + 1, "{report}");
+    let v = mcap_counts(&file);
+    let total: u64 = v["counts"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c.as_u64().unwrap())
+        .sum();
+    assert_eq!(total, published + 1, "{v}");
+    assert_eq!(v["seq_breaks"], 0, "{v}");
+    let inspected = handful(&["inspect", file.to_str().unwrap(), "--json"]);
+    let files: serde_json::Value = serde_json::from_slice(&inspected.stdout).unwrap();
+    let t1 = files[0]["trials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["trial_id"] == 1)
+        .cloned()
+        .unwrap();
+    assert_eq!(t1["label"], 3, "the far operator's label: {t1}");
+
+    // On A: the bridge's own events (from iceoryx2) and the label from B,
+    // exactly once.
+    let events: Vec<serde_json::Value> = String::from_utf8(echoed.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let labels: Vec<_> = events
+        .iter()
+        .filter(|e| e["phase"] == "label" && e["source"] == "operator")
+        .collect();
+    assert_eq!(labels.len(), 1, "{labels:?}");
+    assert_eq!(labels[0]["trial_id"], 1);
+    let recorded_events = v["counts"]["trial/event"].as_u64().unwrap();
+    assert_eq!(
+        events.len() as u64,
+        recorded_events,
+        "same events both sides"
+    );
+
+    // The gateways: A sent the bridge's messages and took one label in; B
+    // took them in and sent only the label out (nothing went back).
+    let topic = |c: &serde_json::Value, t: &str| -> serde_json::Value {
+        c.as_array()
+            .unwrap()
+            .iter()
+            .find(|x| x["topic"] == t)
+            .cloned()
+            .unwrap()
+    };
+    let (ea, eb) = (
+        topic(&counts_a, "trial/event"),
+        topic(&counts_b, "trial/event"),
+    );
+    assert_eq!(ea["from_net"], 1, "{counts_a}");
+    assert_eq!(eb["to_net"], 1, "{counts_b}");
+    assert_eq!(eb["from_net"], ea["to_net"], "{counts_a} {counts_b}");
+    let (ha, hb) = (
+        topic(&counts_a, "hand/state"),
+        topic(&counts_b, "hand/state"),
+    );
+    assert_eq!(ha["from_net"], 0);
+    assert_eq!(hb["to_net"], 0, "nothing returns: {counts_b}");
+    assert_eq!(hb["from_net"], ha["to_net"]);
+    assert_eq!(
+        hb["from_net"].as_u64().unwrap(),
+        v["counts"]["hand/state"].as_u64().unwrap()
+    );
+    for c in [&counts_a, &counts_b] {
+        for t in c.as_array().unwrap() {
+            assert_eq!(t["rejected"], 0, "{c}");
+        }
+    }
+    drop(hosts);
+}
+
+/// A plain Python Zenoh client on our keys: subscribes to hand/state,
+/// validates every payload against our JSON Schema, then publishes an
+/// operator's label as plain JSON.
+const PY_CLIENT: &str = r#"
+import json, sys, time, zenoh, jsonschema
+endpoint, robot, schema_dir, want = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+hand = jsonschema.Draft202012Validator(json.load(open(schema_dir + "/handful.HandState.schema.json")))
+event = jsonschema.Draft202012Validator(json.load(open(schema_dir + "/handful.TrialEvent.schema.json")))
+conf = zenoh.Config()
+conf.insert_json5("mode", '"client"')
+conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+conf.insert_json5("scouting/multicast/enabled", "false")
+got, encodings, attachments, errors = [], set(), set(), []
+with zenoh.open(conf) as session:
+    sub = session.declare_subscriber(f"handful/{robot}/hand/state")
+    print("subscribed", flush=True)
+    deadline = time.time() + 60
+    while len(got) < want and time.time() < deadline:
+        s = sub.try_recv()
+        if s is None:
+            time.sleep(0.001)
+            continue
+        msg = json.loads(s.payload.to_bytes())
+        errors += [e.message for e in hand.iter_errors(msg)]
+        got.append(msg["seq"])
+        encodings.add(str(s.encoding))
+        attachments.add(s.attachment.to_bytes().decode() if s.attachment else "")
+    # Bad input on our key: garbage, a wrong schema version, an oversized
+    # payload, a NaN. The gateway must count and drop each, and go on.
+    key = f"handful/{robot}/hand/state"
+    good = json.dumps(msg)
+    session.put(key, b"garbage")
+    session.put(key, good, attachment=json.dumps({"schema": "handful.HandState/v99", "host": "py"}))
+    session.put(key, b" " * ((1 << 20) + 1))
+    session.put(key, good.replace(str(msg["seq"]), "NaN", 1))
+    label = {"stamp_ns": time.time_ns(), "trial_id": 0, "phase": "label", "label": 2,
+             "source": "operator", "object_kind": "ball", "pile_count": 0,
+             "pre_grasp": {"spread": 0.0, "fingers": [0.0] * 3, "wrist_pose": [0.0] * 6}}
+    errors += ["label: " + e.message for e in event.iter_errors(label)]
+    session.put(f"handful/{robot}/trial/event", json.dumps(label), encoding=zenoh.Encoding.APPLICATION_JSON)
+    time.sleep(1.0)
+print(json.dumps({"received": len(got), "seq": got, "errors": errors[:5],
+                  "encodings": sorted(encodings), "attachments": sorted(attachments),
+                  "label": label}))
+"#;
+
+#[test]
+fn a_python_zenoh_client_reads_our_schema_and_labels_a_trial() {
+    let pid = std::process::id();
+    let robot = format!("py{pid}");
+    let dir = tmp("python-client");
+    let schemas = dir.join("schemas");
+    let out = handful(&["schema", "--out", schemas.to_str().unwrap()]);
+    assert!(out.status.success());
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let meet = format!("tcp/127.0.0.1:{port}");
+    let host = format!("pyhost{pid}");
+    let spawn = |args: &[&str], ready: Option<&str>| -> Guard {
+        let mut child = Command::new(bin())
+            .args(args)
+            .env("HANDFUL_HOST", &host)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut err = BufReader::new(child.stderr.take().unwrap());
+        if let Some(word) = ready {
+            let mut line = String::new();
+            loop {
+                line.clear();
+                assert!(err.read_line(&mut line).unwrap() > 0, "{args:?} ended");
+                if line.contains(word) {
+                    break;
+                }
+            }
+        }
+        std::thread::spawn(move || for _ in err.lines() {});
+        Guard(Some(child))
+    };
+    let mut gw = spawn(
+        &[
+            "gateway",
+            "--robot",
+            &robot,
+            "-l",
+            &meet,
+            "--no-multicast-scouting",
+            "--json",
+        ],
+        Some("gateway up"),
+    );
+    let file = dir.join("py.mcap");
+    let mut rec = spawn(
+        &[
+            "record",
+            "--robot",
+            &robot,
+            "--out",
+            file.to_str().unwrap(),
+            "--json",
+        ],
+        Some("recording"),
+    );
+    let want = 200;
+    let mut py = Guard(Some(
+        Command::new("python3")
+            .args([
+                "-c",
+                PY_CLIENT,
+                &meet,
+                &robot,
+                schemas.to_str().unwrap(),
+                &want.to_string(),
+            ])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    ));
+    let mut py_out = BufReader::new(py.0.as_mut().unwrap().stdout.take().unwrap());
+    let mut line = String::new();
+    py_out.read_line(&mut line).unwrap();
+    assert_eq!(line.trim(), "subscribed", "python client: {line}");
+    // Give the subscription a moment to reach the gateway.
+    std::thread::sleep(Duration::from_millis(500));
+    let bridge = Command::new(bin())
+        .args([
+            "bridge", "sim", "--robot", &robot, "--trials", "1", "--rate", "max", "--count", "40",
+            "--seed", "9",
+        ])
+        .env("HANDFUL_HOST", &host)
+        .output()
+        .unwrap();
+    assert!(
+        bridge.status.success(),
+        "{}",
+        String::from_utf8_lossy(&bridge.stderr)
+    );
+    let mut rest = String::new();
+    py_out.read_to_string(&mut rest).unwrap();
+    let child = py.take();
+    let done = child.wait_with_output().unwrap();
+    assert!(
+        done.status.success(),
+        "python: {}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_str(rest.trim()).unwrap();
+    assert_eq!(v["received"], want, "{v}");
+    assert_eq!(v["errors"], serde_json::json!([]), "schema violations: {v}");
+    assert_eq!(
+        v["encodings"],
+        serde_json::json!(["application/json"]),
+        "{v}"
+    );
+    let attachment: serde_json::Value =
+        serde_json::from_str(v["attachments"][0].as_str().unwrap()).unwrap();
+    assert_eq!(attachment["schema"], "handful.HandState/v1");
+    assert_eq!(attachment["host"], host.as_str());
+    // In publish order, none missing (the bridge waits for slow subscribers).
+    let seq: Vec<u64> = v["seq"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_u64().unwrap())
+        .collect();
+    assert!(seq.windows(2).all(|w| w[1] == w[0] + 1), "{seq:?}");
+
+    std::thread::sleep(Duration::from_millis(500));
+    let rec_child = rec.take();
+    signal(&rec_child, 2);
+    let _ = stdout_json(rec_child);
+    let g = gw.take();
+    signal(&g, 2);
+    let counts = stdout_json(g);
+    let inspected = handful(&["inspect", file.to_str().unwrap(), "--json"]);
+    let files: serde_json::Value = serde_json::from_slice(&inspected.stdout).unwrap();
+    let t0 = files[0]["trials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["trial_id"] == 0)
+        .cloned()
+        .unwrap();
+    assert_eq!(t0["label"], 2, "the Python client's label: {t0}");
+    let events = counts
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["topic"] == "trial/event")
+        .cloned()
+        .unwrap();
+    assert_eq!(events["from_net"], 1, "{counts}");
+    let hand = counts
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["topic"] == "hand/state")
+        .cloned()
+        .unwrap();
+    assert_eq!(hand["rejected"], 4, "garbage, schema, size, NaN: {counts}");
+}
