@@ -91,6 +91,13 @@ enum Command {
     Label(LabelArgs),
     /// List the live handful processes the bus reaches (host, role, pid).
     Ps(PsArgs),
+    /// The live estimator: estimate/count for this host's hand states,
+    /// and each trial's decision at its `closed` phase (SIGHUP reloads
+    /// the model).
+    Estimator(EstimatorArgs),
+    /// Replays recordings through a model on the live estimator's code
+    /// path: copies with the new estimates, and the evaluate tables.
+    Reestimate(ReestimateArgs),
     /// Train every estimator of a model (force, volume, the paper's
     /// ensemble, ours) on labelled trial logs; --from fine-tunes a model.
     Train(TrainArgs),
@@ -243,6 +250,51 @@ struct PsArgs {
 }
 
 #[derive(Args)]
+struct EstimatorArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// A trained model directory (e.g. models/ball).
+    #[arg(long)]
+    model: PathBuf,
+    /// Methods to publish, comma-separated: force, volume, naive, encoder,
+    /// encoder_regression, ensemble, closing.
+    #[arg(long, default_value = handful_estimator::live::DEFAULT_METHODS)]
+    methods: String,
+    /// Estimate every n-th hand state (decisions always).
+    #[arg(long, default_value_t = 1)]
+    every: u64,
+    /// Frames waiting at most before the oldest is dropped.
+    #[arg(long, default_value_t = 4096)]
+    queue: usize,
+    /// Extra time per estimate, us (to rehearse a slower model).
+    #[arg(long, default_value_t = 0)]
+    extra_delay_us: u64,
+    /// Print the report as JSON at the end.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct ReestimateArgs {
+    /// A trained model directory.
+    #[arg(long)]
+    model: PathBuf,
+    /// Trial logs to replay.
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// Where the copies (and the report) go.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value = handful_estimator::live::DEFAULT_METHODS)]
+    methods: String,
+    /// Also write report.md and report.json into --out.
+    #[arg(long)]
+    report: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
 struct GatewayArgs {
     #[command(flatten)]
     bus: BusArgs,
@@ -313,6 +365,10 @@ enum BenchCommand {
     /// HandState at a fixed rate through both gateways into a recorder
     /// process, counted in its file; then the ceiling at full speed.
     Throughput(BenchThroughputArgs),
+    /// HandState published -> CountEstimate received through a live
+    /// estimator process, on one host and across two; the re-estimation
+    /// rate over recordings.
+    Live(BenchLiveArgs),
     /// Training time per epoch in candle beside PyTorch on the same data,
     /// and a model's per-frame inference latency.
     Estimator(BenchEstimatorArgs),
@@ -326,6 +382,29 @@ struct BenchBusArgs {
     /// Publish rate, Hz.
     #[arg(long, default_value_t = 1000.0)]
     rate: f64,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct BenchLiveArgs {
+    /// A trained model directory.
+    #[arg(long, default_value = "models/ball")]
+    model: PathBuf,
+    #[arg(long, default_value = "ensemble")]
+    methods: String,
+    /// Hand states timed per path.
+    #[arg(long, default_value_t = 2000)]
+    frames: usize,
+    /// Publish rate, Hz.
+    #[arg(long, default_value_t = 250.0)]
+    rate: f64,
+    /// Recordings to time re-estimation on.
+    #[arg(long, num_args = 1..)]
+    recordings: Vec<PathBuf>,
+    /// Scratch directory for the re-estimated copies (removed after).
+    #[arg(long, default_value = "runs/bench-live")]
+    out: PathBuf,
     #[arg(long)]
     json: bool,
 }
@@ -785,6 +864,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 a.json,
             )
         }
+        Command::Bench(BenchCommand::Live(a)) => {
+            let req = handful_estimator::bench_live::LiveBenchRequest {
+                exe: std::env::current_exe()?,
+                model: a.model,
+                methods: a.methods,
+                frames: a.frames,
+                rate_hz: a.rate,
+                recordings: a.recordings,
+                out: a.out,
+            };
+            print(&handful_estimator::bench_live::bench_live(&req)?, a.json)
+        }
         Command::Bench(BenchCommand::Throughput(a)) => {
             anyhow::ensure!(
                 a.rate > 0.0 && a.rate.is_finite(),
@@ -997,6 +1088,72 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             } else {
                 out(&handful_core::bus::presence::table(&live))
             }
+        }
+        Command::Estimator(a) => {
+            a.bus.validate()?;
+            anyhow::ensure!(a.every >= 1, "--every {}: give 1 or more", a.every);
+            let methods = handful_estimator::live::parse_methods(&a.methods)
+                .map_err(|e| anyhow::anyhow!("--methods {}: {e}", a.methods))?;
+            let req = handful_estimator::serve::ServeRequest {
+                model: a.model,
+                robot: a.bus.robot.clone(),
+                methods,
+                every: a.every,
+                queue: a.queue,
+                extra_delay: std::time::Duration::from_micros(a.extra_delay_us),
+            };
+            let stop = stop_flag()?;
+            let reload = handful_core::process::reload_flag()?;
+            let _bus = join(&a.bus, "estimator")?;
+            let report = handful_estimator::serve::serve(
+                &req,
+                &stop,
+                &reload,
+                &mut |m| tracing::info!(model = %m.version, "estimating"),
+            )?;
+            if a.json {
+                out(&(serde_json::to_string(&report)? + "\n"))
+            } else {
+                out(&format!(
+                    "{}: {} hand states, {} frames and {} decisions estimated, {} dropped, {} reloads; latency p50 {} us, p99 {} us\n",
+                    report.model,
+                    report.hand_states,
+                    report.estimated_frames,
+                    report.decisions,
+                    report.dropped,
+                    report.reloads,
+                    report.latency_p50_us.map_or("-".into(), |v| format!("{v:.0}")),
+                    report.latency_p99_us.map_or("-".into(), |v| format!("{v:.0}")),
+                ))
+            }
+        }
+        Command::Reestimate(a) => {
+            let methods = handful_estimator::live::parse_methods(&a.methods)
+                .map_err(|e| anyhow::anyhow!("--methods {}: {e}", a.methods))?;
+            let model = handful_estimator::serve::load_model(&a.model)?;
+            let bar = indicatif::ProgressBar::new(a.inputs.len() as u64);
+            if a.json {
+                bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+            }
+            let report = handful_estimator::reestimate::reestimate(
+                &model,
+                &a.inputs,
+                &a.out,
+                &methods,
+                &mut |i, _, p| {
+                    bar.set_position(i as u64);
+                    bar.set_message(p.display().to_string());
+                },
+            )?;
+            bar.finish_and_clear();
+            if a.report {
+                std::fs::write(a.out.join("report.md"), report.markdown())?;
+                std::fs::write(
+                    a.out.join("report.json"),
+                    serde_json::to_string_pretty(&report)? + "\n",
+                )?;
+            }
+            print(&report, a.json)
         }
         Command::Gateway(a) => {
             a.bus.validate()?;

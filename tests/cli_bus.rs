@@ -336,21 +336,26 @@ fn ps_lists_live_processes_and_drops_a_killed_one() {
         received > 25.0,
         "recorder hand/state {received}/s: {live:?}"
     );
-    let text = handful(&[
-        "ps",
-        "-e",
-        &meet,
-        "--no-multicast-scouting",
-        "--timeout",
-        "0.3",
-        "--window",
-        "0.5",
-    ]);
-    let text = String::from_utf8_lossy(&text.stdout);
-    assert!(
-        text.contains(" bridge-sim ") && text.contains("hand/state out "),
-        "{text}"
-    );
+    // The table, as a person reads it (asked until the bridge is in it:
+    // a fresh session reaches the other peers through gossip).
+    let start = std::time::Instant::now();
+    loop {
+        let text = handful(&[
+            "ps",
+            "-e",
+            &meet,
+            "--no-multicast-scouting",
+            "--timeout",
+            "0.3",
+            "--window",
+            "0.5",
+        ]);
+        let text = String::from_utf8_lossy(&text.stdout).to_string();
+        if text.contains(" bridge-sim ") && text.contains("hand/state out ") {
+            break;
+        }
+        assert!(start.elapsed().as_secs() < 20, "{text}");
+    }
     drop(_bridge);
 
     // kill -9: the recorder's token goes with its transport (here the very

@@ -29,8 +29,26 @@ fn help_lists_only_working_commands() {
     assert_eq!(
         commands,
         [
-            "model", "schema", "sim", "inspect", "recover", "collect", "bridge", "record",
-            "gateway", "up", "echo", "hz", "label", "ps", "train", "evaluate", "export", "bench",
+            "model",
+            "schema",
+            "sim",
+            "inspect",
+            "recover",
+            "collect",
+            "bridge",
+            "record",
+            "gateway",
+            "up",
+            "echo",
+            "hz",
+            "label",
+            "ps",
+            "estimator",
+            "reestimate",
+            "train",
+            "evaluate",
+            "export",
+            "bench",
             "help"
         ]
     );
@@ -53,6 +71,8 @@ fn help_lists_only_working_commands() {
         &["hz"],
         &["label"],
         &["ps"],
+        &["estimator"],
+        &["reestimate"],
         &["train"],
         &["evaluate"],
         &["export"],
@@ -60,6 +80,7 @@ fn help_lists_only_working_commands() {
         &["bench", "estimator"],
         &["bench", "bus"],
         &["bench", "throughput"],
+        &["bench", "live"],
     ] {
         let mut args = sub.to_vec();
         args.push("--help");

@@ -17,6 +17,7 @@ pub mod hand;
 pub mod launch;
 pub mod logging;
 pub mod msg;
+pub mod order;
 pub mod process;
 pub mod report;
 pub mod sink;

@@ -1,6 +1,9 @@
 //! What every handful process shares at run time: stopping cleanly on
 //! SIGINT or SIGTERM.
 
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
@@ -14,4 +17,68 @@ pub fn stop_flag() -> std::io::Result<Arc<AtomicBool>> {
         signal_hook::flag::register(sig, stop.clone())?;
     }
     Ok(stop)
+}
+
+/// A flag set when the process gets SIGHUP (reload what you read at start;
+/// the process clears it when it has).
+pub fn reload_flag() -> std::io::Result<Arc<AtomicBool>> {
+    let reload = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, reload.clone())?;
+    Ok(reload)
+}
+
+/// A child process stopped (SIGKILL) if the bench fails.
+pub struct Proc(pub Option<Child>);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Starts `exe args` with host id `host` and returns once a line of its
+/// log contains `ready` (its log is drained from then on).
+pub fn spawn_ready(exe: &Path, host: &str, args: &[String], ready: &str) -> anyhow::Result<Proc> {
+    let mut child = Command::new(exe)
+        .args(args)
+        .env("HANDFUL_HOST", host)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| anyhow::anyhow!("starting {}: {e}", exe.display()))?;
+    let mut err = BufReader::new(child.stderr.take().expect("piped"));
+    let mut line = String::new();
+    loop {
+        line.clear();
+        if err.read_line(&mut line)? == 0 {
+            let _ = child.kill();
+            anyhow::bail!(
+                "{} {} ended before it was ready",
+                exe.display(),
+                args.join(" ")
+            );
+        }
+        if line.contains(ready) {
+            break;
+        }
+    }
+    std::thread::spawn(move || for _ in err.lines() {});
+    Ok(Proc(Some(child)))
+}
+
+/// SIGINT, then its output once it has ended.
+pub fn interrupt(p: &mut Proc) -> anyhow::Result<std::process::Output> {
+    let pid = p.0.as_ref().expect("running").id();
+    // SIGINT: a clean finish. On failure the child stays in `p`, whose
+    // drop kills and reaps it.
+    let ok = Command::new("kill")
+        .args(["-2", &pid.to_string()])
+        .status()?
+        .success();
+    anyhow::ensure!(ok, "could not signal process {pid}");
+    let child = p.0.take().expect("running");
+    Ok(child.wait_with_output()?)
 }

@@ -42,6 +42,19 @@ impl Topic {
         }
     }
 
+    /// Order among messages with the same stamp: the hand and arm
+    /// readings at `t` first, then the scene, the trial event and the
+    /// estimates about them (the order a source produces them in).
+    pub const fn tie_rank(self) -> u8 {
+        match self {
+            Topic::HandState => 0,
+            Topic::ArmState => 1,
+            Topic::SimScene => 2,
+            Topic::TrialEvent => 3,
+            Topic::EstimateCount => 4,
+        }
+    }
+
     /// The full name `handful/<robot>/<path>`: iceoryx2 service name and
     /// Zenoh key expression.
     pub fn key(self, robot: &RobotName) -> String {

@@ -140,6 +140,26 @@ impl GridConv {
             .reshape((self.c_in * self.cells, self.c_out * self.cells))
     }
 
+    /// The layer as a plain matrix: (weights `out x in`, row-major, and
+    /// bias per output), outputs channel-major (`c_out` x cells).
+    pub fn dense(&self) -> candle_core::Result<(Vec<f32>, Vec<f32>, usize, usize)> {
+        let m = match self.frozen.get() {
+            Some(m) => m.clone(),
+            None => self.matrix()?,
+        };
+        let m = m.to_vec2::<f32>()?;
+        let (n_in, n_out) = (self.c_in * self.cells, self.c_out * self.cells);
+        let mut w = vec![0.0f32; n_in * n_out];
+        for (i, row) in m.iter().enumerate() {
+            for (o, v) in row.iter().enumerate() {
+                w[o * n_in + i] = *v;
+            }
+        }
+        let bias = self.bias.to_vec1::<f32>()?;
+        let b = (0..n_out).map(|o| bias[o / self.cells]).collect();
+        Ok((w, b, n_in, n_out))
+    }
+
     /// Computes the layer matrix once from the current weights and uses it
     /// from now on (for a trained or loaded model: later weight changes
     /// are not seen, and gradients no longer reach the weights).
@@ -188,6 +208,11 @@ impl Autoencoder {
             up3: GridConv::new(vb.pp("up3"), 12, 1, g, true)?,
             dropout,
         })
+    }
+
+    /// The encoding half: the two convolutions and the code layer.
+    pub fn encoder_layers(&self) -> (&GridConv, &GridConv, &Linear) {
+        (&self.conv1, &self.conv2, &self.code)
     }
 
     /// Freezes every convolution (inference only from now on).

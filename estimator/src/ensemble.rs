@@ -77,6 +77,9 @@ pub fn regression_distribution(r: f32) -> [f32; COUNT_CLASSES] {
     p
 }
 
+/// How many raw inputs a hand state gives (the paper's 106).
+pub const RAW_INPUTS: usize = 106;
+
 /// The paper's 106 raw inputs of a hand state.
 pub fn raw_inputs(h: &HandState) -> Vec<f32> {
     let t = &h.tactile;
@@ -110,6 +113,19 @@ pub struct Ensemble {
     pub losses: Vec<(String, Vec<f32>)>,
 }
 
+/// The four pads of `h` as the autoencoders' images (palm, F1, F2, F3),
+/// divided by `scale`.
+pub(crate) fn pad_images(h: &HandState, scale: f32) -> [[f32; 24]; 4] {
+    let t = &h.tactile;
+    let img = |k, c| pad_image(k, c).map(|v| v / scale);
+    [
+        img(PadKind::Palm, &t.palm),
+        img(PadKind::Finger, &t.f1),
+        img(PadKind::Finger, &t.f2),
+        img(PadKind::Finger, &t.f3),
+    ]
+}
+
 fn codes(ae: &Autoencoder, images: &[[f32; 24]]) -> candle_core::Result<Vec<Vec<f32>>> {
     let flat: Vec<f32> = images.iter().flat_map(|i| i.iter().copied()).collect();
     let x = Tensor::from_vec(flat, (images.len(), 24), &Device::Cpu)?;
@@ -126,15 +142,7 @@ impl Ensemble {
     }
 
     fn pads(&self, h: &HandState) -> [[f32; 24]; 4] {
-        let s = self.pad_scale;
-        let t = &h.tactile;
-        let img = |k, c| pad_image(k, c).map(|v| v / s);
-        [
-            img(PadKind::Palm, &t.palm),
-            img(PadKind::Finger, &t.f1),
-            img(PadKind::Finger, &t.f2),
-            img(PadKind::Finger, &t.f3),
-        ]
+        pad_images(h, self.pad_scale)
     }
 
     /// The 34 encoder inputs: 7 joints, palm/F1/F2/F3 codes, 3 strain.

@@ -14,16 +14,21 @@
 
 pub mod autoencoder;
 pub mod bench;
+pub mod bench_live;
 pub mod closing;
 pub mod ensemble;
 pub mod evaluate;
 pub mod features;
 pub mod force;
 pub mod gbdt;
+pub mod infer;
+pub mod live;
 pub mod mlp;
 pub mod model;
 pub mod plots;
+pub mod reestimate;
 pub mod samples;
+pub mod serve;
 pub mod train;
 pub mod volume;
 
@@ -75,7 +80,9 @@ pub fn point_estimate(
         model: FixedStr::new(&model[..model.len().min(32)]).unwrap_or_default(),
         probs,
         count: class as u32,
-        expected: if valid { expected } else { f64::NAN },
+        // 0 when not valid (`valid` says so): JSON has no NaN, and an
+        // estimate must cross the bus and land in a trial log.
+        expected: if valid { expected } else { 0.0 },
         volume_bound: Maybe::none(),
         latency_ns: 0,
         valid,

@@ -37,6 +37,11 @@ impl Mlp {
 
     /// Logits (or the regression output). `masks` supplies dropout in
     /// training; None at inference.
+    /// The layers, input side first (ReLU between them).
+    pub fn layers(&self) -> &[Linear] {
+        &self.layers
+    }
+
     pub fn forward(
         &self,
         x: &Tensor,

@@ -19,6 +19,7 @@ use crate::closing::{closing_inputs, ClosingCard, ClosingModel, CLOSING_FEATURES
 use crate::ensemble::{regression_distribution, Ensemble, ModelError};
 use crate::evaluate::TrialEstimates;
 use crate::force::ForceRegression;
+use crate::infer::FrozenEnsemble;
 use crate::samples::{DataFile, Sample};
 use crate::volume::VolumeBound;
 use crate::{class_of, finite_inputs, point_estimate, Estimator, TrialInput};
@@ -78,12 +79,52 @@ pub struct ModelCard {
 /// Every method of one trained model.
 pub struct Model {
     pub dir: PathBuf,
+    /// `<name>@<8 hex>`: the name and the start of the SHA-256 of the
+    /// files it was loaded from (card, weights, trees), so estimates and
+    /// re-estimation channels say exactly which model made them.
+    pub version: String,
     pub card: ModelCard,
     pub force_before: ForceRegression,
     pub force_after: Option<ForceRegression>,
     pub volume: VolumeBound,
     pub ensemble: Ensemble,
+    /// The ensemble's inference, frame by frame ([`crate::infer`]).
+    pub infer: FrozenEnsemble,
     pub closing: ClosingModel,
+}
+
+/// `<name>@<8 hex>` of the model files in `dir` (module docs).
+fn version_of(dir: &Path, name: &str) -> Result<String, ModelError> {
+    use sha2::{Digest, Sha256};
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| bad(dir, e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            let n = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            n == "card.json"
+                || n == "ensemble.json"
+                || n == CLOSING_FILE
+                || n.ends_with(".safetensors")
+        })
+        .collect();
+    files.sort();
+    let mut h = Sha256::new();
+    for f in &files {
+        h.update(
+            f.file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or("")
+                .as_bytes(),
+        );
+        h.update(std::fs::read(f).map_err(|e| bad(f, e))?);
+    }
+    let hex: String = h.finalize()[..4]
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    // Estimates hold 32 bytes: the name gives way, the hash stays.
+    let name = &name[..name.len().min(32 - 9)];
+    Ok(format!("{name}@{hex}"))
 }
 
 fn bad(path: &Path, why: impl ToString) -> ModelError {
@@ -129,7 +170,10 @@ impl Model {
         let closing = ClosingModel::load(&closing_path, card.closing.clone())
             .map_err(|e| bad(&closing_path, e))?;
         let volume = VolumeBound::new(kind, kind.volume_of(card.object_size));
+        let infer = FrozenEnsemble::new(&ensemble).map_err(|e| bad(dir, e))?;
         Ok(Model {
+            infer,
+            version: version_of(dir, &card.name)?,
             dir: dir.to_path_buf(),
             force_before: card.force_before.clone(),
             force_after: card.force_after.clone(),
@@ -163,10 +207,35 @@ impl Model {
         std::fs::write(&card_path, text + "\n").map_err(|e| bad(&card_path, e))
     }
 
-    /// The model's name in estimates (at most 32 bytes).
+    /// The model's name in estimates (at most 32 bytes): its version.
     pub fn label(&self) -> String {
-        let n = &self.card.name;
-        n[..n.len().min(32)].to_string()
+        self.version.clone()
+    }
+
+    /// Whether this build computes the inputs the model was trained on
+    /// (the same counts; names are fixed by the code that makes them).
+    pub fn check_inputs(&self) -> Result<(), ModelError> {
+        let want = [
+            (
+                "raw",
+                self.ensemble.raw_norm.mean.len(),
+                crate::ensemble::RAW_INPUTS,
+            ),
+            (
+                "closing",
+                self.card.closing.inputs,
+                crate::closing::CLOSING_INPUTS,
+            ),
+        ];
+        for (what, found, wanted) in want {
+            if found != wanted {
+                return Err(bad(
+                    &self.dir,
+                    format!("its {what} inputs number {found}, this build makes {wanted}: retrain it with this build"),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Every method's estimate of each sample (batched through candle).
@@ -174,7 +243,7 @@ impl Model {
         let inputs: Vec<TrialInput> = samples.iter().map(Sample::before_input).collect();
         let hands: Vec<_> = samples.iter().map(|s| s.before.0).collect();
         let ok: Vec<bool> = inputs.iter().map(finite_inputs).collect();
-        let probs = self.ensemble.predict_parts(&hands)?;
+        let probs = self.infer.predict_parts(&hands);
         let closing_rows: Vec<Vec<f32>> = samples
             .iter()
             .zip(&inputs)

@@ -298,7 +298,11 @@ pub fn train(
         .cloned()
         .chain(closing.losses())
         .collect();
+    let infer = crate::infer::FrozenEnsemble::new(&ensemble).map_err(fit_err("the ensemble"))?;
     let mut model = Model {
+        infer,
+        // Known once the files exist (Model::open gives it).
+        version: format!("{}@unsaved", card.name),
         dir: req.out.clone(),
         card,
         force_before,

@@ -100,7 +100,7 @@ fn the_volume_bound_shrinks_as_the_hand_closes_and_flags_bad_input() {
     assert_eq!(e.volume_bound.get(), Some(half));
     h.joints[3] = f64::NAN;
     let bad = v.estimate(&input(h, ArmState::default()));
-    assert!(!bad.valid && bad.expected.is_nan() && bad.probs == [0.0; 5]);
+    assert!(!bad.valid && bad.expected == 0.0 && bad.probs == [0.0; 5]);
     let mut cube_trial = input(HandState::default(), ArmState::default());
     cube_trial.object_kind = ObjectKind::Cube;
     assert!(

@@ -51,7 +51,7 @@ fn a_trained_model_loads_predicts_alike_and_flags_nan_inputs() {
     let e = &loaded.estimate_samples(&[bad]).unwrap()[0];
     for (m, est) in &e.estimates {
         assert!(!est.valid, "{m} gave {est:?}");
-        assert!(est.expected.is_nan(), "{m}");
+        assert_eq!(est.expected, 0.0, "{m}: 0 when not valid");
     }
     // A model for balls refuses to load for cubes.
     let err = Model::load(&root.join("m"), ObjectKind::Cube)

@@ -17,6 +17,7 @@ use serde::Serialize;
 
 use handful_core::bus::ipc::{IpcError, IpcNode, IpcSubscriber};
 use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent, TrialPhase};
+use handful_core::order::StampOrder;
 use handful_core::topic::{RobotName, Topic};
 
 use crate::format::{Compression, SessionInfo};
@@ -82,14 +83,20 @@ enum Item {
 }
 
 impl Item {
-    fn stamp_ns(&self) -> u64 {
-        match self {
-            Item::Hand(m) => m.stamp_ns,
-            Item::Arm(m) => m.stamp_ns,
-            Item::Event(m) => m.stamp_ns,
-            Item::Estimate(m) => m.stamp_ns,
-            Item::Scene(m) => m.stamp_ns,
-        }
+    /// Where the item goes in the file: by stamp, and at one stamp the
+    /// sensor readings before what describes them (the hand and arm state
+    /// at `t`, then the scene, then an event or estimate at `t`), the order
+    /// in which a source produces them. The live estimator orders its
+    /// input the same way ([`handful_core::topic::Topic::tie_rank`]).
+    fn order(&self) -> (u64, u8) {
+        let (stamp, topic) = match self {
+            Item::Hand(m) => (m.stamp_ns, Topic::HandState),
+            Item::Arm(m) => (m.stamp_ns, Topic::ArmState),
+            Item::Event(m) => (m.stamp_ns, Topic::TrialEvent),
+            Item::Estimate(m) => (m.stamp_ns, Topic::EstimateCount),
+            Item::Scene(m) => (m.stamp_ns, Topic::SimScene),
+        };
+        (stamp, topic.tie_rank())
     }
 }
 
@@ -179,32 +186,50 @@ pub fn record(
     let robot = req.robot.clone();
     let mut current_trial = 0u64;
     let mut round: Vec<Item> = Vec::new();
+    // Hand, arm and trial messages in the one order the live estimator
+    // also acts on (handful_core::order); estimates and scenes as they come.
+    let mut order: StampOrder<Item> = StampOrder::new();
     loop {
         // Read the flag before draining: what was sent before the stop is
         // still written.
         let stopping = stop.load(Ordering::Relaxed);
         round.clear();
+        let mut drained = 0usize;
         macro_rules! drain {
-            ($sub:expr, $variant:ident) => {
+            ($sub:expr, $variant:ident, $topic:expr) => {
                 if let Some(s) = &$sub {
                     while let Some(m) = s.receive()? {
-                        round.push(Item::$variant(m));
+                        order.push($topic, m.stamp_ns, Item::$variant(m));
+                        drained += 1;
                     }
                 }
             };
         }
-        drain!(subs.event, Event);
-        drain!(subs.hand, Hand);
-        drain!(subs.arm, Arm);
-        drain!(subs.estimate, Estimate);
+        // Events, the readings, events again: see handful_core::order.
+        drain!(subs.event, Event, Topic::TrialEvent);
+        drain!(subs.hand, Hand, Topic::HandState);
+        drain!(subs.arm, Arm, Topic::ArmState);
+        drain!(subs.event, Event, Topic::TrialEvent);
+        if let Some(s) = &subs.estimate {
+            while let Some(m) = s.receive()? {
+                round.push(Item::Estimate(m));
+            }
+        }
         if let Some(s) = &subs.scene {
             while let Some(m) = s.receive()? {
                 round.push(Item::Scene(Box::new(m)));
             }
         }
-        // Across topics, in stamp order (stable: each topic keeps its own
-        // order), so a per-trial split cuts at the right message.
-        round.sort_by_key(Item::stamp_ns);
+        let arrived = drained > 0 || !round.is_empty();
+        let mut placed: Vec<Item> = std::iter::from_fn(|| order.pop()).collect();
+        if stopping {
+            placed.extend(order.drain());
+        }
+        // Estimates and scenes merged in by stamp (stable: the placed
+        // messages keep their order).
+        placed.append(&mut round);
+        placed.sort_by_key(Item::order);
+        let round = placed;
         for item in &round {
             if let Item::Event(e) = item {
                 if req.split == SplitFiles::PerTrial
@@ -230,7 +255,7 @@ pub fn record(
         if stopping {
             break;
         }
-        if round.is_empty() {
+        if !arrived {
             std::thread::sleep(Duration::from_micros(200));
         }
     }

@@ -52,7 +52,7 @@ pub struct TrialLogWriter<W: Write + Seek> {
     mcap: mcap::Writer<W>,
     session: SessionInfo,
     schemas: HashMap<Topic, u16>,
-    channels: HashMap<(RobotName, Topic), u16>,
+    channels: HashMap<(RobotName, Topic, Option<String>), u16>,
     sequence: HashMap<u16, u32>,
     open: HashMap<(RobotName, u64), TrialRecord>,
     stats: WriteStats,
@@ -116,8 +116,14 @@ impl<W: Write + Seek> TrialLogWriter<W> {
         &self.stats
     }
 
-    fn channel(&mut self, robot: &RobotName, topic: Topic) -> Result<u16, WriteError> {
-        if let Some(id) = self.channels.get(&(robot.clone(), topic)) {
+    fn channel(
+        &mut self,
+        robot: &RobotName,
+        topic: Topic,
+        suffix: Option<&str>,
+    ) -> Result<u16, WriteError> {
+        let key = (robot.clone(), topic, suffix.map(str::to_string));
+        if let Some(id) = self.channels.get(&key) {
             return Ok(*id);
         }
         let info = MessageInfo::for_topic(topic);
@@ -138,16 +144,36 @@ impl<W: Write + Seek> TrialLogWriter<W> {
             "schema_version".to_string(),
             info.schema_version.to_string(),
         );
+        let name = match suffix {
+            Some(s) => {
+                meta.insert("source".to_string(), s.to_string());
+                format!("{}/{s}", topic.key(robot))
+            }
+            None => topic.key(robot),
+        };
         let id = self
             .mcap
-            .add_channel(schema, &topic.key(robot), MESSAGE_ENCODING, &meta)?;
-        self.channels.insert((robot.clone(), topic), id);
+            .add_channel(schema, &name, MESSAGE_ENCODING, &meta)?;
+        self.channels.insert(key, id);
         Ok(id)
     }
 
     /// Writes one message of `robot`, stamped with its sensor time.
     pub fn write<M: Message>(&mut self, robot: &RobotName, m: &M) -> Result<(), WriteError> {
-        let channel_id = self.channel(robot, M::TOPIC)?;
+        self.write_on(robot, None, m)
+    }
+
+    /// Writes one message on its topic's channel, or with `suffix` on a
+    /// channel of its own, `handful/<robot>/<topic>/<suffix>` (re-estimates
+    /// under their model's version; readers of the trial-log format skip
+    /// such channels, the `source` channel metadata names them).
+    pub fn write_on<M: Message>(
+        &mut self,
+        robot: &RobotName,
+        suffix: Option<&str>,
+        m: &M,
+    ) -> Result<(), WriteError> {
+        let channel_id = self.channel(robot, M::TOPIC, suffix)?;
         let data = serde_json::to_vec(m).map_err(|error| WriteError::Encode {
             schema: M::SCHEMA_NAME,
             error,

@@ -10,6 +10,7 @@
 
 use std::marker::PhantomData;
 use std::sync::Arc;
+use std::time::Duration;
 
 use iceoryx2::port::backpressure_strategy::BackpressureStrategy;
 use iceoryx2::prelude::*;
@@ -72,8 +73,35 @@ pub enum IpcError {
 }
 
 /// One process's iceoryx2 node, for one robot's topics.
+/// How long a reliable publisher waits on one subscriber that takes
+/// nothing before it counts it as stuck (dead, or stopped): from then on
+/// that subscriber misses messages (counted as dropped, logged) and dead
+/// processes' ports are removed, so one killed or frozen consumer never
+/// stalls the source for the others.
+pub const STUCK_AFTER: Duration = Duration::from_secs(2);
+
+/// Subscribers found stuck, by port id, and when: a stuck one is skipped
+/// at once for a while instead of being waited on again for every message.
+type StuckList = Arc<std::sync::Mutex<std::collections::HashMap<u128, std::time::Instant>>>;
+
+/// Removes the resources of this domain's dead iceoryx2 nodes (processes
+/// killed outright): their ports then leave every service.
+pub fn remove_dead_nodes(config: &iceoryx2::config::Config) -> usize {
+    let mut removed = 0;
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            if view.try_remove_stale_resources().is_ok() {
+                removed += 1;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    removed
+}
+
 pub struct IpcNode {
     node: Node<ipc::Service>,
+    config: iceoryx2::config::Config,
     robot: RobotName,
     limits: ServiceLimits,
 }
@@ -116,6 +144,7 @@ impl IpcNode {
             .map_err(|e| err(format!("{e:?}")))?;
         Ok(IpcNode {
             node,
+            config,
             robot: robot.clone(),
             limits: ServiceLimits::default(),
         })
@@ -162,18 +191,44 @@ impl IpcNode {
 
     pub fn publisher<M: Message>(&self, delivery: Delivery) -> Result<IpcPublisher<M>, IpcError> {
         let (service, factory) = self.service::<M>()?;
-        let port = factory
-            .publisher_builder()
-            .backpressure_strategy(match delivery {
-                Delivery::Reliable => BackpressureStrategy::RetryUntilDelivered,
-                Delivery::Latest => BackpressureStrategy::DiscardData,
-            })
-            .create()
-            .map_err(|e| IpcError::Port {
-                port: "publisher",
-                service: service.clone(),
-                why: format!("{e:?}"),
-            })?;
+        let stats = crate::bus::stats::topic(M::TOPIC.path());
+        let builder = factory.publisher_builder();
+        let builder = match delivery {
+            Delivery::Reliable => {
+                let stuck: StuckList = Arc::default();
+                let config = self.config.clone();
+                let (stats, service) = (stats.clone(), service.clone());
+                builder
+                    .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                    .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
+                        let mut stuck = stuck.lock().unwrap_or_else(|e| e.into_inner());
+                        let now = std::time::Instant::now();
+                        stuck.retain(|_, at| now.duration_since(*at) < STUCK_AFTER * 5);
+                        if stuck.contains_key(&info.receiver_port_id) {
+                            stats.add_dropped(1);
+                            return iceoryx2::port::BackpressureAction::DiscardData;
+                        }
+                        if info.elapsed_time < STUCK_AFTER {
+                            return iceoryx2::port::BackpressureAction::Retry;
+                        }
+                        stuck.insert(info.receiver_port_id, now);
+                        stats.add_dropped(1);
+                        let removed = remove_dead_nodes(&config);
+                        tracing::warn!(
+                            service = %service,
+                            dead_processes_removed = removed,
+                            "a subscriber took nothing for {STUCK_AFTER:?}: it misses messages until it catches up"
+                        );
+                        iceoryx2::port::BackpressureAction::DiscardData
+                    })
+            }
+            Delivery::Latest => builder.backpressure_strategy(BackpressureStrategy::DiscardData),
+        };
+        let port = builder.create().map_err(|e| IpcError::Port {
+            port: "publisher",
+            service: service.clone(),
+            why: format!("{e:?}"),
+        })?;
         Ok(IpcPublisher {
             port,
             stats: crate::bus::stats::topic(M::TOPIC.path()),

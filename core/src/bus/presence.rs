@@ -184,7 +184,8 @@ pub fn status(
     timeout: Duration,
     window: Duration,
 ) -> Result<Vec<Status>, NetError> {
-    let live = list(session, timeout)?;
+    let first = list(session, timeout)?;
+    let live = &first;
     // A peer session reaches the other peers through the one it connected
     // to only once gossip has told it about them and it has connected:
     // ask again until every live process answered (or give up and show
@@ -199,6 +200,12 @@ pub fn status(
     };
     std::thread::sleep(window);
     let after = snapshots(session, timeout)?;
+    // Asked again: by now gossip has connected this session to the peers
+    // it first reached only through another.
+    let mut live = list(session, timeout)?;
+    if live.is_empty() {
+        live = first;
+    }
     Ok(live
         .into_iter()
         .map(|p| {
@@ -257,6 +264,9 @@ pub fn table(live: &[Status]) -> String {
                 if r.totals.rejected > 0 {
                     cell += &format!(" rejected {}", r.totals.rejected);
                 }
+                if r.totals.dropped > 0 {
+                    cell += &format!(" dropped {}", r.totals.dropped);
+                }
                 cell
             })
             .collect();
@@ -296,6 +306,7 @@ mod tests {
                     sent: 1000,
                     received: 0,
                     rejected: 3,
+                    dropped: 0,
                 },
             },
         );

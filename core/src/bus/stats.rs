@@ -17,6 +17,9 @@ pub struct TopicStats {
     pub sent: AtomicU64,
     pub received: AtomicU64,
     pub rejected: AtomicU64,
+    /// Messages this process could not deliver (a stuck subscriber) or
+    /// chose not to handle (a consumer that fell behind).
+    pub dropped: AtomicU64,
 }
 
 impl TopicStats {
@@ -28,6 +31,9 @@ impl TopicStats {
     }
     pub fn add_rejected(&self, n: u64) {
         self.rejected.fetch_add(n, Ordering::Relaxed);
+    }
+    pub fn add_dropped(&self, n: u64) {
+        self.dropped.fetch_add(n, Ordering::Relaxed);
     }
 }
 
@@ -58,6 +64,8 @@ pub struct Totals {
     pub sent: u64,
     pub received: u64,
     pub rejected: u64,
+    #[serde(default)]
+    pub dropped: u64,
 }
 
 /// Every topic's totals, with the process's own clock.
@@ -82,6 +90,7 @@ pub fn snapshot() -> Snapshot {
                         sent: s.sent.load(Ordering::Relaxed),
                         received: s.received.load(Ordering::Relaxed),
                         rejected: s.rejected.load(Ordering::Relaxed),
+                        dropped: s.dropped.load(Ordering::Relaxed),
                     },
                 )
             })
@@ -137,11 +146,12 @@ mod tests {
     fn rates_are_the_change_over_the_window() {
         let c = topic("test/rates");
         c.add_sent(5);
-        let before = snapshot();
+        let mut before = snapshot();
         c.add_sent(100);
         c.add_received(7);
         let mut after = snapshot();
-        after.uptime_s = before.uptime_s + 2.0;
+        // A window of exactly 2 s (uptimes are floats).
+        (before.uptime_s, after.uptime_s) = (1.0, 3.0);
         let r = rates(&before, &after)["test/rates"];
         assert_eq!(r.sent_hz, 50.0);
         assert_eq!(r.received_hz, 3.5);

@@ -7,9 +7,7 @@
 //! the path takes (reliable delivery and Zenoh's blocking congestion
 //! control push back on the publisher), which gives the ceiling.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
@@ -19,6 +17,7 @@ use crate::bus::net::open_session;
 use crate::bus::presence::snapshots;
 use crate::bus::BusArgs;
 use crate::msg::HandState;
+use crate::process::{interrupt, spawn_ready as spawn};
 use crate::topic::RobotName;
 
 #[derive(Clone, Debug, Serialize)]
@@ -36,59 +35,6 @@ pub struct ThroughputRun {
     /// (the path pushed back).
     pub late: u64,
     pub file_bytes: u64,
-}
-
-/// A child process stopped (SIGKILL) if the bench fails.
-struct Proc(Option<Child>);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Some(c) = self.0.as_mut() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-fn spawn(exe: &Path, host: &str, args: &[String], ready: &str) -> anyhow::Result<Proc> {
-    let mut child = Command::new(exe)
-        .args(args)
-        .env("HANDFUL_HOST", host)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .map_err(|e| anyhow::anyhow!("starting {}: {e}", exe.display()))?;
-    let mut err = BufReader::new(child.stderr.take().expect("piped"));
-    let mut line = String::new();
-    loop {
-        line.clear();
-        if err.read_line(&mut line)? == 0 {
-            let _ = child.kill();
-            anyhow::bail!(
-                "{} {} ended before it was ready",
-                exe.display(),
-                args.join(" ")
-            );
-        }
-        if line.contains(ready) {
-            break;
-        }
-    }
-    std::thread::spawn(move || for _ in err.lines() {});
-    Ok(Proc(Some(child)))
-}
-
-fn interrupt(p: &mut Proc) -> anyhow::Result<std::process::Output> {
-    let pid = p.0.as_ref().expect("running").id();
-    // SIGINT: a clean finish. On failure the child stays in `p`, whose
-    // drop kills and reaps it.
-    let ok = Command::new("kill")
-        .args(["-2", &pid.to_string()])
-        .status()?
-        .success();
-    anyhow::ensure!(ok, "could not signal process {pid}");
-    let child = p.0.take().expect("running");
-    Ok(child.wait_with_output()?)
 }
 
 /// One run at `target_hz` for `seconds`, its file under `dir`.

@@ -1,0 +1,287 @@
+//! `handful bench live`: HandState published -> CountEstimate received,
+//! end to end through a real `handful estimator` process. On one host the
+//! estimator shares this process's iceoryx2 domain; across hosts it runs
+//! in a second domain behind two real `handful gateway` processes and
+//! Zenoh TCP on loopback (the hand state goes over, the estimate comes
+//! back). Beside each: the estimator's own latency (arrival to
+//! publication) from its report, in the same run. And the re-estimation
+//! rate over a recording, in frames per second.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use handful_core::bus::ipc::{Delivery, IpcNode, LINGER};
+use handful_core::msg::{ArmState, CountEstimate, HandState};
+use handful_core::process::{interrupt, spawn_ready, Proc};
+use handful_core::topic::RobotName;
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PathLatency {
+    pub frames: usize,
+    pub received: usize,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    /// The estimator's own arrival -> publication latency (its report).
+    pub estimator_p50_us: Option<f64>,
+    pub estimator_p99_us: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct LiveBench {
+    pub model: String,
+    pub methods: String,
+    pub rate_hz: f64,
+    pub one_host: PathLatency,
+    pub two_hosts: PathLatency,
+    pub reestimate: Option<crate::reestimate::ReestimateReport>,
+}
+
+fn pct(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Publishes `frames` hand states (each after an arm state) at `rate_hz`
+/// into `host`'s domain and times each one's estimate back.
+fn time_path(
+    robot: &RobotName,
+    host: &str,
+    frames: usize,
+    rate_hz: f64,
+    estimator: &mut Proc,
+) -> anyhow::Result<PathLatency> {
+    let node = IpcNode::in_domain(robot, "bench-live", host)?;
+    let hands = node.publisher::<HandState>(Delivery::Reliable)?;
+    let arms = node.publisher::<ArmState>(Delivery::Reliable)?;
+    let estimates = node.subscriber::<CountEstimate>()?;
+    let period = Duration::from_secs_f64(1.0 / rate_hz);
+    let t0 = Instant::now();
+    let mut sent: HashMap<u64, Instant> = HashMap::new();
+    let mut latencies = Vec::with_capacity(frames);
+    // Warm-up until estimates come back (routes, first-call costs).
+    let mut seq = 0u64;
+    let warm_deadline = Instant::now() + Duration::from_secs(30);
+    let mut warm = 0;
+    while warm < 50 {
+        anyhow::ensure!(
+            Instant::now() < warm_deadline,
+            "no estimates came back in 30 s"
+        );
+        let stamp = 1_000_000 * (seq + 1);
+        arms.send(&ArmState {
+            stamp_ns: stamp - 1,
+            ..ArmState::default()
+        })?;
+        hands.send(&HandState {
+            stamp_ns: stamp,
+            seq,
+            ..HandState::default()
+        })?;
+        seq += 1;
+        std::thread::sleep(Duration::from_millis(4));
+        while estimates.receive()?.is_some() {
+            warm += 1;
+        }
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    while estimates.receive()?.is_some() {}
+    for i in 0..frames {
+        let due = t0 + period * i as u32;
+        while Instant::now() < due {
+            while let Some(e) = estimates.receive()? {
+                if let Some(at) = sent.remove(&e.hand_seq) {
+                    latencies.push(at.elapsed().as_secs_f64() * 1e6);
+                }
+            }
+            std::hint::spin_loop();
+        }
+        let stamp = 1_000_000 * (seq + 1);
+        arms.send(&ArmState {
+            stamp_ns: stamp - 1,
+            ..ArmState::default()
+        })?;
+        sent.insert(seq, Instant::now());
+        hands.send(&HandState {
+            stamp_ns: stamp,
+            seq,
+            ..HandState::default()
+        })?;
+        seq += 1;
+    }
+    let drain = Instant::now() + Duration::from_secs(5);
+    while !sent.is_empty() && Instant::now() < drain {
+        match estimates.receive()? {
+            Some(e) => {
+                if let Some(at) = sent.remove(&e.hand_seq) {
+                    latencies.push(at.elapsed().as_secs_f64() * 1e6);
+                }
+            }
+            None => std::hint::spin_loop(),
+        }
+    }
+    std::thread::sleep(LINGER);
+    let out = interrupt(estimator)?;
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_default();
+    latencies.sort_by(f64::total_cmp);
+    Ok(PathLatency {
+        frames,
+        received: latencies.len(),
+        p50_us: pct(&latencies, 0.5),
+        p99_us: pct(&latencies, 0.99),
+        estimator_p50_us: report["latency_p50_us"].as_f64(),
+        estimator_p99_us: report["latency_p99_us"].as_f64(),
+    })
+}
+
+#[derive(Clone, Debug)]
+pub struct LiveBenchRequest {
+    pub exe: PathBuf,
+    pub model: PathBuf,
+    pub methods: String,
+    pub frames: usize,
+    pub rate_hz: f64,
+    /// Recordings to time re-estimation on (none: skipped).
+    pub recordings: Vec<PathBuf>,
+    pub out: PathBuf,
+}
+
+pub fn bench_live(req: &LiveBenchRequest) -> anyhow::Result<LiveBench> {
+    anyhow::ensure!(
+        req.rate_hz > 0.0 && req.rate_hz.is_finite() && req.frames > 0,
+        "give a positive rate and at least one frame"
+    );
+    let model = crate::serve::load_model(&req.model)?;
+    let methods = crate::live::parse_methods(&req.methods).map_err(|e| anyhow::anyhow!(e))?;
+    let pid = std::process::id();
+    let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+    let model_dir = req.model.to_str().expect("a UTF-8 path");
+    let estimator_args = |robot: &str, extra: &[&str]| {
+        let mut v = s(&[
+            "estimator",
+            "--robot",
+            robot,
+            "--model",
+            model_dir,
+            "--methods",
+            &req.methods,
+            "--json",
+        ]);
+        v.extend(s(extra));
+        v
+    };
+
+    // One host.
+    let robot: RobotName = format!("bl{pid}").parse()?;
+    let host = format!("blA{pid}");
+    let mut est = spawn_ready(
+        &req.exe,
+        &host,
+        &estimator_args(robot.as_str(), &[]),
+        "estimating",
+    )?;
+    let one_host = time_path(&robot, &host, req.frames, req.rate_hz, &mut est)?;
+
+    // Two hosts: the estimator behind both gateways.
+    let robot: RobotName = format!("bm{pid}").parse()?;
+    let (host_a, host_b) = (format!("bmA{pid}"), format!("bmB{pid}"));
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let r = robot.to_string();
+    let _gw_a = spawn_ready(
+        &req.exe,
+        &host_a,
+        &s(&[
+            "gateway",
+            "--robot",
+            &r,
+            "-l",
+            &endpoint,
+            "--no-multicast-scouting",
+        ]),
+        "gateway up",
+    )?;
+    let _gw_b = spawn_ready(
+        &req.exe,
+        &host_b,
+        &s(&[
+            "gateway",
+            "--robot",
+            &r,
+            "-e",
+            &endpoint,
+            "--no-multicast-scouting",
+        ]),
+        "gateway up",
+    )?;
+    let mut est = spawn_ready(
+        &req.exe,
+        &host_b,
+        &estimator_args(&r, &["-e", &endpoint, "--no-multicast-scouting"]),
+        "estimating",
+    )?;
+    let two_hosts = time_path(&robot, &host_a, req.frames, req.rate_hz, &mut est)?;
+
+    let reestimate = if req.recordings.is_empty() {
+        None
+    } else {
+        let dir = req.out.join(format!("reestimate-{pid}"));
+        let r = crate::reestimate::reestimate(
+            &model,
+            &req.recordings,
+            &dir,
+            &methods,
+            &mut |_, _, _| {},
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+        Some(r?)
+    };
+    Ok(LiveBench {
+        model: model.version.clone(),
+        methods: req.methods.clone(),
+        rate_hz: req.rate_hz,
+        one_host,
+        two_hosts,
+        reestimate,
+    })
+}
+
+impl std::fmt::Display for LiveBench {
+    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        writeln!(
+            f,
+            "HandState published -> CountEstimate received ({}, methods {}, {} Hz):",
+            self.model, self.methods, self.rate_hz
+        )?;
+        let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.0}"));
+        for (name, p) in [
+            ("one host", &self.one_host),
+            ("two hosts (Zenoh)", &self.two_hosts),
+        ] {
+            writeln!(
+                f,
+                "  {name:<18} p50 {:>7.0} us  p99 {:>7.0} us  ({} of {}); in the estimator p50 {} us, p99 {} us",
+                p.p50_us,
+                p.p99_us,
+                p.received,
+                p.frames,
+                opt(p.estimator_p50_us),
+                opt(p.estimator_p99_us)
+            )?;
+        }
+        if let Some(r) = &self.reestimate {
+            writeln!(
+                f,
+                "  re-estimation: {} frames in {:.1} s, {:.0} frames/s (read, estimate, write); estimating alone {:.0} frames/s",
+                r.frames, r.seconds, r.frames_per_second, r.estimate_frames_per_second
+            )?;
+        }
+        Ok(())
+    }
+}

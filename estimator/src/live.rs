@@ -1,0 +1,326 @@
+//! Estimating from a stream of messages, the one code path of the live
+//! estimator (`handful estimator`, on the bus) and of re-estimation
+//! (`handful reestimate`, from recordings): a [`Tracker`] follows the
+//! hand, arm and trial messages in order and says what to estimate; one
+//! function, [`estimate`], estimates it with a [`Model`].
+//!
+//! The tracker's rules only look at stamps and at the order within each
+//! topic, so a live run and a replay of its recording give the same
+//! inputs bit for bit:
+//! - each hand state is estimated with the latest arm state stamped
+//!   strictly before it (a source publishes the arm state of `t - dt`
+//!   before the hand state of `t`; one of the same stamp may come either
+//!   side of it);
+//! - the closing phase is every hand state after the trial's `approach`
+//!   event up to its `closed` event (readings at `t` come before the event
+//!   at `t`; recorder and estimator order ties that way,
+//!   [`handful_core::topic::Topic::tie_rank`]);
+//! - the decision is the estimate of the last hand state at or before the
+//!   `closed` event, flagged `decision`.
+
+use std::collections::VecDeque;
+
+use handful_core::msg::{ArmState, CountEstimate, HandState, ObjectKind, TrialEvent, TrialPhase};
+
+use crate::closing::ClosingTrace;
+use crate::model::Model;
+use crate::samples::Sample;
+
+/// The methods the live estimator can publish: the name `--methods` takes
+/// and the name [`Model::estimate_samples`] gives it under.
+pub const LIVE_METHODS: [(&str, &str); 7] = [
+    ("force", "force_before"),
+    ("volume", "volume"),
+    ("naive", "naive"),
+    ("encoder", "encoder"),
+    ("encoder_regression", "encoder_regression"),
+    ("ensemble", "ensemble"),
+    ("closing", "closing"),
+];
+
+/// The default `--methods`.
+pub const DEFAULT_METHODS: &str = "ensemble,closing,force,volume";
+
+/// Parses a comma-separated method list into [`Model::estimate_samples`]'s
+/// names, in the order given, each once.
+pub fn parse_methods(list: &str) -> Result<Vec<&'static str>, String> {
+    let mut out = Vec::new();
+    for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+        let Some((_, internal)) = LIVE_METHODS.iter().find(|(n, _)| *n == name) else {
+            let known: Vec<&str> = LIVE_METHODS.iter().map(|(n, _)| *n).collect();
+            return Err(format!(
+                "unknown method {name:?} (known: {})",
+                known.join(", ")
+            ));
+        };
+        if !out.contains(internal) {
+            out.push(*internal);
+        }
+    }
+    if out.is_empty() {
+        return Err("no method given".into());
+    }
+    Ok(out)
+}
+
+/// One thing to estimate.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Work {
+    pub sample: Sample,
+    /// The trial's decision (at its `closed` event).
+    pub decision: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum TrackError {
+    #[error("trial {trial_id} is of {found} objects, the model is for {wanted}: start the estimator with a {found} model")]
+    WrongKind {
+        trial_id: u64,
+        found: &'static str,
+        wanted: &'static str,
+    },
+}
+
+struct OpenTrial {
+    id: u64,
+    kind: ObjectKind,
+    closing: bool,
+    trace: ClosingTrace,
+}
+
+/// Follows one robot's messages (see the module docs for the rules).
+pub struct Tracker {
+    robot: String,
+    kind: ObjectKind,
+    every: u64,
+    /// Recent arm states, oldest first (a few: only the latest one before
+    /// each hand state is ever needed).
+    arms: VecDeque<ArmState>,
+    trial: Option<OpenTrial>,
+    /// The last hand state and the arm state it was paired with.
+    last: Option<(HandState, ArmState)>,
+    hands: u64,
+}
+
+impl Tracker {
+    /// A tracker for `robot`'s trials of `kind` objects (the model's),
+    /// asking for an estimate of every `every`-th hand state (at least 1).
+    pub fn new(robot: &str, kind: ObjectKind, every: u64) -> Self {
+        Tracker {
+            robot: robot.to_string(),
+            kind,
+            every: every.max(1),
+            arms: VecDeque::new(),
+            trial: None,
+            last: None,
+            hands: 0,
+        }
+    }
+
+    pub fn arm(&mut self, a: &ArmState) {
+        self.arms.push_back(*a);
+        while self.arms.len() > 8 {
+            self.arms.pop_front();
+        }
+    }
+
+    fn arm_before(&self, stamp_ns: u64) -> Option<ArmState> {
+        self.arms
+            .iter()
+            .rev()
+            .find(|a| a.stamp_ns < stamp_ns)
+            .copied()
+    }
+
+    fn sample(&self, hand: HandState, arm: ArmState) -> Sample {
+        let (trial_id, kind, closing) = match &self.trial {
+            Some(t) => (t.id, t.kind, t.trace.features()),
+            None => (0, self.kind, ClosingTrace::new().features()),
+        };
+        Sample {
+            robot: self.robot.clone(),
+            trial_id,
+            object_kind: kind,
+            label: 0,
+            before: (hand, arm),
+            after: None,
+            closing,
+        }
+    }
+
+    /// A hand state: what to estimate for it, if anything (every n-th one,
+    /// once an arm state before it is known).
+    pub fn hand(&mut self, h: &HandState) -> Option<Work> {
+        if let Some(t) = self.trial.as_mut() {
+            if t.closing {
+                t.trace.push(h);
+            }
+        }
+        let arm = self.arm_before(h.stamp_ns)?;
+        self.last = Some((*h, arm));
+        self.hands += 1;
+        if !(self.hands - 1).is_multiple_of(self.every) {
+            return None;
+        }
+        Some(Work {
+            sample: self.sample(*h, arm),
+            decision: false,
+        })
+    }
+
+    /// A trial event: at `closed`, the decision to estimate. A trial of
+    /// another object kind than the model's is refused.
+    pub fn event(&mut self, e: &TrialEvent) -> Result<Option<Work>, TrackError> {
+        if e.object_kind != self.kind && e.phase != TrialPhase::Label {
+            return Err(TrackError::WrongKind {
+                trial_id: e.trial_id,
+                found: e.object_kind.name(),
+                wanted: self.kind.name(),
+            });
+        }
+        if self.trial.as_ref().is_none_or(|t| t.id != e.trial_id) && e.phase != TrialPhase::Label {
+            self.trial = Some(OpenTrial {
+                id: e.trial_id,
+                kind: e.object_kind,
+                closing: false,
+                trace: ClosingTrace::new(),
+            });
+        }
+        let Some(t) = self.trial.as_mut() else {
+            return Ok(None);
+        };
+        match e.phase {
+            TrialPhase::Approach => {
+                t.closing = true;
+                t.trace = ClosingTrace::new();
+                Ok(None)
+            }
+            TrialPhase::Closed if t.id == e.trial_id => {
+                t.closing = false;
+                let Some((hand, arm)) = self.last.filter(|(h, _)| h.stamp_ns <= e.stamp_ns) else {
+                    return Ok(None);
+                };
+                Ok(Some(Work {
+                    sample: self.sample(hand, arm),
+                    decision: true,
+                }))
+            }
+            _ => Ok(None),
+        }
+    }
+}
+
+/// The estimates of `work` by `methods` (names as
+/// [`Model::estimate_samples`] gives them), in the order of `work` and
+/// then of `methods`; decisions flagged. One call per item live; batches
+/// offline give the same numbers (tested).
+pub fn estimate(
+    model: &Model,
+    work: &[Work],
+    methods: &[&str],
+) -> candle_core::Result<Vec<CountEstimate>> {
+    let samples: Vec<Sample> = work.iter().map(|w| w.sample.clone()).collect();
+    let all = model.estimate_samples(&samples)?;
+    let mut out = Vec::with_capacity(work.len() * methods.len());
+    for (w, t) in work.iter().zip(all) {
+        for m in methods {
+            if let Some(e) = t.estimates.get(m) {
+                let mut e = *e;
+                e.decision = w.decision;
+                out.push(e);
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn methods_parse_by_their_live_names() {
+        assert_eq!(
+            parse_methods("ensemble, force,ensemble").unwrap(),
+            ["ensemble", "force_before"]
+        );
+        let e = parse_methods("ensemble,forse").unwrap_err();
+        assert!(e.contains("\"forse\"") && e.contains("closing"), "{e}");
+        assert!(parse_methods(" , ").is_err());
+    }
+
+    fn hand(stamp_ns: u64, seq: u64) -> HandState {
+        HandState {
+            stamp_ns,
+            seq,
+            ..HandState::default()
+        }
+    }
+
+    fn arm(stamp_ns: u64) -> ArmState {
+        ArmState {
+            stamp_ns,
+            ..ArmState::default()
+        }
+    }
+
+    fn event(stamp_ns: u64, trial_id: u64, phase: TrialPhase) -> TrialEvent {
+        TrialEvent {
+            stamp_ns,
+            trial_id,
+            phase,
+            object_kind: ObjectKind::Ball,
+            ..TrialEvent::default()
+        }
+    }
+
+    #[test]
+    fn the_tracker_pairs_by_stamp_and_decides_at_closed() {
+        let mut t = Tracker::new("r", ObjectKind::Ball, 1);
+        // No arm state before it yet: nothing to estimate.
+        assert!(t.hand(&hand(10, 0)).is_none());
+        t.arm(&arm(10));
+        // An arm state of the same stamp does not pair with it...
+        assert!(t.hand(&hand(10, 1)).is_none());
+        t.arm(&arm(12));
+        // ...one before it does.
+        let w = t.hand(&hand(14, 2)).unwrap();
+        assert_eq!(w.sample.before.1.stamp_ns, 12);
+        assert!(!w.decision);
+        assert!(t
+            .event(&event(14, 3, TrialPhase::Approach))
+            .unwrap()
+            .is_none());
+        for (i, s) in [16, 18, 20].into_iter().enumerate() {
+            t.arm(&arm(s - 1));
+            t.hand(&hand(s, 3 + i as u64)).unwrap();
+        }
+        let d = t.event(&event(20, 3, TrialPhase::Closed)).unwrap().unwrap();
+        assert!(d.decision);
+        assert_eq!(d.sample.trial_id, 3);
+        assert_eq!(d.sample.before.0.seq, 5);
+        // The closing phase: the three hand states after the approach.
+        let mut trace = ClosingTrace::new();
+        for (i, s) in [16, 18, 20].into_iter().enumerate() {
+            trace.push(&hand(s, 3 + i as u64));
+        }
+        assert_eq!(d.sample.closing, trace.features());
+        // After closed the trace stops growing.
+        t.arm(&arm(21));
+        let after = t.hand(&hand(22, 6)).unwrap();
+        assert_eq!(after.sample.closing, trace.features());
+        // A cube trial for a ball model is refused, naming both.
+        let mut cube = event(30, 4, TrialPhase::Approach);
+        cube.object_kind = ObjectKind::Cube;
+        let e = t.event(&cube).unwrap_err().to_string();
+        assert!(e.contains("cube") && e.contains("ball"), "{e}");
+    }
+
+    #[test]
+    fn every_nth_hand_state_is_estimated() {
+        let mut t = Tracker::new("r", ObjectKind::Ball, 3);
+        t.arm(&arm(0));
+        let got: Vec<bool> = (1..=7).map(|s| t.hand(&hand(s, s)).is_some()).collect();
+        assert_eq!(got, [true, false, false, true, false, false, true]);
+    }
+}

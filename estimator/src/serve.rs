@@ -1,0 +1,319 @@
+//! `handful estimator`: the live estimator on this host's bus. A receiving
+//! thread drains hand/state, arm/state and trial/event from iceoryx2 as
+//! they come (so the bridge, whose publisher waits for full subscribers,
+//! never waits on us), orders each round as the recorder does, runs the
+//! [`Tracker`] and queues the work; this thread estimates and publishes
+//! estimate/count. When estimating falls behind, the oldest per-frame work
+//! is dropped (counted); decisions never are. SIGHUP reloads the model
+//! between two estimates while the receiver keeps queueing, so no frame is
+//! lost to a reload.
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Condvar, Mutex};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+
+use handful_core::bus::ipc::{Delivery, IpcError, IpcNode};
+use handful_core::msg::{ArmState, CountEstimate, HandState, TrialEvent};
+use handful_core::order::StampOrder;
+use handful_core::topic::{RobotName, Topic};
+
+use crate::ensemble::ModelError;
+use crate::live::{estimate, TrackError, Tracker, Work};
+use crate::model::Model;
+
+#[derive(Clone, Debug)]
+pub struct ServeRequest {
+    pub model: PathBuf,
+    pub robot: RobotName,
+    /// [`crate::live::parse_methods`]'s names.
+    pub methods: Vec<&'static str>,
+    pub every: u64,
+    /// Work waiting at most; beyond it the oldest frame is dropped.
+    pub queue: usize,
+    /// Extra time spent on each estimate (to rehearse a slower model).
+    pub extra_delay: Duration,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ServeReport {
+    pub model: String,
+    pub hand_states: u64,
+    pub estimated_frames: u64,
+    pub decisions: u64,
+    pub estimates: u64,
+    /// Frames not estimated because estimating fell behind.
+    pub dropped: u64,
+    pub reloads: u64,
+    pub failed_reloads: u64,
+    /// From a hand state's arrival to its estimates' publication, us.
+    pub latency_p50_us: Option<f64>,
+    pub latency_p99_us: Option<f64>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Track(#[from] TrackError),
+    #[error("estimating: {0}")]
+    Estimate(String),
+}
+
+struct Queue {
+    items: Mutex<VecDeque<(Work, Instant)>>,
+    ready: Condvar,
+    cap: usize,
+    dropped: AtomicU64,
+}
+
+impl Queue {
+    fn push(&self, w: Work, at: Instant) {
+        let mut items = self.items.lock().unwrap_or_else(|e| e.into_inner());
+        if items.len() >= self.cap {
+            if let Some(i) = items.iter().position(|(w, _)| !w.decision) {
+                items.remove(i);
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+                // Shown by `handful ps` beside the hand/state rates.
+                handful_core::bus::stats::topic(Topic::HandState.path()).add_dropped(1);
+            }
+        }
+        items.push_back((w, at));
+        self.ready.notify_one();
+    }
+
+    fn pop(&self, wait: Duration) -> Option<(Work, Instant)> {
+        let items = self.items.lock().unwrap_or_else(|e| e.into_inner());
+        let (mut items, _) = self
+            .ready
+            .wait_timeout_while(items, wait, |i| i.is_empty())
+            .unwrap_or_else(|e| e.into_inner());
+        items.pop_front()
+    }
+}
+
+/// Loads `dir` and checks it fits this build and the method list.
+pub fn load_model(dir: &std::path::Path) -> Result<Model, ModelError> {
+    let model = Model::open(dir)?;
+    model.check_inputs()?;
+    Ok(model)
+}
+
+/// Message of one of the three input topics (by value: mostly hand
+/// states, which pass through at once).
+#[allow(clippy::large_enum_variant)]
+enum Input {
+    Hand(HandState),
+    Arm(ArmState),
+    Event(TrialEvent),
+}
+
+/// The receiving side (its own thread: iceoryx2 ports stay where they
+/// were made). Ends when `stop` is set or on a trial the model cannot
+/// take (the error says which).
+fn receive(
+    robot: &RobotName,
+    mut tracker: Tracker,
+    queue: &Queue,
+    hands: &AtomicU64,
+    ready: &Mutex<Option<Result<(), String>>>,
+    stop: &AtomicBool,
+) -> Result<(), ServeError> {
+    let ports = (|| -> Result<_, IpcError> {
+        let node = IpcNode::new(robot, "estimator-in")?;
+        Ok((
+            node.subscriber::<TrialEvent>()?,
+            node.subscriber::<HandState>()?,
+            node.subscriber::<ArmState>()?,
+            node,
+        ))
+    })();
+    let (events, hand, arm, _node) = match ports {
+        Ok(p) => {
+            *ready.lock().unwrap_or_else(|e| e.into_inner()) = Some(Ok(()));
+            p
+        }
+        Err(e) => {
+            *ready.lock().unwrap_or_else(|e| e.into_inner()) = Some(Err(e.to_string()));
+            return Err(e.into());
+        }
+    };
+    // The order the recorder writes (handful_core::order): a replay of its
+    // file gives the tracker the same sequence.
+    let mut order: StampOrder<Input> = StampOrder::new();
+    let feed = |m: Input, tracker: &mut Tracker, now: Instant| -> Result<(), ServeError> {
+        let work = match m {
+            Input::Hand(h) => {
+                hands.fetch_add(1, Ordering::Relaxed);
+                tracker.hand(&h)
+            }
+            Input::Arm(a) => {
+                tracker.arm(&a);
+                None
+            }
+            Input::Event(e) => tracker.event(&e)?,
+        };
+        if let Some(w) = work {
+            queue.push(w, now);
+        }
+        Ok(())
+    };
+    loop {
+        let stopping = stop.load(Ordering::Relaxed);
+        let mut drained = 0usize;
+        // Events, the readings, events again (see handful_core::order).
+        while let Some(e) = events.receive()? {
+            order.push(Topic::TrialEvent, e.stamp_ns, Input::Event(e));
+            drained += 1;
+        }
+        while let Some(h) = hand.receive()? {
+            order.push(Topic::HandState, h.stamp_ns, Input::Hand(h));
+            drained += 1;
+        }
+        while let Some(a) = arm.receive()? {
+            order.push(Topic::ArmState, a.stamp_ns, Input::Arm(a));
+            drained += 1;
+        }
+        while let Some(e) = events.receive()? {
+            order.push(Topic::TrialEvent, e.stamp_ns, Input::Event(e));
+            drained += 1;
+        }
+        let now = Instant::now();
+        while let Some(m) = order.pop() {
+            feed(m, &mut tracker, now)?;
+        }
+        if stopping {
+            for m in order.drain() {
+                feed(m, &mut tracker, now)?;
+            }
+            break;
+        }
+        if drained == 0 {
+            std::thread::sleep(Duration::from_micros(50));
+        }
+    }
+    Ok(())
+}
+
+fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    Some(sorted[((sorted.len() - 1) as f64 * p).round() as usize])
+}
+
+/// Runs until `stop` is set; `reload` (SIGHUP) asks for the model to be
+/// read again. `on_ready` is called once the ports exist.
+pub fn serve(
+    req: &ServeRequest,
+    stop: &AtomicBool,
+    reload: &AtomicBool,
+    on_ready: &mut dyn FnMut(&Model),
+) -> Result<ServeReport, ServeError> {
+    let mut model = load_model(&req.model)?;
+    let queue = Queue {
+        items: Mutex::new(VecDeque::new()),
+        ready: Condvar::new(),
+        cap: req.queue.max(1),
+        dropped: AtomicU64::new(0),
+    };
+    let hands = AtomicU64::new(0);
+    let ready = Mutex::new(None);
+    let receiver_done = AtomicBool::new(false);
+    let tracker = Tracker::new(req.robot.as_str(), model.card.object_kind, req.every);
+    let mut report = ServeReport::default();
+    let mut latencies: Vec<f64> = Vec::new();
+    std::thread::scope(|scope| -> Result<(), ServeError> {
+        let receiver = scope.spawn(|| {
+            let r = receive(&req.robot, tracker, &queue, &hands, &ready, stop);
+            receiver_done.store(true, Ordering::Relaxed);
+            r
+        });
+        // This side's port, once the receiver's exist.
+        let started = (|| -> Result<_, ServeError> {
+            loop {
+                if let Some(r) = ready.lock().unwrap_or_else(|e| e.into_inner()).take() {
+                    r.map_err(|e| ServeError::Estimate(format!("receiver: {e}")))?;
+                    break;
+                }
+                if receiver_done.load(Ordering::Relaxed) {
+                    return Err(ServeError::Estimate("the receiver ended".into()));
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let node = IpcNode::new(&req.robot, "estimator")?;
+            Ok((node.publisher::<CountEstimate>(Delivery::Reliable)?, node))
+        })();
+        let result = started.and_then(|(publisher, _node)| {
+            on_ready(&model);
+            // Until told to stop and the receiver is done, then the queue
+            // is drained.
+            loop {
+                if reload.swap(false, Ordering::Relaxed) {
+                    match load_model(&req.model) {
+                        Ok(m) if m.card.object_kind == model.card.object_kind => {
+                            tracing::info!(from = %model.version, to = %m.version, "model reloaded");
+                            model = m;
+                            report.reloads += 1;
+                        }
+                        Ok(m) => {
+                            tracing::error!(
+                                "reload refused: {} is for {} objects, the running model for {}",
+                                req.model.display(),
+                                m.card.object_kind.name(),
+                                model.card.object_kind.name()
+                            );
+                            report.failed_reloads += 1;
+                        }
+                        Err(e) => {
+                            tracing::error!("reload failed, keeping {}: {e}", model.version);
+                            report.failed_reloads += 1;
+                        }
+                    }
+                }
+                let Some((work, at)) = queue.pop(Duration::from_millis(20)) else {
+                    if receiver_done.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    continue;
+                };
+                let mut estimates = estimate(&model, std::slice::from_ref(&work), &req.methods)
+                    .map_err(|e| ServeError::Estimate(e.to_string()))?;
+                if !req.extra_delay.is_zero() {
+                    std::thread::sleep(req.extra_delay);
+                }
+                let latency = at.elapsed();
+                for e in &mut estimates {
+                    e.latency_ns = latency.as_nanos() as u64;
+                    publisher.send(e)?;
+                }
+                latencies.push(latency.as_secs_f64() * 1e6);
+                report.estimates += estimates.len() as u64;
+                if work.decision {
+                    report.decisions += 1;
+                } else {
+                    report.estimated_frames += 1;
+                }
+            }
+            std::thread::sleep(handful_core::bus::ipc::LINGER);
+            Ok(())
+        });
+        // On an error here, the receiver must still end.
+        stop.store(true, Ordering::Relaxed);
+        let received = receiver.join().expect("the receiver panicked");
+        result.and(received)
+    })?;
+    latencies.sort_by(f64::total_cmp);
+    report.model = model.version.clone();
+    report.hand_states = hands.load(Ordering::Relaxed);
+    report.dropped = queue.dropped.load(Ordering::Relaxed);
+    report.latency_p50_us = percentile(&latencies, 0.5);
+    report.latency_p99_us = percentile(&latencies, 0.99);
+    Ok(report)
+}

@@ -1,0 +1,445 @@
+//! The live estimator as a process beside the sim bridge and the recorder
+//! (real iceoryx2 services), and `handful reestimate` on what it recorded:
+//! the same estimates bit for bit, a reload on SIGHUP that loses nothing,
+//! a restart that resumes, a slow estimator that stalls nobody, and a
+//! model for the wrong objects refused.
+
+mod common;
+use common::{handful, tmp};
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+
+fn model(name: &str) -> String {
+    format!("{}/models/{name}", env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A child killed if the test fails before it ends.
+struct Guard(Option<Child>);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Guard {
+    fn take(&mut self) -> Child {
+        self.0.take().unwrap()
+    }
+}
+
+/// `handful args` with this test's host id, started once its log says
+/// `ready`; stdout piped.
+fn start(host: &str, args: &[&str], ready: &str) -> Guard {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_handful"))
+        .args(args)
+        .env("HANDFUL_HOST", host)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    loop {
+        line.clear();
+        assert!(
+            err.read_line(&mut line).unwrap() > 0,
+            "{args:?} ended before {ready:?}"
+        );
+        if line.contains(ready) {
+            break;
+        }
+    }
+    std::thread::spawn(move || for _ in err.lines() {});
+    Guard(Some(child))
+}
+
+fn as_str(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+fn signal(pid: u32, sig: i32) {
+    let ok = Command::new("kill")
+        .args([format!("-{sig}"), pid.to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok);
+}
+
+/// SIGINT, then the JSON report the process prints.
+fn finish(mut g: Guard) -> serde_json::Value {
+    let child = g.take();
+    signal(child.id(), 2);
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "exit {:?}", out.status);
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+fn bridge(host: &str, robot: &str, trials: &str, rate: &str) -> serde_json::Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_handful"))
+        .args([
+            "bridge", "sim", "--robot", robot, "--trials", trials, "--rate", rate, "--count", "60",
+            "--seed", "4",
+        ])
+        .env("HANDFUL_HOST", host)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// Estimates of a file by channel kind ("live" on estimate/count, "new"
+/// on estimate/count/<version>), keyed by trial, hand seq, method and
+/// decision, without the latency (a measurement, not an estimate).
+const ESTIMATES: &str = r#"
+import json, sys
+from mcap.reader import make_reader
+out = {"live": {}, "new": {}, "channels": []}
+with open(sys.argv[1], "rb") as f:
+    for schema, channel, message in make_reader(f).iter_messages():
+        if "/estimate/count" not in channel.topic:
+            continue
+        kind = "live" if channel.topic.endswith("/estimate/count") else "new"
+        if channel.topic not in out["channels"]:
+            out["channels"].append(channel.topic)
+        e = json.loads(message.data)
+        e.pop("latency_ns")
+        key = "%d/%d/%d/%s/%s" % (e["trial_id"], e["stamp_ns"], e["hand_seq"], e["method"], e["decision"])
+        assert key not in out[kind], key
+        out[kind][key] = e
+print(json.dumps(out))
+"#;
+
+fn estimates(file: &std::path::Path) -> serde_json::Value {
+    let py = Command::new("python3")
+        .args(["-c", ESTIMATES, file.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        py.status.success(),
+        "{}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    serde_json::from_slice(&py.stdout).unwrap()
+}
+
+fn decisions(v: &serde_json::Value) -> Vec<(String, serde_json::Value)> {
+    v.as_object()
+        .unwrap()
+        .iter()
+        .filter(|(k, _)| k.ends_with("/True"))
+        .map(|(k, e)| (k.clone(), e.clone()))
+        .collect()
+}
+
+#[test]
+fn live_and_offline_estimates_agree_bit_for_bit_and_a_reload_loses_nothing() {
+    let dir = tmp("live-estimator");
+    let host = format!("le{}", std::process::id());
+    let robot = format!("le{}", std::process::id());
+    let file = dir.join("run.mcap");
+    let rec = start(
+        &host,
+        &[
+            "record",
+            "--robot",
+            &robot,
+            "--out",
+            file.to_str().unwrap(),
+            "--json",
+        ],
+        "recording",
+    );
+    let est = start(
+        &host,
+        &[
+            "estimator",
+            "--robot",
+            &robot,
+            "--model",
+            &model("ball"),
+            "--methods",
+            "ensemble,closing,force,volume",
+            "--json",
+        ],
+        "estimating",
+    );
+    let pid = est.0.as_ref().unwrap().id();
+    // A reload in the middle of the run.
+    let reloader = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(700));
+        signal(pid, 1);
+    });
+    let b = bridge(&host, &robot, "3", "max");
+    reloader.join().unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    let report = finish(est);
+    let recorded = finish(rec);
+    assert_eq!(report["reloads"], 1, "{report}");
+    assert_eq!(report["dropped"], 0, "{report}");
+    assert_eq!(report["decisions"], 3, "one per trial: {report}");
+    // Every hand state but the very first (no arm state before it yet).
+    assert_eq!(
+        report["estimated_frames"].as_u64().unwrap(),
+        report["hand_states"].as_u64().unwrap() - 1,
+        "{report}"
+    );
+    assert!(report["latency_p50_us"].as_f64().unwrap() > 0.0);
+    let frames = report["estimated_frames"].as_u64().unwrap() + 3;
+    assert_eq!(
+        recorded["messages"].as_u64().unwrap(),
+        b["messages"].as_u64().unwrap() + frames * 4,
+        "the bridge's messages and four estimates per frame: {recorded} {b}"
+    );
+
+    // Offline, the same recording through the same model.
+    let out = dir.join("re");
+    let re = handful(&[
+        "reestimate",
+        "--model",
+        &model("ball"),
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--methods",
+        "ensemble,closing,force,volume",
+        "--report",
+        "--json",
+    ]);
+    assert!(
+        re.status.success(),
+        "{}",
+        String::from_utf8_lossy(&re.stderr)
+    );
+    let re: serde_json::Value = serde_json::from_slice(&re.stdout).unwrap();
+    assert_eq!(re["frames"].as_u64().unwrap(), frames, "{re}");
+    let v = estimates(&out.join("run.mcap"));
+    let (live, new) = (&v["live"], &v["new"]);
+    assert_eq!(live.as_object().unwrap().len() as u64, frames * 4);
+    let differ: Vec<_> = live
+        .as_object()
+        .unwrap()
+        .iter()
+        .filter(|(k, e)| new.get(k.as_str()) != Some(e))
+        .take(3)
+        .map(|(k, e)| format!("{k}: live {e} offline {}", new[k.as_str()]))
+        .collect();
+    assert!(
+        differ.is_empty(),
+        "live and offline estimates differ: {differ:#?}"
+    );
+    assert_eq!(live, new);
+    let version = re["model"].as_str().unwrap();
+    assert!(version.starts_with("ball@"), "{version}");
+    assert!(
+        v["channels"].as_array().unwrap().iter().any(|c| c
+            .as_str()
+            .unwrap()
+            .ends_with(&format!("estimate/count/{version}"))),
+        "{v}"
+    );
+    assert_eq!(decisions(new).len(), 12, "3 decisions x 4 methods");
+    // The report's tables: the recorded decisions and the new ones, both
+    // scored on the 3 labelled trials.
+    assert_eq!(re["recorded"]["n"], 3, "{re}");
+    assert_eq!(
+        re["new"], re["recorded"],
+        "the same estimates, the same scores"
+    );
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("## Decisions: recorded") && md.contains(version),
+        "{md}"
+    );
+    // The copy keeps every original message.
+    let copy = handful(&["inspect", out.join("run.mcap").to_str().unwrap(), "--json"]);
+    let copy: serde_json::Value = serde_json::from_slice(&copy.stdout).unwrap();
+    assert_eq!(copy[0]["trials"].as_array().unwrap().len(), 3, "{copy}");
+}
+
+#[test]
+fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
+    let dir = tmp("estimator-restart");
+    let host = format!("lr{}", std::process::id());
+    let robot = format!("lr{}", std::process::id());
+    let file = dir.join("run.mcap");
+    let est_args = |extra: &[&str]| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "estimator",
+            "--robot",
+            &robot,
+            "--model",
+            &model("ball"),
+            "--methods",
+            "ensemble",
+            "--json",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let rec = start(
+        &host,
+        &[
+            "record",
+            "--robot",
+            &robot,
+            "--out",
+            file.to_str().unwrap(),
+            "--json",
+        ],
+        "recording",
+    );
+    // The first estimator is killed outright while trial 0 runs; a second
+    // one starts; the bridge never waits for either.
+    let mut first = start(&host, &as_str(&est_args(&[])), "estimating");
+    let (h, r) = (host.clone(), robot.clone());
+    let bridge_run = std::thread::spawn(move || bridge(&h, &r, "4", "realtime"));
+    std::thread::sleep(Duration::from_millis(600));
+    let mut c = first.take();
+    c.kill().unwrap();
+    c.wait().unwrap();
+    let second = start(&host, &as_str(&est_args(&[])), "estimating");
+    let b = bridge_run.join().unwrap();
+    std::thread::sleep(Duration::from_secs(1));
+    let resumed = finish(second);
+    assert!(
+        resumed["estimated_frames"].as_u64().unwrap() > 100,
+        "{resumed}"
+    );
+    assert!(resumed["decisions"].as_u64().unwrap() >= 3, "{resumed}");
+
+    // A slow estimator (5 ms per frame: 200 frames/s against a bridge at
+    // full speed) drops frames rather than hold anyone up, and still
+    // gives every trial's decision.
+    let slow = start(
+        &host,
+        &as_str(&est_args(&["--extra-delay-us", "5000", "--queue", "64"])),
+        "estimating",
+    );
+    let b2 = bridge(&host, &robot, "2", "max");
+    std::thread::sleep(Duration::from_millis(500));
+    let slow = finish(slow);
+    let recorded = finish(rec);
+    assert!(
+        slow["dropped"].as_u64().unwrap() > 0,
+        "it fell behind: {slow}"
+    );
+    assert_eq!(slow["decisions"], 2, "{slow}");
+    // The recorder got every bridge message of both runs, and every
+    // estimate the estimators published.
+    let published = b["messages"].as_u64().unwrap() + b2["messages"].as_u64().unwrap();
+    let published_estimates =
+        resumed["estimates"].as_u64().unwrap() + slow["estimates"].as_u64().unwrap();
+    let total = recorded["messages"].as_u64().unwrap();
+    assert!(
+        total >= published + published_estimates,
+        "recorded {total}, published {published} + estimates {published_estimates}"
+    );
+
+    // The decisions of the trials the second estimator saw whole are the
+    // offline ones.
+    let out = dir.join("re");
+    let re = handful(&[
+        "reestimate",
+        "--model",
+        &model("ball"),
+        file.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--methods",
+        "ensemble",
+        "--json",
+    ]);
+    assert!(
+        re.status.success(),
+        "{}",
+        String::from_utf8_lossy(&re.stderr)
+    );
+    let v = estimates(&out.join("run.mcap"));
+    let live = decisions(&v["live"]);
+    let new: std::collections::BTreeMap<_, _> = decisions(&v["new"]).into_iter().collect();
+    // Trials 1..3 of the first run and both of the second (ids restart).
+    let whole: Vec<_> = live.iter().filter(|(k, _)| !k.starts_with("0/")).collect();
+    assert!(whole.len() >= 3, "{live:?}");
+    for (k, e) in whole {
+        if k.starts_with("1/") || k.starts_with("2/") || k.starts_with("3/") {
+            assert_eq!(Some(e), new.get(k), "decision {k}");
+        }
+    }
+}
+
+#[test]
+fn a_model_for_other_objects_or_bad_flags_are_refused() {
+    let host = format!("lm{}", std::process::id());
+    let robot = format!("lm{}", std::process::id());
+    // A cube model against a ball bridge: the estimator stops and says so.
+    let mut est = Command::new(env!("CARGO_BIN_EXE_handful"))
+        .args(["estimator", "--robot", &robot, "--model", &model("cube")])
+        .env("HANDFUL_HOST", &host)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(est.stderr.take().unwrap());
+    let mut line = String::new();
+    while err.read_line(&mut line).unwrap() > 0 && !line.contains("estimating") {}
+    let _ = bridge(&host, &robot, "1", "max");
+    let status = est.wait().unwrap();
+    let mut rest = String::new();
+    std::io::Read::read_to_string(&mut err, &mut rest).unwrap();
+    assert!(!status.success());
+    assert!(
+        rest.contains("ball objects, the model is for cube"),
+        "{rest}"
+    );
+    for (args, needle) in [
+        (
+            vec!["estimator", "--model", "/nonexistent/model"],
+            "/nonexistent/model",
+        ),
+        (
+            vec![
+                "estimator",
+                "--model",
+                &model("ball"),
+                "--methods",
+                "ensemble,forse",
+            ],
+            "unknown method \"forse\"",
+        ),
+        (
+            vec!["estimator", "--model", &model("ball"), "--every", "0"],
+            "--every 0",
+        ),
+        (
+            vec![
+                "reestimate",
+                "--model",
+                &model("ball"),
+                "/nonexistent.mcap",
+                "--out",
+                "/tmp/x",
+            ],
+            "/nonexistent.mcap",
+        ),
+    ] {
+        let out = handful(&args);
+        assert!(!out.status.success(), "{args:?}");
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(e.contains(needle), "{args:?}: {e}");
+    }
+}
