@@ -443,3 +443,73 @@ fn a_model_for_other_objects_or_bad_flags_are_refused() {
         assert!(e.contains(needle), "{args:?}: {e}");
     }
 }
+
+#[test]
+fn the_live_bench_times_both_paths_and_reestimation() {
+    let dir = tmp("bench-live");
+    // A short recording to time re-estimation on.
+    let rec_dir = dir.join("data");
+    let out = handful(&[
+        "collect",
+        "--objects",
+        "ball",
+        "--count",
+        "40",
+        "--grid",
+        "quick",
+        "--repeats",
+        "1",
+        "--seed",
+        "3",
+        "--out",
+        rec_dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let files: Vec<String> = std::fs::read_dir(&rec_dir)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .map(|p| p.display().to_string())
+        .collect();
+    assert!(!files.is_empty());
+    let mut args = vec![
+        "bench".to_string(),
+        "live".into(),
+        "--model".into(),
+        model("ball"),
+        "--frames".into(),
+        "100".into(),
+        "--out".into(),
+        dir.join("scratch").display().to_string(),
+        "--json".into(),
+        "--recordings".into(),
+    ];
+    args.extend(files);
+    let out = handful(&as_str(&args));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for path in ["one_host", "two_hosts"] {
+        assert_eq!(v[path]["received"], 100, "{path}: {v}");
+        assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0);
+        assert!(v[path]["estimator_p50_us"].as_f64().unwrap() > 0.0);
+    }
+    let re = &v["reestimate"];
+    assert!(re["frames"].as_u64().unwrap() > 1000, "{re}");
+    assert!(re["frames_per_second"].as_f64().unwrap() > 0.0);
+    // Its scratch copies are gone.
+    assert!(
+        !dir.join("scratch").exists()
+            || std::fs::read_dir(dir.join("scratch"))
+                .unwrap()
+                .next()
+                .is_none()
+    );
+}

@@ -74,7 +74,7 @@ fn time_path(
         );
         let stamp = 1_000_000 * (seq + 1);
         arms.send(&ArmState {
-            stamp_ns: stamp - 1,
+            stamp_ns: stamp,
             ..ArmState::default()
         })?;
         hands.send(&HandState {
@@ -98,11 +98,15 @@ fn time_path(
                     latencies.push(at.elapsed().as_secs_f64() * 1e6);
                 }
             }
-            std::hint::spin_loop();
+            // Yield, not spin: on two cores a spinning timer would take the
+            // estimator's core.
+            std::thread::yield_now();
         }
+        // As the sim bridge does: the arm state of this instant, then the
+        // hand state.
         let stamp = 1_000_000 * (seq + 1);
         arms.send(&ArmState {
-            stamp_ns: stamp - 1,
+            stamp_ns: stamp,
             ..ArmState::default()
         })?;
         sent.insert(seq, Instant::now());
@@ -121,7 +125,7 @@ fn time_path(
                     latencies.push(at.elapsed().as_secs_f64() * 1e6);
                 }
             }
-            None => std::hint::spin_loop(),
+            None => std::thread::yield_now(),
         }
     }
     std::thread::sleep(LINGER);

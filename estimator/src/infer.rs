@@ -15,12 +15,26 @@ use crate::autoencoder::{Autoencoder, GridConv};
 use crate::ensemble::{raw_inputs, Ensemble, Normaliser, PartOutputs};
 use crate::mlp::Mlp;
 
-/// A dense layer `y = W x + b`, `W` row-major `n_out x n_in`.
+/// A layer `y = W x + b`, `W` row-major `n_out x n_in`; a convolution's
+/// matrix is mostly zeros (a 3 x 3 kernel on a 4 x 6 grid), so its rows
+/// are kept as their nonzero entries only.
 #[derive(Clone, Debug)]
 struct Dense {
     w: Vec<f32>,
     b: Vec<f32>,
     n_in: usize,
+    /// Per output: (input index, weight) of the nonzero weights, in input
+    /// order; when set, `w` is unused.
+    sparse: Option<Vec<Vec<(u32, f32)>>>,
+}
+
+/// `Σ w x[i]` over a sparse row, in its order.
+fn sparse_dot(row: &[(u32, f32)], x: &[f32]) -> f32 {
+    let mut acc = 0.0f32;
+    for &(i, w) in row {
+        acc += w * x[i as usize];
+    }
+    acc
 }
 
 /// `a . b` in a fixed order: eight running sums (lane `k` takes elements
@@ -74,12 +88,28 @@ impl Dense {
             w: w.into_iter().flatten().collect(),
             b,
             n_in,
+            sparse: None,
         })
     }
 
     fn from_conv(c: &GridConv) -> candle_core::Result<Dense> {
         let (w, b, n_in, _) = c.dense()?;
-        Ok(Dense { w, b, n_in })
+        let sparse = w
+            .chunks_exact(n_in)
+            .map(|row| {
+                row.iter()
+                    .enumerate()
+                    .filter(|(_, v)| **v != 0.0)
+                    .map(|(i, v)| (i as u32, *v))
+                    .collect()
+            })
+            .collect();
+        Ok(Dense {
+            w: Vec::new(),
+            b,
+            n_in,
+            sparse: Some(sparse),
+        })
     }
 
     /// The layer on each row of `xs`: output by output, each row in turn
@@ -87,6 +117,15 @@ impl Dense {
     /// every row is the same [`dot`], whatever the batch).
     fn apply(&self, xs: &[Vec<f32>], relu: bool) -> Vec<Vec<f32>> {
         let mut ys = vec![vec![0.0f32; self.b.len()]; xs.len()];
+        if let Some(rows) = &self.sparse {
+            for (o, (b, row)) in self.b.iter().zip(rows).enumerate() {
+                for (x, y) in xs.iter().zip(ys.iter_mut()) {
+                    let v = b + sparse_dot(row, x);
+                    y[o] = if relu { v.max(0.0) } else { v };
+                }
+            }
+            return ys;
+        }
         for (o, (b, row)) in self
             .b
             .iter()

@@ -220,7 +220,7 @@ pub fn estimate(
     methods: &[&str],
 ) -> candle_core::Result<Vec<CountEstimate>> {
     let samples: Vec<Sample> = work.iter().map(|w| w.sample.clone()).collect();
-    let all = model.estimate_samples(&samples)?;
+    let all = model.estimate_samples_by(&samples, methods)?;
     let mut out = Vec::with_capacity(work.len() * methods.len());
     for (w, t) in work.iter().zip(all) {
         for m in methods {

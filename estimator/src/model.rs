@@ -240,16 +240,42 @@ impl Model {
 
     /// Every method's estimate of each sample (batched through candle).
     pub fn estimate_samples(&self, samples: &[Sample]) -> candle_core::Result<Vec<TrialEstimates>> {
+        self.estimate_samples_by(samples, &crate::evaluate::METHODS)
+    }
+
+    /// [`Model::estimate_samples`] computing only `methods` (names as
+    /// there; the others are absent from the result).
+    pub fn estimate_samples_by(
+        &self,
+        samples: &[Sample],
+        methods: &[&str],
+    ) -> candle_core::Result<Vec<TrialEstimates>> {
+        let want = |m: &str| methods.contains(&m);
         let inputs: Vec<TrialInput> = samples.iter().map(Sample::before_input).collect();
         let hands: Vec<_> = samples.iter().map(|s| s.before.0).collect();
         let ok: Vec<bool> = inputs.iter().map(finite_inputs).collect();
-        let probs = self.infer.predict_parts(&hands);
-        let closing_rows: Vec<Vec<f32>> = samples
-            .iter()
-            .zip(&inputs)
-            .map(|(s, i)| self.closing_row(i, &s.closing))
-            .collect();
-        let closing = self.closing.predict(&closing_rows);
+        let ensemble_parts = [
+            "naive",
+            "encoder",
+            "encoder_regression",
+            "ensemble",
+            "ensemble_mean",
+        ];
+        let probs = if ensemble_parts.iter().any(|m| want(m)) {
+            self.infer.predict_parts(&hands)
+        } else {
+            Vec::new()
+        };
+        let closing = if want("closing") {
+            let closing_rows: Vec<Vec<f32>> = samples
+                .iter()
+                .zip(&inputs)
+                .map(|(s, i)| self.closing_row(i, &s.closing))
+                .collect();
+            self.closing.predict(&closing_rows)
+        } else {
+            Vec::new()
+        };
         let name = self.label();
         Ok(samples
             .iter()
@@ -257,37 +283,46 @@ impl Model {
             .map(|(i, s)| {
                 let input = &inputs[i];
                 let mut est = std::collections::BTreeMap::new();
-                est.insert("force_before", self.force_before.estimate(input));
-                if let (Some(f), Some(after)) = (&self.force_after, s.after_input()) {
+                if want("force_before") {
+                    est.insert("force_before", self.force_before.estimate(input));
+                }
+                if let (true, Some(f), Some(after)) =
+                    (want("force_after"), &self.force_after, s.after_input())
+                {
                     est.insert("force_after", f.estimate(&after));
                 }
-                est.insert("volume", self.volume.estimate(input));
-                let p = &probs[i];
-                let valid = ok[i] && p.all_finite();
-                let dist = |m: Method, probs: [f32; COUNT_CLASSES]| {
-                    distribution_estimate(m, &name, input, probs, valid)
-                };
-                est.insert("naive", dist(Method::Naive, p.naive));
-                est.insert("encoder", dist(Method::Encoder, p.encoder));
-                let mut r = dist(
-                    Method::EncoderRegression,
-                    regression_distribution(p.regression),
-                );
-                if valid {
-                    r.expected = p.regression.max(0.0) as f64;
-                    r.count = class_of(r.expected) as u32;
+                if want("volume") {
+                    est.insert("volume", self.volume.estimate(input));
                 }
-                est.insert("encoder_regression", r);
-                let ens = dist(Method::Ensemble, p.ensemble());
-                est.insert("ensemble", ens);
-                est.insert("ensemble_mean", ens);
-                let (cp, mean) = closing[i];
-                let valid_c = ok[i] && cp.iter().all(|v| v.is_finite());
-                let mut c = distribution_estimate(Method::Closing, &name, input, cp, valid_c);
-                if valid_c {
-                    c.expected = mean;
+                if let Some(p) = probs.get(i) {
+                    let valid = ok[i] && p.all_finite();
+                    let dist = |m: Method, probs: [f32; COUNT_CLASSES]| {
+                        distribution_estimate(m, &name, input, probs, valid)
+                    };
+                    est.insert("naive", dist(Method::Naive, p.naive));
+                    est.insert("encoder", dist(Method::Encoder, p.encoder));
+                    let mut r = dist(
+                        Method::EncoderRegression,
+                        regression_distribution(p.regression),
+                    );
+                    if valid {
+                        r.expected = p.regression.max(0.0) as f64;
+                        r.count = class_of(r.expected) as u32;
+                    }
+                    est.insert("encoder_regression", r);
+                    let ens = dist(Method::Ensemble, p.ensemble());
+                    est.insert("ensemble", ens);
+                    est.insert("ensemble_mean", ens);
+                    est.retain(|m, _| want(m));
                 }
-                est.insert("closing", c);
+                if let Some(&(cp, mean)) = closing.get(i) {
+                    let valid_c = ok[i] && cp.iter().all(|v| v.is_finite());
+                    let mut c = distribution_estimate(Method::Closing, &name, input, cp, valid_c);
+                    if valid_c {
+                        c.expected = mean;
+                    }
+                    est.insert("closing", c);
+                }
                 TrialEstimates {
                     trial_id: s.trial_id,
                     label: s.label,
