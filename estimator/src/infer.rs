@@ -37,17 +37,25 @@ fn sparse_dot(row: &[(u32, f32)], x: &[f32]) -> f32 {
     acc
 }
 
-/// `a . b` in a fixed order: eight running sums (lane `k` takes elements
-/// `k, k + 8, ...`), then the rest, then the eight added pairwise. No
-/// fused multiply-add and no reassociation, so the AVX2 build of this
-/// function gives the same bits as the plain one.
+/// Running sums in [`dot`]: lane `k` takes elements `k, k + 32, ...`.
+const LANES: usize = 32;
+
+/// Adds the 32 lanes and the tail in one fixed order: lanes `k`, `k + 8`,
+/// `k + 16`, `k + 24` pairwise into 8, those 8 pairwise, then the tail.
 #[inline(always)]
+fn reduce(l: &[f32; LANES], tail: f32) -> f32 {
+    let s: [f32; 8] = std::array::from_fn(|k| (l[k] + l[8 + k]) + (l[16 + k] + l[24 + k]));
+    ((s[0] + s[4]) + (s[1] + s[5])) + ((s[2] + s[6]) + (s[3] + s[7])) + tail
+}
+
+/// `a . b` in a fixed order (multiply, then add; no fused multiply-add,
+/// no reassociation), so [`dot_avx2`] gives exactly the same bits.
 fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
-    let mut lanes = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let mut lanes = [0.0f32; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
+        for k in 0..LANES {
             lanes[k] += x[k] * y[k];
         }
     }
@@ -55,14 +63,37 @@ fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
     for (x, y) in ra.iter().zip(rb) {
         tail += x * y;
     }
-    let l = lanes;
-    ((l[0] + l[4]) + (l[1] + l[5])) + ((l[2] + l[6]) + (l[3] + l[7])) + tail
+    reduce(&lanes, tail)
 }
 
+/// [`dot_lanes`] with four AVX registers of eight lanes.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
-    dot_lanes(a, b)
+    use std::arch::x86_64::*;
+    let n = a.len().min(b.len());
+    let full = n / LANES * LANES;
+    let mut acc = [_mm256_setzero_ps(); 4];
+    let mut i = 0;
+    while i < full {
+        for (r, acc) in acc.iter_mut().enumerate() {
+            // SAFETY: i + 8 * r + 8 <= full <= n, inside both slices.
+            let x = unsafe { _mm256_loadu_ps(a.as_ptr().add(i + 8 * r)) };
+            let y = unsafe { _mm256_loadu_ps(b.as_ptr().add(i + 8 * r)) };
+            *acc = _mm256_add_ps(*acc, _mm256_mul_ps(x, y));
+        }
+        i += LANES;
+    }
+    let mut lanes = [0.0f32; LANES];
+    for (r, acc) in acc.iter().enumerate() {
+        // SAFETY: lanes holds 32 floats; 8 * r + 8 <= 32.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr().add(8 * r), *acc) };
+    }
+    let mut tail = 0.0f32;
+    for k in full..n {
+        tail += a[k] * b[k];
+    }
+    reduce(&lanes, tail)
 }
 
 fn dot(a: &[f32], b: &[f32]) -> f32 {
@@ -354,6 +385,23 @@ mod tests {
                 assert!((c.encoder[k] - o.encoder[k]).abs() < 1e-5, "{c:?} {o:?}");
             }
             assert!((c.regression - o.regression).abs() < 1e-4, "{c:?} {o:?}");
+        }
+        // The AVX2 and the plain dot products agree bit for bit (a live
+        // estimator and a re-estimation on another CPU give the same).
+        let (a, b): (Vec<f32>, Vec<f32>) = (0..300)
+            .map(|i| {
+                (
+                    ((i * 37) % 101) as f32 * 0.013 - 0.6,
+                    ((i * 53) % 97) as f32 * 0.021 - 1.0,
+                )
+            })
+            .unzip();
+        for n in [0, 7, 32, 34, 64, 106, 256, 300] {
+            assert_eq!(
+                dot(&a[..n], &b[..n]).to_bits(),
+                dot_lanes(&a[..n], &b[..n]).to_bits(),
+                "{n}"
+            );
         }
         // One at a time or all together: the same bits.
         for (h, o) in hs.iter().zip(&ours) {
