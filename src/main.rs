@@ -157,6 +157,23 @@ struct BridgeSimArgs {
     /// Sensor profile: ideal or bh8-real.
     #[arg(long, default_value = "ideal")]
     profile: String,
+    /// Grasp this many objects: at each closed phase the decision estimate
+    /// (of --model) decides to lift or to re-grasp (shallower when it
+    /// expects more, deeper when fewer) before lifting.
+    #[arg(long, requires = "model")]
+    goal: Option<u32>,
+    /// The model whose decision estimate the goal-seeking grasp uses.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// The method deciding (see `handful estimator --methods`).
+    #[arg(long, default_value = "closing")]
+    goal_method: String,
+    /// Depth change per re-grasp, m.
+    #[arg(long, default_value_t = 0.02)]
+    regrasp_step: f64,
+    /// Re-grasps at most per trial before lifting anyway.
+    #[arg(long, default_value_t = 3)]
+    max_regrasps: u32,
 }
 
 #[derive(Args)]
@@ -756,6 +773,21 @@ fn out(text: &str) -> anyhow::Result<()> {
     }
 }
 
+/// The goal-seeking grasp's estimator, shared with its policy.
+struct SharedDecider<'a>(&'a std::cell::RefCell<handful_estimator::live::Decider>);
+
+impl handful_core::sink::MessageSink for SharedDecider<'_> {
+    fn hand_state(&mut self, m: &handful_core::msg::HandState) {
+        self.0.borrow_mut().hand_state(m);
+    }
+    fn arm_state(&mut self, m: &handful_core::msg::ArmState) {
+        self.0.borrow_mut().arm_state(m);
+    }
+    fn trial_event(&mut self, m: &handful_core::msg::TrialEvent) {
+        self.0.borrow_mut().trial_event(m);
+    }
+}
+
 fn print<T: serde::Serialize + std::fmt::Display>(value: &T, json: bool) -> anyhow::Result<()> {
     if json {
         out(&(serde_json::to_string_pretty(value)? + "\n"))
@@ -956,9 +988,69 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let node = IpcNode::new(&a.bus.robot, "bridge-sim")?;
             let mut sink = IpcSink::new(&node, Delivery::Reliable)?;
             tracing::info!(robot = %a.bus.robot, "bridge sim publishing");
-            let report = run_live(&req, &mut sink, &stop, &mut |trial, label| {
-                tracing::info!(trial, label, "trial done")
-            })?;
+            let report = match a.goal {
+                None => run_live(&req, &mut sink, &stop, &mut |trial, label| {
+                    tracing::info!(trial, label, "trial done")
+                })?,
+                Some(goal) => {
+                    anyhow::ensure!(
+                        (1..=4).contains(&goal),
+                        "--goal {goal}: give 1 to 4 objects"
+                    );
+                    anyhow::ensure!(
+                        a.regrasp_step > 0.0 && a.regrasp_step < 0.2,
+                        "--regrasp-step {}: give a depth change in (0, 0.2) m",
+                        a.regrasp_step
+                    );
+                    let methods = handful_estimator::live::parse_methods(&a.goal_method)
+                        .map_err(|e| anyhow::anyhow!("--goal-method {}: {e}", a.goal_method))?;
+                    anyhow::ensure!(methods.len() == 1, "--goal-method: give one method");
+                    let model_dir = a.model.clone().expect("clap requires --model");
+                    let model = handful_estimator::serve::load_model(&model_dir)?;
+                    anyhow::ensure!(
+                        model.card.object_kind == a.sim.objects,
+                        "--model {} is for {} objects, the pile is of {}",
+                        model_dir.display(),
+                        model.card.object_kind.name(),
+                        a.sim.objects.name()
+                    );
+                    let decider = std::cell::RefCell::new(handful_estimator::live::Decider::new(
+                        model, methods[0],
+                    ));
+                    let mut shared = SharedDecider(&decider);
+                    let mut tee = handful_core::sink::Tee {
+                        a: &mut sink,
+                        b: &mut shared,
+                    };
+                    let (step, max) = (a.regrasp_step, a.max_regrasps);
+                    let mut offset = 0.0f64;
+                    let mut policy = |trial: u64, attempt: u32| -> Option<f64> {
+                        if attempt == 0 {
+                            offset = 0.0;
+                        }
+                        let d = decider.borrow();
+                        let count = d.decided(trial)?;
+                        tracing::info!(trial, attempt, count, goal, "decision");
+                        if count == goal || attempt >= max {
+                            return None;
+                        }
+                        // Expecting more than the goal: grasp shallower.
+                        offset += if count > goal { -step } else { step };
+                        Some(offset)
+                    };
+                    let report = handful_bridge::sim::live::run_live_with(
+                        &req,
+                        &mut tee,
+                        &stop,
+                        &mut |trial, label| tracing::info!(trial, label, "trial done"),
+                        Some(&mut policy),
+                    )?;
+                    if let Some(e) = &decider.borrow().error {
+                        anyhow::bail!("the goal-seeking grasp's estimator: {e}");
+                    }
+                    report
+                }
+            };
             // Let the subscribers take the last messages before we go.
             std::thread::sleep(handful_core::bus::ipc::LINGER);
             if let Some(e) = &sink.first_error {

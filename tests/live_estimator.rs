@@ -513,3 +513,73 @@ fn the_live_bench_times_both_paths_and_reestimation() {
                 .is_none()
     );
 }
+
+#[test]
+fn the_goal_seeking_grasp_regrasps_on_the_decision_and_refuses_bad_goals() {
+    let host = format!("lg{}", std::process::id());
+    let robot = format!("lg{}", std::process::id());
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "bridge", "sim", "--robot", &robot, "--trials", "4", "--rate", "max", "--count", "60",
+            "--seed", "100",
+        ];
+        args.extend_from_slice(extra);
+        Command::new(env!("CARGO_BIN_EXE_handful"))
+            .args(&args)
+            .env("HANDFUL_HOST", &host)
+            .output()
+            .unwrap()
+    };
+    let ball = model("ball");
+    let out = run(&["--goal", "2", "--model", &ball, "--max-regrasps", "2"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let regrasps: Vec<u64> = v["regrasps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r.as_u64().unwrap())
+        .collect();
+    assert_eq!(regrasps.len(), 4);
+    assert!(regrasps.iter().all(|r| *r <= 2), "{regrasps:?}");
+    // Lifting at once is the same run without a goal: no re-grasps.
+    let plain = run(&[]);
+    let p: serde_json::Value = serde_json::from_slice(&plain.stdout).unwrap();
+    assert!(p["regrasps"].as_array().unwrap().iter().all(|r| r == 0));
+    // Each re-grasp is one more decision: the log says so per attempt.
+    let log = String::from_utf8_lossy(&out.stderr);
+    let decisions = log.matches("decision").count() as u64;
+    assert_eq!(
+        decisions,
+        regrasps.iter().map(|r| r + 1).sum::<u64>(),
+        "{log}"
+    );
+    for (args, needle) in [
+        (vec!["--goal", "7", "--model", ball.as_str()], "--goal 7"),
+        (vec!["--goal", "1"], "--model"),
+        (
+            vec!["--goal", "1", "--model", ball.as_str(), "--objects", "cube"],
+            "is for ball objects",
+        ),
+        (
+            vec![
+                "--goal",
+                "1",
+                "--model",
+                ball.as_str(),
+                "--goal-method",
+                "ensemble,force",
+            ],
+            "one method",
+        ),
+    ] {
+        let out = run(&args);
+        assert!(!out.status.success(), "{args:?}");
+        let e = String::from_utf8_lossy(&out.stderr);
+        assert!(e.contains(needle), "{args:?}: {e}");
+    }
+}

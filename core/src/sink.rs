@@ -45,3 +45,32 @@ impl MessageSink for CollectSink {
         self.scenes.push(*m);
     }
 }
+
+/// Hands every message to both sinks, `a` first.
+pub struct Tee<'a> {
+    pub a: &'a mut dyn MessageSink,
+    pub b: &'a mut dyn MessageSink,
+}
+
+impl MessageSink for Tee<'_> {
+    fn hand_state(&mut self, m: &HandState) {
+        self.a.hand_state(m);
+        self.b.hand_state(m);
+    }
+    fn arm_state(&mut self, m: &ArmState) {
+        self.a.arm_state(m);
+        self.b.arm_state(m);
+    }
+    fn trial_event(&mut self, m: &TrialEvent) {
+        self.a.trial_event(m);
+        self.b.trial_event(m);
+    }
+    fn count_estimate(&mut self, m: &CountEstimate) {
+        self.a.count_estimate(m);
+        self.b.count_estimate(m);
+    }
+    fn scene_state(&mut self, m: &SceneState) {
+        self.a.scene_state(m);
+        self.b.scene_state(m);
+    }
+}

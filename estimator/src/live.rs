@@ -234,6 +234,62 @@ pub fn estimate(
     Ok(out)
 }
 
+/// The decision estimates of a source's trials as they happen, for a grasp
+/// policy in the source's own process (`handful bridge sim --goal K`): a
+/// sink fed the source's messages in the order it makes them, running the
+/// live tracker and estimating each `closed` phase with one method.
+pub struct Decider {
+    tracker: Tracker,
+    model: Model,
+    method: &'static str,
+    /// The latest decision, and an error that stopped deciding.
+    pub last: Option<CountEstimate>,
+    pub error: Option<String>,
+}
+
+impl Decider {
+    /// `method` as [`parse_methods`] gives it.
+    pub fn new(model: Model, method: &'static str) -> Self {
+        Decider {
+            // Only decisions: per-frame work is never asked for.
+            tracker: Tracker::new("policy", model.card.object_kind, u64::MAX),
+            model,
+            method,
+            last: None,
+            error: None,
+        }
+    }
+
+    /// The class the latest decision of `trial_id` says, as the
+    /// evaluation scores it (the count, or the rounded expected count for
+    /// regression methods).
+    pub fn decided(&self, trial_id: u64) -> Option<u32> {
+        let e = self.last.filter(|e| e.trial_id == trial_id && e.valid)?;
+        Some(crate::class_of(crate::evaluate::point(self.method, &e)) as u32)
+    }
+}
+
+impl handful_core::sink::MessageSink for Decider {
+    fn hand_state(&mut self, m: &HandState) {
+        let _ = self.tracker.hand(m);
+    }
+    fn arm_state(&mut self, m: &ArmState) {
+        self.tracker.arm(m);
+    }
+    fn trial_event(&mut self, m: &TrialEvent) {
+        match self.tracker.event(m) {
+            Ok(Some(w)) if w.decision => {
+                match estimate(&self.model, std::slice::from_ref(&w), &[self.method]) {
+                    Ok(e) => self.last = e.first().copied(),
+                    Err(e) => self.error = Some(e.to_string()),
+                }
+            }
+            Ok(_) => {}
+            Err(e) => self.error = Some(e.to_string()),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

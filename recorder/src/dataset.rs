@@ -229,7 +229,12 @@ pub fn read_trials(
                         p.label = e.label.get();
                     }
                     match e.phase {
-                        TrialPhase::Approach => p.in_closing = true,
+                        TrialPhase::Approach => {
+                            // A re-grasp approaches again: its closing
+                            // phase starts over (as the live tracker's).
+                            p.in_closing = true;
+                            p.closing.clear();
+                        }
                         TrialPhase::Closed => {
                             p.in_closing = false;
                             p.before = latest.frame();

@@ -535,6 +535,22 @@ impl SimHand {
         self.set_targets(world, false);
     }
 
+    /// Opens toward the pre-shape: every motor engaged at the inner-link
+    /// angle of `pre` (its joints as [`preshape`] gives them), the links
+    /// then springing there over the next steps.
+    pub fn open_to(&mut self, world: &mut SimWorld, pre: &[f64; HAND_JOINTS]) {
+        for f in Finger::ALL {
+            let (ii, _) = f.joint_indices();
+            self.motors[f.index()] = FingerMotor {
+                angle: pre[ii],
+                clutch: Clutch::Engaged,
+                stalled: false,
+                lagging: 0,
+            };
+        }
+        self.set_targets(world, false);
+    }
+
     /// Motors engaged, at the current inner-link angles.
     pub fn reset_motors(&mut self) {
         for f in Finger::ALL {

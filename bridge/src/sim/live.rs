@@ -44,6 +44,8 @@ pub struct LiveReport {
     /// Messages handed to the sink.
     pub messages: u64,
     pub labels: Vec<u32>,
+    /// Re-grasps of each trial (all 0 without a grasp policy).
+    pub regrasps: Vec<u32>,
     pub sim_seconds: f64,
     pub wall_seconds: f64,
 }
@@ -144,6 +146,18 @@ pub fn run_live(
     stop: &AtomicBool,
     on_trial: &mut dyn FnMut(u64, u32),
 ) -> Result<LiveReport, SimError> {
+    run_live_with(req, sink, stop, on_trial, None)
+}
+
+/// [`run_live`] with a grasp policy at each `closed` phase (see
+/// [`Simulator::run_trial_with`]).
+pub fn run_live_with(
+    req: &LiveRequest,
+    sink: &mut dyn MessageSink,
+    stop: &AtomicBool,
+    on_trial: &mut dyn FnMut(u64, u32),
+    mut policy: Option<&mut dyn FnMut(u64, u32) -> Option<f64>>,
+) -> Result<LiveReport, SimError> {
     let profile = SensorProfile::by_name(&req.profile)?;
     let config = req.config.with_pile(req.objects, req.count);
     SimWorld::check_fits(&config.bin, &config.pile)?;
@@ -176,7 +190,16 @@ pub fn run_live(
         let seed = req.seed.wrapping_add(i);
         let (_, pile) = SimWorld::drop_pile(config.bin, config.pile, config.physics, seed)?;
         let start = TrialStart::new(i, seed, epoch_ns);
-        let out = sim.run_trial(&pile, &plan, &profile, start, &mut paced)?;
+        let out = sim.run_trial_with(
+            &pile,
+            &plan,
+            &profile,
+            start,
+            &mut paced,
+            policy
+                .as_mut()
+                .map(|p| &mut **p as &mut dyn FnMut(u64, u32) -> Option<f64>),
+        )?;
         // The next trial starts one step after this one's last message.
         epoch_ns += (out.sim_seconds * 1e9) as u64 + (config.physics.dt * 1e9) as u64;
         if stop.load(Ordering::Relaxed) {
@@ -184,6 +207,7 @@ pub fn run_live(
         }
         report.trials += 1;
         report.labels.push(out.label);
+        report.regrasps.push(out.regrasps);
         report.sim_seconds += out.sim_seconds;
         on_trial(i, out.label);
         i += 1;

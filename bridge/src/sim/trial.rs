@@ -71,12 +71,17 @@ pub struct Frame {
     pub arm: ArmState,
 }
 
+/// How far the opened hand rises before a re-grasp descends again, m.
+pub const REGRASP_RISE: f64 = 0.03;
+
 /// What one trial came to.
 #[derive(Clone, Debug, Serialize)]
 pub struct TrialOutcome {
     pub trial_id: u64,
     /// Objects still held after the lift and hold.
     pub label: u32,
+    /// Re-grasps a policy asked for before the lift.
+    pub regrasps: u32,
     /// Objects touching the hand in the before-lift frame.
     pub in_contact_before_lift: u32,
     pub before_lift: Frame,
@@ -230,6 +235,18 @@ impl Simulator {
         Ok([start_z, bottom_z, lift_z])
     }
 
+    /// The lowest hand frame height a grasp of `plan` may go to (its
+    /// lowest point at the floor clearance).
+    fn deepest_bottom(&self, plan: &GraspPlan) -> f64 {
+        let joints = preshape(&self.hand, plan.spread, plan.fingers);
+        let probe = SimHand::probe_clearance(
+            &self.hand,
+            &self.hand_pose(plan.x, plan.y, 0.0, plan.yaw),
+            &joints,
+        );
+        self.config.bin.floor_z() + self.config.protocol.floor_clearance - probe
+    }
+
     /// Runs one trial on a settled pile.
     pub fn run_trial(
         &self,
@@ -238,6 +255,25 @@ impl Simulator {
         profile: &SensorProfile,
         start: TrialStart,
         sink: &mut dyn MessageSink,
+    ) -> Result<TrialOutcome, SimError> {
+        self.run_trial_with(pile, plan, profile, start, sink, None)
+    }
+
+    /// [`Simulator::run_trial`] with a grasp policy: at each `closed`
+    /// phase `policy(trial_id, attempt)` says lift (None) or re-grasp with
+    /// the grasp depth changed by `dz` m (Some; positive = deeper): the
+    /// hand opens to its pre-shape while rising [`REGRASP_RISE`], descends
+    /// again (a new `approach` event) to the new depth (kept within the
+    /// pile and above the floor clearance) and closes again (a new
+    /// `closed` event).
+    pub fn run_trial_with(
+        &self,
+        pile: &PileSnapshot,
+        plan: &GraspPlan,
+        profile: &SensorProfile,
+        start: TrialStart,
+        sink: &mut dyn MessageSink,
+        mut policy: Option<&mut dyn FnMut(u64, u32) -> Option<f64>>,
     ) -> Result<TrialOutcome, SimError> {
         let TrialStart {
             trial_id,
@@ -312,9 +348,45 @@ impl Simulator {
             run.step_to(bottom)?;
         }
         run.hand.hold(&mut run.world);
-        let before = run.publish();
-        let in_contact = run.readout.touching.len() as u32;
+        let mut before = run.publish();
+        let mut in_contact = run.readout.touching.len() as u32;
         run.event(TrialPhase::Closed, None);
+
+        // Re-grasps, while the policy asks for them.
+        let mut regrasps = 0u32;
+        let floor_z = bottom_z.min(self.deepest_bottom(plan));
+        let mut at_z = bottom_z;
+        while let Some(dz) = policy.as_mut().and_then(|p| p(trial_id, regrasps)) {
+            regrasps += 1;
+            run.hand.open_to(&mut run.world, &joints);
+            let rise_to = at_z + REGRASP_RISE;
+            while z < rise_to {
+                z = (z + cfg.protocol.lift_speed * dt).min(rise_to);
+                let pose = self.hand_pose(plan.x, plan.y, z, plan.yaw);
+                run.step_to(pose)?;
+            }
+            at_z = (bottom_z - dz).clamp(floor_z, start_z - REGRASP_RISE);
+            run.event(TrialPhase::Approach, None);
+            while z > at_z {
+                z = (z - cfg.protocol.descend_speed * dt).max(at_z);
+                let pose = self.hand_pose(plan.x, plan.y, z, plan.yaw);
+                run.step_to(pose)?;
+            }
+            run.hand.reset_motors();
+            let here = run.hand.pose;
+            for _ in 0..max_steps {
+                if run.hand.all_stalled() {
+                    break;
+                }
+                run.hand.close_step(&mut run.world, dt);
+                run.step_to(here)?;
+            }
+            run.hand.hold(&mut run.world);
+            before = run.publish();
+            in_contact = run.readout.touching.len() as u32;
+            run.event(TrialPhase::Closed, None);
+        }
+        let lift_z = lift_z + (at_z - bottom_z);
 
         // Lift and hold. Once the hand's lowest point is clear of the pile
         // by one object, what stays in the pile can no longer support what
@@ -358,6 +430,7 @@ impl Simulator {
         Ok(TrialOutcome {
             trial_id,
             label,
+            regrasps,
             in_contact_before_lift: in_contact,
             before_lift: before,
             after_lift: after,
