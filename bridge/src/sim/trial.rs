@@ -326,31 +326,11 @@ impl Simulator {
         run.event(TrialPhase::Start, None);
         run.publish();
 
-        // Approach: straight down into the pile.
-        run.event(TrialPhase::Approach, None);
+        // Approach straight down into the pile, close until every finger
+        // stalls, and report the closed grasp.
         let dt = cfg.physics.dt;
         let mut z = start_z;
-        while z > bottom_z {
-            z = (z - cfg.protocol.descend_speed * dt).max(bottom_z);
-            let pose = self.hand_pose(plan.x, plan.y, z, plan.yaw);
-            run.step_to(pose)?;
-        }
-
-        // Close until every finger stalls.
-        run.hand.reset_motors();
-        let bottom = run.hand.pose;
-        let max_steps = (cfg.drive.max_close_time / dt).ceil() as u64;
-        for _ in 0..max_steps {
-            if run.hand.all_stalled() {
-                break;
-            }
-            run.hand.close_step(&mut run.world, dt);
-            run.step_to(bottom)?;
-        }
-        run.hand.hold(&mut run.world);
-        let mut before = run.publish();
-        let mut in_contact = run.readout.touching.len() as u32;
-        run.event(TrialPhase::Closed, None);
+        let (mut before, mut in_contact) = run.grasp(plan, &mut z, bottom_z)?;
 
         // Re-grasps, while the policy asks for them.
         let mut regrasps = 0u32;
@@ -366,25 +346,7 @@ impl Simulator {
                 run.step_to(pose)?;
             }
             at_z = (bottom_z - dz).clamp(floor_z, start_z - REGRASP_RISE);
-            run.event(TrialPhase::Approach, None);
-            while z > at_z {
-                z = (z - cfg.protocol.descend_speed * dt).max(at_z);
-                let pose = self.hand_pose(plan.x, plan.y, z, plan.yaw);
-                run.step_to(pose)?;
-            }
-            run.hand.reset_motors();
-            let here = run.hand.pose;
-            for _ in 0..max_steps {
-                if run.hand.all_stalled() {
-                    break;
-                }
-                run.hand.close_step(&mut run.world, dt);
-                run.step_to(here)?;
-            }
-            run.hand.hold(&mut run.world);
-            before = run.publish();
-            in_contact = run.readout.touching.len() as u32;
-            run.event(TrialPhase::Closed, None);
+            (before, in_contact) = run.grasp(plan, &mut z, at_z)?;
         }
         let lift_z = lift_z + (at_z - bottom_z);
 
@@ -477,6 +439,40 @@ impl Run<'_> {
             source: LabelSource::Sim,
         };
         self.sink.trial_event(&e);
+    }
+
+    /// An approach event, the hand straight down from `z` to `bottom_z`,
+    /// closing until every finger stalls (or the close time is up), the
+    /// grasp held: its frame and how many objects touch, after a closed
+    /// event.
+    fn grasp(
+        &mut self,
+        plan: &GraspPlan,
+        z: &mut f64,
+        bottom_z: f64,
+    ) -> Result<(Frame, u32), SimError> {
+        let sim = self.sim;
+        let dt = sim.config.physics.dt;
+        self.event(TrialPhase::Approach, None);
+        while *z > bottom_z {
+            *z = (*z - sim.config.protocol.descend_speed * dt).max(bottom_z);
+            self.step_to(sim.hand_pose(plan.x, plan.y, *z, plan.yaw))?;
+        }
+        self.hand.reset_motors();
+        let bottom = self.hand.pose;
+        let max_steps = (sim.config.drive.max_close_time / dt).ceil() as u64;
+        for _ in 0..max_steps {
+            if self.hand.all_stalled() {
+                break;
+            }
+            self.hand.close_step(&mut self.world, dt);
+            self.step_to(bottom)?;
+        }
+        self.hand.hold(&mut self.world);
+        let frame = self.publish();
+        let in_contact = self.readout.touching.len() as u32;
+        self.event(TrialPhase::Closed, None);
+        Ok((frame, in_contact))
     }
 
     /// One physics step with the palm moving to `pose`.
