@@ -5,81 +5,56 @@
 //! model for the wrong objects refused.
 
 mod common;
-use common::{handful, tmp};
+use common::{finish, handful, handful_on, signal, start_ready, tmp, Guard};
 
 use std::io::{BufRead, BufReader};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
 fn model(name: &str) -> String {
     format!("{}/models/{name}", env!("CARGO_MANIFEST_DIR"))
 }
 
-/// A child killed if the test fails before it ends.
-struct Guard(Option<Child>);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        if let Some(c) = self.0.as_mut() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-impl Guard {
-    fn take(&mut self) -> Child {
-        self.0.take().unwrap()
-    }
-}
-
-/// `handful args` with this test's host id, started once its log says
-/// `ready`; stdout piped.
+/// `handful args` on `host`, once its log says `ready`.
 fn start(host: &str, args: &[&str], ready: &str) -> Guard {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_handful"))
-        .args(args)
-        .env("HANDFUL_HOST", host)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut err = BufReader::new(child.stderr.take().unwrap());
-    let mut line = String::new();
-    loop {
-        line.clear();
-        assert!(
-            err.read_line(&mut line).unwrap() > 0,
-            "{args:?} ended before {ready:?}"
-        );
-        if line.contains(ready) {
-            break;
-        }
+    start_ready(handful_on(host, args), Some(ready))
+}
+
+/// `handful reestimate` of `file` with the ball model into `out`; its
+/// JSON report.
+fn reestimate(
+    file: &std::path::Path,
+    out: &std::path::Path,
+    methods: &str,
+    report: bool,
+) -> serde_json::Value {
+    let (file, out) = (file.to_str().unwrap(), out.to_str().unwrap());
+    let ball = model("ball");
+    let mut args = vec![
+        "reestimate",
+        "--model",
+        &ball,
+        file,
+        "--out",
+        out,
+        "--methods",
+        methods,
+        "--json",
+    ];
+    if report {
+        args.push("--report");
     }
-    std::thread::spawn(move || for _ in err.lines() {});
-    Guard(Some(child))
+    let re = handful(&args);
+    assert!(
+        re.status.success(),
+        "{}",
+        String::from_utf8_lossy(&re.stderr)
+    );
+    serde_json::from_slice(&re.stdout).unwrap()
 }
 
 fn as_str(v: &[String]) -> Vec<&str> {
     v.iter().map(String::as_str).collect()
-}
-
-fn signal(pid: u32, sig: i32) {
-    let ok = Command::new("kill")
-        .args([format!("-{sig}"), pid.to_string()])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok);
-}
-
-/// SIGINT, then the JSON report the process prints.
-fn finish(mut g: Guard) -> serde_json::Value {
-    let child = g.take();
-    signal(child.id(), 2);
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "exit {:?}", out.status);
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
 }
 
 fn bridge(host: &str, robot: &str, trials: &str, rate: &str) -> serde_json::Value {
@@ -205,24 +180,7 @@ fn live_and_offline_estimates_agree_bit_for_bit_and_a_reload_loses_nothing() {
 
     // Offline, the same recording through the same model.
     let out = dir.join("re");
-    let re = handful(&[
-        "reestimate",
-        "--model",
-        &model("ball"),
-        file.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--methods",
-        "ensemble,closing,force,volume",
-        "--report",
-        "--json",
-    ]);
-    assert!(
-        re.status.success(),
-        "{}",
-        String::from_utf8_lossy(&re.stderr)
-    );
-    let re: serde_json::Value = serde_json::from_slice(&re.stdout).unwrap();
+    let re = reestimate(&file, &out, "ensemble,closing,force,volume", true);
     assert_eq!(re["frames"].as_u64().unwrap(), frames, "{re}");
     let v = estimates(&out.join("run.mcap"));
     let (live, new) = (&v["live"], &v["new"]);
@@ -353,22 +311,7 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
     // The decisions of the trials the second estimator saw whole are the
     // offline ones.
     let out = dir.join("re");
-    let re = handful(&[
-        "reestimate",
-        "--model",
-        &model("ball"),
-        file.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-        "--methods",
-        "ensemble",
-        "--json",
-    ]);
-    assert!(
-        re.status.success(),
-        "{}",
-        String::from_utf8_lossy(&re.stderr)
-    );
+    reestimate(&file, &out, "ensemble", false);
     let v = estimates(&out.join("run.mcap"));
     let live = decisions(&v["live"]);
     let new: std::collections::BTreeMap<_, _> = decisions(&v["new"]).into_iter().collect();

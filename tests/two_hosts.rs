@@ -7,10 +7,10 @@
 //! stores. Needs root for `ip netns` (CI runs as root).
 
 mod common;
-use common::{handful, tmp};
+use common::{finish, free_port, handful, handful_on, signal, start_ready, tmp, Guard};
 
 use std::io::{BufRead, BufReader, Read};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn bin() -> &'static str {
@@ -73,52 +73,14 @@ impl Drop for Hosts {
     }
 }
 
-/// A process killed if the test fails before it ends.
-struct Guard(Option<Child>);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        if let Some(c) = self.0.as_mut() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-}
-
-impl Guard {
-    fn take(&mut self) -> Child {
-        self.0.take().unwrap()
-    }
-}
-
-/// `handful args` inside namespace `ns` as host `host`; stdout piped,
-/// stderr forwarded to a thread that waits for `ready` (if given) and
-/// then keeps draining.
+/// `handful args` inside namespace `ns` as host `host`, once its log says
+/// `ready` (if given).
 fn start_in(ns: &str, host: &str, args: &[&str], ready: Option<&str>) -> Guard {
-    let mut child = Command::new("ip")
-        .args(["netns", "exec", ns, bin()])
+    let mut cmd = Command::new("ip");
+    cmd.args(["netns", "exec", ns, bin()])
         .args(args)
-        .env("HANDFUL_HOST", host)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut err = BufReader::new(child.stderr.take().unwrap());
-    if let Some(word) = ready {
-        let mut line = String::new();
-        loop {
-            line.clear();
-            assert!(
-                err.read_line(&mut line).unwrap() > 0,
-                "{args:?} ended before {word:?}"
-            );
-            if line.contains(word) {
-                break;
-            }
-        }
-    }
-    std::thread::spawn(move || for _ in err.lines() {});
-    Guard(Some(child))
+        .env("HANDFUL_HOST", host);
+    start_ready(cmd, ready)
 }
 
 fn in_ns(ns: &str, host: &str, args: &[&str]) -> std::process::Output {
@@ -128,18 +90,6 @@ fn in_ns(ns: &str, host: &str, args: &[&str]) -> std::process::Output {
         .env("HANDFUL_HOST", host)
         .output()
         .unwrap()
-}
-
-fn signal(child: &Child, sig: i32) {
-    run("kill", &[&format!("-{sig}"), &child.id().to_string()]);
-}
-
-fn stdout_json(child: Child) -> serde_json::Value {
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "exit {:?}", out.status);
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!("{e}: {}", String::from_utf8_lossy(&out.stdout));
-    })
 }
 
 /// Per-topic counts of an MCAP file, and whether each sensor topic's seq
@@ -224,7 +174,7 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
     let file = tmp("two-hosts").join("far.mcap");
 
     // Host A (the robot PC): its gateway listens on the link.
-    let mut gw_a = start_in(
+    let gw_a = start_in(
         a,
         &host_a,
         &[
@@ -239,7 +189,7 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
         Some("gateway up"),
     );
     // Host B (the lab PC): its gateway connects across and listens locally.
-    let mut gw_b = start_in(
+    let gw_b = start_in(
         b,
         &host_b,
         &[
@@ -255,7 +205,7 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
         ],
         Some("gateway up"),
     );
-    let mut rec = start_in(
+    let rec = start_in(
         b,
         &host_b,
         &[
@@ -345,16 +295,11 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
 
     // Wait for the recorder to have everything, then stop all cleanly.
     std::thread::sleep(Duration::from_secs(1));
-    let rec_child = rec.take();
-    signal(&rec_child, 2);
-    let report = stdout_json(rec_child);
+    let report = finish(rec);
     let echo_child = echo.take();
-    signal(&echo_child, 2);
+    signal(echo_child.id(), 2);
     let echoed = echo_child.wait_with_output().unwrap();
-    let (ga, gb) = (gw_a.take(), gw_b.take());
-    signal(&ga, 2);
-    signal(&gb, 2);
-    let (counts_a, counts_b) = (stdout_json(ga), stdout_json(gb));
+    let (counts_a, counts_b) = (finish(gw_a), finish(gw_b));
 
     // Everything published on A is recorded on B once, in order, plus the label.
     assert_eq!(report["messages"], published + 1, "{report}");
@@ -488,36 +433,11 @@ fn a_python_zenoh_client_reads_our_schema_and_labels_a_trial() {
     let schemas = dir.join("schemas");
     let out = handful(&["schema", "--out", schemas.to_str().unwrap()]);
     assert!(out.status.success());
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_port();
     let meet = format!("tcp/127.0.0.1:{port}");
     let host = format!("pyhost{pid}");
-    let spawn = |args: &[&str], ready: Option<&str>| -> Guard {
-        let mut child = Command::new(bin())
-            .args(args)
-            .env("HANDFUL_HOST", &host)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut err = BufReader::new(child.stderr.take().unwrap());
-        if let Some(word) = ready {
-            let mut line = String::new();
-            loop {
-                line.clear();
-                assert!(err.read_line(&mut line).unwrap() > 0, "{args:?} ended");
-                if line.contains(word) {
-                    break;
-                }
-            }
-        }
-        std::thread::spawn(move || for _ in err.lines() {});
-        Guard(Some(child))
-    };
-    let mut gw = spawn(
+    let spawn = |args: &[&str], ready: Option<&str>| start_ready(handful_on(&host, args), ready);
+    let gw = spawn(
         &[
             "gateway",
             "--robot",
@@ -530,7 +450,7 @@ fn a_python_zenoh_client_reads_our_schema_and_labels_a_trial() {
         Some("gateway up"),
     );
     let file = dir.join("py.mcap");
-    let mut rec = spawn(
+    let rec = spawn(
         &[
             "record",
             "--robot",
@@ -607,12 +527,8 @@ fn a_python_zenoh_client_reads_our_schema_and_labels_a_trial() {
     assert!(seq.windows(2).all(|w| w[1] == w[0] + 1), "{seq:?}");
 
     std::thread::sleep(Duration::from_millis(500));
-    let rec_child = rec.take();
-    signal(&rec_child, 2);
-    let _ = stdout_json(rec_child);
-    let g = gw.take();
-    signal(&g, 2);
-    let counts = stdout_json(g);
+    let _ = finish(rec);
+    let counts = finish(gw);
     let inspected = handful(&["inspect", file.to_str().unwrap(), "--json"]);
     let files: serde_json::Value = serde_json::from_slice(&inspected.stdout).unwrap();
     let t0 = files[0]["trials"]

@@ -82,3 +82,35 @@ pub fn interrupt(p: &mut Proc) -> anyhow::Result<std::process::Output> {
     let child = p.0.take().expect("running");
     Ok(child.wait_with_output()?)
 }
+
+/// Two "hosts" on this machine joined over Zenoh: a `handful gateway` with
+/// host id `host_a` listening on a free loopback port, one with `host_b`
+/// connected to it, both up. Returns them and the endpoint (for the other
+/// processes of the benchmark to connect to).
+pub fn gateway_pair(
+    exe: &Path,
+    robot: &str,
+    host_a: &str,
+    host_b: &str,
+) -> anyhow::Result<(Proc, Proc, String)> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let args = |flag: &str| -> Vec<String> {
+        [
+            "gateway",
+            "--robot",
+            robot,
+            flag,
+            &endpoint,
+            "--no-multicast-scouting",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let a = spawn_ready(exe, host_a, &args("-l"), "gateway up")?;
+    let b = spawn_ready(exe, host_b, &args("-e"), "gateway up")?;
+    Ok((a, b, endpoint))
+}

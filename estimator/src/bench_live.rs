@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use handful_core::bus::ipc::{Delivery, IpcNode, LINGER};
 use handful_core::msg::{ArmState, CountEstimate, HandState};
-use handful_core::process::{interrupt, spawn_ready, Proc};
+use handful_core::process::{gateway_pair, interrupt, spawn_ready, Proc};
 use handful_core::topic::RobotName;
 
 #[derive(Clone, Debug, Serialize)]
@@ -193,37 +193,8 @@ pub fn bench_live(req: &LiveBenchRequest) -> anyhow::Result<LiveBench> {
     // Two hosts: the estimator behind both gateways.
     let robot: RobotName = format!("bm{pid}").parse()?;
     let (host_a, host_b) = (format!("bmA{pid}"), format!("bmB{pid}"));
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
     let r = robot.to_string();
-    let _gw_a = spawn_ready(
-        &req.exe,
-        &host_a,
-        &s(&[
-            "gateway",
-            "--robot",
-            &r,
-            "-l",
-            &endpoint,
-            "--no-multicast-scouting",
-        ]),
-        "gateway up",
-    )?;
-    let _gw_b = spawn_ready(
-        &req.exe,
-        &host_b,
-        &s(&[
-            "gateway",
-            "--robot",
-            &r,
-            "-e",
-            &endpoint,
-            "--no-multicast-scouting",
-        ]),
-        "gateway up",
-    )?;
+    let (_gw_a, _gw_b, endpoint) = gateway_pair(&req.exe, &r, &host_a, &host_b)?;
     let mut est = spawn_ready(
         &req.exe,
         &host_b,

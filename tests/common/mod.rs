@@ -46,3 +46,85 @@ pub fn tmp(name: &str) -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
+
+/// A child process killed if the test fails before it ends.
+pub struct Guard(pub Option<std::process::Child>);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Guard {
+    /// The child, no longer killed on drop.
+    pub fn take(&mut self) -> std::process::Child {
+        self.0.take().expect("still running")
+    }
+}
+
+/// Starts `cmd` (stdout and stderr piped) and returns once a line of its
+/// log contains `ready` (at once for None); its log is drained from then
+/// on, so it never blocks on a full pipe.
+pub fn start_ready(mut cmd: Command, ready: Option<&str>) -> Guard {
+    use std::io::{BufRead, BufReader};
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start the process");
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    if let Some(word) = ready {
+        let mut line = String::new();
+        loop {
+            line.clear();
+            assert!(
+                err.read_line(&mut line).unwrap() > 0,
+                "{cmd:?} ended before it logged {word:?}"
+            );
+            if line.contains(word) {
+                break;
+            }
+        }
+    }
+    std::thread::spawn(move || for _ in err.lines() {});
+    Guard(Some(child))
+}
+
+/// `handful args` with host id `host` (its own iceoryx2 domain).
+pub fn handful_on(host: &str, args: &[&str]) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_handful"));
+    cmd.args(args).env("HANDFUL_HOST", host);
+    cmd
+}
+
+/// Sends signal `sig` to process `pid` with the kill command.
+pub fn signal(pid: u32, sig: i32) {
+    let ok = Command::new("kill")
+        .args([format!("-{sig}"), pid.to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "kill -{sig} {pid}");
+}
+
+/// SIGINT, then the JSON report the process prints at its clean end.
+pub fn finish(mut g: Guard) -> Value {
+    let child = g.take();
+    signal(child.id(), 2);
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "exit {:?}", out.status);
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
+}
+
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}

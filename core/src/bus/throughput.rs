@@ -17,7 +17,7 @@ use crate::bus::net::open_session;
 use crate::bus::presence::snapshots;
 use crate::bus::BusArgs;
 use crate::msg::HandState;
-use crate::process::{interrupt, spawn_ready as spawn};
+use crate::process::{gateway_pair, interrupt, spawn_ready as spawn};
 use crate::topic::RobotName;
 
 #[derive(Clone, Debug, Serialize)]
@@ -56,38 +56,9 @@ pub fn bench_throughput(
     let pid = std::process::id();
     let robot: RobotName = format!("tp{pid}").parse()?;
     let (host_a, host_b) = (format!("tpA{pid}"), format!("tpB{pid}"));
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     let r = robot.to_string();
-    let _gw_a = spawn(
-        exe,
-        &host_a,
-        &s(&[
-            "gateway",
-            "--robot",
-            &r,
-            "-l",
-            &endpoint,
-            "--no-multicast-scouting",
-        ]),
-        "gateway up",
-    )?;
-    let _gw_b = spawn(
-        exe,
-        &host_b,
-        &s(&[
-            "gateway",
-            "--robot",
-            &r,
-            "-e",
-            &endpoint,
-            "--no-multicast-scouting",
-        ]),
-        "gateway up",
-    )?;
+    let (_gw_a, _gw_b, endpoint) = gateway_pair(exe, &r, &host_a, &host_b)?;
     let file: PathBuf = dir.join(format!("throughput-{}.mcap", target_hz as u64));
     // The bench's own file from an earlier run (the recorder never
     // overwrites).
