@@ -27,7 +27,7 @@ use handful_core::msg::{write_json_schemas, MessageInfo, ObjectKind};
 use handful_core::process::stop_flag;
 use handful_core::report::{self, parse_list, AngleUnit};
 use handful_core::sink::NullSink;
-use handful_core::topic::Topic;
+use handful_core::topic::{RobotName, Topic};
 use handful_estimator::evaluate::EvalSplit;
 use handful_estimator::train::{train, Progress, TrainRequest};
 use handful_recorder::bench::bench_trial_log;
@@ -36,6 +36,8 @@ use handful_recorder::inspect::inspect_file;
 use handful_recorder::live::{record, RecordRequest, SplitFiles};
 use handful_recorder::recover::recover;
 use handful_recorder::{Compression, SessionInfo, TrialLogWriter};
+use handful_viewer::plot::plot_trial;
+use handful_viewer::{view_files, view_live, PaintOptions, ViewRequest};
 
 /// How many objects will a Barrett hand hold after the lift? Sensing,
 /// estimation and logging around a simulated or real BH8-282 on a UR5e.
@@ -52,6 +54,10 @@ struct Cli {
 #[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Command {
+    /// The whole system on this host: gateway, sim bridge, live estimator,
+    /// recorder and viewer as processes; a line per trial, a final table,
+    /// and trials.mcap, session.rrd, summary.json, report.md in runs/.
+    Demo(DemoArgs),
     /// Ask the hand and arm models: forward and inverse kinematics,
     /// grasp-volume points, tactile cell poses.
     #[command(subcommand)]
@@ -107,9 +113,91 @@ enum Command {
     /// Write labelled trials as CSV (one row per trial: split, label, the
     /// paper's 106 inputs, the wrist, the closing phase) for other tools.
     Export(ExportArgs),
+    /// Write a Rerun recording (.rrd, no window): live from this host's
+    /// bus until Ctrl-C or --trials, or offline from trial logs (--from).
+    View(ViewArgs),
+    /// Pictures (PNG) of recorded data.
+    #[command(subcommand)]
+    Plot(PlotCommand),
     /// Benchmarks, each beside its reference in the same run.
     #[command(subcommand)]
     Bench(BenchCommand),
+}
+
+#[derive(Args)]
+struct DemoArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// Object kind in the pile: ball, cube or foam-cube.
+    #[arg(long, default_value = "ball")]
+    objects: ObjectKind,
+    #[arg(long, default_value_t = 10)]
+    trials: u64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Sensor profile: ideal or bh8-real.
+    #[arg(long, default_value = "ideal")]
+    profile: String,
+    /// Re-grasp before lifting until the decision estimate says K.
+    #[arg(long)]
+    goal: Option<u32>,
+    /// The run directory (default runs/<UTC timestamp>).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Where the shipped models are (default models/ here, else the
+    /// repository's).
+    #[arg(long)]
+    models: Option<PathBuf>,
+    /// Print the summary as JSON at the end (the per-trial lines go to
+    /// stderr).
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct ViewArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// The .rrd file to write (never overwritten).
+    #[arg(long)]
+    out: PathBuf,
+    /// Convert these MCAP trial logs instead of viewing the bus.
+    #[arg(long, num_args = 1.., value_name = "IN.mcap")]
+    from: Vec<PathBuf>,
+    /// Stop once this many trials have ended (live).
+    #[arg(long, conflicts_with = "from")]
+    trials: Option<u64>,
+    /// Pressure at the top of the tactile colour scale, N/cm^2.
+    #[arg(long, default_value_t = 2.0)]
+    pressure_full_scale: f64,
+    /// Print the report as JSON at the end.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand)]
+enum PlotCommand {
+    /// One trial of a trial log: its tactile pads at the decision and after
+    /// the lift, its joints, and each method's estimate against the label.
+    Trial(PlotTrialArgs),
+}
+
+#[derive(Args)]
+struct PlotTrialArgs {
+    /// The trial log.
+    file: PathBuf,
+    /// The trial's id.
+    #[arg(long)]
+    trial: u64,
+    /// The robot, when the file holds several (default: the first with
+    /// that trial).
+    #[arg(long)]
+    robot: Option<RobotName>,
+    /// Directory for the PNGs.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -386,6 +474,9 @@ enum BenchCommand {
     /// estimator process, on one host and across two; the re-estimation
     /// rate over recordings.
     Live(BenchLiveArgs),
+    /// The viewer: MCAP -> .rrd conversion beside a plain decode, .rrd
+    /// size per trial, and a live viewer's backlog on a realtime bridge.
+    View(BenchViewArgs),
     /// Training time per epoch in candle beside PyTorch on the same data,
     /// and a model's per-frame inference latency.
     Estimator(BenchEstimatorArgs),
@@ -399,6 +490,21 @@ struct BenchBusArgs {
     /// Publish rate, Hz.
     #[arg(long, default_value_t = 1000.0)]
     rate: f64,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct BenchViewArgs {
+    /// Trials recorded (fast sim) for the conversion.
+    #[arg(long, default_value_t = 10)]
+    trials: u64,
+    /// Seconds of the live part.
+    #[arg(long, default_value_t = 60.0)]
+    live_seconds: f64,
+    /// Scratch directory for the files.
+    #[arg(long, default_value = "target/bench-view")]
+    dir: PathBuf,
     #[arg(long)]
     json: bool,
 }
@@ -896,6 +1002,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 a.json,
             )
         }
+        Command::Bench(BenchCommand::View(a)) => {
+            anyhow::ensure!(
+                a.trials > 0 && a.live_seconds > 0.0 && a.live_seconds.is_finite(),
+                "--trials and --live-seconds must be positive"
+            );
+            let req = handful_viewer::bench::BenchViewRequest {
+                exe: std::env::current_exe()?,
+                dir: a.dir,
+                trials: a.trials,
+                live_seconds: a.live_seconds,
+            };
+            print(&handful_viewer::bench::bench_view(&req)?, a.json)
+        }
         Command::Bench(BenchCommand::Live(a)) => {
             let req = handful_estimator::bench_live::LiveBenchRequest {
                 exe: std::env::current_exe()?,
@@ -1087,6 +1206,118 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     report.trials,
                     report.files.join(", ")
                 ))
+            }
+        }
+        Command::Demo(a) => {
+            a.bus.validate()?;
+            anyhow::ensure!(a.trials > 0, "--trials must be at least 1");
+            anyhow::ensure!(
+                ["ideal", "bh8-real"].contains(&a.profile.as_str()),
+                "--profile {:?}: choose ideal or bh8-real",
+                a.profile
+            );
+            let models = a.models.unwrap_or_else(|| {
+                let here = PathBuf::from("models");
+                if here.is_dir() {
+                    here
+                } else {
+                    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models")
+                }
+            });
+            let req = handful::demo::DemoRequest {
+                exe: std::env::current_exe()?,
+                out: a.out,
+                objects: a.objects,
+                trials: a.trials,
+                seed: a.seed,
+                profile: a.profile,
+                goal: a.goal,
+                models,
+                bus: a.bus,
+            };
+            let stop = stop_flag()?;
+            let json = a.json;
+            let summary = handful::demo::run_demo(
+                &req,
+                &stop,
+                &mut |line| {
+                    if json {
+                        eprintln!("{line}")
+                    } else {
+                        let _ = out(&format!("{line}\n"));
+                    }
+                },
+                &|line| {
+                    // Warnings and errors of the processes, as they come.
+                    if line.contains("WARN") || line.contains("ERROR") || line.contains("[up]") {
+                        eprintln!("{line}");
+                    }
+                },
+            )?;
+            if json {
+                out(&(serde_json::to_string_pretty(&summary)? + "\n"))
+            } else {
+                out(&format!(
+                    "\n{}\nfiles in {}/\n",
+                    summary.table(),
+                    summary.dir
+                ))
+            }
+        }
+        Command::View(a) => {
+            a.bus.validate()?;
+            anyhow::ensure!(
+                a.pressure_full_scale.is_finite() && a.pressure_full_scale > 0.0,
+                "--pressure-full-scale must be a positive number of N/cm^2, got {}",
+                a.pressure_full_scale
+            );
+            let req = ViewRequest {
+                out: a.out,
+                robot: a.bus.robot.clone(),
+                paint: PaintOptions {
+                    pressure_full_scale: a.pressure_full_scale,
+                    ..PaintOptions::default()
+                },
+            };
+            let report = if a.from.is_empty() {
+                let stop = stop_flag()?;
+                let _bus = join(&a.bus, "viewer")?;
+                view_live(
+                    &req,
+                    a.trials,
+                    &stop,
+                    &mut || tracing::info!(out = %req.out.display(), "viewing"),
+                )?
+            } else {
+                view_files(&a.from, &req)?
+            };
+            if a.json {
+                out(&(serde_json::to_string(&report)? + "\n"))
+            } else {
+                out(&format!(
+                    "{}: {} hand states, {} arm states, {} events, {} estimates, {} scenes; {} trials ended; {:.1} MB{}\n",
+                    report.out,
+                    report.counts.hand_states,
+                    report.counts.arm_states,
+                    report.counts.trial_events,
+                    report.counts.estimates,
+                    report.counts.scenes,
+                    report.counts.trials_ended,
+                    report.rrd_bytes as f64 / 1e6,
+                    report
+                        .warnings
+                        .iter()
+                        .map(|w| format!("\nwarning: {w}"))
+                        .collect::<String>()
+                ))
+            }
+        }
+        Command::Plot(PlotCommand::Trial(a)) => {
+            let report = plot_trial(&a.file, a.trial, a.robot.as_ref(), &a.out)?;
+            if a.json {
+                out(&(serde_json::to_string(&report)? + "\n"))
+            } else {
+                out(&(report.pngs.join("\n") + "\n"))
             }
         }
         Command::Up(a) => {

@@ -500,6 +500,7 @@ fn up_runs_a_launch_file_and_reports_a_process_that_dies() {
 [[process]]
 name = "recorder"
 args = ["record", "--out", "{}"]
+ready = "recording"
 
 [[process]]
 name = "bridge"
@@ -551,6 +552,37 @@ wait = true
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("process bad-bridge died"), "{err}");
+    // One that dies before it is ready (its output exists): the next is
+    // never started.
+    std::fs::write(
+        &launch,
+        format!(
+            r#"
+[[process]]
+name = "late-recorder"
+args = ["record", "--out", "{}"]
+ready = "recording"
+
+[[process]]
+name = "bridge"
+args = ["bridge", "sim", "--trials", "1", "--rate", "max"]
+wait = true
+"#,
+            file.display()
+        ),
+    )
+    .unwrap();
+    let out = handful(&[
+        "up",
+        launch.to_str().unwrap(),
+        "--robot",
+        &r,
+        "--no-multicast-scouting",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("process late-recorder died"), "{err}");
+    assert!(!err.contains("[bridge]"), "{err}");
     // A bad launch file is named with the problem.
     std::fs::write(&launch, "[[process]]\nname = \"x\"\nargz = []\n").unwrap();
     let out = handful(&["up", launch.to_str().unwrap()]);

@@ -29,6 +29,7 @@ fn help_lists_only_working_commands() {
     assert_eq!(
         commands,
         [
+            "demo",
             "model",
             "schema",
             "sim",
@@ -48,6 +49,8 @@ fn help_lists_only_working_commands() {
             "train",
             "evaluate",
             "export",
+            "view",
+            "plot",
             "bench",
             "help"
         ]
@@ -76,11 +79,15 @@ fn help_lists_only_working_commands() {
         &["train"],
         &["evaluate"],
         &["export"],
+        &["demo"],
+        &["view"],
+        &["plot", "trial"],
         &["bench", "trial-log"],
         &["bench", "estimator"],
         &["bench", "bus"],
         &["bench", "throughput"],
         &["bench", "live"],
+        &["bench", "view"],
     ] {
         let mut args = sub.to_vec();
         args.push("--help");

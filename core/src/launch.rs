@@ -13,6 +13,10 @@
 //! wait = true      # the run is over when every `wait` process has finished
 //! ```
 //!
+//! A process may name the log line that says it is ready (`ready =
+//! "recording"`): the next one starts only once it has logged it, so a
+//! source never publishes before its consumers subscribe.
+//!
 //! Every process gets the launcher's bus flags appended, so one `--robot`
 //! or `-e` reaches them all.
 
@@ -22,9 +26,9 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LaunchFile {
     /// Start this host's gateway too (default true).
@@ -38,7 +42,7 @@ fn yes() -> bool {
     true
 }
 
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProcessSpec {
     pub name: String,
@@ -47,7 +51,13 @@ pub struct ProcessSpec {
     /// The run ends when every process marked `wait` has finished.
     #[serde(default)]
     pub wait: bool,
+    /// Start the next process once this one logs a line containing this.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ready: Option<String>,
 }
+
+/// How long a process may take to log its `ready` line.
+pub const READY_TIMEOUT: Duration = Duration::from_secs(60);
 
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
@@ -57,6 +67,12 @@ pub enum LaunchError {
     Start { name: String, why: String },
     #[error("process {name} died ({status}); the others were stopped")]
     Died { name: String, status: String },
+    #[error("process {name} did not log {ready:?} within {secs} s; the others were stopped")]
+    NotReady {
+        name: String,
+        ready: String,
+        secs: u64,
+    },
 }
 
 impl LaunchFile {
@@ -114,11 +130,19 @@ pub fn run(
             name: "gateway".into(),
             args: vec!["gateway".into()],
             wait: false,
+            ready: Some("gateway up".into()),
         });
     }
     specs.extend(file.process.iter().cloned());
     let mut running: Vec<Running> = Vec::new();
+    let seen_ready = std::sync::Mutex::new(std::collections::BTreeSet::<String>::new());
     let result = std::thread::scope(|scope| {
+        let kill_all = |running: &mut Vec<Running>| {
+            for r in running.iter_mut() {
+                signal(r.child.id(), "-9");
+                let _ = r.child.wait();
+            }
+        };
         for spec in &specs {
             let mut child = match Command::new(exe)
                 .args(&spec.args)
@@ -129,10 +153,7 @@ pub fn run(
             {
                 Ok(c) => c,
                 Err(e) => {
-                    for r in running.iter_mut() {
-                        signal(r.child.id(), "-9");
-                        let _ = r.child.wait();
-                    }
+                    kill_all(&mut running);
                     return Err(LaunchError::Start {
                         name: spec.name.clone(),
                         why: e.to_string(),
@@ -153,8 +174,14 @@ pub fn run(
             .flatten()
             {
                 let name = spec.name.clone();
+                let ready = spec.ready.clone();
+                let seen = &seen_ready;
                 scope.spawn(move || {
                     for line in BufReader::new(stream).lines().map_while(Result::ok) {
+                        if ready.as_ref().is_some_and(|r| line.contains(r.as_str())) {
+                            let mut s = seen.lock().unwrap_or_else(|e| e.into_inner());
+                            s.insert(name.clone());
+                        }
                         log(&format!("[{name}] {line}"));
                     }
                 });
@@ -165,9 +192,41 @@ pub fn run(
                 wait: spec.wait,
                 done: None,
             });
-            // The gateway first: the others find it up.
-            if spec.name == "gateway" {
-                std::thread::sleep(Duration::from_millis(200));
+            if let Some(ready) = &spec.ready {
+                let deadline = std::time::Instant::now() + READY_TIMEOUT;
+                let r = running.last_mut().expect("just pushed");
+                loop {
+                    if seen_ready
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .contains(&spec.name)
+                    {
+                        break;
+                    }
+                    if let Ok(Some(status)) = r.child.try_wait() {
+                        kill_all(&mut running);
+                        return Err(LaunchError::Died {
+                            name: spec.name.clone(),
+                            status: status.to_string(),
+                        });
+                    }
+                    if stop.load(Ordering::Relaxed) {
+                        // Ctrl-C while starting: the usual clean stop.
+                        break;
+                    }
+                    if std::time::Instant::now() > deadline {
+                        kill_all(&mut running);
+                        return Err(LaunchError::NotReady {
+                            name: spec.name.clone(),
+                            ready: ready.clone(),
+                            secs: READY_TIMEOUT.as_secs(),
+                        });
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+            if stop.load(Ordering::Relaxed) {
+                break;
             }
         }
         let mut failure = None;

@@ -13,6 +13,7 @@ pub mod arm;
 pub mod bus;
 pub mod config;
 pub mod fixed;
+pub mod font;
 pub mod hand;
 pub mod launch;
 pub mod logging;

@@ -14,31 +14,13 @@ use handful_core::msg::COUNT_CLASSES;
 use crate::evaluate::{Evaluation, METHODS};
 use crate::model::ModelCard;
 
-const FONT_PATHS: [&str; 3] = [
-    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-    "/usr/share/fonts/TTF/DejaVuSans.ttf",
-    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-];
-
-/// Registers the font once; the error says where it looked.
+/// Registers the system font with plotters once.
 pub fn ensure_font() -> Result<(), String> {
     static FONT: OnceLock<Result<(), String>> = OnceLock::new();
     FONT.get_or_init(|| {
-        let candidates: Vec<String> = std::env::var("HANDFUL_FONT")
-            .into_iter()
-            .chain(FONT_PATHS.iter().map(|s| s.to_string()))
-            .collect();
-        for path in &candidates {
-            if let Ok(bytes) = std::fs::read(path) {
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                return plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-                    .map_err(|_| format!("{path} is not a TrueType font"));
-            }
-        }
-        Err(format!(
-            "no font for plot labels (looked at {}): install fonts-dejavu-core or set HANDFUL_FONT",
-            candidates.join(", ")
-        ))
+        let bytes = handful_core::font::system_font()?;
+        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+            .map_err(|_| "the plot font is not a TrueType font".to_string())
     })
     .clone()
 }

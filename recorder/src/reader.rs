@@ -95,6 +95,26 @@ pub fn scan_file_raw(
     scan_raw_from(BufReader::new(file), &path.display().to_string(), on_raw)
 }
 
+/// Checks that `path` opens and starts like an MCAP file, before anything
+/// is made from it.
+pub fn check_file(path: &Path) -> Result<(), ReadError> {
+    let name = path.display().to_string();
+    let mut file = File::open(path).map_err(|error| ReadError::Open {
+        path: name.clone(),
+        error,
+    })?;
+    let mut magic = [0u8; 8];
+    let n = read_up_to(&mut file, &mut magic).map_err(|error| ReadError::Open {
+        path: name.clone(),
+        error,
+    })?;
+    match n {
+        0 => Err(ReadError::Empty(name)),
+        _ if n < magic.len() || magic[..] != mcap::MAGIC[..] => Err(ReadError::NotMcap(name)),
+        _ => Ok(()),
+    }
+}
+
 /// Scans an MCAP file's bytes, handing every decodable message to
 /// `on_record` in file order.
 pub fn scan(

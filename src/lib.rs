@@ -1,0 +1,3 @@
+//! What the `handful` binary runs that spans every crate: the demo.
+
+pub mod demo;

@@ -1,0 +1,582 @@
+//! handful messages -> Rerun entities. One [`Painter`] serves the live
+//! viewer and the offline converter alike: what a message draws depends on
+//! the message (and the trial it falls in), never on where it came from, so
+//! a run viewed live and its recording viewed later hold the same entities
+//! with the same number of rows.
+//!
+//! Geometry that does not move with the data (link bodies, cell patches,
+//! series names) is logged once as static; each hand reading then moves the
+//! links by their transforms and recolours the cells.
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
+use rerun::RecordingStream;
+use serde::{Deserialize, Serialize};
+
+use handful_core::arm::ArmModel;
+use handful_core::hand::{joint, Finger, HandModel, LinkBody, Pad};
+use handful_core::msg::{
+    ArmState, CountEstimate, HandState, Method, SceneState, TrialEvent, TrialPhase, CELLS_PER_PAD,
+    COUNT_CLASSES,
+};
+
+use crate::colour;
+
+/// Timeline of sensor time (the messages' stamps).
+pub const SENSOR_TIME: &str = "sensor_time";
+/// Timeline of trial ids.
+pub const TRIAL: &str = "trial";
+
+/// Every entity the viewer writes, in one place (the blueprint and the
+/// tests name them from here).
+pub mod path {
+    pub const WORLD: &str = "world";
+    pub const BIN: &str = "world/bin";
+    pub const BALLS: &str = "world/objects/balls";
+    pub const CUBES: &str = "world/objects/cubes";
+    pub const ARM: &str = "world/arm";
+    pub const WRIST_FORCE: &str = "world/wrist_force";
+    pub const HAND: &str = "world/hand";
+    pub const PALM: &str = "world/hand/palm";
+    pub const PALM_CELLS: &str = "world/hand/palm/cells";
+    pub const GRASP_POINTS: &str = "world/hand/grasp_points";
+    pub const GRASP_VOLUME: &str = "world/hand/grasp_volume";
+    pub const PADS: &str = "pads";
+    pub const JOINTS: &str = "plots/joints";
+    pub const STRAIN: &str = "plots/strain";
+    pub const FORCE: &str = "plots/wrench/force";
+    pub const TORQUE: &str = "plots/wrench/torque";
+    pub const TACTILE_SUM: &str = "plots/tactile_sum";
+    pub const COUNT: &str = "plots/count";
+    pub const PROBS: &str = "plots/probs";
+    pub const LOG: &str = "log";
+
+    /// `world/hand/f1/inner` etc.
+    pub fn link(finger: usize, outer: bool) -> String {
+        format!(
+            "world/hand/f{}/{}",
+            finger + 1,
+            if outer { "outer" } else { "inner" }
+        )
+    }
+    /// The cells of a finger pad, children of its outer link.
+    pub fn finger_cells(finger: usize) -> String {
+        format!("{}/cells", link(finger, true))
+    }
+    pub fn pad_image(pad: &str) -> String {
+        format!("{PADS}/{pad}")
+    }
+}
+
+/// How the painter draws (the uncertain choices, configurable).
+#[derive(Clone, Debug, Serialize)]
+pub struct PaintOptions {
+    /// Pressure at the top of the colour scale, N/cm^2.
+    pub pressure_full_scale: f64,
+    /// Wrist-force arrow length per newton, m/N.
+    pub force_arrow_scale: f64,
+}
+
+impl Default for PaintOptions {
+    fn default() -> Self {
+        PaintOptions {
+            pressure_full_scale: 2.0,
+            force_arrow_scale: 0.01,
+        }
+    }
+}
+
+/// What was drawn: messages taken per topic and rows logged per entity.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct PaintCounts {
+    pub hand_states: u64,
+    pub arm_states: u64,
+    pub trial_events: u64,
+    pub estimates: u64,
+    pub scenes: u64,
+    pub trials_ended: u64,
+    /// Temporal rows per entity path (static geometry not counted).
+    pub rows: BTreeMap<String, u64>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PaintError {
+    #[error("rerun: {0}")]
+    Rerun(#[from] rerun::RecordingStreamError),
+}
+
+/// A decision estimate remembered until its trial's label is known.
+#[derive(Clone, Debug)]
+struct Decision {
+    method: Method,
+    count: u32,
+}
+
+pub struct Painter {
+    rec: RecordingStream,
+    hand: HandModel,
+    arm: ArmModel,
+    opts: PaintOptions,
+    trial: u64,
+    bin: Option<([f64; 3], [f64; 3])>,
+    decisions: BTreeMap<u64, Vec<Decision>>,
+    methods_named: std::collections::HashSet<Method>,
+    counts: PaintCounts,
+}
+
+fn f3(v: [f64; 3]) -> [f32; 3] {
+    v.map(|x| x as f32)
+}
+
+fn quat(q: &UnitQuaternion<f64>) -> rerun::Quaternion {
+    let c = q.coords;
+    rerun::Quaternion::from_xyzw([c.x as f32, c.y as f32, c.z as f32, c.w as f32])
+}
+
+fn transform(iso: &Isometry3<f64>) -> rerun::Transform3D {
+    let t = iso.translation.vector;
+    rerun::Transform3D::from_translation_rotation(
+        [t.x as f32, t.y as f32, t.z as f32],
+        quat(&iso.rotation),
+    )
+}
+
+/// The snake-case name a message uses for an enum value (`ensemble`).
+pub fn snake<T: Serialize>(v: &T) -> String {
+    serde_json::to_value(v)
+        .ok()
+        .and_then(|j| j.as_str().map(str::to_string))
+        .unwrap_or_default()
+}
+
+fn body_box(b: &LinkBody) -> rerun::Boxes3D {
+    rerun::Boxes3D::from_centers_and_half_sizes([f3(b.centre)], [f3(b.half_extents)])
+        .with_colors([rerun::Color::from_rgb(150, 150, 160)])
+        .with_fill_mode(rerun::FillMode::Solid)
+}
+
+/// Cells drawn as thin tiles just proud of the link surface.
+const CELL_THICKNESS: f64 = 0.0008;
+
+/// The label a trial's pad has in entity paths and images.
+pub const PAD_NAMES: [&str; 4] = ["palm", "f1", "f2", "f3"];
+
+/// Where each cell of a pad goes in its heat-map image, and the image
+/// size: the palm's rows of 5, 7, 7, 5 centred in a 7-wide image, a
+/// finger's 8 rows x 3 columns with the tip at the top.
+pub fn pad_pixels(pad: Pad) -> (Vec<(usize, usize)>, [u32; 2]) {
+    match pad {
+        Pad::Palm => {
+            let mut px = Vec::with_capacity(CELLS_PER_PAD);
+            for (row, n) in [5usize, 7, 7, 5].into_iter().enumerate() {
+                for col in 0..n {
+                    px.push((row, col + (7 - n) / 2));
+                }
+            }
+            (px, [7, 4])
+        }
+        _ => (
+            (0..CELLS_PER_PAD).map(|i| (7 - i / 3, i % 3)).collect(),
+            [3, 8],
+        ),
+    }
+}
+
+impl Painter {
+    /// A painter on `rec`; logs the static geometry at once.
+    pub fn new(rec: RecordingStream, opts: PaintOptions) -> Result<Self, PaintError> {
+        let p = Painter {
+            rec,
+            hand: HandModel::default(),
+            arm: ArmModel::default(),
+            opts,
+            trial: 0,
+            bin: None,
+            decisions: BTreeMap::new(),
+            methods_named: Default::default(),
+            counts: PaintCounts::default(),
+        };
+        p.log_statics()?;
+        Ok(p)
+    }
+
+    pub fn counts(&self) -> &PaintCounts {
+        &self.counts
+    }
+
+    pub fn recording(&self) -> &RecordingStream {
+        &self.rec
+    }
+
+    fn log_statics(&self) -> Result<(), PaintError> {
+        let rec = &self.rec;
+        rec.log_static(path::WORLD, &rerun::ViewCoordinates::RIGHT_HAND_Z_UP())?;
+        rec.log_static(path::PALM, &body_box(&self.hand.palm_body()))?;
+        for f in 0..3 {
+            rec.log_static(path::link(f, false), &body_box(&self.hand.inner_body()))?;
+            rec.log_static(path::link(f, true), &body_box(&self.hand.outer_body()))?;
+        }
+        for pad in Pad::ALL {
+            let cells = self.hand.tactile.pad(pad);
+            let mut centres = Vec::with_capacity(cells.len());
+            let mut halves = Vec::with_capacity(cells.len());
+            for c in cells {
+                let n = (0..3)
+                    .max_by(|&a, &b| c.normal[a].abs().total_cmp(&c.normal[b].abs()))
+                    .unwrap_or(2);
+                // size[0] runs along the link's (and the palm's) x; size[1]
+                // along the remaining surface axis.
+                let other = (0..3).find(|&k| k != 0 && k != n).unwrap_or(1);
+                let mut half = [0.0; 3];
+                half[n] = CELL_THICKNESS / 2.0;
+                half[0] = c.size[0] / 2.0 * 0.9;
+                half[other] = c.size[1] / 2.0 * 0.9;
+                let centre: [f64; 3] =
+                    std::array::from_fn(|k| c.centre[k] + c.normal[k] * CELL_THICKNESS / 2.0);
+                centres.push(f3(centre));
+                halves.push(f3(half));
+            }
+            let at = match pad.finger() {
+                None => path::PALM_CELLS.to_string(),
+                Some(f) => path::finger_cells(f.index()),
+            };
+            rec.log_static(
+                at,
+                &rerun::Boxes3D::from_centers_and_half_sizes(centres, halves)
+                    .with_fill_mode(rerun::FillMode::Solid),
+            )?;
+        }
+        let names = |entity: &str, names: &[&str]| {
+            rec.log_static(
+                entity,
+                &rerun::SeriesLines::new().with_names(names.iter().map(|s| s.to_string())),
+            )
+        };
+        names(path::JOINTS, &joint::NAMES.map(|n| n))?;
+        names(path::STRAIN, &["F1", "F2", "F3"])?;
+        names(path::FORCE, &["Fx", "Fy", "Fz"])?;
+        names(path::TORQUE, &["Tx", "Ty", "Tz"])?;
+        names(path::TACTILE_SUM, &PAD_NAMES)?;
+        rec.log_static(
+            format!("{}/label", path::COUNT),
+            &rerun::SeriesPoints::new()
+                .with_names(["label"])
+                .with_marker_sizes([6.0]),
+        )?;
+        Ok(())
+    }
+
+    fn log(
+        &mut self,
+        entity: impl Into<String>,
+        what: &dyn rerun::AsComponents,
+    ) -> Result<(), PaintError> {
+        let entity = entity.into();
+        self.rec.log(entity.as_str(), what)?;
+        *self.counts.rows.entry(entity).or_default() += 1;
+        Ok(())
+    }
+
+    fn at(&self, stamp_ns: u64) {
+        self.at_trial(stamp_ns, self.trial);
+    }
+
+    fn at_trial(&self, stamp_ns: u64, trial: u64) {
+        self.rec.set_time(
+            SENSOR_TIME,
+            rerun::TimeCell::from_timestamp_nanos_since_epoch(stamp_ns as i64),
+        );
+        self.rec.set_time_sequence(TRIAL, trial as i64);
+    }
+
+    pub fn hand_state(&mut self, h: &HandState) -> Result<(), PaintError> {
+        self.counts.hand_states += 1;
+        self.at(h.stamp_ns);
+        let pose = self.hand.forward(&h.joints);
+        for f in Finger::ALL {
+            let fp = &pose.fingers[f.index()];
+            self.log(path::link(f.index(), false), &transform(&fp.inner))?;
+            self.log(path::link(f.index(), true), &transform(&fp.outer))?;
+        }
+        let pads = [&h.tactile.palm, &h.tactile.f1, &h.tactile.f2, &h.tactile.f3];
+        let full = self.opts.pressure_full_scale;
+        for (pad, values) in Pad::ALL.into_iter().zip(pads) {
+            let colours: Vec<rerun::Color> = values
+                .iter()
+                .map(|&v| {
+                    let [r, g, b] = colour::pressure(v / full);
+                    rerun::Color::from_rgb(r, g, b)
+                })
+                .collect();
+            let at = match pad.finger() {
+                None => path::PALM_CELLS.to_string(),
+                Some(f) => path::finger_cells(f.index()),
+            };
+            self.log(at, &rerun::Boxes3D::update_fields().with_colors(colours))?;
+            let (pixels, [w, hgt]) = pad_pixels(pad);
+            let mut rgba = vec![0u8; (w * hgt * 4) as usize];
+            for (&v, &(row, col)) in values.iter().zip(&pixels) {
+                let [r, g, b] = colour::pressure(v / full);
+                let k = (row * w as usize + col) * 4;
+                rgba[k..k + 4].copy_from_slice(&[r, g, b, 255]);
+            }
+            self.log(
+                path::pad_image(PAD_NAMES[pad.index()]),
+                &rerun::Image::from_rgba32(rgba, [w, hgt]),
+            )?;
+        }
+        let points = self.hand.grasp_points(&pose);
+        let pts: Vec<[f32; 3]> = points
+            .iter()
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect();
+        self.log(
+            path::GRASP_POINTS,
+            &rerun::Points3D::new(pts).with_radii([0.003]),
+        )?;
+        let (vertices, triangles) = hull(&points);
+        self.log(
+            path::GRASP_VOLUME,
+            &rerun::Mesh3D::new(vertices)
+                .with_triangle_indices(triangles)
+                .with_albedo_factor(rerun::Rgba32::from_unmultiplied_rgba(80, 160, 255, 90)),
+        )?;
+        self.log(
+            path::JOINTS,
+            &rerun::Scalars::new(h.joints.map(f64::to_degrees)),
+        )?;
+        self.log(path::STRAIN, &rerun::Scalars::new(h.strain))?;
+        let sums = pads.map(|p| p.iter().sum::<f64>());
+        self.log(path::TACTILE_SUM, &rerun::Scalars::new(sums))?;
+        Ok(())
+    }
+
+    pub fn arm_state(&mut self, a: &ArmState) -> Result<(), PaintError> {
+        self.counts.arm_states += 1;
+        self.at(a.stamp_ns);
+        let fk = self.arm.forward(&a.q);
+        self.log(path::HAND, &transform(&fk.hand))?;
+        // Links as capsules between successive frame origins (base first).
+        let mut origins = vec![Point3::origin()];
+        origins.extend(fk.links.iter().map(|l| Point3::from(l.translation.vector)));
+        let mut lengths = Vec::new();
+        let mut centres = Vec::new();
+        let mut rotations = Vec::new();
+        for w in origins.windows(2) {
+            let d = w[1] - w[0];
+            let rot = UnitQuaternion::rotation_between(&Vector3::z(), &d)
+                .unwrap_or_else(UnitQuaternion::identity);
+            lengths.push(d.norm() as f32);
+            centres.push([w[0].x as f32, w[0].y as f32, w[0].z as f32]);
+            rotations.push(quat(&rot));
+        }
+        self.log(
+            path::ARM,
+            &rerun::Capsules3D::from_lengths_and_radii(lengths, [0.04; ARM_LINKS])
+                .with_translations(centres)
+                .with_quaternions(rotations)
+                .with_colors([rerun::Color::from_rgb(90, 120, 160)]),
+        )?;
+        let tcp = fk.tcp.translation.vector;
+        let s = self.opts.force_arrow_scale;
+        let force = [a.wrench[0], a.wrench[1], a.wrench[2]];
+        self.log(
+            path::WRIST_FORCE,
+            &rerun::Arrows3D::from_vectors([f3(force.map(|f| f * s))])
+                .with_origins([[tcp.x as f32, tcp.y as f32, tcp.z as f32]])
+                .with_colors([rerun::Color::from_rgb(255, 90, 40)]),
+        )?;
+        self.log(path::FORCE, &rerun::Scalars::new(force))?;
+        self.log(
+            path::TORQUE,
+            &rerun::Scalars::new([a.wrench[3], a.wrench[4], a.wrench[5]]),
+        )?;
+        Ok(())
+    }
+
+    pub fn scene(&mut self, s: &SceneState) -> Result<(), PaintError> {
+        self.counts.scenes += 1;
+        self.at(s.stamp_ns);
+        if self.bin != Some((s.bin_size, s.bin_origin)) {
+            self.bin = Some((s.bin_size, s.bin_origin));
+            let [w, d, h] = s.bin_size;
+            let o = s.bin_origin;
+            self.log(
+                path::BIN,
+                &rerun::Boxes3D::from_centers_and_half_sizes(
+                    [f3([o[0], o[1], o[2] + h / 2.0])],
+                    [f3([w / 2.0, d / 2.0, h / 2.0])],
+                )
+                .with_colors([rerun::Color::from_rgb(200, 200, 200)]),
+            )?;
+        }
+        let colour = |held: bool| {
+            if held {
+                rerun::Color::from_rgb(255, 200, 0)
+            } else {
+                rerun::Color::from_rgb(235, 235, 235)
+            }
+        };
+        let objects = s.objects.as_slice();
+        let (balls, cubes): (Vec<_>, Vec<_>) = objects.iter().partition(|o| o.kind.is_sphere());
+        let pose = |o: &&handful_core::msg::SceneObject| {
+            let q = o.orientation;
+            (
+                f3(o.position),
+                rerun::Quaternion::from_xyzw(q.map(|x| x as f32)),
+            )
+        };
+        let half = |o: &&handful_core::msg::SceneObject| {
+            let r = (o.size / 2.0) as f32;
+            [r, r, r]
+        };
+        self.log(
+            path::BALLS,
+            &rerun::Ellipsoids3D::from_centers_and_half_sizes(
+                balls.iter().map(|o| pose(o).0),
+                balls.iter().map(half),
+            )
+            .with_quaternions(balls.iter().map(|o| pose(o).1))
+            .with_colors(balls.iter().map(|o| colour(o.held)))
+            .with_fill_mode(rerun::FillMode::Solid),
+        )?;
+        self.log(
+            path::CUBES,
+            &rerun::Boxes3D::from_centers_and_half_sizes(
+                cubes.iter().map(|o| pose(o).0),
+                cubes.iter().map(half),
+            )
+            .with_quaternions(cubes.iter().map(|o| pose(o).1))
+            .with_colors(cubes.iter().map(|o| colour(o.held)))
+            .with_fill_mode(rerun::FillMode::Solid),
+        )?;
+        Ok(())
+    }
+
+    pub fn trial_event(&mut self, e: &TrialEvent) -> Result<(), PaintError> {
+        self.counts.trial_events += 1;
+        if matches!(e.phase, TrialPhase::Start | TrialPhase::Approach) {
+            self.trial = e.trial_id;
+        }
+        // An event of another trial (a late label) sits on its own trial's
+        // place on the trial timeline.
+        self.at_trial(e.stamp_ns, e.trial_id);
+        let text = match e.phase {
+            TrialPhase::Start => format!(
+                "trial {} start: {} {}s in the pile, spread {:.0} deg, fingers {:.0}/{:.0}/{:.0} deg",
+                e.trial_id,
+                e.pile_count,
+                e.object_kind.name(),
+                e.pre_grasp.spread.to_degrees(),
+                e.pre_grasp.fingers[0].to_degrees(),
+                e.pre_grasp.fingers[1].to_degrees(),
+                e.pre_grasp.fingers[2].to_degrees()
+            ),
+            TrialPhase::End | TrialPhase::Label => {
+                let label = e.label.get();
+                let by = snake(&e.source);
+                let mut t = match label {
+                    Some(n) => format!("trial {} {}: label {n} ({by})", e.trial_id, snake(&e.phase)),
+                    None => format!("trial {} {}: no label", e.trial_id, snake(&e.phase)),
+                };
+                if let (Some(n), Some(ds)) = (label, self.decisions.get(&e.trial_id)) {
+                    let parts: Vec<String> = ds
+                        .iter()
+                        .map(|d| {
+                            let mark = if d.count == n.min(4) { "right" } else { "wrong" };
+                            format!("{} {} ({mark})", snake(&d.method), d.count)
+                        })
+                        .collect();
+                    t += &format!("; decisions: {}", parts.join(", "));
+                }
+                t
+            }
+            phase => format!("trial {} {}", e.trial_id, snake(&phase)),
+        };
+        let level = match e.phase {
+            TrialPhase::End | TrialPhase::Label => rerun::TextLogLevel::INFO,
+            _ => rerun::TextLogLevel::DEBUG,
+        };
+        self.log(
+            format!("{}/trials", path::LOG),
+            &rerun::TextLog::new(text).with_level(level),
+        )?;
+        if let Some(n) = e.label.get() {
+            self.log(
+                format!("{}/label", path::COUNT),
+                &rerun::Scalars::single(n as f64),
+            )?;
+        }
+        if e.phase == TrialPhase::End {
+            self.counts.trials_ended += 1;
+            // Decisions of trials well behind are no longer needed (a late
+            // label still finds those of the last few).
+            self.decisions = self.decisions.split_off(&e.trial_id.saturating_sub(16));
+        }
+        Ok(())
+    }
+
+    pub fn estimate(&mut self, c: &CountEstimate) -> Result<(), PaintError> {
+        self.counts.estimates += 1;
+        self.at_trial(c.stamp_ns, c.trial_id);
+        if !c.valid {
+            return Ok(());
+        }
+        let method = snake(&c.method);
+        if self.methods_named.insert(c.method) {
+            let names = ["0", "1", "2", "3", ">=4"].map(|k| format!("{method} {k}"));
+            self.rec.log_static(
+                format!("{}/{method}", path::PROBS),
+                &rerun::SeriesLines::new().with_names(names),
+            )?;
+        }
+        self.log(
+            format!("{}/{method}", path::COUNT),
+            &rerun::Scalars::single(c.expected),
+        )?;
+        self.log(
+            format!("{}/{method}", path::PROBS),
+            &rerun::Scalars::new(c.probs),
+        )?;
+        if c.decision {
+            let p = c.probs[(c.count as usize).min(COUNT_CLASSES - 1)];
+            self.decisions
+                .entry(c.trial_id)
+                .or_default()
+                .push(Decision {
+                    method: c.method,
+                    count: c.count,
+                });
+            let bound = c
+                .volume_bound
+                .get()
+                .map(|b| format!(", volume bound {b:.1}"))
+                .unwrap_or_default();
+            self.log(
+                format!("{}/decisions", path::LOG),
+                &rerun::TextLog::new(format!(
+                    "trial {} decision {method}: {} (p {:.2}, expected {:.2}{bound}) by {}",
+                    c.trial_id, c.count, p, c.expected, c.model
+                ))
+                .with_level(rerun::TextLogLevel::INFO),
+            )?;
+        }
+        Ok(())
+    }
+}
+
+const ARM_LINKS: usize = 6;
+
+/// The grasp volume's hull in the hand frame: vertices and triangles
+/// (empty when the points are flat).
+fn hull(points: &[Point3<f64>; 9]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+    let pts: Vec<parry3d::math::Vector> = points
+        .iter()
+        .map(|p| parry3d::math::Vector::new(p.x as f32, p.y as f32, p.z as f32))
+        .collect();
+    match std::panic::catch_unwind(|| parry3d::transformation::convex_hull(&pts)) {
+        Ok((v, t)) => (v.iter().map(|p| [p.x, p.y, p.z]).collect(), t),
+        Err(_) => (Vec::new(), Vec::new()),
+    }
+}
