@@ -382,7 +382,7 @@ pub fn run_demo(
     let file = launch_file(req, &dir);
     let launch_path = dir.join("launch.toml");
     let text = format!(
-        "# handful demo's launch file: rerun with `handful up {}`\n{}",
+        "# handful demo's launch file. Rerun it with `handful up {}`\n# after moving this run's outputs away (nothing is ever overwritten).\n{}",
         launch_path.display(),
         toml::to_string(&file).map_err(|e| DemoError::Report(e.to_string()))?
     );

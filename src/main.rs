@@ -219,6 +219,26 @@ enum BridgeCommand {
     /// grid, each on a fresh pile; HandState, ArmState, TrialEvent and
     /// SceneState on the bus.
     Sim(BridgeSimArgs),
+    /// A UR controller over RTDE (protocol 2) as the arm-state source:
+    /// ArmState on the bus; reconnects when the link drops.
+    Ur(BridgeUrArgs),
+}
+
+#[derive(Args)]
+struct BridgeUrArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// The controller's address.
+    #[arg(long)]
+    host: String,
+    #[arg(long, default_value_t = handful_bridge::ur::rtde::DEFAULT_PORT)]
+    port: u16,
+    /// Output rate asked of the controller, Hz (e-Series: up to 500).
+    #[arg(long, default_value_t = 500.0)]
+    hz: f64,
+    /// Print the report as JSON at the end.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -262,6 +282,11 @@ struct BridgeSimArgs {
     /// Re-grasps at most per trial before lifting anyway.
     #[arg(long, default_value_t = 3)]
     max_regrasps: u32,
+    /// Also serve the simulated arm over RTDE, as a UR controller would
+    /// (e.g. 127.0.0.1:30004); the process then stays up after its trials
+    /// until stopped.
+    #[arg(long, value_name = "ADDR")]
+    rtde_listen: Option<String>,
 }
 
 #[derive(Args)]
@@ -1089,6 +1114,32 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             bar.finish_and_clear();
             print(&manifest, a.json)
         }
+        Command::Bridge(BridgeCommand::Ur(a)) => {
+            a.bus.validate()?;
+            let stop = stop_flag()?;
+            let _bus = join(&a.bus, "bridge-ur")?;
+            let node = IpcNode::new(&a.bus.robot, "bridge-ur")?;
+            let mut sink = IpcSink::new(&node, Delivery::Reliable)?;
+            let req = handful_bridge::ur::client::UrRequest::new(&a.host, a.port, a.hz);
+            let report = handful_bridge::ur::client::run_ur(
+                &req,
+                &mut sink,
+                &stop,
+                &mut |c| tracing::info!(robot = %a.bus.robot, controller = c, "bridge ur publishing"),
+            )?;
+            std::thread::sleep(handful_core::bus::ipc::LINGER);
+            if a.json {
+                out(&(serde_json::to_string(&report)? + "\n"))
+            } else {
+                out(&format!(
+                    "{} data packages in {} sessions ({} reconnects), controller {}\n",
+                    report.packages,
+                    report.sessions,
+                    report.reconnects,
+                    report.controller_version.as_deref().unwrap_or("unknown")
+                ))
+            }
+        }
         Command::Bridge(BridgeCommand::Sim(a)) => {
             a.bus.validate()?;
             let mut config = sim_config(&a.sim.sim_config)?;
@@ -1106,9 +1157,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let _bus = join(&a.bus, "bridge-sim")?;
             let node = IpcNode::new(&a.bus.robot, "bridge-sim")?;
             let mut sink = IpcSink::new(&node, Delivery::Reliable)?;
+            let controller = match &a.rtde_listen {
+                Some(addr) => {
+                    let vc = handful_bridge::ur::server::VirtualController::bind(addr)
+                        .with_context(|| format!("--rtde-listen {addr}"))?;
+                    tracing::info!(addr = %vc.local_addr(), "virtual UR controller serving RTDE");
+                    Some(vc)
+                }
+                None => None,
+            };
+            let mut to_controller: Box<dyn handful_core::sink::MessageSink> = match &controller {
+                Some(vc) => Box::new(handful_bridge::ur::server::ControllerSink(vc)),
+                None => Box::new(NullSink),
+            };
+            let mut both = handful_core::sink::Tee {
+                a: &mut sink,
+                b: &mut *to_controller,
+            };
             tracing::info!(robot = %a.bus.robot, "bridge sim publishing");
             let report = match a.goal {
-                None => run_live(&req, &mut sink, &stop, &mut |trial, label| {
+                None => run_live(&req, &mut both, &stop, &mut |trial, label| {
                     tracing::info!(trial, label, "trial done")
                 })?,
                 Some(goal) => {
@@ -1138,7 +1206,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     ));
                     let mut shared = SharedDecider(&decider);
                     let mut tee = handful_core::sink::Tee {
-                        a: &mut sink,
+                        a: &mut both,
                         b: &mut shared,
                     };
                     let (step, max) = (a.regrasp_step, a.max_regrasps);
@@ -1170,6 +1238,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     report
                 }
             };
+            if let Some(vc) = &controller {
+                // A controller stays on after the trials: clients keep
+                // reading the arm where it stopped.
+                tracing::info!(addr = %vc.local_addr(), "trials done; serving RTDE until stopped");
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    std::thread::sleep(std::time::Duration::from_millis(50));
+                }
+            }
             // Let the subscribers take the last messages before we go.
             std::thread::sleep(handful_core::bus::ipc::LINGER);
             if let Some(e) = &sink.first_error {

@@ -277,3 +277,35 @@ pub fn run(
     });
     result
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped(name: &str) -> LaunchFile {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../launch")
+            .join(name);
+        LaunchFile::load(&path).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn the_shipped_launch_files_load() {
+        let robot = shipped("robot.toml");
+        assert!(robot.gateway);
+        assert_eq!(robot.process[0].args[..2], ["bridge", "sim"]);
+        assert!(robot.process[0].wait);
+        let lab = shipped("lab.toml");
+        let names: Vec<&str> = lab.process.iter().map(|p| p.name.as_str()).collect();
+        assert_eq!(names, ["viewer", "recorder", "estimator"]);
+        assert!(lab.process.iter().all(|p| p.ready.is_some() && !p.wait));
+    }
+
+    #[test]
+    fn a_launch_file_round_trips_through_toml() {
+        let file = shipped("lab.toml");
+        let text = toml::to_string(&file).unwrap();
+        let back: LaunchFile = toml::from_str(&text).unwrap();
+        assert_eq!(back, file);
+    }
+}

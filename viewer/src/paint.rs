@@ -580,3 +580,113 @@ fn hull(points: &[Point3<f64>; 9]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
         Err(_) => (Vec::new(), Vec::new()),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use handful_core::msg::{Method, SceneObject};
+
+    #[test]
+    fn every_cell_has_its_own_pixel_in_the_pad_image() {
+        for pad in Pad::ALL {
+            let (px, [w, h]) = pad_pixels(pad);
+            assert_eq!(px.len(), CELLS_PER_PAD);
+            let mut seen = std::collections::BTreeSet::new();
+            for &(r, c) in &px {
+                assert!(r < h as usize && c < w as usize, "{pad:?} ({r}, {c})");
+                assert!(seen.insert((r, c)), "{pad:?} ({r}, {c}) twice");
+            }
+        }
+        // The palm's rows of 5 sit centred between the rows of 7.
+        let (palm, _) = pad_pixels(Pad::Palm);
+        assert_eq!(palm[0], (0, 1));
+        assert_eq!(palm[5], (1, 0));
+        // A finger's first row (by the outer joint) at the bottom.
+        let (f, _) = pad_pixels(Pad::F1);
+        assert_eq!(f[0], (7, 0));
+        assert_eq!(f[23], (0, 2));
+    }
+
+    fn painter() -> (Painter, rerun::sink::MemorySinkStorage) {
+        let (rec, storage) = rerun::RecordingStreamBuilder::new("handful-test")
+            .memory()
+            .unwrap();
+        (Painter::new(rec, PaintOptions::default()).unwrap(), storage)
+    }
+
+    #[test]
+    fn each_message_draws_its_entities_once() {
+        let (mut p, storage) = painter();
+        let mut h = HandState::default();
+        h.joints[1] = 1.0;
+        h.tactile.f1[3] = 1.5;
+        p.hand_state(&h).unwrap();
+        p.arm_state(&ArmState::default()).unwrap();
+        let mut s = SceneState {
+            bin_size: [0.3, 0.3, 0.15],
+            ..SceneState::default()
+        };
+        s.objects
+            .push(SceneObject {
+                held: true,
+                size: 0.04,
+                orientation: [0.0, 0.0, 0.0, 1.0],
+                ..SceneObject::default()
+            })
+            .unwrap();
+        p.scene(&s).unwrap();
+        p.scene(&s).unwrap();
+        let c = p.counts().clone();
+        assert_eq!(c.hand_states, 1);
+        for e in [
+            path::PALM_CELLS,
+            "world/hand/f1/inner",
+            "world/hand/f3/outer/cells",
+            "pads/palm",
+            path::GRASP_VOLUME,
+            path::JOINTS,
+        ] {
+            assert_eq!(c.rows.get(e), Some(&1), "{e}");
+        }
+        assert_eq!(c.rows.get(path::HAND), Some(&1));
+        assert_eq!(c.rows.get(path::WRIST_FORCE), Some(&1));
+        // The bin once (it did not change), the objects each time.
+        assert_eq!(c.rows.get(path::BIN), Some(&1));
+        assert_eq!(c.rows.get(path::BALLS), Some(&2));
+        drop(p);
+        assert!(!storage.take().is_empty());
+    }
+
+    #[test]
+    fn a_decision_is_logged_and_scored_when_the_label_comes() {
+        let (mut p, _storage) = painter();
+        let mut e = TrialEvent {
+            trial_id: 4,
+            phase: TrialPhase::Start,
+            ..TrialEvent::default()
+        };
+        p.trial_event(&e).unwrap();
+        let mut c = CountEstimate {
+            trial_id: 4,
+            method: Method::Ensemble,
+            count: 2,
+            valid: true,
+            decision: true,
+            ..CountEstimate::default()
+        };
+        c.probs[2] = 0.8;
+        p.estimate(&c).unwrap();
+        // Invalid estimates draw nothing.
+        p.estimate(&CountEstimate::default()).unwrap();
+        e.phase = TrialPhase::End;
+        e.label = Some(2).into();
+        p.trial_event(&e).unwrap();
+        let counts = p.counts();
+        assert_eq!(counts.rows.get("log/decisions"), Some(&1));
+        assert_eq!(counts.rows.get("log/trials"), Some(&2));
+        assert_eq!(counts.rows.get("plots/count/ensemble"), Some(&1));
+        assert_eq!(counts.rows.get("plots/count/label"), Some(&1));
+        assert_eq!(counts.trials_ended, 1);
+        assert_eq!(counts.estimates, 2);
+    }
+}

@@ -324,7 +324,7 @@ fn phase_lines<DB: DrawingBackend>(
         chart
             .draw_series(LineSeries::new([(x, y.0), (x, y.1)], BLACK.mix(0.25)))
             .map_err(e2s)?;
-        // Phases close together stack their names downwards.
+        // Names along the bottom; phases close together stack upwards.
         depth = if x - last_x < span * 0.06 {
             depth + 1
         } else {
@@ -334,7 +334,7 @@ fn phase_lines<DB: DrawingBackend>(
         chart
             .draw_series([Text::new(
                 format!(" {}", snake(&e.phase)),
-                (x, y.1 - line * depth as f64),
+                (x, y.0 + line * (depth + 1) as f64),
                 ("sans-serif", 13).into_font(),
             )])
             .map_err(e2s)?;
@@ -363,7 +363,7 @@ fn joints_png(path: &Path, t: &TrialTrace) -> Result<(), String> {
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(55)
-        .build_cartesian_2d(0.0..end, lo - 5.0..hi + 15.0)
+        .build_cartesian_2d(0.0..end * 1.08, lo - 15.0..hi + 5.0)
         .map_err(e2s)?;
     chart
         .configure_mesh()
@@ -384,7 +384,7 @@ fn joints_png(path: &Path, t: &TrialTrace) -> Result<(), String> {
             .label(joint::NAMES[j])
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 18, y)], c.stroke_width(2)));
     }
-    phase_lines(&mut chart, t, (lo - 5.0, hi + 10.0))?;
+    phase_lines(&mut chart, t, (lo - 15.0, hi + 5.0))?;
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
@@ -435,7 +435,7 @@ fn estimates_png(path: &Path, t: &TrialTrace) -> Result<(), String> {
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(45)
-        .build_cartesian_2d(0.0..end, -0.2..top)
+        .build_cartesian_2d(0.0..end * 1.08, -0.8..top)
         .map_err(e2s)?;
     chart
         .configure_mesh()
@@ -460,14 +460,14 @@ fn estimates_png(path: &Path, t: &TrialTrace) -> Result<(), String> {
     if let Some(n) = t.label {
         chart
             .draw_series(LineSeries::new(
-                [(0.0, n as f64), (end, n as f64)],
+                [(0.0, n as f64), (end * 1.08, n as f64)],
                 BLACK.stroke_width(3),
             ))
             .map_err(e2s)?
             .label("label")
             .legend(|(x, y)| PathElement::new([(x, y), (x + 18, y)], BLACK.stroke_width(3)));
     }
-    phase_lines(&mut chart, t, (-0.2, top - 0.3))?;
+    phase_lines(&mut chart, t, (-0.8, top))?;
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))

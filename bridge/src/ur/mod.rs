@@ -1,0 +1,7 @@
+//! The UR5e over RTDE: the wire format ([`rtde`]), the client that bridges
+//! a controller to the bus ([`client`]), and a virtual controller that
+//! serves the simulated arm to any RTDE client ([`server`]).
+
+pub mod client;
+pub mod rtde;
+pub mod server;

@@ -1,0 +1,262 @@
+//! The UR5e over RTDE end to end: the SDU `ur_rtde` Python client (PyPI
+//! ur-rtde 1.6.5, RTDEReceiveInterface) reads the virtual controller of a
+//! sim bridge; `handful bridge ur` against it publishes the sim's arm
+//! states; both recordings read by the Python mcap reader.
+
+mod common;
+
+use std::process::Command;
+
+use common::*;
+use serde_json::Value;
+
+/// The last arm state of a recording, and what ur_rtde reads from the
+/// controller that stays on after the trials (port 30004: the client takes
+/// a host name only).
+const READ_BACK: &str = r#"
+import json, sys
+from mcap.reader import make_reader
+import rtde_receive
+last = None
+with open(sys.argv[1], "rb") as f:
+    for schema, channel, message in make_reader(f).iter_messages(topics=["handful/" + sys.argv[2] + "/arm/state"]):
+        last = json.loads(message.data)
+r = rtde_receive.RTDEReceiveInterface("127.0.0.1", 500.0, ["timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "actual_TCP_force"])
+print(json.dumps({
+    "last": last,
+    "connected": r.isConnected(),
+    "q": list(r.getActualQ()),
+    "qd": list(r.getActualQd()),
+    "tcp_pose": list(r.getActualTCPPose()),
+    "wrench": list(r.getActualTCPForce()),
+    "timestamp": r.getTimestamp(),
+}))
+r.disconnect()
+"#;
+
+/// Arm states of one robot's channel.
+const ARMS: &str = r#"
+import json, sys
+from mcap.reader import make_reader
+out = []
+with open(sys.argv[1], "rb") as f:
+    for schema, channel, message in make_reader(f).iter_messages(topics=["handful/" + sys.argv[2] + "/arm/state"]):
+        m = json.loads(message.data)
+        out.append([m["q"], m["qd"], m["tcp_pose"], m["wrench"], m["seq"]])
+print(json.dumps(out))
+"#;
+
+fn python(script: &str, args: &[&str]) -> Value {
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .output()
+        .expect("python3 (scripts/test installs ur-rtde and mcap)");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn ur_rtde_reads_the_simulated_arm_from_the_virtual_controller() {
+    let dir = tmp("ur-rtde");
+    let host = format!("ur{}", std::process::id());
+    let robot = format!("ur{}", std::process::id());
+    let file = dir.join("sim.mcap");
+    let rec = start_ready(
+        handful_on(
+            &host,
+            &[
+                "record",
+                "--robot",
+                &robot,
+                "--out",
+                file.to_str().unwrap(),
+                "--json",
+            ],
+        ),
+        Some("recording"),
+    );
+    let bridge = start_ready(
+        handful_on(
+            &host,
+            &[
+                "bridge",
+                "sim",
+                "--robot",
+                &robot,
+                "--trials",
+                "1",
+                "--rate",
+                "max",
+                "--count",
+                "30",
+                "--rtde-listen",
+                "127.0.0.1:30004",
+            ],
+        ),
+        Some("trials done; serving RTDE until stopped"),
+    );
+    // The last state is recorded before the recorder is stopped.
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    finish(rec);
+    let v = python(READ_BACK, &[file.to_str().unwrap(), &robot]);
+    assert_eq!(v["connected"], true, "{v}");
+    let last = &v["last"];
+    assert!(last.is_object(), "no arm state recorded: {v}");
+    // Bit for bit: RTDE carries the doubles as they are.
+    assert_eq!(v["q"], last["q"], "{v}");
+    assert_eq!(v["qd"], last["qd"], "{v}");
+    assert_eq!(v["tcp_pose"], last["tcp_pose"], "{v}");
+    assert_eq!(v["wrench"], last["wrench"], "{v}");
+    assert!(v["timestamp"].as_f64().unwrap() >= 0.0);
+    let out = finish_output(bridge);
+    assert!(out.status.success());
+}
+
+/// SIGINT, then the output (the bridge's report is not JSON on stdout
+/// until it ends).
+fn finish_output(mut g: Guard) -> std::process::Output {
+    let child = g.take();
+    signal(child.id(), 2);
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn bridge_ur_publishes_the_arm_states_the_sim_bridge_serves() {
+    let dir = tmp("bridge-ur");
+    let host = format!("bu{}", std::process::id());
+    let sim_robot = format!("bus{}", std::process::id());
+    let ur_robot = format!("buu{}", std::process::id());
+    let port = free_port().to_string();
+    let listen = format!("127.0.0.1:{port}");
+    let sim_file = dir.join("sim.mcap");
+    let ur_file = dir.join("ur.mcap");
+    let rec_sim = start_ready(
+        handful_on(
+            &host,
+            &[
+                "record",
+                "--robot",
+                &sim_robot,
+                "--out",
+                sim_file.to_str().unwrap(),
+                "--json",
+            ],
+        ),
+        Some("recording"),
+    );
+    let rec_ur = start_ready(
+        handful_on(
+            &host,
+            &[
+                "record",
+                "--robot",
+                &ur_robot,
+                "--out",
+                ur_file.to_str().unwrap(),
+                "--json",
+            ],
+        ),
+        Some("recording"),
+    );
+    let sim_args = [
+        "bridge",
+        "sim",
+        "--robot",
+        &sim_robot,
+        "--trials",
+        "1",
+        "--rate",
+        "realtime",
+        "--count",
+        "30",
+        "--rtde-listen",
+        &listen,
+    ];
+    let sim = start_ready(
+        handful_on(&host, &sim_args),
+        Some("virtual UR controller serving RTDE"),
+    );
+    let ur = start_ready(
+        handful_on(
+            &host,
+            &[
+                "bridge",
+                "ur",
+                "--robot",
+                &ur_robot,
+                "--host",
+                "127.0.0.1",
+                "--port",
+                &port,
+                "--json",
+            ],
+        ),
+        Some("bridge ur publishing"),
+    );
+    // Until the sim's trial is over; then the controller goes down and
+    // comes back: the ur bridge reconnects.
+    std::thread::sleep(std::time::Duration::from_secs(4));
+    let first = finish_output(sim);
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    std::thread::sleep(std::time::Duration::from_millis(700));
+    let sim2 = start_ready(
+        handful_on(&host, &sim_args),
+        Some("virtual UR controller serving RTDE"),
+    );
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let report = finish(ur);
+    let _ = finish_output(sim2);
+    finish(rec_sim);
+    finish(rec_ur);
+    assert!(report["sessions"].as_u64().unwrap() >= 2, "{report}");
+    assert!(report["reconnects"].as_u64().unwrap() >= 1, "{report}");
+    assert_eq!(report["controller_version"], "5.11.0.108000");
+
+    let sim_arms = python(ARMS, &[sim_file.to_str().unwrap(), &sim_robot]);
+    let ur_arms = python(ARMS, &[ur_file.to_str().unwrap(), &ur_robot]);
+    let sim_arms = sim_arms.as_array().unwrap();
+    let ur_arms = ur_arms.as_array().unwrap();
+    assert!(
+        ur_arms.len() > 500,
+        "{} arm states through RTDE",
+        ur_arms.len()
+    );
+    // Every arm state the ur bridge published is one the sim published
+    // (sampled at the controller's rate), values bit for bit.
+    let known: std::collections::HashSet<String> = sim_arms
+        .iter()
+        .map(|a| serde_json::to_string(&a.as_array().unwrap()[..4]).unwrap())
+        .collect();
+    for a in ur_arms {
+        let key = serde_json::to_string(&a.as_array().unwrap()[..4]).unwrap();
+        assert!(
+            known.contains(&key),
+            "an arm state the sim never published: {key}"
+        );
+    }
+    // Its own sequence, counting up across the reconnect.
+    let seqs: Vec<u64> = ur_arms.iter().map(|a| a[4].as_u64().unwrap()).collect();
+    assert!(seqs.windows(2).all(|w| w[1] == w[0] + 1));
+}
+
+#[test]
+fn bridge_ur_and_rtde_listen_refuse_bad_flags() {
+    refused(
+        &["bridge", "ur", "--host", "127.0.0.1", "--hz", "900"],
+        "--hz 900",
+    );
+    refused(
+        &["bridge", "sim", "--rtde-listen", "not-an-address"],
+        "--rtde-listen not-an-address",
+    );
+}
