@@ -67,6 +67,9 @@ pub struct MethodSummary {
     pub n: usize,
     pub rmse: Option<f64>,
     pub accuracy: Option<f64>,
+    /// Share of trials whose label exceeds the point (for the volume
+    /// bound: how often the upper bound failed).
+    pub exceeded: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -234,6 +237,16 @@ fn trial_line(e: &TrialEvent, decisions: &BTreeMap<String, CountEstimate>) -> St
     );
     for m in METHODS {
         match decisions.get(&snake(&m)) {
+            // An upper bound, not an estimate: held or exceeded.
+            Some(d) if m == Method::Volume => {
+                let b = d.volume_bound.get().unwrap_or(d.expected);
+                let mark = match label {
+                    Some(n) if n as f64 > b + 1e-9 => "exceeded",
+                    Some(_) => "held",
+                    None => "?",
+                };
+                line += &format!("  volume <= {b:.1} {mark}");
+            }
             Some(d) => {
                 let mark = match label {
                     Some(n) if d.count == n.min(4) => "right",
@@ -322,6 +335,7 @@ pub fn score(trials: &[TrialSummary]) -> BTreeMap<String, MethodSummary> {
                 n: s.n,
                 rmse: s.rmse,
                 accuracy: s.accuracy,
+                exceeded: s.exceeded,
             },
         );
     }
@@ -333,7 +347,7 @@ impl DemoSummary {
     pub fn table(&self) -> String {
         let f = |v: Option<f64>, d: usize| v.map_or("-".into(), |v| format!("{v:.d$}"));
         let mut t = format!(
-            "{} trials, {} objects, profile {}, model {}\n{:<10} {:>4} {:>7} {:>9}\n",
+            "{} trials, {} objects, profile {}, model {}\n{:<10} {:>4} {:>7} {:>9} {:>9}\n",
             self.trials.len(),
             self.objects,
             self.profile,
@@ -341,17 +355,20 @@ impl DemoSummary {
             "method",
             "n",
             "RMSE",
-            "accuracy"
+            "accuracy",
+            "exceeded"
         );
         for (m, s) in &self.methods {
             t += &format!(
-                "{:<10} {:>4} {:>7} {:>9}\n",
+                "{:<10} {:>4} {:>7} {:>9} {:>9}\n",
                 m,
                 s.n,
                 f(s.rmse, 3),
-                f(s.accuracy.map(|a| a * 100.0), 1)
+                f(s.accuracy.map(|a| a * 100.0), 1),
+                f(s.exceeded.map(|a| a * 100.0), 1)
             );
         }
+        t += "(accuracy and exceeded in %; volume is an upper bound: read its exceeded share)\n";
         t += &format!(
             "estimator latency (arrival -> publication): p50 {} us, p99 {} us\n",
             f(self.latency_p50_us, 0),
@@ -370,6 +387,13 @@ pub fn run_demo(
     log: &(dyn Fn(&str) + Sync),
 ) -> Result<DemoSummary, DemoError> {
     let started = Instant::now();
+    // With no endpoints given, the demo stays on this host: without this,
+    // every demo on a lab network would find (and mix with) the others.
+    let mut bus = req.bus.clone();
+    if bus.connect.is_empty() && bus.listen.is_empty() && bus.config.is_none() {
+        bus.no_multicast_scouting = true;
+    }
+    let req = &DemoRequest { bus, ..req.clone() };
     let dir = req.out.clone().unwrap_or_else(default_dir);
     if dir.exists() && std::fs::read_dir(&dir).map_err(io(&dir))?.next().is_some() {
         return Err(DemoError::Exists(dir.display().to_string()));
@@ -495,14 +519,16 @@ fn write_report(dir: &Path, mcap: &Path, s: &DemoSummary) -> Result<Vec<String>,
             .map_or(String::new(), |k| format!(", goal-seeking K = {k}"))
     );
     md += "Decisions at the `closed` phase (before the lift) against the label (objects held after it).\n\n";
-    md += "| method | n | RMSE | accuracy |\n|---|---|---|---|\n";
+    md +=
+        "| method | n | RMSE | accuracy (%) | label above the point (%) |\n|---|---|---|---|---|\n";
     let f = |v: Option<f64>, d: usize| v.map_or("-".into(), |v| format!("{v:.d$}"));
     for (m, x) in &s.methods {
         md += &format!(
-            "| {m} | {} | {} | {} |\n",
+            "| {m} | {} | {} | {} | {} |\n",
             x.n,
             f(x.rmse, 3),
-            f(x.accuracy.map(|a| a * 100.0), 1)
+            f(x.accuracy.map(|a| a * 100.0), 1),
+            f(x.exceeded.map(|a| a * 100.0), 1)
         );
     }
     md += &format!(
@@ -535,10 +561,16 @@ fn write_report(dir: &Path, mcap: &Path, s: &DemoSummary) -> Result<Vec<String>,
     }
     let mut files = Vec::new();
     let plots = dir.join("plots");
+    // A trial cut by a stop may have its events but no readings.
     for t in s.trials.iter().take(2) {
-        let p = handful_viewer::plot::plot_trial(mcap, t.trial_id, None, &plots)
-            .map_err(|e| DemoError::Report(e.to_string()))?;
         md += &format!("\n## Trial {}\n\n", t.trial_id);
+        let p = match handful_viewer::plot::plot_trial(mcap, t.trial_id, None, &plots) {
+            Ok(p) => p,
+            Err(e) => {
+                md += &format!("No plots: {e}.\n");
+                continue;
+            }
+        };
         for png in &p.pngs {
             let rel = Path::new(png)
                 .strip_prefix(dir)

@@ -1325,7 +1325,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 },
                 &|line| {
                     // Warnings and errors of the processes, as they come.
-                    if line.contains("WARN") || line.contains("ERROR") || line.contains("[up]") {
+                    // Zenoh's own warnings (link events at shutdown) stay in
+                    // processes.log.
+                    let warn = line.contains("WARN") && !line.contains("zenoh");
+                    if warn || line.contains("ERROR") || line.contains("[up]") {
                         eprintln!("{line}");
                     }
                 },

@@ -67,6 +67,7 @@ fn help_lists_only_working_commands() {
         &["recover"],
         &["collect"],
         &["bridge", "sim"],
+        &["bridge", "ur"],
         &["record"],
         &["gateway"],
         &["up"],

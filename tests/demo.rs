@@ -179,3 +179,103 @@ fn demo_refuses_bad_options() {
     );
     assert!(!dir.join("c").exists());
 }
+
+/// Starts a long demo into `run` and returns it once its first trial line
+/// is out, with the rest of its stderr collected on a thread.
+fn long_demo(
+    run: &std::path::Path,
+    host: &str,
+) -> (std::process::Child, std::thread::JoinHandle<String>) {
+    use std::io::{BufRead, BufReader};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_handful"))
+        .args([
+            "demo",
+            "--trials",
+            "200",
+            "--out",
+            run.to_str().unwrap(),
+            "--json",
+        ])
+        .env("HANDFUL_HOST", host)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut seen = String::new();
+    loop {
+        let mut line = String::new();
+        assert!(
+            err.read_line(&mut line).unwrap() > 0,
+            "demo ended early: {seen}"
+        );
+        seen += &line;
+        if line.starts_with("trial ") {
+            break;
+        }
+    }
+    let rest = std::thread::spawn(move || {
+        let mut all = seen;
+        for l in err.lines().map_while(Result::ok) {
+            all += &l;
+            all += "\n";
+        }
+        all
+    });
+    (child, rest)
+}
+
+fn running(pattern: &str) -> bool {
+    Command::new("pgrep")
+        .args(["-f", pattern])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false)
+}
+
+#[test]
+fn ctrl_c_stops_every_process_cleanly_and_a_dying_one_fails_the_demo() {
+    let dir = tmp("demo-stop");
+    let run = dir.join("stopped");
+    let (child, rest) = long_demo(&run, &format!("dstop{}", std::process::id()));
+    signal(child.id(), 2);
+    let out = child.wait_with_output().unwrap();
+    let err = rest.join().unwrap();
+    assert!(out.status.success(), "{err}");
+    let summary: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["complete"], false);
+    assert!(!summary["trials"].as_array().unwrap().is_empty());
+    // No process of the run is left, and its recording was finished.
+    assert!(
+        !running(run.to_str().unwrap()),
+        "processes of {} remain",
+        run.display()
+    );
+    let v = handful(&[
+        "inspect",
+        run.join("trials.mcap").to_str().unwrap(),
+        "--json",
+    ]);
+    let v: Value = serde_json::from_slice(&v.stdout).unwrap();
+    assert_eq!(v[0]["complete"], true, "{v}");
+
+    // The recorder killed outright: the demo stops, says which, exits 1.
+    let run = dir.join("killed");
+    let (child, rest) = long_demo(&run, &format!("dkill{}", std::process::id()));
+    let rec = run.join("trials.mcap");
+    let ok = Command::new("pkill")
+        .args(["-9", "-f", &format!("record --out {}", rec.display())])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "no recorder to kill");
+    let out = child.wait_with_output().unwrap();
+    let err = rest.join().unwrap();
+    assert!(!out.status.success());
+    assert!(err.contains("process recorder died"), "{err}");
+    assert!(
+        !running(run.to_str().unwrap()),
+        "processes of {} remain",
+        run.display()
+    );
+}

@@ -29,7 +29,14 @@ impl LogArgs {
             1 => ("debug", "info"),
             _ => ("trace", "debug"),
         };
-        format!("{theirs},handful={ours},handful_core={ours},handful_bridge={ours},handful_estimator={ours},handful_recorder={ours},handful_viewer={ours}")
+        // The rerun SDK warns of every out-of-order timeline (a live view's
+        // estimates come after newer readings): noise below -v.
+        let rerun = if self.verbose == 0 {
+            ",re_chunk=error"
+        } else {
+            ""
+        };
+        format!("{theirs},handful={ours},handful_core={ours},handful_bridge={ours},handful_estimator={ours},handful_recorder={ours},handful_viewer={ours}{rerun}")
     }
 
     /// Installs the global subscriber. Call once, first thing in main.
