@@ -1,6 +1,8 @@
-//! The Barrett BH8-282 over CAN: puck property ids as data ([`props`]) and
-//! the puck protocol's frames ([`puck`]). The bridge on a SocketCAN bus and
-//! the virtual pucks come next; nothing here touches a bus yet.
+//! The Barrett BH8-282 over CAN: puck property ids as data ([`props`]),
+//! the puck protocol's frames ([`puck`]), and the hand on a bus
+//! ([`hand`]): the host's poll into HandState and virtual pucks that answer
+//! from the simulator on an in-process bus. The SocketCAN side comes next.
 
+pub mod hand;
 pub mod props;
 pub mod puck;
