@@ -222,6 +222,30 @@ enum BridgeCommand {
     /// A UR controller over RTDE (protocol 2) as the arm-state source:
     /// ArmState on the bus; reconnects when the link drops.
     Ur(BridgeUrArgs),
+    /// A Barrett BH8-282 on a SocketCAN interface (puck protocol): its
+    /// joints, strain gauges and full tactile as HandState at --hz.
+    Barrett(BridgeBarrettArgs),
+}
+
+#[derive(Args)]
+struct BridgeBarrettArgs {
+    #[command(flatten)]
+    bus: BusArgs,
+    /// The SocketCAN interface, up at 1 Mbit/s.
+    #[arg(long, value_name = "IFACE")]
+    can: String,
+    /// Readings per second.
+    #[arg(long, default_value_t = 250.0)]
+    hz: f64,
+    /// Strain-gauge counts per N m and at zero torque (the hand's
+    /// calibration).
+    #[arg(long, default_value_t = 2000.0)]
+    strain_counts_per_nm: f64,
+    #[arg(long, default_value_t = 2048.0, allow_hyphen_values = true)]
+    strain_offset: f64,
+    /// Print the report as JSON at the end.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -1113,6 +1137,45 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             })?;
             bar.finish_and_clear();
             print(&manifest, a.json)
+        }
+        Command::Bridge(BridgeCommand::Barrett(a)) => {
+            a.bus.validate()?;
+            anyhow::ensure!(
+                a.hz > 0.0 && a.hz <= 1000.0,
+                "--hz {}: give a rate in (0, 1000] Hz",
+                a.hz
+            );
+            anyhow::ensure!(
+                a.strain_counts_per_nm.is_finite() && a.strain_counts_per_nm != 0.0,
+                "--strain-counts-per-nm must be a non-zero number"
+            );
+            let can = handful_bridge::barrett::can::SocketCanBus::open(&a.can)?;
+            let stop = stop_flag()?;
+            let _bus = join(&a.bus, "bridge-barrett")?;
+            let node = IpcNode::new(&a.bus.robot, "bridge-barrett")?;
+            let mut sink = IpcSink::new(&node, Delivery::Reliable)?;
+            let scales = handful_bridge::barrett::hand::Scales {
+                strain_counts_per_nm: a.strain_counts_per_nm,
+                strain_offset: a.strain_offset,
+                ..Default::default()
+            };
+            let report = handful_bridge::barrett::can::run_barrett(
+                can,
+                a.hz,
+                scales,
+                &stop,
+                &mut sink,
+                &mut || tracing::info!(robot = %a.bus.robot, can = %a.can, "bridge barrett publishing"),
+            )?;
+            std::thread::sleep(handful_core::bus::ipc::LINGER);
+            if a.json {
+                out(&(serde_json::to_string(&report)? + "\n"))
+            } else {
+                out(&format!(
+                    "{} readings, {} skipped\n",
+                    report.readings, report.failed
+                ))
+            }
         }
         Command::Bridge(BridgeCommand::Ur(a)) => {
             a.bus.validate()?;

@@ -68,6 +68,7 @@ fn help_lists_only_working_commands() {
         &["collect"],
         &["bridge", "sim"],
         &["bridge", "ur"],
+        &["bridge", "barrett"],
         &["record"],
         &["gateway"],
         &["up"],

@@ -251,6 +251,16 @@ fn bridge_ur_publishes_the_arm_states_the_sim_bridge_serves() {
 
 #[test]
 fn bridge_ur_and_rtde_listen_refuse_bad_flags() {
+    // The Barrett bridge too: no CAN here, so the error says how to bring
+    // an interface up.
+    refused(
+        &["bridge", "barrett", "--can", "nocan0"],
+        "ip link set nocan0 up type can bitrate 1000000",
+    );
+    refused(
+        &["bridge", "barrett", "--can", "can0", "--hz", "0"],
+        "--hz 0",
+    );
     refused(
         &["bridge", "ur", "--host", "127.0.0.1", "--hz", "900"],
         "--hz 900",

@@ -1,0 +1,177 @@
+//! The Barrett hand on a real bus: a SocketCAN interface (Linux, e.g.
+//! can0 at 1 Mbit/s) through the `socketcan` crate, and the bridge loop
+//! that polls the hand at a fixed rate into HandState.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use socketcan::{CanFrame, CanSocket, EmbeddedFrame, Id, Socket, StandardId};
+
+use handful_core::hand::FingerDrive;
+use handful_core::sink::MessageSink;
+
+use super::hand::{CanBus, HandBusError, PuckHost, Scales};
+use super::puck::Frame;
+
+/// A SocketCAN interface.
+pub struct SocketCanBus {
+    socket: CanSocket,
+}
+
+impl SocketCanBus {
+    pub fn open(iface: &str) -> Result<SocketCanBus, std::io::Error> {
+        let socket = CanSocket::open(iface).map_err(|e| {
+            std::io::Error::new(
+                e.kind(),
+                format!(
+                    "CAN interface {iface}: {e} (bring it up with: ip link set {iface} up type can bitrate 1000000)"
+                ),
+            )
+        })?;
+        Ok(SocketCanBus { socket })
+    }
+}
+
+impl CanBus for SocketCanBus {
+    fn send(&mut self, f: &Frame) -> std::io::Result<()> {
+        let bad =
+            |what: &str| std::io::Error::new(std::io::ErrorKind::InvalidInput, what.to_string());
+        let id = StandardId::new(f.id).ok_or_else(|| bad("CAN id beyond 11 bits"))?;
+        let frame = CanFrame::new(id, f.bytes()).ok_or_else(|| bad("CAN frame beyond 8 bytes"))?;
+        self.socket.write_frame(&frame)
+    }
+
+    fn recv(&mut self, timeout: Duration) -> std::io::Result<Option<Frame>> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.socket.read_frame_timeout(left) {
+                Ok(CanFrame::Data(d)) => {
+                    // The pucks use 11-bit ids only; others share the bus.
+                    if let Id::Standard(s) = d.id() {
+                        if let Ok(f) = Frame::new(s.as_raw(), d.data()) {
+                            return Ok(Some(f));
+                        }
+                    }
+                }
+                Ok(_) => {} // remote and error frames
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => return Ok(None),
+                Err(e) => return Err(e),
+            }
+            if Instant::now() >= deadline {
+                return Ok(None);
+            }
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct BarrettReport {
+    pub readings: u64,
+    /// Readings that failed (a puck silent or a frame lost) and were
+    /// skipped.
+    pub failed: u64,
+}
+
+/// How many readings in a row may fail before the bridge gives up.
+pub const MAX_FAILED_IN_A_ROW: u32 = 50;
+
+/// Polls the hand on `bus` at `hz` until `stop`, each reading into `sink`.
+pub fn run_barrett<B: CanBus>(
+    bus: B,
+    hz: f64,
+    scales: Scales,
+    stop: &AtomicBool,
+    sink: &mut dyn MessageSink,
+    on_ready: &mut dyn FnMut(),
+) -> Result<BarrettReport, HandBusError> {
+    let mut host = PuckHost::connect(bus, scales, FingerDrive::default())?;
+    on_ready();
+    let period = Duration::from_secs_f64(1.0 / hz);
+    let mut next = Instant::now();
+    let mut report = BarrettReport::default();
+    let mut in_a_row = 0u32;
+    while !stop.load(Ordering::Relaxed) {
+        match host.read() {
+            Ok(h) => {
+                sink.hand_state(&h);
+                report.readings += 1;
+                in_a_row = 0;
+            }
+            Err(e) => {
+                report.failed += 1;
+                in_a_row += 1;
+                tracing::warn!("hand reading skipped: {e}");
+                if in_a_row >= MAX_FAILED_IN_A_ROW {
+                    return Err(e);
+                }
+            }
+        }
+        next += period;
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
+        } else {
+            next = now;
+        }
+    }
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::barrett::hand::{in_process_bus, PuckReadings, VirtualPucks};
+    use handful_core::msg::HandState;
+    use handful_core::sink::CollectSink;
+
+    #[test]
+    fn a_missing_interface_says_how_to_bring_it_up() {
+        let e = SocketCanBus::open("nocan7").err().unwrap().to_string();
+        assert!(
+            e.contains("nocan7") && e.contains("ip link set nocan7 up type can bitrate 1000000"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_bridge_loop_polls_at_its_rate_and_stops() {
+        let (host_end, puck_end) = in_process_bus();
+        let h = HandState {
+            joints: [0.3, 1.0, 0.4, 1.0, 0.4, 1.0, 0.4],
+            ..HandState::default()
+        };
+        let _pucks = VirtualPucks::start(
+            puck_end,
+            PuckReadings::of(&h, &FingerDrive::default(), &Scales::default()),
+        );
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let s2 = stop.clone();
+        let t = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(400));
+            s2.store(true, Ordering::Relaxed);
+        });
+        let mut sink = CollectSink::default();
+        let started = Instant::now();
+        let r = run_barrett(
+            host_end,
+            100.0,
+            Scales::default(),
+            &stop,
+            &mut sink,
+            &mut || {},
+        )
+        .unwrap();
+        t.join().unwrap();
+        let secs = started.elapsed().as_secs_f64();
+        assert_eq!(r.failed, 0);
+        assert_eq!(sink.hands.len() as u64, r.readings);
+        // About 100 Hz: well above 10 and never more than the rate allows.
+        assert!(
+            r.readings >= 10 && r.readings as f64 <= 100.0 * secs + 2.0,
+            "{r:?} in {secs} s"
+        );
+        assert!(sink.hands.windows(2).all(|w| w[1].seq == w[0].seq + 1));
+    }
+}
