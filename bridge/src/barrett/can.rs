@@ -124,7 +124,6 @@ mod tests {
     use super::*;
     use crate::barrett::hand::{in_process_bus, PuckReadings, VirtualPucks};
     use handful_core::msg::HandState;
-    use handful_core::sink::CollectSink;
 
     #[test]
     fn a_missing_interface_says_how_to_bring_it_up() {
@@ -146,32 +145,40 @@ mod tests {
             puck_end,
             PuckReadings::of(&h, &FingerDrive::default(), &Scales::default()),
         );
-        let stop = std::sync::Arc::new(AtomicBool::new(false));
-        let s2 = stop.clone();
-        let t = std::thread::spawn(move || {
-            std::thread::sleep(Duration::from_millis(400));
-            s2.store(true, Ordering::Relaxed);
-        });
-        let mut sink = CollectSink::default();
-        let started = Instant::now();
+        /// Stops the loop after 30 readings.
+        struct Thirty<'a> {
+            hands: Vec<HandState>,
+            stop: &'a AtomicBool,
+        }
+        impl MessageSink for Thirty<'_> {
+            fn hand_state(&mut self, m: &HandState) {
+                self.hands.push(*m);
+                if self.hands.len() == 30 {
+                    self.stop.store(true, Ordering::Relaxed);
+                }
+            }
+        }
+        let stop = AtomicBool::new(false);
+        let mut sink = Thirty {
+            hands: Vec::new(),
+            stop: &stop,
+        };
+        let mut ready_at = None;
         let r = run_barrett(
             host_end,
             100.0,
             Scales::default(),
             &stop,
             &mut sink,
-            &mut || {},
+            &mut || ready_at = Some(Instant::now()),
         )
         .unwrap();
-        t.join().unwrap();
-        let secs = started.elapsed().as_secs_f64();
-        assert_eq!(r.failed, 0);
-        assert_eq!(sink.hands.len() as u64, r.readings);
-        // About 100 Hz: well above 10 and never more than the rate allows.
-        assert!(
-            r.readings >= 10 && r.readings as f64 <= 100.0 * secs + 2.0,
-            "{r:?} in {secs} s"
-        );
+        let secs = ready_at.unwrap().elapsed().as_secs_f64();
+        assert_eq!((r.readings, r.failed), (30, 0));
         assert!(sink.hands.windows(2).all(|w| w[1].seq == w[0].seq + 1));
+        assert!(sink.hands.iter().all(|x| (x.joints[1] - 1.0).abs() < 1e-4));
+        // Paced: 30 readings at 100 Hz take at least 0.29 s (a lower bound
+        // only: a loaded machine may take longer).
+        assert!(secs >= 0.28, "{secs} s");
     }
 }

@@ -197,8 +197,16 @@ impl VirtualPucks {
         let table = &super::props::MOTOR_FW_145;
         std::thread::spawn(move || {
             let id = |n: &str| table.get(n).map(|p| p.id()).unwrap_or(0xFF);
-            let (vers, p, sg, tact_id, cmd) =
-                (id("VERS"), id("P"), id("SG"), id("TACT"), id("CMD"));
+            let (vers, p, sg, tact_id, cmd, stat) = (
+                id("VERS"),
+                id("P"),
+                id("SG"),
+                id("TACT"),
+                id("CMD"),
+                id("STAT"),
+            );
+            // Pucks come up in reset and answer nothing until woken.
+            let mut awake = [false; 4];
             loop {
                 let f = match bus.recv(Duration::from_millis(200)) {
                     Ok(Some(f)) => f,
@@ -217,6 +225,15 @@ impl VirtualPucks {
                 for puck in targets {
                     let k = HAND_PUCKS.iter().position(|&x| x == puck);
                     let Some(k) = k else { continue };
+                    if let Message::Set { property, value } = &msg {
+                        if *property == stat {
+                            awake[k] = *value == super::props::stat::READY as i64;
+                            continue;
+                        }
+                    }
+                    if !awake[k] {
+                        continue;
+                    }
                     let replies: Vec<Frame> = match &msg {
                         Message::Get { property } if *property == vers => {
                             puck::answer(puck, table.get("VERS").unwrap(), VIRTUAL_FIRMWARE)
@@ -286,7 +303,11 @@ pub enum HandBusError {
     },
 }
 
-/// The host side: asks every puck once per [`PuckHost::read`].
+/// How long pucks take to wake.
+pub const WAKE_TIME: Duration = Duration::from_millis(300);
+
+/// The host side: wakes the pucks, then asks every puck once per
+/// [`PuckHost::read`].
 pub struct PuckHost<B: CanBus> {
     bus: B,
     table: &'static PropertyTable,
@@ -302,6 +323,17 @@ impl<B: CanBus> PuckHost<B> {
         let timeout = Duration::from_millis(100);
         let probe = &super::props::MOTOR_FW_145;
         let vers = probe.get("VERS")?;
+        // Wake every puck (STAT and its values are the same in every
+        // firmware) and give them a moment to come up.
+        let stat = probe.get("STAT")?;
+        for &p in &HAND_PUCKS {
+            bus.send(&puck::set(
+                Address::Node { from: HOST, to: p },
+                stat,
+                super::props::stat::READY,
+            )?)?;
+        }
+        std::thread::sleep(WAKE_TIME);
         let mut version = None;
         for &p in &HAND_PUCKS {
             bus.send(&puck::get(p, vers)?)?;
@@ -558,6 +590,18 @@ mod tests {
             }
         }
         assert!(touched > 0, "the trial touched nothing: a weak test");
+    }
+
+    #[test]
+    fn pucks_answer_only_once_woken() {
+        let (drive, s) = (FingerDrive::default(), Scales::default());
+        let (mut host_end, puck_end) = in_process_bus();
+        let _pucks = VirtualPucks::start(puck_end, PuckReadings::of(&sample(), &drive, &s));
+        let vers = crate::barrett::props::MOTOR_FW_145.get("VERS").unwrap();
+        host_end.send(&puck::get(puck::F1, vers).unwrap()).unwrap();
+        assert_eq!(host_end.recv(Duration::from_millis(150)).unwrap(), None);
+        // connect wakes them first.
+        assert!(PuckHost::connect(host_end, s, drive).is_ok());
     }
 
     #[test]

@@ -66,6 +66,12 @@ pub const MOTOR_FW_145: PropertyTable = PropertyTable {
 /// Every known table, newest first.
 pub const TABLES: [&PropertyTable; 1] = [&MOTOR_FW_145];
 
+/// Values of the STAT property: a puck answers only once set to READY.
+pub mod stat {
+    pub const RESET: i32 = 0;
+    pub const READY: i32 = 2;
+}
+
 /// Values of the CMD property.
 pub mod cmd {
     pub const HI: i32 = 13;
