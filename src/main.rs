@@ -116,6 +116,8 @@ enum Command {
     /// Write a Rerun recording (.rrd, no window): live from this host's
     /// bus until Ctrl-C or --trials, or offline from trial logs (--from).
     View(ViewArgs),
+    /// Move a real Barrett hand over CAN, e.g. between collected trials.
+    Hand(HandCommandArgs),
     /// Pictures (PNG) of recorded data.
     #[command(subcommand)]
     Plot(PlotCommand),
@@ -225,6 +227,19 @@ enum BridgeCommand {
     /// A Barrett BH8-282 on a SocketCAN interface (puck protocol): its
     /// joints, strain gauges and full tactile as HandState at --hz.
     Barrett(BridgeBarrettArgs),
+}
+
+#[derive(Args)]
+struct HandCommandArgs {
+    /// close (until the fingers stall) or open.
+    #[arg(value_enum)]
+    command: handful_bridge::barrett::can::HandCommand,
+    /// The SocketCAN interface, up at 1 Mbit/s.
+    #[arg(long, value_name = "IFACE", default_value = "can0")]
+    can: String,
+    /// Which fingers: 1, 2, 3 (comma-separated).
+    #[arg(long, default_value = "1,2,3")]
+    fingers: String,
 }
 
 #[derive(Args)]
@@ -1137,6 +1152,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             })?;
             bar.finish_and_clear();
             print(&manifest, a.json)
+        }
+        Command::Hand(a) => {
+            use handful_bridge::barrett::puck::{F1, F2, F3};
+            let mut pucks = Vec::new();
+            for f in a.fingers.split(',').map(str::trim) {
+                pucks.push(match f {
+                    "1" => F1,
+                    "2" => F2,
+                    "3" => F3,
+                    other => anyhow::bail!("--fingers: {other:?} is not a finger (give 1, 2 or 3)"),
+                });
+            }
+            let mut can = handful_bridge::barrett::can::SocketCanBus::open(&a.can)?;
+            handful_bridge::barrett::can::command(&mut can, a.command, &pucks)?;
+            Ok(())
         }
         Command::Bridge(BridgeCommand::Barrett(a)) => {
             a.bus.validate()?;

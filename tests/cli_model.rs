@@ -50,6 +50,7 @@ fn help_lists_only_working_commands() {
             "evaluate",
             "export",
             "view",
+            "hand",
             "plot",
             "bench",
             "help"
@@ -83,6 +84,7 @@ fn help_lists_only_working_commands() {
         &["export"],
         &["demo"],
         &["view"],
+        &["hand"],
         &["plot", "trial"],
         &["bench", "trial-log"],
         &["bench", "estimator"],

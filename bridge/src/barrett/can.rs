@@ -66,6 +66,50 @@ impl CanBus for SocketCanBus {
     }
 }
 
+/// A motion command to the hand's motor pucks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum HandCommand {
+    /// Close the fingers until they stall (CMD CLOSE).
+    Close,
+    /// Open the fingers fully (CMD OPEN).
+    Open,
+}
+
+/// Wakes the pucks and sends `cmd` to each of `pucks` (node ids); returns
+/// the frames sent.
+pub fn command<B: CanBus>(
+    bus: &mut B,
+    cmd: HandCommand,
+    pucks: &[u8],
+) -> Result<usize, HandBusError> {
+    let table = &super::props::MOTOR_FW_145;
+    let (stat, cmd_p) = (table.get("STAT")?, table.get("CMD")?);
+    let value = match cmd {
+        HandCommand::Close => super::props::cmd::CLOSE,
+        HandCommand::Open => super::props::cmd::OPEN,
+    };
+    let mut sent = 0;
+    for &p in pucks {
+        let to = super::puck::Address::Node {
+            from: super::puck::HOST,
+            to: p,
+        };
+        bus.send(&super::puck::set(to, stat, super::props::stat::READY)?)?;
+        sent += 1;
+    }
+    std::thread::sleep(super::hand::WAKE_TIME);
+    for &p in pucks {
+        let to = super::puck::Address::Node {
+            from: super::puck::HOST,
+            to: p,
+        };
+        bus.send(&super::puck::set(to, cmd_p, value)?)?;
+        sent += 1;
+    }
+    Ok(sent)
+}
+
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct BarrettReport {
     pub readings: u64,
@@ -124,6 +168,28 @@ mod tests {
     use super::*;
     use crate::barrett::hand::{in_process_bus, PuckReadings, VirtualPucks};
     use handful_core::msg::HandState;
+
+    #[test]
+    fn commands_reach_the_chosen_pucks() {
+        use crate::barrett::puck::{F1, F3};
+        let (mut host_end, puck_end) = in_process_bus();
+        let pucks = VirtualPucks::start(
+            puck_end,
+            PuckReadings::of(
+                &HandState::default(),
+                &FingerDrive::default(),
+                &Scales::default(),
+            ),
+        );
+        assert_eq!(
+            command(&mut host_end, HandCommand::Close, &[F1, F3]).unwrap(),
+            4
+        );
+        command(&mut host_end, HandCommand::Open, &[F3]).unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        let got = pucks.commands.lock().unwrap().clone();
+        assert_eq!(got, [(F1, 18), (F3, 18), (F3, 20)]);
+    }
 
     #[test]
     fn a_missing_interface_says_how_to_bring_it_up() {
