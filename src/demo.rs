@@ -16,6 +16,7 @@ use handful_core::bus::ipc::IpcNode;
 use handful_core::bus::BusArgs;
 use handful_core::launch::{self, LaunchFile, ProcessSpec};
 use handful_core::msg::{CountEstimate, Method, ObjectKind, TrialEvent, TrialPhase};
+use handful_core::report::percentile;
 use handful_estimator::evaluate::{point, score_points};
 use handful_recorder::reader::{scan_file, Record};
 use handful_viewer::paint::snake;
@@ -259,10 +260,6 @@ fn trial_line(e: &TrialEvent, decisions: &BTreeMap<String, CountEstimate>) -> St
         }
     }
     line
-}
-
-fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
-    (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * p).round() as usize])
 }
 
 /// Scores the decisions recorded in `mcap` against its labels.

@@ -5,10 +5,7 @@
 
 mod common;
 
-use std::process::Command;
-
 use common::*;
-use serde_json::Value;
 
 /// The last arm state of a recording, and what ur_rtde reads from the
 /// controller that stays on after the trials (port 30004: the client takes
@@ -45,21 +42,6 @@ with open(sys.argv[1], "rb") as f:
         out.append([m["q"], m["qd"], m["tcp_pose"], m["wrench"], m["seq"]])
 print(json.dumps(out))
 "#;
-
-fn python(script: &str, args: &[&str]) -> Value {
-    let out = Command::new("python3")
-        .arg("-c")
-        .arg(script)
-        .args(args)
-        .output()
-        .expect("python3 (scripts/test installs ur-rtde and mcap)");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
-}
 
 #[test]
 fn ur_rtde_reads_the_simulated_arm_from_the_virtual_controller() {
@@ -116,14 +98,6 @@ fn ur_rtde_reads_the_simulated_arm_from_the_virtual_controller() {
     assert!(v["timestamp"].as_f64().unwrap() >= 0.0);
     let out = finish_output(bridge);
     assert!(out.status.success());
-}
-
-/// SIGINT, then the output (the bridge's report is not JSON on stdout
-/// until it ends).
-fn finish_output(mut g: Guard) -> std::process::Output {
-    let child = g.take();
-    signal(child.id(), 2);
-    child.wait_with_output().unwrap()
 }
 
 #[test]

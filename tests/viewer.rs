@@ -51,20 +51,6 @@ with open(sys.argv[1], "rb") as f:
 print(json.dumps(counts))
 "#;
 
-fn python(script: &str, arg: &Path) -> Value {
-    let out = Command::new("python3")
-        .args(["-c", script, arg.to_str().unwrap()])
-        .env("RERUN_ANALYTICS", "0")
-        .output()
-        .expect("python3 (scripts/test installs rerun-sdk and mcap)");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
-}
-
 fn verify(rrd: &Path) {
     let out = Command::new("rerun")
         .args(["rrd", "verify", rrd.to_str().unwrap()])
@@ -82,7 +68,7 @@ fn verify(rrd: &Path) {
 
 fn entities(rrd: &Path) -> BTreeMap<String, Value> {
     verify(rrd);
-    serde_json::from_value(python(RRD_SUMMARY, rrd)).unwrap()
+    serde_json::from_value(python(RRD_SUMMARY, &[rrd.to_str().unwrap()])).unwrap()
 }
 
 /// A two-trial run on its own host id: a live viewer, a recorder and the
@@ -170,7 +156,7 @@ fn live_and_offline_views_hold_the_same_entities_and_rows() {
 
     // Rows per entity: one per message of its topic, as the Python mcap
     // reader counts them (plus one static row for the static geometry).
-    let topics = python(MCAP_COUNTS, &mcap);
+    let topics = python(MCAP_COUNTS, &[mcap.to_str().unwrap()]);
     let n = |t: &str| topics[format!("handful/sim/{t}")].as_u64().unwrap();
     let rows = |e: &str| a[e]["rows"].as_u64().unwrap_or(0);
     let hands = n("hand/state");

@@ -9,6 +9,11 @@ use crate::arm::{iso_to_pose, pose_to_iso, ArmModel, IkError, UrPose};
 use crate::hand::{joint, HandModel, JointRangeError, Pad, PlacedCell};
 use crate::msg::{ARM_JOINTS, HAND_JOINTS};
 
+/// The `p` quantile (0..=1) of `sorted` by nearest rank; None when empty.
+pub fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
+    (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * p).round() as usize])
+}
+
 /// Parses `N` comma-separated numbers, e.g. a joint vector on the command
 /// line, naming what was expected when it fails.
 pub fn parse_list<const N: usize>(text: &str, what: &str) -> Result<[f64; N], String> {

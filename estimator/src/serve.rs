@@ -19,6 +19,7 @@ use serde::Serialize;
 use handful_core::bus::ipc::{Delivery, IpcError, IpcNode};
 use handful_core::msg::{ArmState, CountEstimate, HandState, TrialEvent};
 use handful_core::order::StampOrder;
+use handful_core::report::percentile;
 use handful_core::topic::{RobotName, Topic};
 
 use crate::ensemble::ModelError;
@@ -199,13 +200,6 @@ fn receive(
         }
     }
     Ok(())
-}
-
-fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    Some(sorted[((sorted.len() - 1) as f64 * p).round() as usize])
 }
 
 /// Runs until `stop` is set; `reload` (SIGHUP) asks for the model to be

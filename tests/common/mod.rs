@@ -128,3 +128,29 @@ pub fn free_port() -> u16 {
         .unwrap()
         .port()
 }
+
+/// Runs a Python script (the independent checkers: mcap, rerun-sdk,
+/// ur-rtde, installed by scripts/test) with `args`; its JSON on stdout.
+pub fn python(script: &str, args: &[&str]) -> Value {
+    let out = Command::new("python3")
+        .arg("-c")
+        .arg(script)
+        .args(args)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .expect("python3 (scripts/test installs the checkers)");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// SIGINT, then the process's whole output (for one whose report is not
+/// JSON on stdout).
+pub fn finish_output(mut g: Guard) -> Output {
+    let child = g.take();
+    signal(child.id(), 2);
+    child.wait_with_output().unwrap()
+}

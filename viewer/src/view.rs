@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 
 use handful_core::bus::ipc::{IpcError, IpcNode, LINGER};
 use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent};
+use handful_core::report::percentile;
 use handful_core::topic::RobotName;
 use handful_recorder::reader::{check_file, scan_file, ReadError, Record};
 
@@ -334,13 +335,6 @@ fn order_key(r: &Record) -> (u64, u8) {
         Record::Scene(_, m) => (m.stamp_ns, Topic::SimScene),
     };
     (stamp, topic.tie_rank())
-}
-
-fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    Some(sorted[((sorted.len() - 1) as f64 * p).round() as usize])
 }
 
 /// Views the bus until `stop` is set or `trials` trials have ended.
