@@ -116,7 +116,8 @@ enum Command {
     /// Write a Rerun recording (.rrd, no window): live from this host's
     /// bus until Ctrl-C or --trials, or offline from trial logs (--from).
     View(ViewArgs),
-    /// Move a real Barrett hand over CAN, e.g. between collected trials.
+    /// Move or tare a real Barrett hand over CAN, e.g. between collected
+    /// trials.
     Hand(HandCommandArgs),
     /// Pictures (PNG) of recorded data.
     #[command(subcommand)]
@@ -231,15 +232,38 @@ enum BridgeCommand {
 
 #[derive(Args)]
 struct HandCommandArgs {
-    /// close (until the fingers stall) or open.
-    #[arg(value_enum)]
-    command: handful_bridge::barrett::can::HandCommand,
+    #[command(subcommand)]
+    command: HandAction,
     /// The SocketCAN interface, up at 1 Mbit/s.
-    #[arg(long, value_name = "IFACE", default_value = "can0")]
+    #[arg(long, value_name = "IFACE", default_value = "can0", global = true)]
     can: String,
-    /// Which fingers: 1, 2, 3 (comma-separated).
-    #[arg(long, default_value = "1,2,3")]
-    fingers: String,
+}
+
+#[derive(Subcommand)]
+enum HandAction {
+    /// Close fingers until they stall.
+    Close {
+        /// Which fingers: 1, 2, 3 (comma-separated).
+        #[arg(long, default_value = "1,2,3")]
+        only: String,
+    },
+    /// Open fingers fully.
+    Open {
+        /// Which fingers: 1, 2, 3 (comma-separated).
+        #[arg(long, default_value = "1,2,3")]
+        only: String,
+    },
+    /// Move to a pre-grasp: spread and inner-link angles, degrees.
+    Preshape {
+        #[arg(long, allow_hyphen_values = true)]
+        spread: f64,
+        /// Inner-link angles of F1,F2,F3, degrees.
+        #[arg(long, value_parser = fingers3, allow_hyphen_values = true)]
+        fingers: [f64; 3],
+    },
+    /// Zero the tactile pads at their present load (hand open, touching
+    /// nothing).
+    Tare,
 }
 
 #[derive(Args)]
@@ -326,6 +350,11 @@ struct BridgeSimArgs {
     /// until stopped.
     #[arg(long, value_name = "ADDR")]
     rtde_listen: Option<String>,
+    /// Read the simulated hand through virtual Barrett pucks on an
+    /// in-process CAN bus, as `bridge barrett` reads a real one: HandState
+    /// carries encoder counts, 12-bit cells and strain counts.
+    #[arg(long)]
+    barrett_pucks: bool,
 }
 
 #[derive(Args)]
@@ -1154,18 +1183,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print(&manifest, a.json)
         }
         Command::Hand(a) => {
-            use handful_bridge::barrett::puck::{F1, F2, F3};
-            let mut pucks = Vec::new();
-            for f in a.fingers.split(',').map(str::trim) {
-                pucks.push(match f {
-                    "1" => F1,
-                    "2" => F2,
-                    "3" => F3,
-                    other => anyhow::bail!("--fingers: {other:?} is not a finger (give 1, 2 or 3)"),
-                });
-            }
-            let mut can = handful_bridge::barrett::can::SocketCanBus::open(&a.can)?;
-            handful_bridge::barrett::can::command(&mut can, a.command, &pucks)?;
+            use handful_bridge::barrett::can::{self as bcan, HandCommand};
+            let pucks =
+                |only: &str| bcan::finger_pucks(only).map_err(|e| anyhow::anyhow!("--only: {e}"));
+            let cmd = match a.command {
+                HandAction::Close { only } => HandCommand::Close {
+                    fingers: pucks(&only)?,
+                },
+                HandAction::Open { only } => HandCommand::Open {
+                    fingers: pucks(&only)?,
+                },
+                HandAction::Preshape { spread, fingers } => {
+                    HandCommand::preshape_deg(spread, fingers)?
+                }
+                HandAction::Tare => HandCommand::Tare,
+            };
+            let mut can = bcan::SocketCanBus::open(&a.can)?;
+            bcan::command(
+                &mut can,
+                &cmd,
+                &handful_bridge::barrett::hand::Scales::default(),
+                &handful_core::hand::FingerDrive::default(),
+            )?;
             Ok(())
         }
         Command::Bridge(BridgeCommand::Barrett(a)) => {
@@ -1267,9 +1306,22 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 a: &mut sink,
                 b: &mut *to_controller,
             };
+            let mut relay = None;
+            let both: &mut dyn handful_core::sink::MessageSink = if a.barrett_pucks {
+                let r = handful_bridge::barrett::relay::PuckRelay::start(
+                    &mut both,
+                    Default::default(),
+                    Default::default(),
+                )
+                .context("--barrett-pucks")?;
+                tracing::info!("hand read through virtual Barrett pucks");
+                relay.insert(r)
+            } else {
+                &mut both
+            };
             tracing::info!(robot = %a.bus.robot, "bridge sim publishing");
             let report = match a.goal {
-                None => run_live(&req, &mut both, &stop, &mut |trial, label| {
+                None => run_live(&req, both, &stop, &mut |trial, label| {
                     tracing::info!(trial, label, "trial done")
                 })?,
                 Some(goal) => {
@@ -1299,7 +1351,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     ));
                     let mut shared = SharedDecider(&decider);
                     let mut tee = handful_core::sink::Tee {
-                        a: &mut both,
+                        a: both,
                         b: &mut shared,
                     };
                     let (step, max) = (a.regrasp_step, a.max_regrasps);
@@ -1337,6 +1389,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 tracing::info!(addr = %vc.local_addr(), "trials done; serving RTDE until stopped");
                 while !stop.load(std::sync::atomic::Ordering::Relaxed) {
                     std::thread::sleep(std::time::Duration::from_millis(50));
+                }
+            }
+            if let Some(r) = relay {
+                if let Some(e) = &r.first_error {
+                    anyhow::bail!(
+                        "{} hand readings through the virtual pucks were lost; the first: {e}",
+                        r.failed
+                    );
                 }
             }
             // Let the subscribers take the last messages before we go.

@@ -8,11 +8,11 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use socketcan::{CanFrame, CanSocket, EmbeddedFrame, Id, Socket, StandardId};
 
-use handful_core::hand::FingerDrive;
+use handful_core::hand::{FingerDrive, JointLimits, JointRangeError, Range};
 use handful_core::sink::MessageSink;
 
 use super::hand::{CanBus, HandBusError, PuckHost, Scales};
-use super::puck::Frame;
+use super::puck::{Address, Frame, HAND_PUCKS, HOST};
 
 /// A SocketCAN interface.
 pub struct SocketCanBus {
@@ -66,45 +66,126 @@ impl CanBus for SocketCanBus {
     }
 }
 
-/// A motion command to the hand's motor pucks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
-#[serde(rename_all = "kebab-case")]
+/// A command to the hand's pucks.
+#[derive(Clone, Debug, PartialEq)]
 pub enum HandCommand {
-    /// Close the fingers until they stall (CMD CLOSE).
-    Close,
+    /// Close the fingers (puck ids) until they stall (CMD CLOSE).
+    Close { fingers: Vec<u8> },
     /// Open the fingers fully (CMD OPEN).
-    Open,
+    Open { fingers: Vec<u8> },
+    /// Move the spread and each finger's inner link to these angles, rad
+    /// (M, a trapezoidal move; the outer link follows at 1:3).
+    Preshape { spread: f64, inner: [f64; 3] },
+    /// Zero every pad at its present load (TACT TARE): do it with the hand
+    /// open and touching nothing.
+    Tare,
 }
 
-/// Wakes the pucks and sends `cmd` to each of `pucks` (node ids); returns
-/// the frames sent.
+/// The fingers of a list such as "1,3", as puck ids.
+pub fn finger_pucks(list: &str) -> Result<Vec<u8>, String> {
+    use super::puck::{F1, F2, F3};
+    let mut pucks = Vec::new();
+    for f in list.split(',').map(str::trim) {
+        let p = match f {
+            "1" => F1,
+            "2" => F2,
+            "3" => F3,
+            other => return Err(format!("{other:?} is not a finger (give 1, 2 or 3)")),
+        };
+        if !pucks.contains(&p) {
+            pucks.push(p);
+        }
+    }
+    Ok(pucks)
+}
+
+impl HandCommand {
+    /// A pre-shape in degrees, checked against the joint ranges.
+    pub fn preshape_deg(spread: f64, inner: [f64; 3]) -> Result<HandCommand, JointRangeError> {
+        let limits = JointLimits::default();
+        let check = |name: &'static str, r: Range, deg: f64| {
+            let v = deg.to_radians();
+            if r.contains(v) {
+                Ok(v)
+            } else {
+                Err(JointRangeError {
+                    name,
+                    value: v,
+                    min: r.min,
+                    max: r.max,
+                })
+            }
+        };
+        Ok(HandCommand::Preshape {
+            spread: check("spread", limits.spread, spread)?,
+            inner: [
+                check("f1_inner", limits.inner, inner[0])?,
+                check("f2_inner", limits.inner, inner[1])?,
+                check("f3_inner", limits.inner, inner[2])?,
+            ],
+        })
+    }
+
+    /// The sets this command is made of: (puck, property, value).
+    fn sets(&self, scales: &Scales, drive: &FingerDrive) -> Vec<(u8, &'static str, i32)> {
+        use super::props::{cmd, tact};
+        use super::puck::{F1, F2, F3, SPREAD};
+        match self {
+            HandCommand::Close { fingers } => {
+                fingers.iter().map(|&p| (p, "CMD", cmd::CLOSE)).collect()
+            }
+            HandCommand::Open { fingers } => {
+                fingers.iter().map(|&p| (p, "CMD", cmd::OPEN)).collect()
+            }
+            HandCommand::Preshape { spread, inner } => {
+                let motor = |a: f64| {
+                    (drive.motor_for_inner(a) * scales.motor_counts_per_rad).round() as i32
+                };
+                vec![
+                    (
+                        SPREAD,
+                        "M",
+                        (spread * scales.spread_counts_per_rad).round() as i32,
+                    ),
+                    (F1, "M", motor(inner[0])),
+                    (F2, "M", motor(inner[1])),
+                    (F3, "M", motor(inner[2])),
+                ]
+            }
+            HandCommand::Tare => HAND_PUCKS
+                .iter()
+                .map(|&p| (p, "TACT", tact::TARE))
+                .collect(),
+        }
+    }
+}
+
+/// Wakes the pucks a command addresses and sends it; returns the frames
+/// sent.
 pub fn command<B: CanBus>(
     bus: &mut B,
-    cmd: HandCommand,
-    pucks: &[u8],
+    cmd: &HandCommand,
+    scales: &Scales,
+    drive: &FingerDrive,
 ) -> Result<usize, HandBusError> {
     let table = &super::props::MOTOR_FW_145;
-    let (stat, cmd_p) = (table.get("STAT")?, table.get("CMD")?);
-    let value = match cmd {
-        HandCommand::Close => super::props::cmd::CLOSE,
-        HandCommand::Open => super::props::cmd::OPEN,
-    };
+    let stat = table.get("STAT")?;
+    let sets = cmd.sets(scales, drive);
+    let mut woken: Vec<u8> = Vec::new();
     let mut sent = 0;
-    for &p in pucks {
-        let to = super::puck::Address::Node {
-            from: super::puck::HOST,
-            to: p,
-        };
+    for &(p, _, _) in &sets {
+        if woken.contains(&p) {
+            continue;
+        }
+        woken.push(p);
+        let to = Address::Node { from: HOST, to: p };
         bus.send(&super::puck::set(to, stat, super::props::stat::READY)?)?;
         sent += 1;
     }
     std::thread::sleep(super::hand::WAKE_TIME);
-    for &p in pucks {
-        let to = super::puck::Address::Node {
-            from: super::puck::HOST,
-            to: p,
-        };
-        bus.send(&super::puck::set(to, cmd_p, value)?)?;
+    for (p, name, value) in sets {
+        let to = Address::Node { from: HOST, to: p };
+        bus.send(&super::puck::set(to, table.get(name)?, value)?)?;
         sent += 1;
     }
     Ok(sent)
@@ -167,28 +248,102 @@ pub fn run_barrett<B: CanBus>(
 mod tests {
     use super::*;
     use crate::barrett::hand::{in_process_bus, PuckReadings, VirtualPucks};
-    use handful_core::msg::HandState;
+    use handful_core::msg::{HandState, CELLS_PER_PAD};
+
+    fn virtual_hand(h: &HandState) -> (crate::barrett::hand::BusEnd, VirtualPucks) {
+        let (host_end, puck_end) = in_process_bus();
+        let (s, d) = (Scales::default(), FingerDrive::default());
+        let pucks = VirtualPucks::start(puck_end, PuckReadings::of(h, &d, &s), s, d);
+        (host_end, pucks)
+    }
+
+    fn sent(pucks: &VirtualPucks) -> Vec<(u8, &'static str, i64)> {
+        std::thread::sleep(Duration::from_millis(100));
+        let got = pucks.commands.lock().unwrap().clone();
+        got.iter().map(|c| (c.puck, c.property, c.value)).collect()
+    }
 
     #[test]
     fn commands_reach_the_chosen_pucks() {
         use crate::barrett::puck::{F1, F3};
-        let (mut host_end, puck_end) = in_process_bus();
-        let pucks = VirtualPucks::start(
-            puck_end,
-            PuckReadings::of(
-                &HandState::default(),
-                &FingerDrive::default(),
-                &Scales::default(),
-            ),
-        );
+        let (mut bus, pucks) = virtual_hand(&HandState::default());
+        let (s, d) = (Scales::default(), FingerDrive::default());
+        let close = HandCommand::Close {
+            fingers: finger_pucks("1, 3").unwrap(),
+        };
+        assert_eq!(command(&mut bus, &close, &s, &d).unwrap(), 4);
+        let open = HandCommand::Open {
+            fingers: finger_pucks("3").unwrap(),
+        };
+        command(&mut bus, &open, &s, &d).unwrap();
         assert_eq!(
-            command(&mut host_end, HandCommand::Close, &[F1, F3]).unwrap(),
-            4
+            sent(&pucks),
+            [(F1, "CMD", 18), (F3, "CMD", 18), (F3, "CMD", 20)]
         );
-        command(&mut host_end, HandCommand::Open, &[F3]).unwrap();
-        std::thread::sleep(Duration::from_millis(100));
-        let got = pucks.commands.lock().unwrap().clone();
-        assert_eq!(got, [(F1, 18), (F3, 18), (F3, 20)]);
+        let e = finger_pucks("1,4").unwrap_err();
+        assert!(e.contains("\"4\""), "{e}");
+    }
+
+    /// A pre-shape sent as move targets reads back, through the pucks'
+    /// encoders, as the angles asked for.
+    #[test]
+    fn a_preshape_moves_the_hand_to_the_angles_asked() {
+        use handful_core::hand::joint;
+        let (mut bus, pucks) = virtual_hand(&HandState::default());
+        let (s, d) = (Scales::default(), FingerDrive::default());
+        let cmd = HandCommand::preshape_deg(40.0, [60.0, 45.0, 90.0]).unwrap();
+        assert_eq!(command(&mut bus, &cmd, &s, &d).unwrap(), 8);
+        let got = sent(&pucks);
+        assert_eq!(got.len(), 4);
+        assert!(got.iter().all(|c| c.1 == "M"), "{got:?}");
+        let mut host = PuckHost::connect(bus, s, d).unwrap();
+        let h = host.read().unwrap();
+        let close = |a: f64, deg: f64| (a - deg.to_radians()).abs() < 2e-4;
+        assert!(close(h.joints[joint::SPREAD], 40.0), "{:?}", h.joints);
+        for (i, o, deg) in [
+            (joint::F1_INNER, joint::F1_OUTER, 60.0),
+            (joint::F2_INNER, joint::F2_OUTER, 45.0),
+            (joint::F3_INNER, joint::F3_OUTER, 90.0),
+        ] {
+            assert!(close(h.joints[i], deg), "{:?}", h.joints);
+            // The clutch engaged: the outer link at a third of the inner.
+            assert!(close(h.joints[o], deg / 3.0), "{:?}", h.joints);
+        }
+    }
+
+    #[test]
+    fn a_preshape_out_of_range_is_named() {
+        let e = HandCommand::preshape_deg(40.0, [60.0, 150.0, 60.0])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("f2_inner") && e.contains("150.00 deg"), "{e}");
+        let e = HandCommand::preshape_deg(-5.0, [60.0; 3])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("spread"), "{e}");
+    }
+
+    /// After a tare the pads read zero at the load they had, and a new
+    /// load reads above it.
+    #[test]
+    fn a_tare_zeroes_the_pads_at_their_load() {
+        let mut h = HandState::default();
+        h.tactile.palm = [0.5; CELLS_PER_PAD];
+        h.tactile.f2[3] = 1.0;
+        let (bus, pucks) = virtual_hand(&h);
+        let (s, d) = (Scales::default(), FingerDrive::default());
+        let mut host = PuckHost::connect(bus, s, d).unwrap();
+        assert_eq!(host.read().unwrap().tactile.palm, [0.5; CELLS_PER_PAD]);
+        let mut bus = host.into_bus();
+        command(&mut bus, &HandCommand::Tare, &s, &d).unwrap();
+        assert_eq!(sent(&pucks).len(), 4);
+        let mut host = PuckHost::connect(bus, s, d).unwrap();
+        let r = host.read().unwrap();
+        assert_eq!(r.tactile.palm, [0.0; CELLS_PER_PAD]);
+        assert_eq!(r.tactile.f2[3], 0.0);
+        h.tactile.palm[0] = 2.0;
+        pucks.update(PuckReadings::of(&h, &d, &s));
+        assert_eq!(host.read().unwrap().tactile.palm[0], 1.5);
     }
 
     #[test]
@@ -207,10 +362,8 @@ mod tests {
             joints: [0.3, 1.0, 0.4, 1.0, 0.4, 1.0, 0.4],
             ..HandState::default()
         };
-        let _pucks = VirtualPucks::start(
-            puck_end,
-            PuckReadings::of(&h, &FingerDrive::default(), &Scales::default()),
-        );
+        let (s, d) = (Scales::default(), FingerDrive::default());
+        let _pucks = VirtualPucks::start(puck_end, PuckReadings::of(&h, &d, &s), s, d);
         /// Stops the loop after 30 readings.
         struct Thirty<'a> {
             hands: Vec<HandState>,

@@ -177,36 +177,53 @@ impl PuckReadings {
 /// The firmware version the virtual pucks report.
 pub const VIRTUAL_FIRMWARE: i32 = 180;
 
+/// A set of a motion or tare property that a virtual puck received.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PuckCommand {
+    pub puck: u8,
+    pub property: &'static str,
+    pub value: i64,
+}
+
 /// The pucks of a hand whose state a source keeps up to date, answering
 /// the host on their end of the bus (a thread) as the real pucks do: VERS,
 /// P (the packed P/JP reply on the position group), SG, TACT (a set to FULL
-/// answered with the five tactile frames of each puck's pad). The palm
-/// pad's frames come from the spread puck.
+/// answered with the five tactile frames of each puck's pad, less the
+/// cells held at the last TARE). The palm pad's frames come from the spread
+/// puck. M (move) puts the puck at the target at once; CMD is recorded,
+/// not acted on: a source that moves the hand (the simulator) replaces the
+/// state on its next update.
 pub struct VirtualPucks {
     state: Arc<Mutex<PuckReadings>>,
-    /// CMD values received, by puck (open, close, HI: recorded, not acted
-    /// on: the simulator drives the simulated hand).
-    pub commands: Arc<Mutex<Vec<(u8, i64)>>>,
+    /// CMD, M and TACT TARE sets received, in order.
+    pub commands: Arc<Mutex<Vec<PuckCommand>>>,
 }
 
 impl VirtualPucks {
-    pub fn start(mut bus: BusEnd, first: PuckReadings) -> VirtualPucks {
+    pub fn start(
+        mut bus: BusEnd,
+        first: PuckReadings,
+        scales: Scales,
+        drive: FingerDrive,
+    ) -> VirtualPucks {
         let state = Arc::new(Mutex::new(first));
         let commands = Arc::new(Mutex::new(Vec::new()));
         let (st, cmds) = (state.clone(), commands.clone());
         let table = &super::props::MOTOR_FW_145;
         std::thread::spawn(move || {
             let id = |n: &str| table.get(n).map(|p| p.id()).unwrap_or(0xFF);
-            let (vers, p, sg, tact_id, cmd, stat) = (
+            let (vers, p, sg, tact_id, cmd, stat, mv) = (
                 id("VERS"),
                 id("P"),
                 id("SG"),
                 id("TACT"),
                 id("CMD"),
                 id("STAT"),
+                id("M"),
             );
             // Pucks come up in reset and answer nothing until woken.
             let mut awake = [false; 4];
+            let mut tare = [[0u16; CELLS_PER_PAD]; 4];
             loop {
                 let f = match bus.recv(Duration::from_millis(200)) {
                     Ok(Some(f)) => f,
@@ -221,7 +238,6 @@ impl VirtualPucks {
                     Address::Group { .. } => continue,
                 };
                 let Ok(msg) = decode(&f) else { continue };
-                let s = st.lock().unwrap_or_else(|e| e.into_inner()).clone();
                 for puck in targets {
                     let k = HAND_PUCKS.iter().position(|&x| x == puck);
                     let Some(k) = k else { continue };
@@ -234,6 +250,16 @@ impl VirtualPucks {
                     if !awake[k] {
                         continue;
                     }
+                    let record = |property: &'static str, value: i64| {
+                        cmds.lock()
+                            .unwrap_or_else(|e| e.into_inner())
+                            .push(PuckCommand {
+                                puck,
+                                property,
+                                value,
+                            })
+                    };
+                    let s = st.lock().unwrap_or_else(|e| e.into_inner()).clone();
                     let replies: Vec<Frame> = match &msg {
                         Message::Get { property } if *property == vers => {
                             puck::answer(puck, table.get("VERS").unwrap(), VIRTUAL_FIRMWARE)
@@ -255,15 +281,37 @@ impl VirtualPucks {
                         }
                         Message::Set { property, value } if *property == tact_id => {
                             if *value == tact::FULL as i64 {
-                                puck::tactile_frames(puck, &s.tactile[k]).unwrap_or_default()
+                                let mut cells = s.tactile[k];
+                                for (c, t) in cells.iter_mut().zip(&tare[k]) {
+                                    *c = c.saturating_sub(*t);
+                                }
+                                puck::tactile_frames(puck, &cells).unwrap_or_default()
                             } else {
+                                if *value == tact::TARE as i64 {
+                                    tare[k] = s.tactile[k];
+                                    record("TACT", *value);
+                                }
                                 Vec::new()
                             }
                         }
+                        Message::Set { property, value } if *property == mv => {
+                            record("M", *value);
+                            let mut now = st.lock().unwrap_or_else(|e| e.into_inner());
+                            let target = (*value).clamp(i32::MIN as i64, i32::MAX as i64) as i32;
+                            if k < 3 {
+                                // A free move: the clutch engaged, the
+                                // inner link at motor / inner_ratio.
+                                let inner =
+                                    target as f64 / scales.motor_counts_per_rad / drive.inner_ratio;
+                                now.motor[k] = target;
+                                now.joint[k] = (inner * scales.joint_counts_per_rad).round() as i32;
+                            } else {
+                                now.spread = target;
+                            }
+                            Vec::new()
+                        }
                         Message::Set { property, value } if *property == cmd => {
-                            cmds.lock()
-                                .unwrap_or_else(|e| e.into_inner())
-                                .push((puck, *value));
+                            record("CMD", *value);
                             Vec::new()
                         }
                         _ => Vec::new(),
@@ -370,6 +418,11 @@ impl<B: CanBus> PuckHost<B> {
             timeout,
             seq: 0,
         })
+    }
+
+    /// The bus back, e.g. to send a command between readings.
+    pub fn into_bus(self) -> B {
+        self.bus
     }
 
     /// One full reading of the hand: positions, strain, tactile.
@@ -522,7 +575,7 @@ mod tests {
         let (drive, s) = (FingerDrive::default(), Scales::default());
         let (host_end, puck_end) = in_process_bus();
         let h = sample();
-        let pucks = VirtualPucks::start(puck_end, PuckReadings::of(&h, &drive, &s));
+        let pucks = VirtualPucks::start(puck_end, PuckReadings::of(&h, &drive, &s), s, drive);
         let mut host = PuckHost::connect(host_end, s, drive).unwrap();
         let expect = PuckReadings::of(&h, &drive, &s).hand_state(&drive, &s, 0, 0);
         for n in 0..3 {
@@ -567,7 +620,12 @@ mod tests {
         assert!(sink.hands.len() > 100);
         let (drive, s) = (FingerDrive::default(), Scales::default());
         let (host_end, puck_end) = in_process_bus();
-        let pucks = VirtualPucks::start(puck_end, PuckReadings::of(&sink.hands[0], &drive, &s));
+        let pucks = VirtualPucks::start(
+            puck_end,
+            PuckReadings::of(&sink.hands[0], &drive, &s),
+            s,
+            drive,
+        );
         let mut host = PuckHost::connect(host_end, s, drive).unwrap();
         let mut touched = 0;
         for h in sink.hands.iter().step_by(7) {
@@ -596,7 +654,8 @@ mod tests {
     fn pucks_answer_only_once_woken() {
         let (drive, s) = (FingerDrive::default(), Scales::default());
         let (mut host_end, puck_end) = in_process_bus();
-        let _pucks = VirtualPucks::start(puck_end, PuckReadings::of(&sample(), &drive, &s));
+        let _pucks =
+            VirtualPucks::start(puck_end, PuckReadings::of(&sample(), &drive, &s), s, drive);
         let vers = crate::barrett::props::MOTOR_FW_145.get("VERS").unwrap();
         host_end.send(&puck::get(puck::F1, vers).unwrap()).unwrap();
         assert_eq!(host_end.recv(Duration::from_millis(150)).unwrap(), None);

@@ -2,9 +2,11 @@
 //! the puck protocol's frames ([`puck`]), and the hand on a bus
 //! ([`hand`]): the host's poll into HandState and virtual pucks that answer
 //! from the simulator on an in-process bus; [`can`] puts the host on a
-//! SocketCAN interface and polls the hand at a fixed rate.
+//! SocketCAN interface and polls the hand at a fixed rate; [`relay`] reads
+//! a source's hand through virtual pucks (`bridge sim --barrett-pucks`).
 
 pub mod can;
 pub mod hand;
 pub mod props;
 pub mod puck;
+pub mod relay;

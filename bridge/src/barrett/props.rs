@@ -47,6 +47,10 @@ pub const MOTOR_FW_145: PropertyTable = PropertyTable {
         ("MV", 45),
         ("P", 48),
         ("DP", 50),
+        // M: move to this motor position (a trapezoidal move). Not in
+        // ../shared/facts; the id is the one public Barrett host code
+        // uses for these pucks, to be checked on a real hand.
+        ("M", 58),
         ("E", 52),
         ("OT", 54),
         ("CT", 56),
@@ -136,6 +140,7 @@ mod tests {
             ("SG", 25),
             ("CMD", 29),
             ("P", 48),
+            ("M", 58),
             ("JP", 96),
             ("TACT", 106),
         ] {
