@@ -128,9 +128,9 @@ pub struct BusArgs {
         value_name = "NAME"
     )]
     pub robot: RobotName,
-    /// Zenoh session mode.
-    #[arg(short = 'm', long, value_enum, default_value_t = ZenohMode::Peer)]
-    pub mode: ZenohMode,
+    /// Zenoh session mode (default: the config file's, else peer).
+    #[arg(short = 'm', long, value_enum)]
+    pub mode: Option<ZenohMode>,
     /// Zenoh endpoint to connect to (repeatable), e.g. tcp/192.168.1.10:7447.
     #[arg(short = 'e', long = "connect", value_name = "ENDPOINT")]
     pub connect: Vec<Endpoint>,
@@ -150,7 +150,7 @@ impl Default for BusArgs {
     fn default() -> Self {
         BusArgs {
             robot: "sim".parse().expect("valid default"),
-            mode: ZenohMode::Peer,
+            mode: None,
             connect: Vec::new(),
             listen: Vec::new(),
             no_multicast_scouting: false,
@@ -170,6 +170,8 @@ pub enum BusArgsError {
     EmptyConfig(PathBuf),
     #[error("--mode client needs at least one --connect endpoint when multicast scouting is off")]
     ClientWithoutRouter,
+    #[error(transparent)]
+    Zenoh(#[from] net::NetError),
 }
 
 impl BusArgs {
@@ -191,21 +193,25 @@ impl BusArgs {
     /// Checks what can be checked before a session opens.
     pub fn validate(&self) -> Result<(), BusArgsError> {
         self.config_text()?;
-        if self.mode == ZenohMode::Client && self.no_multicast_scouting && self.connect.is_empty() {
+        if self.mode == Some(ZenohMode::Client)
+            && self.no_multicast_scouting
+            && self.connect.is_empty()
+        {
             return Err(BusArgsError::ClientWithoutRouter);
         }
+        // The whole configuration as a session would take it, so that a
+        // launcher refuses it before starting anything.
+        net::zenoh_config(self)?;
         Ok(())
     }
 
     /// The flags as a command line again (for the processes a launcher
     /// starts); `--listen` only when `listen` (one listener per endpoint).
     pub fn to_args(&self, listen: bool) -> Vec<String> {
-        let mut a = vec![
-            "--robot".to_string(),
-            self.robot.to_string(),
-            "-m".into(),
-            self.mode.as_str().into(),
-        ];
+        let mut a = vec!["--robot".to_string(), self.robot.to_string()];
+        if let Some(m) = self.mode {
+            a.extend(["-m".to_string(), m.as_str().into()]);
+        }
         for e in &self.connect {
             a.extend(["-e".to_string(), e.to_string()]);
         }
@@ -226,7 +232,10 @@ impl BusArgs {
     /// The flags as Zenoh configuration keys and JSON values, applied on
     /// top of the config file (so flags win, as in Zenoh's tools).
     pub fn zenoh_overrides(&self) -> Vec<(&'static str, serde_json::Value)> {
-        let mut out = vec![("mode", serde_json::json!(self.mode.as_str()))];
+        let mut out = Vec::new();
+        if let Some(m) = self.mode {
+            out.push(("mode", serde_json::json!(m.as_str())));
+        }
         if !self.connect.is_empty() {
             out.push(("connect/endpoints", serde_json::json!(self.connect)));
         }
@@ -274,7 +283,7 @@ mod tests {
         ])
         .unwrap();
         assert_eq!(b.robot.as_str(), "lab-ur5e");
-        assert_eq!(b.mode, ZenohMode::Client);
+        assert_eq!(b.mode, Some(ZenohMode::Client));
         assert_eq!(b.connect.len(), 2);
         let o = b.zenoh_overrides();
         assert_eq!(o[0], ("mode", serde_json::json!("client")));

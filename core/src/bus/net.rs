@@ -55,7 +55,7 @@ pub fn zenoh_config(args: &BusArgs) -> Result<zenoh::Config, NetError> {
     let mut config = match &args.config {
         Some(path) => zenoh::Config::from_file(path).map_err(|e| NetError::Config {
             path: path.display().to_string(),
-            why: e.to_string(),
+            why: without_source_places(&e.to_string()),
         })?,
         None => zenoh::Config::default(),
     };
@@ -66,10 +66,36 @@ pub fn zenoh_config(args: &BusArgs) -> Result<zenoh::Config, NetError> {
             .map_err(|e| NetError::Setting {
                 key: key.to_string(),
                 value: text.clone(),
-                why: e.to_string(),
+                why: without_source_places(&e.to_string()),
             })?;
     }
     Ok(config)
+}
+
+/// Zenoh's config errors end with the place in Zenoh's own source that
+/// raised them (" at /.../lib.rs:1484."): noise to a user; cut it.
+fn without_source_places(msg: &str) -> String {
+    let mut out = String::with_capacity(msg.len());
+    let mut rest = msg;
+    while let Some(i) = rest.find(" at /") {
+        out.push_str(&rest[..i]);
+        let after = &rest[i + 4..];
+        // The place runs to ".rs:<digits>", then an optional '.'.
+        match after.find(".rs:") {
+            Some(j) => {
+                let tail = &after[j + 4..];
+                let digits = tail.chars().take_while(char::is_ascii_digit).count();
+                rest = &tail[digits..];
+                rest = rest.strip_prefix('.').unwrap_or(rest);
+            }
+            None => {
+                out.push_str(" at ");
+                rest = after;
+            }
+        }
+    }
+    out.push_str(rest);
+    out.trim_end().to_string()
 }
 
 /// Opens the session `args` describe.
@@ -202,6 +228,49 @@ pub struct Received<M> {
     pub host: Option<String>,
 }
 
+/// Why a received payload was dropped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reject {
+    /// The attachment names another schema or version.
+    WrongSchema,
+    /// Longer than [`MAX_PAYLOAD`].
+    Oversized,
+    /// JSON holding a number that is not finite.
+    NotFinite,
+    /// Not JSON, or not this message.
+    BadJson,
+}
+
+/// Checks and decodes one payload and its attachment's bytes: the part of
+/// a subscriber that sees whatever a peer sends (fuzzed in the tests).
+pub fn check_payload<M: Message>(
+    bytes: &[u8],
+    attachment: Option<&[u8]>,
+) -> Result<Received<M>, Reject> {
+    let attachment: Option<Attachment> = attachment.and_then(|a| serde_json::from_slice(a).ok());
+    if let Some(a) = &attachment {
+        if a.schema != Attachment::of::<M>("").schema {
+            return Err(Reject::WrongSchema);
+        }
+    }
+    if bytes.len() > MAX_PAYLOAD {
+        return Err(Reject::Oversized);
+    }
+    // Straight into the message (JSON text cannot hold NaN, and serde_json
+    // refuses numbers that overflow a float); only a failure is looked at
+    // again to say why.
+    match serde_json::from_slice::<M>(bytes) {
+        Ok(msg) => Ok(Received {
+            msg,
+            host: attachment.map(|a| a.host),
+        }),
+        Err(_) => match serde_json::from_slice::<serde_json::Value>(bytes) {
+            Ok(v) if !all_finite(&v) => Err(Reject::NotFinite),
+            _ => Err(Reject::BadJson),
+        },
+    }
+}
+
 /// Checks and decodes the samples of one topic, counting what it drops.
 pub struct Decoder<M: Message> {
     key: String,
@@ -248,41 +317,20 @@ impl<M: Message> Decoder<M> {
     }
 
     fn check(&self, sample: &Sample) -> Option<(Received<M>, Vec<u8>)> {
-        let r = &self.rejects;
-        let attachment: Option<Attachment> = sample
-            .attachment()
-            .and_then(|a| serde_json::from_slice(&a.to_bytes()).ok());
-        let want = Attachment::of::<M>("");
-        if let Some(a) = &attachment {
-            if a.schema != want.schema {
-                r.wrong_schema.fetch_add(1, Ordering::Relaxed);
-                tracing::debug!(key = %self.key, schema = %a.schema, "dropped: wrong schema");
-                return None;
-            }
-        }
+        let attachment = sample.attachment().map(|a| a.to_bytes());
         let bytes = sample.payload().to_bytes();
-        if bytes.len() > MAX_PAYLOAD {
-            r.oversized.fetch_add(1, Ordering::Relaxed);
-            return None;
-        }
-        // Straight into the message (JSON text cannot hold NaN, and
-        // serde_json refuses numbers that overflow a float); only a
-        // failure is looked at again to say why.
-        match serde_json::from_slice::<M>(&bytes) {
-            Ok(msg) => Some((
-                Received {
-                    msg,
-                    host: attachment.map(|a| a.host),
-                },
-                bytes.to_vec(),
-            )),
-            Err(_) => {
-                let why = match serde_json::from_slice::<serde_json::Value>(&bytes) {
-                    Ok(v) if !all_finite(&v) => &r.not_finite,
-                    _ => &r.bad_json,
-                };
-                why.fetch_add(1, Ordering::Relaxed);
-                tracing::debug!(key = %self.key, "dropped: not a valid message");
+        match check_payload::<M>(&bytes, attachment.as_deref()) {
+            Ok(received) => Some((received, bytes.to_vec())),
+            Err(why) => {
+                let r = &self.rejects;
+                match why {
+                    Reject::WrongSchema => &r.wrong_schema,
+                    Reject::Oversized => &r.oversized,
+                    Reject::NotFinite => &r.not_finite,
+                    Reject::BadJson => &r.bad_json,
+                }
+                .fetch_add(1, Ordering::Relaxed);
+                tracing::debug!(key = %self.key, ?why, "dropped");
                 None
             }
         }
@@ -372,5 +420,19 @@ impl<M: Message> NetSubscriber<M> {
 
     pub fn key(&self) -> &str {
         self.decoder.key()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn zenoh_source_places_are_cut_from_errors() {
+        let raw = "JSON error: Message { msg: \"Endpoints must be of the form x: nonsense at /root/.cargo/registry/src/zenoh-protocol-1.10.2/src/core/endpoint.rs:615.\", location: Some(1) } at /root/.cargo/registry/src/zenoh-config-1.10.2/src/lib.rs:1484.";
+        let clean = super::without_source_places(raw);
+        assert_eq!(
+            clean,
+            "JSON error: Message { msg: \"Endpoints must be of the form x: nonsense\", location: Some(1) }"
+        );
+        assert_eq!(super::without_source_places("at /x y"), "at /x y");
     }
 }
