@@ -309,7 +309,26 @@ mod tests {
     fn defaults_are_a_peer_on_robot_sim() {
         let b = parse(&[]).unwrap();
         assert_eq!(b, BusArgs::default());
-        assert_eq!(b.zenoh_overrides().len(), 1);
+        // Nothing overridden: Zenoh's default holds (unset, which a
+        // session opens as a peer).
+        assert!(b.zenoh_overrides().is_empty());
+        let c = net::zenoh_config(&b).unwrap();
+        assert_eq!(c.get_json("mode").unwrap(), "null");
+    }
+
+    #[test]
+    fn a_config_files_mode_holds_unless_a_flag_says_otherwise() {
+        let dir = std::env::temp_dir().join(format!("handful-mode-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("client.json5");
+        std::fs::write(&file, "{ mode: 'client' }").unwrap();
+        let path = file.to_str().unwrap();
+        let mode = |args: &[&str]| {
+            let b = parse(args).unwrap();
+            net::zenoh_config(&b).unwrap().get_json("mode").unwrap()
+        };
+        assert_eq!(mode(&["-c", path]), "\"client\"");
+        assert_eq!(mode(&["-c", path, "-m", "router"]), "\"router\"");
     }
 
     #[test]
