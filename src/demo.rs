@@ -90,6 +90,11 @@ pub struct DemoSummary {
     pub files: Vec<String>,
     /// False when the run was stopped (Ctrl-C) before all trials ended.
     pub complete: bool,
+    /// Trials whose end the demo saw on the bus.
+    pub ended: u64,
+    /// Processes restarted after they died, and each death.
+    pub restarts: BTreeMap<String, u32>,
+    pub deaths: Vec<(String, String)>,
 }
 
 /// The shipped model for an object kind and sensor profile.
@@ -105,11 +110,14 @@ pub fn model_for(models: &Path, objects: ObjectKind, profile: &str) -> PathBuf {
 pub fn launch_file(req: &DemoRequest, dir: &Path) -> LaunchFile {
     let model = model_for(&req.models, req.objects, &req.profile);
     let path = |f: &str| dir.join(f).display().to_string();
+    // Every process restarts when it dies, and goes on from where its
+    // predecessor stopped (--resume): the run survives any one crash.
     let proc_ = |name: &str, args: Vec<String>, ready: Option<&str>, wait: bool| ProcessSpec {
         name: name.into(),
         args,
         wait,
         ready: ready.map(str::to_string),
+        restart: true,
     };
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     let methods = METHODS.map(|m| snake(&m)).join(",");
@@ -126,6 +134,7 @@ pub fn launch_file(req: &DemoRequest, dir: &Path) -> LaunchFile {
         &req.profile,
         "--rate",
         "realtime",
+        "--resume",
     ]);
     if let Some(k) = req.goal {
         bridge.extend(s(&[
@@ -137,10 +146,11 @@ pub fn launch_file(req: &DemoRequest, dir: &Path) -> LaunchFile {
     }
     LaunchFile {
         gateway: true,
+        restart_gateway: true,
         process: vec![
             proc_(
                 "viewer",
-                s(&["view", "--out", &path("session.rrd")]),
+                s(&["view", "--out", &path("session.rrd"), "--resume"]),
                 Some("viewing"),
                 false,
             ),
@@ -152,6 +162,7 @@ pub fn launch_file(req: &DemoRequest, dir: &Path) -> LaunchFile {
                     &path("trials.mcap"),
                     "--profile",
                     &req.profile,
+                    "--resume",
                 ]),
                 Some("recording"),
                 false,
@@ -171,6 +182,16 @@ pub fn launch_file(req: &DemoRequest, dir: &Path) -> LaunchFile {
             proc_("bridge", bridge, None, true),
         ],
     }
+}
+
+/// A free TCP port on the loopback interface, as a Zenoh endpoint.
+fn loopback_endpoint() -> std::io::Result<handful_core::bus::Endpoint> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    format!("tcp/127.0.0.1:{port}")
+        .parse()
+        .map_err(|e| std::io::Error::other(format!("{e}")))
 }
 
 /// `runs/20261212-224501` for now (UTC).
@@ -262,30 +283,44 @@ fn trial_line(e: &TrialEvent, decisions: &BTreeMap<String, CountEstimate>) -> St
     line
 }
 
-/// Scores the decisions recorded in `mcap` against its labels.
-pub fn summarise(mcap: &Path) -> Result<(Vec<TrialSummary>, Vec<f64>), DemoError> {
+/// Scores the decisions recorded in the parts of a recording (a
+/// restarted recorder writes the next part) against their labels.
+pub fn summarise(parts: &[PathBuf]) -> Result<(Vec<TrialSummary>, Vec<f64>), DemoError> {
     let mut starts: BTreeMap<u64, TrialEvent> = BTreeMap::new();
     let mut decisions: BTreeMap<u64, BTreeMap<String, CountEstimate>> = BTreeMap::new();
     let mut latencies = Vec::new();
-    let scan = scan_file(mcap, &mut |r| match r {
-        Record::Event(_, e) if e.phase == TrialPhase::Start => {
-            starts.insert(e.trial_id, e);
-        }
-        Record::Estimate(_, c) => {
-            latencies.push(c.latency_ns as f64 / 1e3);
-            if c.decision && c.valid {
-                // The last decision of a trial is the one lifted on (a
-                // goal-seeking run decides once per grasp).
-                decisions
-                    .entry(c.trial_id)
-                    .or_default()
-                    .insert(snake(&c.method), c);
+    let mut records: BTreeMap<u64, handful_recorder::TrialRecord> = BTreeMap::new();
+    for part in parts {
+        let scan = scan_file(part, &mut |r| match r {
+            Record::Event(_, e) if e.phase == TrialPhase::Start => {
+                starts.insert(e.trial_id, e);
+            }
+            Record::Estimate(_, c) => {
+                latencies.push(c.latency_ns as f64 / 1e3);
+                if c.decision && c.valid {
+                    // The last decision of a trial is the one lifted on (a
+                    // goal-seeking run decides once per grasp).
+                    decisions
+                        .entry(c.trial_id)
+                        .or_default()
+                        .insert(snake(&c.method), c);
+                }
+            }
+            _ => {}
+        })?;
+        for ((_, id), rec) in scan.trials {
+            // A labelled record wins over an unlabelled one; the later
+            // part's over the earlier's.
+            let keep = records
+                .get(&id)
+                .is_some_and(|r| r.label.is_some() && rec.label.is_none());
+            if !keep {
+                records.insert(id, rec);
             }
         }
-        _ => {}
-    })?;
+    }
     let mut trials = Vec::new();
-    for ((_, id), rec) in &scan.trials {
+    for (id, rec) in &records {
         let ds = decisions.get(id);
         let pick = |f: &dyn Fn(&CountEstimate) -> f64| -> BTreeMap<String, f64> {
             ds.map(|ds| ds.iter().map(|(m, c)| (m.clone(), f(c))).collect())
@@ -388,7 +423,10 @@ pub fn run_demo(
     // every demo on a lab network would find (and mix with) the others.
     let mut bus = req.bus.clone();
     if bus.connect.is_empty() && bus.listen.is_empty() && bus.config.is_none() {
+        // The processes meet through the gateway on a loopback port (so a
+        // restarted one can ask the others what it missed).
         bus.no_multicast_scouting = true;
+        bus.listen = vec![loopback_endpoint().map_err(io(Path::new("127.0.0.1")))?];
     }
     let req = &DemoRequest { bus, ..req.clone() };
     let dir = req.out.clone().unwrap_or_else(default_dir);
@@ -456,9 +494,9 @@ pub fn run_demo(
         }
         watch()?;
         let result = launcher.join().expect("the launcher panicked");
-        result.map(|()| ended).map_err(DemoError::from)
+        result.map(|r| (ended, r)).map_err(DemoError::from)
     });
-    let ended = launched?;
+    let (ended, launch_report) = launched?;
     drop(node);
     {
         use std::io::Write;
@@ -466,7 +504,8 @@ pub fn run_demo(
     }
 
     let mcap = dir.join("trials.mcap");
-    let (trials, latencies) = summarise(&mcap)?;
+    let recorded = handful_core::parts::parts(&mcap);
+    let (trials, latencies) = summarise(&recorded)?;
     let methods = score(&trials);
     let mut summary = DemoSummary {
         dir: dir.display().to_string(),
@@ -475,7 +514,12 @@ pub fn run_demo(
         seed: req.seed,
         goal: req.goal,
         model: model.display().to_string(),
-        complete: ended >= req.trials && !stop.load(Ordering::Relaxed),
+        // The launcher returned: the bridge ran its last trial. A trial it
+        // was killed in is aborted, not ended.
+        complete: !stop.load(Ordering::Relaxed),
+        ended,
+        restarts: launch_report.restarts,
+        deaths: launch_report.deaths,
         trials,
         methods,
         latency_p50_us: percentile(&latencies, 0.5),
@@ -483,19 +527,16 @@ pub fn run_demo(
         wall_seconds: 0.0,
         files: Vec::new(),
     };
-    let report = write_report(&dir, &mcap, &summary)?;
+    let report = write_report(&dir, &recorded, &summary)?;
     summary.wall_seconds = started.elapsed().as_secs_f64();
-    summary.files = [
-        "trials.mcap",
-        "session.rrd",
-        "launch.toml",
-        "summary.json",
-        "processes.log",
-    ]
-    .iter()
-    .map(|f| dir.join(f).display().to_string())
-    .chain(report)
-    .collect();
+    summary.files = recorded
+        .iter()
+        .cloned()
+        .chain(handful_core::parts::parts(&dir.join("session.rrd")))
+        .chain(["launch.toml", "summary.json", "processes.log"].map(|f| dir.join(f)))
+        .map(|f| f.display().to_string())
+        .chain(report)
+        .collect();
     let path = dir.join("summary.json");
     let json =
         serde_json::to_string_pretty(&summary).map_err(|e| DemoError::Report(e.to_string()))?;
@@ -504,7 +545,7 @@ pub fn run_demo(
 }
 
 /// report.md with the table, the trials and plots of the first trials.
-fn write_report(dir: &Path, mcap: &Path, s: &DemoSummary) -> Result<Vec<String>, DemoError> {
+fn write_report(dir: &Path, parts: &[PathBuf], s: &DemoSummary) -> Result<Vec<String>, DemoError> {
     let mut md = format!(
         "# handful demo\n\n{} trials of {} objects, sensor profile `{}`, seed {}, model `{}`{}.\n\n",
         s.trials.len(),
@@ -561,7 +602,13 @@ fn write_report(dir: &Path, mcap: &Path, s: &DemoSummary) -> Result<Vec<String>,
     // A trial cut by a stop may have its events but no readings.
     for t in s.trials.iter().take(2) {
         md += &format!("\n## Trial {}\n\n", t.trial_id);
-        let p = match handful_viewer::plot::plot_trial(mcap, t.trial_id, None, &plots) {
+        // The trial is in one of the parts: the first that plots it.
+        let mut tried = parts
+            .iter()
+            .map(|f| handful_viewer::plot::plot_trial(f, t.trial_id, None, &plots));
+        let p = match tried.find(Result::is_ok).unwrap_or_else(|| {
+            handful_viewer::plot::plot_trial(&parts[0], t.trial_id, None, &plots)
+        }) {
             Ok(p) => p,
             Err(e) => {
                 md += &format!("No plots: {e}.\n");

@@ -173,6 +173,10 @@ struct ViewArgs {
     /// Pressure at the top of the tactile colour scale, N/cm^2.
     #[arg(long, default_value_t = 2.0)]
     pressure_full_scale: f64,
+    /// Go on from a viewer that stopped (live): an existing --out is left
+    /// as it is and the next part written beside it (session.2.rrd, ...).
+    #[arg(long, conflicts_with = "from")]
+    resume: bool,
     /// Print the report as JSON at the end.
     #[arg(long)]
     json: bool,
@@ -355,6 +359,11 @@ struct BridgeSimArgs {
     /// carries encoder counts, 12-bit cells and strain counts.
     #[arg(long)]
     barrett_pucks: bool,
+    /// Go on from a bridge of this robot that stopped (killed, restarted
+    /// by `handful up`): ask the bus which trials were run and start after
+    /// the last (a trial it was cut in stays unfinished: aborted).
+    #[arg(long)]
+    resume: bool,
 }
 
 #[derive(Args)]
@@ -371,6 +380,12 @@ struct RecordArgs {
     topics: Vec<Topic>,
     #[arg(long, default_value = "zstd")]
     compression: Compression,
+    /// Go on from a recorder that stopped (killed, restarted by `handful
+    /// up`): an existing file is left as it is and the next part written
+    /// beside it (trials.2.mcap, ...), with the records of trials that
+    /// ended in between, from the bus's history.
+    #[arg(long)]
+    resume: bool,
     /// The sensor profile to note in the session header.
     #[arg(long, default_value = "unknown")]
     profile: String,
@@ -805,6 +820,10 @@ struct SimSweepArgs {
     #[arg(long)]
     json: bool,
 }
+
+/// How long a resuming process waits for anyone to answer with the trial
+/// history (a session just opened takes a moment to reach the others).
+const RESUME_ASK: std::time::Duration = std::time::Duration::from_secs(5);
 
 fn topic_path(s: &str) -> Result<Topic, String> {
     s.parse()
@@ -1276,17 +1295,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             a.bus.validate()?;
             let mut config = sim_config(&a.sim.sim_config)?;
             rates(&mut config, a.hand_hz, a.arm_hz)?;
+            let stop = stop_flag()?;
+            let bus = join(&a.bus, "bridge-sim")?;
+            // The trials this bridge runs, for whoever restarts after a
+            // crash (a recorder asks for the labels it missed).
+            let book = handful_core::bus::trials::TrialBook::default();
+            let _trials = book.serve(&bus.session, &a.bus.robot, "bridge")?;
+            let first_trial = if a.resume {
+                let known = handful_core::bus::trials::ask(&bus.session, &a.bus.robot, RESUME_ASK)?;
+                let next = known.keys().next_back().map_or(0, |last| last + 1);
+                tracing::info!(known = known.len(), first_trial = next, "resuming");
+                next
+            } else {
+                0
+            };
             let req = LiveRequest {
                 objects: a.sim.objects,
                 count: a.sim.count,
                 trials: a.trials,
+                first_trial,
                 seed: a.seed,
                 rate: a.rate,
                 profile: a.profile,
                 config,
             };
-            let stop = stop_flag()?;
-            let _bus = join(&a.bus, "bridge-sim")?;
             let node = IpcNode::new(&a.bus.robot, "bridge-sim")?;
             let mut sink = IpcSink::new(&node, Delivery::Reliable)?;
             let controller = match &a.rtde_listen {
@@ -1302,9 +1334,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 Some(vc) => Box::new(handful_bridge::ur::server::ControllerSink(vc)),
                 None => Box::new(NullSink),
             };
+            let mut noting = handful_core::bus::trials::Noting { book: &book };
+            let mut to_book = handful_core::sink::Tee {
+                a: &mut *to_controller,
+                b: &mut noting,
+            };
             let mut both = handful_core::sink::Tee {
                 a: &mut sink,
-                b: &mut *to_controller,
+                b: &mut to_book,
             };
             let mut relay = None;
             let both: &mut dyn handful_core::sink::MessageSink = if a.barrett_pucks {
@@ -1418,11 +1455,33 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 topics: a.topics,
                 compression: a.compression,
                 sensor_profile: a.profile,
+                resume: a.resume,
             };
             let stop = stop_flag()?;
-            let _bus = join(&a.bus, "recorder")?;
+            let bus = join(&a.bus, "recorder")?;
+            let book = handful_core::bus::trials::TrialBook::default();
+            let _trials = book.serve(&bus.session, &a.bus.robot, "recorder")?;
+            // Only a real resume asks: a first start has missed nothing.
+            let resuming = req.resume
+                && match req.split {
+                    SplitFiles::None => req.out.exists(),
+                    SplitFiles::PerTrial => {
+                        std::fs::read_dir(&req.out).is_ok_and(|mut d| d.next().is_some())
+                    }
+                };
+            let ask = || {
+                handful_core::bus::trials::ask(&bus.session, &a.bus.robot, RESUME_ASK)
+                    .unwrap_or_else(|e| {
+                        tracing::warn!("asking the bus for the trial history: {e}");
+                        Default::default()
+                    })
+            };
             let report = record(
                 &req,
+                &handful_recorder::live::Trials {
+                    book: &book,
+                    ask: resuming.then_some(&ask as &dyn Fn() -> _),
+                },
                 &stop,
                 &mut || tracing::info!(out = %req.out.display(), "recording"),
             )?;
@@ -1504,7 +1563,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 a.pressure_full_scale
             );
             let req = ViewRequest {
-                out: a.out,
+                out: if a.resume {
+                    handful_core::parts::next_part(&a.out)
+                } else {
+                    a.out
+                },
                 robot: a.bus.robot.clone(),
                 paint: PaintOptions {
                     pressure_full_scale: a.pressure_full_scale,
@@ -1557,7 +1620,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let file = handful_core::launch::LaunchFile::load(&a.file)?;
             let stop = stop_flag()?;
             let exe = std::env::current_exe()?;
-            handful_core::launch::run(&exe, &file, &a.bus, &stop, &|line| eprintln!("{line}"))?;
+            let report =
+                handful_core::launch::run(&exe, &file, &a.bus, &stop, &|line| eprintln!("{line}"))?;
+            for (name, n) in &report.restarts {
+                tracing::warn!(process = %name, restarts = n, "restarted after it died");
+            }
             Ok(())
         }
         Command::Echo(a) => {

@@ -18,6 +18,7 @@ pub mod presence;
 pub mod stats;
 pub mod throughput;
 pub mod tools;
+pub mod trials;
 
 /// Zenoh session mode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]

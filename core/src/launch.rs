@@ -17,6 +17,11 @@
 //! "recording"`): the next one starts only once it has logged it, so a
 //! source never publishes before its consumers subscribe.
 //!
+//! A process that dies stops the run, unless it is marked `restart =
+//! true`: then the death is reported and the process started again with
+//! the same command line (the others keep running), up to
+//! [`MAX_QUICK_DEATHS`] deaths in a row within [`QUICK_DEATH`] of a start.
+//!
 //! Every process gets the launcher's bus flags appended, so one `--robot`
 //! or `-e` reaches them all.
 
@@ -34,6 +39,9 @@ pub struct LaunchFile {
     /// Start this host's gateway too (default true).
     #[serde(default = "yes")]
     pub gateway: bool,
+    /// Restart the gateway when it dies (see [`ProcessSpec::restart`]).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub restart_gateway: bool,
     #[serde(default)]
     pub process: Vec<ProcessSpec>,
 }
@@ -54,6 +62,28 @@ pub struct ProcessSpec {
     /// Start the next process once this one logs a line containing this.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ready: Option<String>,
+    /// When it dies, report it and start it again (the others keep
+    /// running) instead of stopping the run.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub restart: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+/// A restarted process that dies this soon after starting ...
+pub const QUICK_DEATH: Duration = Duration::from_secs(3);
+/// ... this many times in a row is given up on: the run stops.
+pub const MAX_QUICK_DEATHS: u32 = 3;
+
+/// What happened to the processes of a run.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct LaunchReport {
+    /// Each death, in order: the process and how it ended.
+    pub deaths: Vec<(String, String)>,
+    /// Restarts per process.
+    pub restarts: std::collections::BTreeMap<String, u32>,
 }
 
 /// How long a process may take to log its `ready` line.
@@ -67,6 +97,13 @@ pub enum LaunchError {
     Start { name: String, why: String },
     #[error("process {name} died ({status}); the others were stopped")]
     Died { name: String, status: String },
+    #[error("process {name} died {times} times within {secs} s of starting ({status}); the others were stopped")]
+    DiesAtStart {
+        name: String,
+        status: String,
+        times: u32,
+        secs: u64,
+    },
     #[error("process {name} did not log {ready:?} within {secs} s; the others were stopped")]
     NotReady {
         name: String,
@@ -100,10 +137,11 @@ impl LaunchFile {
 }
 
 struct Running {
-    name: String,
+    spec: ProcessSpec,
     child: Child,
-    wait: bool,
     done: Option<ExitStatus>,
+    started: std::time::Instant,
+    quick_deaths: u32,
 }
 
 fn signal(pid: u32, sig: &str) {
@@ -111,6 +149,28 @@ fn signal(pid: u32, sig: &str) {
         .args([sig, &pid.to_string()])
         .stderr(Stdio::null())
         .status();
+}
+
+/// The bus flags of one process: the gateway listens; the others connect
+/// to what it listens on when no --connect is given (so that they meet
+/// through it without multicast scouting).
+fn args_for(bus: &crate::bus::BusArgs, gateway: bool) -> Vec<String> {
+    if gateway || !bus.connect.is_empty() || bus.listen.is_empty() {
+        return bus.to_args(gateway);
+    }
+    let mut local = bus.clone();
+    local.connect = bus
+        .listen
+        .iter()
+        .filter_map(|e| {
+            e.to_string()
+                .replace("/0.0.0.0:", "/127.0.0.1:")
+                .replace("/[::]:", "/[::1]:")
+                .parse()
+                .ok()
+        })
+        .collect();
+    local.to_args(false)
 }
 
 /// Runs `file` with `exe` (the handful binary) and the bus flags of `bus`
@@ -123,7 +183,7 @@ pub fn run(
     bus: &crate::bus::BusArgs,
     stop: &AtomicBool,
     log: &(dyn Fn(&str) + Sync),
-) -> Result<(), LaunchError> {
+) -> Result<LaunchReport, LaunchError> {
     let mut specs: Vec<ProcessSpec> = Vec::new();
     if file.gateway {
         specs.push(ProcessSpec {
@@ -131,35 +191,33 @@ pub fn run(
             args: vec!["gateway".into()],
             wait: false,
             ready: Some("gateway up".into()),
+            restart: file.restart_gateway,
         });
     }
     specs.extend(file.process.iter().cloned());
     let mut running: Vec<Running> = Vec::new();
+    let mut report = LaunchReport::default();
     let seen_ready = std::sync::Mutex::new(std::collections::BTreeSet::<String>::new());
-    let result = std::thread::scope(|scope| {
+    std::thread::scope(|scope| {
         let kill_all = |running: &mut Vec<Running>| {
-            for r in running.iter_mut() {
+            for r in running.iter_mut().filter(|r| r.done.is_none()) {
                 signal(r.child.id(), "-9");
                 let _ = r.child.wait();
             }
         };
-        for spec in &specs {
-            let mut child = match Command::new(exe)
+        // Starts one process and forwards its output, marking it ready
+        // when its ready line comes.
+        let spawn = |spec: &ProcessSpec| -> Result<Child, LaunchError> {
+            let mut child = Command::new(exe)
                 .args(&spec.args)
-                .args(bus.to_args(spec.name == "gateway"))
+                .args(args_for(bus, spec.name == "gateway"))
                 .stdout(Stdio::piped())
                 .stderr(Stdio::piped())
                 .spawn()
-            {
-                Ok(c) => c,
-                Err(e) => {
-                    kill_all(&mut running);
-                    return Err(LaunchError::Start {
-                        name: spec.name.clone(),
-                        why: e.to_string(),
-                    });
-                }
-            };
+                .map_err(|e| LaunchError::Start {
+                    name: spec.name.clone(),
+                    why: e.to_string(),
+                })?;
             for stream in [
                 child
                     .stdout
@@ -186,11 +244,22 @@ pub fn run(
                     }
                 });
             }
+            Ok(child)
+        };
+        for spec in &specs {
+            let child = match spawn(spec) {
+                Ok(c) => c,
+                Err(e) => {
+                    kill_all(&mut running);
+                    return Err(e);
+                }
+            };
             running.push(Running {
-                name: spec.name.clone(),
+                spec: spec.clone(),
                 child,
-                wait: spec.wait,
                 done: None,
+                started: std::time::Instant::now(),
+                quick_deaths: 0,
             });
             if let Some(ready) = &spec.ready {
                 let deadline = std::time::Instant::now() + READY_TIMEOUT;
@@ -204,6 +273,7 @@ pub fn run(
                         break;
                     }
                     if let Ok(Some(status)) = r.child.try_wait() {
+                        r.done = Some(status);
                         kill_all(&mut running);
                         return Err(LaunchError::Died {
                             name: spec.name.clone(),
@@ -232,27 +302,66 @@ pub fn run(
         let mut failure = None;
         loop {
             for r in running.iter_mut().filter(|r| r.done.is_none()) {
-                if let Ok(Some(status)) = r.child.try_wait() {
+                let Ok(Some(status)) = r.child.try_wait() else {
+                    continue;
+                };
+                let name = r.spec.name.clone();
+                if status.success() {
                     r.done = Some(status);
-                    if status.success() {
-                        log(&format!("[up] {} finished", r.name));
-                    } else if failure.is_none() {
-                        log(&format!("[up] {} died: {status}", r.name));
-                        failure = Some((r.name.clone(), status.to_string()));
+                    log(&format!("[up] {name} finished"));
+                    continue;
+                }
+                report.deaths.push((name.clone(), status.to_string()));
+                let quick = r.started.elapsed() < QUICK_DEATH;
+                r.quick_deaths = if quick { r.quick_deaths + 1 } else { 0 };
+                if !r.spec.restart || stop.load(Ordering::Relaxed) {
+                    r.done = Some(status);
+                    log(&format!("[up] {name} died: {status}"));
+                    failure.get_or_insert(LaunchError::Died {
+                        name,
+                        status: status.to_string(),
+                    });
+                    continue;
+                }
+                if r.quick_deaths >= MAX_QUICK_DEATHS {
+                    r.done = Some(status);
+                    log(&format!("[up] {name} died: {status}; not restarted again"));
+                    failure.get_or_insert(LaunchError::DiesAtStart {
+                        name,
+                        status: status.to_string(),
+                        times: r.quick_deaths,
+                        secs: QUICK_DEATH.as_secs(),
+                    });
+                    continue;
+                }
+                let n = report.restarts.entry(name.clone()).or_insert(0);
+                *n += 1;
+                log(&format!(
+                    "[up] {name} died: {status}; restarting it (restart {n})"
+                ));
+                match spawn(&r.spec) {
+                    Ok(child) => {
+                        r.child = child;
+                        r.started = std::time::Instant::now();
+                    }
+                    Err(e) => {
+                        r.done = Some(status);
+                        failure.get_or_insert(e);
                     }
                 }
             }
-            let waited = running.iter().any(|r| r.wait)
-                && running.iter().filter(|r| r.wait).all(|r| r.done.is_some());
+            let waited = running.iter().any(|r| r.spec.wait)
+                && running
+                    .iter()
+                    .filter(|r| r.spec.wait)
+                    .all(|r| r.done.is_some());
             if failure.is_some() || waited || stop.load(Ordering::Relaxed) {
                 break;
             }
             std::thread::sleep(Duration::from_millis(50));
         }
         // Stop the rest, the gateway last: SIGTERM, then SIGKILL after 10 s.
-        let order: Vec<usize> = (0..running.len()).rev().collect();
-        for &i in &order {
-            let r = &mut running[i];
+        for r in running.iter_mut().rev() {
             if r.done.is_none() {
                 signal(r.child.id(), "-15");
                 let deadline = std::time::Instant::now() + Duration::from_secs(10);
@@ -271,11 +380,10 @@ pub fn run(
             }
         }
         match failure {
-            Some((name, status)) => Err(LaunchError::Died { name, status }),
-            None => Ok(()),
+            Some(e) => Err(e),
+            None => Ok(report),
         }
-    });
-    result
+    })
 }
 
 #[cfg(test)]
@@ -299,6 +407,36 @@ mod tests {
         let names: Vec<&str> = lab.process.iter().map(|p| p.name.as_str()).collect();
         assert_eq!(names, ["viewer", "recorder", "estimator"]);
         assert!(lab.process.iter().all(|p| p.ready.is_some() && !p.wait));
+    }
+
+    #[test]
+    fn processes_connect_to_what_the_gateway_listens_on() {
+        let bus = crate::bus::BusArgs {
+            listen: vec!["tcp/0.0.0.0:7447".parse().unwrap()],
+            ..Default::default()
+        };
+        let gw = args_for(&bus, true);
+        assert!(
+            gw.windows(2).any(|w| w == ["-l", "tcp/0.0.0.0:7447"]),
+            "{gw:?}"
+        );
+        assert!(!gw.contains(&"-e".to_string()), "{gw:?}");
+        let other = args_for(&bus, false);
+        assert!(
+            other.windows(2).any(|w| w == ["-e", "tcp/127.0.0.1:7447"]),
+            "{other:?}"
+        );
+        assert!(!other.contains(&"-l".to_string()), "{other:?}");
+        // An explicit --connect is kept as given.
+        let far = crate::bus::BusArgs {
+            connect: vec!["tcp/10.0.0.2:7447".parse().unwrap()],
+            ..bus
+        };
+        let other = args_for(&far, false);
+        assert!(
+            other.windows(2).any(|w| w == ["-e", "tcp/10.0.0.2:7447"]),
+            "{other:?}"
+        );
     }
 
     #[test]

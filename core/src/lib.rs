@@ -19,6 +19,7 @@ pub mod launch;
 pub mod logging;
 pub mod msg;
 pub mod order;
+pub mod parts;
 pub mod process;
 pub mod report;
 pub mod sink;

@@ -9,13 +9,17 @@
 //! leaves a file without them; `handful recover` restores everything up to
 //! its last complete chunk.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
+
+pub use handful_core::parts::{next_part, parts};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
 use handful_core::bus::ipc::{IpcError, IpcNode, IpcSubscriber};
+use handful_core::bus::trials::{TrialBook, TrialEntry};
 use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent, TrialPhase};
 use handful_core::order::StampOrder;
 use handful_core::topic::{RobotName, Topic};
@@ -42,6 +46,9 @@ pub struct RecordRequest {
     pub topics: Vec<Topic>,
     pub compression: Compression,
     pub sensor_profile: String,
+    /// Go on from a recorder that stopped: a file that exists is left as
+    /// it is and the next part written beside it (`trials.2.mcap`, ...).
+    pub resume: bool,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
@@ -49,7 +56,58 @@ pub struct RecordReport {
     pub files: Vec<String>,
     pub messages: u64,
     pub trials: u64,
+    /// Trials whose records a resumed recorder wrote from the bus's
+    /// history (they ended while no recorder ran).
+    pub trials_filled_in: u64,
     pub wall_seconds: f64,
+}
+
+/// A recorder's share of the bus's trial history: the book it answers
+/// from, and (resuming) how to ask the others, once its subscriptions
+/// exist (so that every trial is either in the answer or received live).
+pub struct Trials<'a> {
+    pub book: &'a TrialBook,
+    pub ask: Option<&'a dyn Fn() -> BTreeMap<u64, TrialEntry>>,
+}
+
+/// The trials a resumed recorder writes from the bus's history: labelled
+/// there but not, or otherwise, in the recording's earlier files.
+fn missed(req: &RecordRequest, known: &BTreeMap<u64, TrialEntry>) -> Vec<TrialEntry> {
+    if !req.resume || known.is_empty() {
+        return Vec::new();
+    }
+    let files: Vec<PathBuf> = match req.split {
+        SplitFiles::None => parts(&req.out),
+        SplitFiles::PerTrial => std::fs::read_dir(&req.out)
+            .map(|d| {
+                d.filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+                    .collect()
+            })
+            .unwrap_or_default(),
+    };
+    let mut recorded: BTreeMap<u64, Option<u32>> = BTreeMap::new();
+    for f in &files {
+        // Only the trial records: no message decoded.
+        match crate::reader::scan_file_topics(f, &|_| false, &mut |_| {}) {
+            Ok(scan) => {
+                for ((robot, id), rec) in scan.trials {
+                    if robot == req.robot.as_str() {
+                        recorded.insert(id, rec.label);
+                    }
+                }
+            }
+            Err(e) => tracing::warn!("earlier part {}: {e}", f.display()),
+        }
+    }
+    known
+        .iter()
+        .filter(|(id, t)| {
+            t.labelled
+                .is_some_and(|l| recorded.get(*id) != Some(&l.label.get()))
+        })
+        .map(|(_, t)| t.clone())
+        .collect()
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -108,9 +166,14 @@ struct Files {
 
 impl Files {
     fn path_for(&self, trial: u64) -> PathBuf {
-        match self.req.split {
+        let path = match self.req.split {
             SplitFiles::None => self.req.out.clone(),
             SplitFiles::PerTrial => self.req.out.join(format!("trial-{trial:06}.mcap")),
+        };
+        if self.req.resume {
+            next_part(&path)
+        } else {
+            path
         }
     }
 
@@ -146,6 +209,7 @@ impl Files {
 /// history for late subscribers).
 pub fn record(
     req: &RecordRequest,
+    trials: &Trials,
     stop: &AtomicBool,
     ready: &mut dyn FnMut(),
 ) -> Result<RecordReport, RecordError> {
@@ -155,7 +219,7 @@ pub fn record(
             path: req.out.display().to_string(),
             why: e.to_string(),
         })?;
-    } else if req.out.exists() {
+    } else if req.out.exists() && !req.resume {
         return Err(WriteError::Exists(req.out.display().to_string()).into());
     }
     let node = IpcNode::new(&req.robot, "recorder")?;
@@ -182,8 +246,34 @@ pub fn record(
         writer: None,
         report: RecordReport::default(),
     };
-    ready();
     let robot = req.robot.clone();
+    // Trials that ended while no recorder ran: their events from the bus's
+    // history, so that no label is lost.
+    let known = trials.ask.map(|ask| ask()).unwrap_or_default();
+    for t in missed(req, &known) {
+        let id = t.labelled.map_or(0, |l| l.trial_id);
+        let w = files.open(id)?;
+        for e in t.start.iter().chain(t.labelled.iter()) {
+            w.write_event(&robot, e)?;
+            trials.book.note(e);
+        }
+        files.report.trials_filled_in += 1;
+        if req.split == SplitFiles::PerTrial {
+            files.close()?;
+        }
+    }
+    if req.split == SplitFiles::None {
+        // The file exists from the start: a recording that got nothing is
+        // an empty log, not a missing file.
+        files.open(0)?;
+    }
+    if files.report.trials_filled_in > 0 {
+        tracing::info!(
+            trials = files.report.trials_filled_in,
+            "trial records filled in from the bus's history"
+        );
+    }
+    ready();
     let mut current_trial = 0u64;
     let mut round: Vec<Item> = Vec::new();
     // Hand, arm and trial messages in the one order the live estimator
@@ -245,7 +335,10 @@ pub fn record(
             }
             let w = files.open(current_trial)?;
             match item {
-                Item::Event(e) => w.write_event(&robot, e)?,
+                Item::Event(e) => {
+                    w.write_event(&robot, e)?;
+                    trials.book.note(e);
+                }
                 Item::Hand(m) => w.write(&robot, m)?,
                 Item::Arm(m) => w.write(&robot, m)?,
                 Item::Estimate(m) => w.write(&robot, m)?,

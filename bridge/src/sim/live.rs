@@ -30,8 +30,11 @@ pub enum Rate {
 pub struct LiveRequest {
     pub objects: ObjectKind,
     pub count: usize,
-    /// None: until stopped.
+    /// Trial ids run: first_trial..trials (None: until stopped).
     pub trials: Option<u64>,
+    /// The first trial's id (a restarted bridge goes on from where the
+    /// last one stopped); it also picks the pre-grasp and the pile seed.
+    pub first_trial: u64,
     pub seed: u64,
     pub rate: Rate,
     pub profile: String,
@@ -176,7 +179,7 @@ pub fn run_live_with(
         stop,
         sent: 0,
     };
-    let mut i = 0u64;
+    let mut i = req.first_trial;
     while req.trials.is_none_or(|n| i < n) && !stop.load(Ordering::Relaxed) {
         let shape = shapes[i as usize % shapes.len()];
         let plan = GraspPlan {

@@ -1,0 +1,341 @@
+//! Faults, for real: `kill -9` of each process of a demo run in turn (the
+//! estimator, the recorder, the viewer, the gateway, the bridge). The
+//! launcher reports each death and restarts the process, which goes on
+//! from where its predecessor stopped; the others keep running. No label
+//! of a trial that ended is lost (checked with the Python mcap reader over
+//! every part the recorders left, cut ones included), every part
+//! recovers, and the viewer's parts read in the rerun CLI. A recorder
+//! that was down while trials ended fills their records in from the
+//! bridge's history on the bus.
+
+mod common;
+use common::*;
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The pid of the one process with `HANDFUL_HOST=host` whose handful
+/// subcommand is `sub`, read from /proc as a person would with ps.
+fn pid_of(host: &str, sub: &str) -> Option<u32> {
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<&[u8]> = cmdline.split(|b| *b == 0).collect();
+        if args.len() < 2 || !args[0].ends_with(b"handful") || args[1] != sub.as_bytes() {
+            continue;
+        }
+        let Ok(env) = std::fs::read(entry.path().join("environ")) else {
+            continue;
+        };
+        let want = format!("HANDFUL_HOST={host}");
+        if env.split(|b| *b == 0).any(|v| v == want.as_bytes()) {
+            found.push(pid);
+        }
+    }
+    assert!(found.len() <= 1, "several {sub} processes: {found:?}");
+    found.pop()
+}
+
+/// Trial records (id -> label) of every part, read as a stream so that a
+/// cut part gives what it holds.
+const LABELS: &str = r#"
+import json, sys
+from mcap.stream_reader import StreamReader
+from mcap.records import Metadata
+labels, cut = {}, []
+for path in sys.argv[1:]:
+    try:
+        for r in StreamReader(open(path, "rb")).records:
+            if isinstance(r, Metadata) and r.name == "handful.trial":
+                labels[r.metadata["trial_id"]] = r.metadata["label"]
+    except Exception as e:
+        cut.append(path)
+print(json.dumps({"labels": labels, "cut": cut}))
+"#;
+
+#[test]
+fn killing_each_process_of_a_demo_in_turn_loses_no_label() {
+    let dir = tmp("faults-demo");
+    let out = dir.join("run");
+    let host = format!("faults{}", std::process::id());
+    let trials = 16u64;
+    let mut demo = handful_on(
+        &host,
+        &[
+            "demo",
+            "--trials",
+            &trials.to_string(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
+    // The demo's own lines: one per trial that ended, with its label.
+    let ended: Arc<Mutex<BTreeMap<u64, String>>> = Arc::default();
+    let reader = {
+        let (ended, stdout) = (ended.clone(), demo.stdout.take().unwrap());
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let w: Vec<&str> = line.split_whitespace().collect();
+                if w.first() == Some(&"trial") {
+                    let label = w.iter().position(|x| *x == "label").map(|i| w[i + 1]);
+                    ended
+                        .lock()
+                        .unwrap()
+                        .insert(w[1].parse().unwrap(), label.unwrap().to_string());
+                }
+            }
+        })
+    };
+    let started = Instant::now();
+    let wait_for = |n: usize| {
+        while ended.lock().unwrap().len() < n {
+            assert!(
+                started.elapsed() < Duration::from_secs(240),
+                "the demo stalled at {:?}",
+                ended.lock().unwrap().keys().collect::<Vec<_>>()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    let mut killed = Vec::new();
+    for (after, sub) in [
+        (1, "estimator"),
+        (3, "record"),
+        (5, "view"),
+        (7, "gateway"),
+        (9, "bridge"),
+    ] {
+        wait_for(after);
+        let pid = pid_of(&host, sub).unwrap_or_else(|| panic!("no {sub} running"));
+        signal(pid, 9);
+        killed.push(sub);
+    }
+    let status = demo.wait().unwrap();
+    reader.join().unwrap();
+    assert!(status.success(), "the demo failed after the kills");
+
+    // Reported and restarted, once each.
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    for name in ["estimator", "recorder", "viewer", "gateway", "bridge"] {
+        assert_eq!(
+            summary["restarts"][name], 1,
+            "{name}: {}",
+            summary["restarts"]
+        );
+    }
+    let log = std::fs::read_to_string(out.join("processes.log")).unwrap();
+    for name in ["estimator", "recorder", "viewer", "gateway", "bridge"] {
+        assert!(
+            log.contains(&format!(
+                "[up] {name} died: signal: 9 (SIGKILL); restarting it"
+            )),
+            "{name}'s death not reported"
+        );
+    }
+
+    // Every trial that ended has its label in the recording; the bridge's
+    // kill aborts at most the trial it was in.
+    let ended = ended.lock().unwrap().clone();
+    assert!(ended.len() as u64 >= trials - 1, "ended: {ended:?}");
+    let parts: Vec<String> = std::iter::once(out.join("trials.mcap"))
+        .chain((2..10).map(|n| out.join(format!("trials.{n}.mcap"))))
+        .filter(|p| p.exists())
+        .map(|p| p.display().to_string())
+        .collect();
+    assert!(
+        parts.len() >= 2,
+        "the restarted recorder wrote a new part: {parts:?}"
+    );
+    let args: Vec<&str> = parts.iter().map(String::as_str).collect();
+    let v = python(LABELS, &args);
+    for (id, label) in &ended {
+        assert_eq!(
+            v["labels"][id.to_string()].as_str(),
+            Some(label.as_str()),
+            "trial {id}'s label: {v}"
+        );
+    }
+    // The killed recorder's part was cut, and recovers.
+    assert!(!v["cut"].as_array().unwrap().is_empty(), "{v}");
+    for (i, part) in parts.iter().enumerate() {
+        let fixed = dir.join(format!("recovered-{i}.mcap"));
+        let r = ok_json(&["recover", part, fixed.to_str().unwrap(), "--json"]);
+        assert!(r["messages"].as_u64().unwrap() > 0, "{part}: {r}");
+    }
+    // The viewer's parts, the cut one included, read in rerun.
+    for rrd in ["session.rrd", "session.2.rrd"] {
+        let path = out.join(rrd);
+        let out = Command::new("rerun")
+            .args(["rrd", "stats"])
+            .arg(&path)
+            .env("RERUN_ANALYTICS", "0")
+            .output()
+            .expect("the rerun CLI (scripts/test installs rerun-sdk)");
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && text.contains("num_rows"),
+            "{rrd}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}
+
+/// Trial ends on the bus, as `handful echo` prints them.
+fn ends(lines: &[String]) -> BTreeMap<u64, u64> {
+    lines
+        .iter()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|e| e["phase"] == "end")
+        .map(|e| {
+            (
+                e["trial_id"].as_u64().unwrap(),
+                e["label"].as_u64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_resumed_recorder_fills_in_the_trials_that_ended_while_it_was_down() {
+    let dir = tmp("faults-resume");
+    let host = format!("fr{}", std::process::id());
+    let robot = format!("fr{}", std::process::id());
+    let file = dir.join("trials.mcap");
+    let port = free_port();
+    let listen = format!("tcp/127.0.0.1:{port}");
+    let bus = |cmd: &[&str], gateway: bool| -> Vec<String> {
+        let mut v: Vec<String> = cmd.iter().map(|s| s.to_string()).collect();
+        v.extend(["--robot", &robot, "--no-multicast-scouting"].map(String::from));
+        v.extend([if gateway { "-l" } else { "-e" }, &listen].map(String::from));
+        v
+    };
+    let refs = |v: &[String]| v.iter().map(String::clone).collect::<Vec<_>>();
+    let run = |args: Vec<String>, ready: Option<&str>| {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        start_ready(handful_on(&host, &a), ready)
+    };
+    let gw = run(refs(&bus(&["gateway", "--json"], true)), Some("gateway up"));
+    // The earlier part: a recorder that ran before the trials.
+    let first = run(
+        refs(&bus(
+            &["record", "--out", file.to_str().unwrap(), "--json"],
+            false,
+        )),
+        Some("recording"),
+    );
+    finish(first);
+    let mut echo = handful_on(
+        &host,
+        &bus(&["echo", "trial/event", "--json"], false)
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
+    let lines: Arc<Mutex<Vec<String>>> = Arc::default();
+    {
+        let (lines, stdout) = (lines.clone(), echo.stdout.take().unwrap());
+        std::thread::spawn(move || {
+            for l in BufReader::new(stdout).lines().map_while(Result::ok) {
+                lines.lock().unwrap().push(l);
+            }
+        });
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    // Trials run with no recorder up ...
+    let bridge = run(
+        refs(&bus(
+            &[
+                "bridge", "sim", "--trials", "100", "--rate", "realtime", "--count", "30",
+            ],
+            false,
+        )),
+        Some("bridge sim publishing"),
+    );
+    let start = Instant::now();
+    while ends(&lines.lock().unwrap()).len() < 2 {
+        assert!(start.elapsed() < Duration::from_secs(60), "no trials end");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // ... then a recorder resumes: it writes the next part, with the
+    // records of the trials it missed.
+    let rec = run(
+        refs(&bus(
+            &[
+                "record",
+                "--out",
+                file.to_str().unwrap(),
+                "--resume",
+                "--json",
+            ],
+            false,
+        )),
+        Some("recording"),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let report = finish(rec);
+    let _ = finish_output(bridge);
+    signal(echo.id(), 2);
+    let _ = echo.wait();
+    finish(gw);
+    let missed = ends(&lines.lock().unwrap());
+    assert!(
+        report["trials_filled_in"].as_u64().unwrap() >= 2,
+        "{report}"
+    );
+    let second = dir.join("trials.2.mcap");
+    assert!(Path::new(&second).exists(), "{report}");
+    let v = python(LABELS, &[second.to_str().unwrap()]);
+    for (id, label) in missed.iter().take(2) {
+        assert_eq!(
+            v["labels"][id.to_string()].as_str(),
+            Some(label.to_string().as_str()),
+            "trial {id}: {v}"
+        );
+    }
+    // The earlier part is as it was.
+    let earlier = python(LABELS, &[file.to_str().unwrap()]);
+    assert_eq!(earlier["labels"], serde_json::json!({}), "{earlier}");
+}
+
+#[test]
+fn a_process_that_keeps_dying_at_start_is_given_up() {
+    let dir = tmp("faults-giveup");
+    let launch = dir.join("launch.toml");
+    // A process that dies at once, every time (a file that is not there).
+    std::fs::write(
+        &launch,
+        "gateway = false\n[[process]]\nname = \"recorder\"\nargs = [\"inspect\", \"/nonexistent/x.mcap\"]\nrestart = true\nwait = true\n",
+    )
+    .unwrap();
+    let out = handful_on(
+        &format!("fg{}", std::process::id()),
+        &["up", launch.to_str().unwrap(), "--no-multicast-scouting"],
+    )
+    .output()
+    .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("restarting it (restart 2)")
+            && err.contains("process recorder died 3 times within 3 s of starting"),
+        "{err}"
+    );
+}
