@@ -378,6 +378,10 @@ struct RecordArgs {
     /// Topics to record (default: all), e.g. hand/state arm/state.
     #[arg(long, num_args = 1.., value_parser = topic_path)]
     topics: Vec<Topic>,
+    /// Further robots on this host to record into the same file, each on
+    /// its own channels, comma-separated (--robot is the session's).
+    #[arg(long, value_delimiter = ',')]
+    more_robots: Vec<RobotName>,
     #[arg(long, default_value = "zstd")]
     compression: Compression,
     /// Go on from a recorder that stopped (killed, restarted by `handful
@@ -473,6 +477,10 @@ struct EstimatorArgs {
     /// encoder_regression, ensemble, closing.
     #[arg(long, default_value = handful_estimator::live::DEFAULT_METHODS)]
     methods: String,
+    /// Further robots on this host to estimate for, comma-separated
+    /// (their estimates go out on each robot's own estimate/count).
+    #[arg(long, value_delimiter = ',')]
+    more_robots: Vec<RobotName>,
     /// Estimate every n-th hand state (decisions always).
     #[arg(long, default_value_t = 1)]
     every: u64,
@@ -582,6 +590,10 @@ enum BenchCommand {
     /// estimator process, on one host and across two; the re-estimation
     /// rate over recordings.
     Live(BenchLiveArgs),
+    /// Many robots (synthetic sources here, at a fixed rate) into one
+    /// recorder and one estimator process: loss counted in the file,
+    /// estimate latency, memory and CPU.
+    Load(BenchLoadArgs),
     /// The viewer: MCAP -> .rrd conversion beside a plain decode, .rrd
     /// size per trial, and a live viewer's backlog on a realtime bridge.
     View(BenchViewArgs),
@@ -635,6 +647,34 @@ struct BenchLiveArgs {
     recordings: Vec<PathBuf>,
     /// Scratch directory for the re-estimated copies (removed after).
     #[arg(long, default_value = "runs/bench-live")]
+    out: PathBuf,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct BenchLoadArgs {
+    /// A trained model directory.
+    #[arg(long, default_value = "models/ball")]
+    model: PathBuf,
+    #[arg(long, default_value = "ensemble")]
+    methods: String,
+    /// Robots (one synthetic source each).
+    #[arg(long, default_value_t = 10)]
+    robots: usize,
+    /// Hand states (each after an arm state) per second per robot.
+    #[arg(long, default_value_t = 1000.0)]
+    hz: f64,
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f64,
+    /// The estimator's --every.
+    #[arg(long, default_value_t = 1)]
+    every: u64,
+    /// One trial's events (start ... end, labelled) per this many seconds.
+    #[arg(long, default_value_t = 2.0)]
+    trial_seconds: f64,
+    /// Where the recording goes.
+    #[arg(long, default_value = "runs/bench-load")]
     out: PathBuf,
     #[arg(long)]
     json: bool,
@@ -1139,6 +1179,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             print(&handful_estimator::bench_live::bench_live(&req)?, a.json)
         }
+        Command::Bench(BenchCommand::Load(a)) => {
+            let req = handful_estimator::bench_load::LoadRequest {
+                exe: std::env::current_exe()?,
+                model: a.model,
+                methods: a.methods,
+                robots: a.robots,
+                hz: a.hz,
+                seconds: a.seconds,
+                every: a.every,
+                trial_seconds: a.trial_seconds,
+                out: a.out,
+            };
+            print(&handful_estimator::bench_load::bench_load(&req)?, a.json)
+        }
         Command::Bench(BenchCommand::Throughput(a)) => {
             anyhow::ensure!(
                 a.rate > 0.0 && a.rate.is_finite(),
@@ -1452,6 +1506,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out: a.out,
                 split: a.split,
                 robot: a.bus.robot.clone(),
+                more_robots: a.more_robots,
                 topics: a.topics,
                 compression: a.compression,
                 sensor_profile: a.profile,
@@ -1719,6 +1774,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let req = handful_estimator::serve::ServeRequest {
                 model: a.model,
                 robot: a.bus.robot.clone(),
+                more_robots: a.more_robots,
                 methods,
                 every: a.every,
                 queue: a.queue,

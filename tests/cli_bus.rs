@@ -43,7 +43,8 @@ with open(sys.argv[1], "rb") as f:
         counts[channel.topic] += 1
         if channel.topic.endswith("hand/state") or channel.topic.endswith("arm/state"):
             seq = json.loads(message.data)["seq"]
-            if channel.topic in last and seq != last[channel.topic] + 1 and seq != 0:
+            # One bridge run: seq counts on across trials.
+            if seq != last.get(channel.topic, -1) + 1:
                 gaps += 1
             last[channel.topic] = seq
     summary = reader.get_summary()

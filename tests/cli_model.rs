@@ -95,6 +95,7 @@ fn help_lists_only_working_commands() {
         &["bench", "bus"],
         &["bench", "throughput"],
         &["bench", "live"],
+        &["bench", "load"],
         &["bench", "view"],
     ] {
         let mut args = sub.to_vec();

@@ -234,7 +234,8 @@ fn running(pattern: &str) -> bool {
 }
 
 #[test]
-fn ctrl_c_stops_every_process_cleanly_and_a_dying_one_fails_the_demo() {
+fn ctrl_c_stops_every_process_cleanly() {
+    // (A process killed outright is restarted instead: tests/faults.rs.)
     let dir = tmp("demo-stop");
     let run = dir.join("stopped");
     let (child, rest) = long_demo(&run, &format!("dstop{}", std::process::id()));
@@ -258,24 +259,4 @@ fn ctrl_c_stops_every_process_cleanly_and_a_dying_one_fails_the_demo() {
     ]);
     let v: Value = serde_json::from_slice(&v.stdout).unwrap();
     assert_eq!(v[0]["complete"], true, "{v}");
-
-    // The recorder killed outright: the demo stops, says which, exits 1.
-    let run = dir.join("killed");
-    let (child, rest) = long_demo(&run, &format!("dkill{}", std::process::id()));
-    let rec = run.join("trials.mcap");
-    let ok = Command::new("pkill")
-        .args(["-9", "-f", &format!("record --out {}", rec.display())])
-        .status()
-        .unwrap()
-        .success();
-    assert!(ok, "no recorder to kill");
-    let out = child.wait_with_output().unwrap();
-    let err = rest.join().unwrap();
-    assert!(!out.status.success());
-    assert!(err.contains("process recorder died"), "{err}");
-    assert!(
-        !running(run.to_str().unwrap()),
-        "processes of {} remain",
-        run.display()
-    );
 }

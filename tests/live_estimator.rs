@@ -5,7 +5,7 @@
 //! model for the wrong objects refused.
 
 mod common;
-use common::{finish, handful, handful_on, signal, start_ready, tmp, Guard};
+use common::{finish, handful, handful_on, python, signal, start_ready, tmp, Guard};
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
@@ -528,4 +528,121 @@ fn the_goal_seeking_grasp_regrasps_on_the_decision_and_refuses_bad_goals() {
         let e = String::from_utf8_lossy(&out.stderr);
         assert!(e.contains(needle), "{args:?}: {e}");
     }
+}
+
+/// Per robot and topic, the messages of a recording and whether each
+/// sensor topic's seq runs on without a break, by the Python mcap reader.
+const PER_ROBOT: &str = r#"
+import json, sys, collections
+from mcap.reader import make_reader
+counts = collections.Counter()
+last, breaks = {}, 0
+with open(sys.argv[1], "rb") as f:
+    for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+        counts[channel.topic] += 1
+        if channel.topic.endswith("/state"):
+            seq = json.loads(message.data)["seq"]
+            if seq != last.get(channel.topic, -1) + 1:
+                breaks += 1
+            last[channel.topic] = seq
+print(json.dumps({"counts": counts, "breaks": breaks}))
+"#;
+
+/// Three robots into one recorder and one estimator (`bench load`, short):
+/// every message each source sent is in the one file on its robot's
+/// channels, each robot's hand states got estimates on its own
+/// estimate/count and each trial its decision.
+#[test]
+fn several_robots_go_into_one_recorder_and_one_estimator() {
+    let dir = tmp("load");
+    let out = handful(&[
+        "bench",
+        "load",
+        "--model",
+        &model("ball"),
+        "--robots",
+        "3",
+        "--hz",
+        "200",
+        "--seconds",
+        "3",
+        "--trial-seconds",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["lost"], 0, "{v}");
+    assert_eq!(v["recorder_gaps"], 0, "{v}");
+    let robots = v["per_robot"].as_array().unwrap();
+    assert_eq!(robots.len(), 3);
+    for r in robots {
+        assert_eq!(r["hand_sent"], 600, "{r}");
+        assert_eq!(r["hand_recorded"], r["hand_sent"], "{r}");
+        assert_eq!(r["arm_recorded"], r["arm_sent"], "{r}");
+        // Three trials of five events.
+        assert_eq!(r["events_sent"], 15, "{r}");
+        assert_eq!(r["events_recorded"], 15, "{r}");
+        assert_eq!(r["seq_breaks"], 0, "{r}");
+        // The first hand state has no arm state before it; some frames may
+        // be dropped by a busy estimator, never a decision.
+        assert!(r["estimates_received"].as_u64().unwrap() > 100, "{r}");
+        assert_eq!(r["decisions_received"], 3, "{r}");
+    }
+    assert!(v["estimate_p99_us"].as_f64().unwrap() > 0.0, "{v}");
+    let file = v["file"].as_str().unwrap();
+    let c = python(PER_ROBOT, &[file]);
+    assert_eq!(c["breaks"], 0, "{c}");
+    for r in robots {
+        let name = r["robot"].as_str().unwrap();
+        for (topic, n) in [("hand/state", 600), ("arm/state", 600), ("trial/event", 15)] {
+            assert_eq!(c["counts"][format!("handful/{name}/{topic}")], n, "{c}");
+        }
+        // Its estimates were recorded too, on its own channel.
+        assert!(
+            c["counts"][format!("handful/{name}/estimate/count")]
+                .as_u64()
+                .is_some_and(|n| n > 100),
+            "{c}"
+        );
+    }
+    let bad = handful(&["bench", "load", "--robots", "0"]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--robots 0: give 1 to 64"));
+}
+
+#[test]
+fn a_recorder_of_several_robots_refuses_what_takes_one() {
+    let dir = tmp("more-robots");
+    for (extra, why) in [
+        (
+            &["--split", "per-trial"][..],
+            "--split per-trial takes one robot",
+        ),
+        (&["--resume"][..], "--resume takes one robot"),
+    ] {
+        let mut args = vec![
+            "record",
+            "--out",
+            dir.to_str().unwrap(),
+            "--robot",
+            "a1",
+            "--more-robots",
+            "a2,a3",
+            "--no-multicast-scouting",
+        ];
+        args.extend(extra);
+        let out = handful(&args);
+        assert!(!out.status.success(), "{extra:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(why), "{err}");
+    }
+    let bad = handful(&["record", "--out", "x.mcap", "--more-robots", "a b"]);
+    assert!(!bad.status.success());
 }

@@ -31,22 +31,27 @@ struct Hosts {
     a: String,
     b: String,
     ip_a: String,
+    /// A's end of the link, to take down and up.
+    veth_a: String,
 }
 
 impl Hosts {
-    fn new() -> Hosts {
+    /// The pair for test number `n` of this process (names and addresses
+    /// differ per test: the tests run at once).
+    fn new(n: u32) -> Hosts {
         let pid = std::process::id();
-        let (a, b) = (format!("hfa{pid}"), format!("hfb{pid}"));
-        let net = format!("10.{}.{}", 200 + pid % 50, (pid / 50) % 250);
+        let (a, b) = (format!("hf{n}a{pid}"), format!("hf{n}b{pid}"));
+        let net = format!("10.{}.{}", 200 + pid % 50, (pid / 50 + n * 97) % 250);
         let (ip_a, ip_b) = (format!("{net}.1"), format!("{net}.2"));
         let hosts = Hosts {
             a: a.clone(),
             b: b.clone(),
             ip_a: ip_a.clone(),
+            veth_a: format!("v{n}a{pid}"),
         };
         run("ip", &["netns", "add", &a]);
         run("ip", &["netns", "add", &b]);
-        let (va, vb) = (format!("va{pid}"), format!("vb{pid}"));
+        let (va, vb) = (format!("v{n}a{pid}"), format!("v{n}b{pid}"));
         run(
             "ip",
             &["link", "add", &va, "type", "veth", "peer", "name", &vb],
@@ -106,8 +111,8 @@ with open(sys.argv[1], "rb") as f:
         counts[topic] += 1
         if topic in ("hand/state", "arm/state"):
             seq = json.loads(message.data)["seq"]
-            # seq restarts at each trial
-            if topic in last and seq != last[topic] + 1 and seq != 0:
+            # One bridge run: seq counts on across trials.
+            if seq != last.get(topic, -1) + 1:
                 bad += 1
             last[topic] = seq
 print(json.dumps({"counts": counts, "seq_breaks": bad}))
@@ -164,7 +169,7 @@ fn wait_for_roles(ns: &str, host: &str, connect: &str, robot: &str, roles: &[&st
 
 #[test]
 fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
-    let hosts = Hosts::new();
+    let hosts = Hosts::new(0);
     let pid = std::process::id();
     let robot = format!("n{pid}");
     let (host_a, host_b) = (format!("robot-pc-{pid}"), format!("lab-pc-{pid}"));
@@ -555,4 +560,212 @@ fn a_python_zenoh_client_reads_our_schema_and_labels_a_trial() {
         .cloned()
         .unwrap();
     assert_eq!(hand["rejected"], 4, "garbage, schema, size, NaN: {counts}");
+}
+
+/// A process's resident memory, KiB.
+fn rss_kib(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS in /proc/<pid>/status")
+}
+
+/// Gap records and hand-state seqs of a recording.
+const GAPS: &str = r#"
+import json, sys
+from mcap.reader import make_reader
+gaps, seqs = [], []
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f)
+    for schema, channel, message in r.iter_messages(topics=["handful/" + sys.argv[2] + "/hand/state"]):
+        seqs.append(json.loads(message.data)["seq"])
+    for m in r.iter_metadata():
+        if m.name == "handful.gap":
+            gaps.append(m.metadata)
+print(json.dumps({"gaps": gaps, "seqs": seqs}))
+"#;
+
+/// The link between the hosts goes down for longer than Zenoh's lease and
+/// comes back: the gateways reconnect, data flows again, the far recorder
+/// marks what it missed as a gap record, and the drops are counted where
+/// they happened and shown by `handful ps`. (The kernel here has no netem
+/// qdisc, so delay and loss are not emulated: see docs/bus.md.)
+#[test]
+fn a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap() {
+    let hosts = Hosts::new(1);
+    let pid = std::process::id();
+    let robot = format!("g{pid}");
+    let (host_a, host_b) = (format!("robot-g-{pid}"), format!("lab-g-{pid}"));
+    let at_a = format!("tcp/{}:7447", hosts.ip_a);
+    let local_b = "tcp/127.0.0.1:7448";
+    let (a, b) = (hosts.a.as_str(), hosts.b.as_str());
+    let file = tmp("link-down").join("far.mcap");
+    let common = ["--robot", robot.as_str(), "--no-multicast-scouting"];
+    let with = |args: &[&str]| -> Vec<String> {
+        args.iter()
+            .chain(common.iter())
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let refs = |v: &[String]| v.iter().map(String::clone).collect::<Vec<String>>();
+    let start = |ns: &str, host: &str, args: Vec<String>, ready: Option<&str>| {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        start_in(ns, host, &a, ready)
+    };
+    let gw_a = start(
+        a,
+        &host_a,
+        with(&["gateway", "-l", &at_a, "--json"]),
+        Some("gateway up"),
+    );
+    let gw_b = start(
+        b,
+        &host_b,
+        with(&["gateway", "-e", &at_a, "-l", local_b, "--json"]),
+        Some("gateway up"),
+    );
+    let rec = start(
+        b,
+        &host_b,
+        with(&[
+            "record",
+            "--out",
+            file.to_str().unwrap(),
+            "-e",
+            local_b,
+            "--json",
+        ]),
+        Some("recording"),
+    );
+    wait_for_roles(a, &host_a, &at_a, &robot, &["gateway", "recorder"]);
+    let bridge = start(
+        a,
+        &host_a,
+        refs(&with(&[
+            "bridge", "sim", "--trials", "1000", "--rate", "realtime", "--count", "30", "-e", &at_a,
+        ])),
+        Some("bridge sim publishing"),
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    let rss_before = [rss_kib(gw_a.id()), rss_kib(gw_b.id())];
+    // Down for longer than the 10 s lease: the session between the hosts
+    // closes; then up again.
+    run("ip", &["-n", a, "link", "set", &hosts.veth_a, "down"]);
+    std::thread::sleep(Duration::from_secs(13));
+    let rss_down = [rss_kib(gw_a.id()), rss_kib(gw_b.id())];
+    run("ip", &["-n", a, "link", "set", &hosts.veth_a, "up"]);
+    // Reconnected: B's recorder is seen from A again and receives hand
+    // states again (its counts, read by `handful ps` on A).
+    wait_for_roles(a, &host_a, &at_a, &robot, &["gateway", "recorder"]);
+    let recorder_hand = || -> Option<serde_json::Value> {
+        let ps = in_ns(
+            a,
+            &host_a,
+            &[
+                "ps",
+                "-e",
+                &at_a,
+                "--no-multicast-scouting",
+                "--timeout",
+                "2",
+                "--window",
+                "0.5",
+                "--json",
+            ],
+        );
+        let live: Vec<serde_json::Value> = serde_json::from_slice(&ps.stdout).ok()?;
+        live.into_iter()
+            .find(|p| p["robot"] == robot && p["role"] == "recorder")
+            .map(|p| p["topics"]["hand/state"]["totals"].clone())
+    };
+    let deadline = Instant::now() + Duration::from_secs(40);
+    let mut seen = Vec::new();
+    let totals = loop {
+        let t = recorder_hand();
+        seen.push(t.clone());
+        // Some lost and marked, and more than a second's worth received
+        // since: data flows again.
+        if let Some(t) = t.filter(|t| t["lost"].as_u64().unwrap_or(0) > 0) {
+            if seen.len() >= 2
+                && t["received"].as_u64()
+                    > seen[seen.len() - 2]
+                        .as_ref()
+                        .and_then(|p| p["received"].as_u64())
+                        .map(|r| r + 250)
+            {
+                break t;
+            }
+        }
+        assert!(
+            Instant::now() < deadline,
+            "no data after the link came back: {seen:?}"
+        );
+        std::thread::sleep(Duration::from_secs(1));
+    };
+    eprintln!("recorder's hand/state after the outage: {seen:?}");
+    let report = finish(rec);
+    drop(bridge);
+    finish(gw_b);
+    finish(gw_a);
+    let missing = report["missing"].as_u64().unwrap();
+    assert!(report["gaps"].as_u64().unwrap() >= 1, "{report}");
+    // The hand/state share of what the recorder marked missing.
+    assert!(
+        totals["lost"].as_u64().unwrap() <= missing,
+        "{totals} {report}"
+    );
+    // Bounded queues: a 13 s outage at about 2 MB/s of sensor data does not
+    // pile up in either gateway.
+    eprintln!("gateway RSS KiB (A, B): before {rss_before:?}, link down 13 s {rss_down:?}");
+    for (before, down) in rss_before.iter().zip(rss_down) {
+        assert!(
+            down < before + 16 * 1024,
+            "a gateway grew from {before} to {down} KiB while the link was down"
+        );
+    }
+    let v = {
+        let out = Command::new("python3")
+            .args(["-c", GAPS, file.to_str().unwrap(), &robot])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let seqs: Vec<u64> = v["seqs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_u64().unwrap())
+        .collect();
+    // Data flowed after the outage, and every jump in seq is a gap record.
+    let jumps: Vec<(u64, u64)> = seqs
+        .windows(2)
+        .filter(|w| w[1] > w[0] + 1)
+        .map(|w| (w[0], w[1]))
+        .collect();
+    assert!(!jumps.is_empty(), "no seq jump: the outage lost nothing?");
+    let hand_gaps: Vec<(u64, u64)> = v["gaps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|g| g["topic"] == "hand/state")
+        .map(|g| {
+            (
+                g["last_seq"].as_str().unwrap().parse().unwrap(),
+                g["next_seq"].as_str().unwrap().parse().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(jumps, hand_gaps, "{v}");
+    assert!(
+        *seqs.last().unwrap() > jumps[0].1 + 250,
+        "too little after the outage: jumps {jumps:?}, last seq {:?}",
+        seqs.last()
+    );
 }

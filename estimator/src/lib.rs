@@ -15,6 +15,7 @@
 pub mod autoencoder;
 pub mod bench;
 pub mod bench_live;
+pub mod bench_load;
 pub mod closing;
 pub mod ensemble;
 pub mod evaluate;

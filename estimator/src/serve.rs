@@ -1,5 +1,5 @@
-//! `handful estimator`: the live estimator on this host's bus. A receiving
-//! thread drains hand/state, arm/state and trial/event from iceoryx2 as
+//! `handful estimator`: the live estimator on this host's bus, for one
+//! robot or several. A receiving thread per robot drains hand/state, arm/state and trial/event from iceoryx2 as
 //! they come (so the bridge, whose publisher waits for full subscribers,
 //! never waits on us), orders each round as the recorder does, runs the
 //! [`Tracker`] and queues the work; this thread estimates and publishes
@@ -10,7 +10,7 @@
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Condvar, Mutex};
 use std::time::{Duration, Instant};
 
@@ -30,6 +30,9 @@ use crate::model::Model;
 pub struct ServeRequest {
     pub model: PathBuf,
     pub robot: RobotName,
+    /// Further robots estimated for, each with its own receiver and
+    /// tracker; one queue and one model serve them all.
+    pub more_robots: Vec<RobotName>,
     /// [`crate::live::parse_methods`]'s names.
     pub methods: Vec<&'static str>,
     pub every: u64,
@@ -123,7 +126,7 @@ fn receive(
     mut tracker: Tracker,
     queue: &Queue,
     hands: &AtomicU64,
-    ready: &Mutex<Option<Result<(), String>>>,
+    ready: &Mutex<Vec<Result<(), String>>>,
     stop: &AtomicBool,
 ) -> Result<(), ServeError> {
     let ports = (|| -> Result<_, IpcError> {
@@ -137,11 +140,14 @@ fn receive(
     })();
     let (events, hand, arm, _node) = match ports {
         Ok(p) => {
-            *ready.lock().unwrap_or_else(|e| e.into_inner()) = Some(Ok(()));
+            ready.lock().unwrap_or_else(|e| e.into_inner()).push(Ok(()));
             p
         }
         Err(e) => {
-            *ready.lock().unwrap_or_else(|e| e.into_inner()) = Some(Err(e.to_string()));
+            ready
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(Err(format!("{robot}: {e}")));
             return Err(e.into());
         }
     };
@@ -218,33 +224,63 @@ pub fn serve(
         dropped: AtomicU64::new(0),
     };
     let hands = AtomicU64::new(0);
-    let ready = Mutex::new(None);
-    let receiver_done = AtomicBool::new(false);
-    let tracker = Tracker::new(req.robot.as_str(), model.card.object_kind, req.every);
+    let ready = Mutex::new(Vec::new());
+    let mut robots = vec![req.robot.clone()];
+    for r in &req.more_robots {
+        if !robots.contains(r) {
+            robots.push(r.clone());
+        }
+    }
+    // Receivers that have ended.
+    let receivers_done = AtomicUsize::new(0);
     let mut report = ServeReport::default();
     let mut latencies: Vec<f64> = Vec::new();
     std::thread::scope(|scope| -> Result<(), ServeError> {
-        let receiver = scope.spawn(|| {
-            let r = receive(&req.robot, tracker, &queue, &hands, &ready, stop);
-            receiver_done.store(true, Ordering::Relaxed);
-            r
-        });
-        // This side's port, once the receiver's exist.
+        let receivers: Vec<_> = robots
+            .iter()
+            .map(|robot| {
+                let tracker = Tracker::new(robot.as_str(), model.card.object_kind, req.every);
+                let (queue, hands, ready, done) = (&queue, &hands, &ready, &receivers_done);
+                scope.spawn(move || {
+                    let r = receive(robot, tracker, queue, hands, ready, stop);
+                    if r.is_err() {
+                        // A trial the model cannot take ends the whole
+                        // estimator, as with one robot.
+                        stop.store(true, Ordering::Relaxed);
+                    }
+                    done.fetch_add(1, Ordering::Relaxed);
+                    r
+                })
+            })
+            .collect();
+        let all_done = || receivers_done.load(Ordering::Relaxed) == robots.len();
+        // This side's ports (one publisher per robot), once the receivers'
+        // exist.
         let started = (|| -> Result<_, ServeError> {
             loop {
-                if let Some(r) = ready.lock().unwrap_or_else(|e| e.into_inner()).take() {
-                    r.map_err(|e| ServeError::Estimate(format!("receiver: {e}")))?;
-                    break;
+                {
+                    let ready = ready.lock().unwrap_or_else(|e| e.into_inner());
+                    if let Some(Err(e)) = ready.iter().find(|r| r.is_err()) {
+                        return Err(ServeError::Estimate(format!("receiver: {e}")));
+                    }
+                    if ready.len() == robots.len() {
+                        break;
+                    }
                 }
-                if receiver_done.load(Ordering::Relaxed) {
-                    return Err(ServeError::Estimate("the receiver ended".into()));
+                if receivers_done.load(Ordering::Relaxed) > 0 {
+                    return Err(ServeError::Estimate("a receiver ended".into()));
                 }
                 std::thread::sleep(Duration::from_millis(5));
             }
-            let node = IpcNode::new(&req.robot, "estimator")?;
-            Ok((node.publisher::<CountEstimate>(Delivery::Reliable)?, node))
+            let mut out = std::collections::HashMap::new();
+            for robot in &robots {
+                let node = IpcNode::new(robot, "estimator")?;
+                let publisher = node.publisher::<CountEstimate>(Delivery::Reliable)?;
+                out.insert(robot.as_str().to_string(), (publisher, node));
+            }
+            Ok(out)
         })();
-        let result = started.and_then(|(publisher, _node)| {
+        let result = started.and_then(|publishers| {
             on_ready(&model);
             // Until told to stop and the receiver is done, then the queue
             // is drained.
@@ -272,11 +308,14 @@ pub fn serve(
                     }
                 }
                 let Some((work, at)) = queue.pop(Duration::from_millis(20)) else {
-                    if receiver_done.load(Ordering::Relaxed) {
+                    if all_done() {
                         break;
                     }
                     continue;
                 };
+                let (publisher, _) = publishers
+                    .get(&work.sample.robot)
+                    .expect("work comes from the robots' own receivers");
                 let mut estimates = estimate(&model, std::slice::from_ref(&work), &req.methods)
                     .map_err(|e| ServeError::Estimate(e.to_string()))?;
                 if !req.extra_delay.is_zero() {
@@ -298,9 +337,15 @@ pub fn serve(
             std::thread::sleep(handful_core::bus::ipc::LINGER);
             Ok(())
         });
-        // On an error here, the receiver must still end.
+        // On an error here, the receivers must still end.
         stop.store(true, Ordering::Relaxed);
-        let received = receiver.join().expect("the receiver panicked");
+        let mut received = Ok(());
+        for r in receivers {
+            let r = r.join().expect("a receiver panicked");
+            if received.is_ok() {
+                received = r;
+            }
+        }
         result.and(received)
     })?;
     latencies.sort_by(f64::total_cmp);

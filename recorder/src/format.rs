@@ -22,6 +22,8 @@ pub const SCHEMA_ENCODING: &str = "jsonschema";
 pub const SESSION_METADATA: &str = "handful.session";
 /// One per trial (the last one for a trial id wins).
 pub const TRIAL_METADATA: &str = "handful.trial";
+/// One per run of messages the recorder knows it did not get.
+pub const GAP_METADATA: &str = "handful.gap";
 
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
@@ -276,5 +278,88 @@ impl Compression {
             Compression::Lz4 => Some(mcap::Compression::Lz4),
             Compression::None => None,
         }
+    }
+}
+
+/// Messages a recorder knows it did not get: the source's seq on one
+/// topic jumped (the link was down, a queue on the way dropped them). A
+/// seq that starts again lower is a new source run, not a gap.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Gap {
+    pub robot: RobotName,
+    /// The topic path, e.g. hand/state.
+    pub topic: String,
+    /// The last seq received before the gap and the first after it.
+    pub last_seq: u64,
+    pub next_seq: u64,
+    /// Their stamps: the gap's span in sensor time.
+    pub from_ns: u64,
+    pub to_ns: u64,
+}
+
+impl Gap {
+    pub fn missing(&self) -> u64 {
+        self.next_seq - self.last_seq - 1
+    }
+
+    pub fn to_metadata(&self) -> BTreeMap<String, String> {
+        let mut m = BTreeMap::new();
+        m.insert("robot".into(), self.robot.to_string());
+        m.insert("topic".into(), self.topic.clone());
+        m.insert("last_seq".into(), self.last_seq.to_string());
+        m.insert("next_seq".into(), self.next_seq.to_string());
+        m.insert("missing".into(), self.missing().to_string());
+        m.insert("from_ns".into(), self.from_ns.to_string());
+        m.insert("to_ns".into(), self.to_ns.to_string());
+        m
+    }
+
+    pub fn from_metadata(m: &BTreeMap<String, String>) -> Result<Self, FormatError> {
+        const R: &str = GAP_METADATA;
+        let g = Gap {
+            robot: parse(m, R, "robot")?,
+            topic: get(m, R, "topic")?.to_string(),
+            last_seq: parse(m, R, "last_seq")?,
+            next_seq: parse(m, R, "next_seq")?,
+            from_ns: parse(m, R, "from_ns")?,
+            to_ns: parse(m, R, "to_ns")?,
+        };
+        if g.next_seq <= g.last_seq {
+            return Err(FormatError::BadValue {
+                record: R,
+                key: "next_seq",
+                value: g.next_seq.to_string(),
+                why: format!("not after last_seq {}", g.last_seq),
+            });
+        }
+        Ok(g)
+    }
+}
+
+#[cfg(test)]
+mod gap_tests {
+    use super::*;
+
+    #[test]
+    fn a_gap_survives_its_metadata_and_a_bad_one_is_named() {
+        let g = Gap {
+            robot: "r1".parse().unwrap(),
+            topic: "hand/state".into(),
+            last_seq: 41,
+            next_seq: 45,
+            from_ns: 1_000,
+            to_ns: 17_000,
+        };
+        let m = g.to_metadata();
+        assert_eq!(m["missing"], "3");
+        assert_eq!(Gap::from_metadata(&m).unwrap(), g);
+        let mut bad = m.clone();
+        bad.insert("next_seq".into(), "41".into());
+        let e = Gap::from_metadata(&bad).unwrap_err().to_string();
+        assert!(e.contains("next_seq") && e.contains("41"), "{e}");
+        let mut bad = m;
+        bad.remove("topic");
+        let e = Gap::from_metadata(&bad).unwrap_err().to_string();
+        assert!(e.contains("topic"), "{e}");
     }
 }

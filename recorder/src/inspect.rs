@@ -28,6 +28,8 @@ pub struct FileReport {
     pub messages: u64,
     pub duration_s: f64,
     pub trials: Vec<TrialSummary>,
+    /// Runs of messages the recorder marked as lost on the way.
+    pub gaps: Vec<crate::format::Gap>,
     /// Trials labelled 0, 1, 2, 3 and >= 4.
     pub label_histogram: [u64; 5],
     pub unlabelled: u64,
@@ -73,6 +75,7 @@ pub fn inspect_file(path: &Path) -> Result<FileReport, ReadError> {
             _ => 0.0,
         },
         trials,
+        gaps: scan.gaps,
         label_histogram: hist,
         unlabelled,
         complete: scan.complete,
@@ -133,6 +136,17 @@ impl fmt::Display for FileReport {
                 f,
                 "    ... {} more (--json lists all)",
                 self.trials.len() - 20
+            )?;
+        }
+        for g in &self.gaps {
+            writeln!(
+                f,
+                "  gap: {} {} messages missing (seq {} to {}, {:.3} s)",
+                g.topic,
+                g.missing(),
+                g.last_seq,
+                g.next_seq,
+                (g.to_ns.saturating_sub(g.from_ns)) as f64 * 1e-9
             )?;
         }
         for p in &self.problems {

@@ -1,5 +1,6 @@
-//! `handful record`: the bus (this host's iceoryx2 services of one robot)
-//! into MCAP trial logs, as the collector writes them. Every message
+//! `handful record`: the bus (this host's iceoryx2 services of one robot,
+//! or of several into one file) into MCAP trial logs, as the collector
+//! writes them. Every message
 //! subscribed to is written as it arrives (each topic in its publish
 //! order); trial records (labels) are written at each trial's end and
 //! again whenever a label comes, late ones included.
@@ -24,7 +25,7 @@ use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEve
 use handful_core::order::StampOrder;
 use handful_core::topic::{RobotName, Topic};
 
-use crate::format::{Compression, SessionInfo};
+use crate::format::{Compression, Gap, SessionInfo};
 use crate::writer::{TrialLogWriter, WriteError};
 
 /// How a recording is cut into files.
@@ -42,6 +43,9 @@ pub struct RecordRequest {
     pub out: PathBuf,
     pub split: SplitFiles,
     pub robot: RobotName,
+    /// Further robots recorded into the same file, each on its own
+    /// channels (one file only: no per-trial split, no resume).
+    pub more_robots: Vec<RobotName>,
     /// Topics recorded (default: all).
     pub topics: Vec<Topic>,
     pub compression: Compression,
@@ -59,6 +63,9 @@ pub struct RecordReport {
     /// Trials whose records a resumed recorder wrote from the bus's
     /// history (they ended while no recorder ran).
     pub trials_filled_in: u64,
+    /// Gaps marked (a source's seq jumped) and the messages they miss.
+    pub gaps: u64,
+    pub missing: u64,
     pub wall_seconds: f64,
 }
 
@@ -118,9 +125,42 @@ pub enum RecordError {
     Write(#[from] WriteError),
     #[error("{path}: {why}")]
     Io { path: String, why: String },
+    #[error("{0}")]
+    Request(String),
 }
 
+impl RecordRequest {
+    /// Every robot recorded, the first the session's.
+    pub fn robots(&self) -> Vec<RobotName> {
+        let mut all = vec![self.robot.clone()];
+        for r in &self.more_robots {
+            if !all.contains(r) {
+                all.push(r.clone());
+            }
+        }
+        all
+    }
+
+    fn check(&self) -> Result<(), RecordError> {
+        if self.robots().len() > 1 {
+            if self.split == SplitFiles::PerTrial {
+                return Err(RecordError::Request(
+                    "several robots go into one file: --split per-trial takes one robot (their trials interleave)".into(),
+                ));
+            }
+            if self.resume {
+                return Err(RecordError::Request(
+                    "--resume takes one robot (the trial history is asked per robot)".into(),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One robot's subscriptions.
 struct Subs {
+    robot: RobotName,
     hand: Option<IpcSubscriber<HandState>>,
     arm: Option<IpcSubscriber<ArmState>>,
     event: Option<IpcSubscriber<TrialEvent>>,
@@ -155,6 +195,29 @@ impl Item {
             Item::Scene(m) => (m.stamp_ns, Topic::SimScene),
         };
         (stamp, topic.tie_rank())
+    }
+}
+
+/// The last seq and stamp seen per topic, to find gaps.
+#[derive(Default)]
+struct GapWatch {
+    last: std::collections::HashMap<(RobotName, Topic), (u64, u64)>,
+}
+
+impl GapWatch {
+    fn see(&mut self, robot: &RobotName, topic: Topic, seq: u64, stamp: u64) -> Option<Gap> {
+        let before = self.last.insert((robot.clone(), topic), (seq, stamp));
+        match before {
+            Some((last, from)) if seq > last + 1 => Some(Gap {
+                robot: robot.clone(),
+                topic: topic.path().to_string(),
+                last_seq: last,
+                next_seq: seq,
+                from_ns: from,
+                to_ns: stamp,
+            }),
+            _ => None,
+        }
     }
 }
 
@@ -214,6 +277,7 @@ pub fn record(
     ready: &mut dyn FnMut(),
 ) -> Result<RecordReport, RecordError> {
     let started = Instant::now();
+    req.check()?;
     if req.split == SplitFiles::PerTrial {
         std::fs::create_dir_all(&req.out).map_err(|e| RecordError::Io {
             path: req.out.display().to_string(),
@@ -222,25 +286,31 @@ pub fn record(
     } else if req.out.exists() && !req.resume {
         return Err(WriteError::Exists(req.out.display().to_string()).into());
     }
-    let node = IpcNode::new(&req.robot, "recorder")?;
     let want = |t: Topic| req.topics.is_empty() || req.topics.contains(&t);
-    let subs = Subs {
-        hand: want(Topic::HandState)
-            .then(|| node.subscriber())
-            .transpose()?,
-        arm: want(Topic::ArmState)
-            .then(|| node.subscriber())
-            .transpose()?,
-        event: want(Topic::TrialEvent)
-            .then(|| node.subscriber())
-            .transpose()?,
-        estimate: want(Topic::EstimateCount)
-            .then(|| node.subscriber())
-            .transpose()?,
-        scene: want(Topic::SimScene)
-            .then(|| node.subscriber())
-            .transpose()?,
-    };
+    let mut nodes = Vec::new();
+    let mut all_subs = Vec::new();
+    for robot in req.robots() {
+        let node = IpcNode::new(&robot, "recorder")?;
+        all_subs.push(Subs {
+            robot,
+            hand: want(Topic::HandState)
+                .then(|| node.subscriber())
+                .transpose()?,
+            arm: want(Topic::ArmState)
+                .then(|| node.subscriber())
+                .transpose()?,
+            event: want(Topic::TrialEvent)
+                .then(|| node.subscriber())
+                .transpose()?,
+            estimate: want(Topic::EstimateCount)
+                .then(|| node.subscriber())
+                .transpose()?,
+            scene: want(Topic::SimScene)
+                .then(|| node.subscriber())
+                .transpose()?,
+        });
+        nodes.push(node);
+    }
     let mut files = Files {
         req: req.clone(),
         writer: None,
@@ -275,74 +345,101 @@ pub fn record(
     }
     ready();
     let mut current_trial = 0u64;
-    let mut round: Vec<Item> = Vec::new();
-    // Hand, arm and trial messages in the one order the live estimator
-    // also acts on (handful_core::order); estimates and scenes as they come.
-    let mut order: StampOrder<Item> = StampOrder::new();
+    // Per robot: hand, arm and trial messages in the one order the live
+    // estimator also acts on (handful_core::order); estimates and scenes
+    // as they come.
+    let mut orders: Vec<StampOrder<Item>> = all_subs.iter().map(|_| StampOrder::new()).collect();
+    let mut gaps = GapWatch::default();
+    // Gaps marked and messages they miss.
+    let mut files_gaps = (0u64, 0u64);
     loop {
         // Read the flag before draining: what was sent before the stop is
         // still written.
         let stopping = stop.load(Ordering::Relaxed);
-        round.clear();
-        let mut drained = 0usize;
-        macro_rules! drain {
-            ($sub:expr, $variant:ident, $topic:expr) => {
-                if let Some(s) = &$sub {
-                    while let Some(m) = s.receive()? {
-                        order.push($topic, m.stamp_ns, Item::$variant(m));
-                        drained += 1;
+        let mut arrived = false;
+        for (subs, order) in all_subs.iter().zip(orders.iter_mut()) {
+            let mut round: Vec<Item> = Vec::new();
+            let mut drained = 0usize;
+            macro_rules! drain {
+                ($sub:expr, $variant:ident, $topic:expr) => {
+                    if let Some(s) = &$sub {
+                        while let Some(m) = s.receive()? {
+                            order.push($topic, m.stamp_ns, Item::$variant(m));
+                            drained += 1;
+                        }
+                    }
+                };
+            }
+            // Events, the readings, events again: see handful_core::order.
+            drain!(subs.event, Event, Topic::TrialEvent);
+            drain!(subs.hand, Hand, Topic::HandState);
+            drain!(subs.arm, Arm, Topic::ArmState);
+            drain!(subs.event, Event, Topic::TrialEvent);
+            if let Some(s) = &subs.estimate {
+                while let Some(m) = s.receive()? {
+                    round.push(Item::Estimate(m));
+                }
+            }
+            if let Some(s) = &subs.scene {
+                while let Some(m) = s.receive()? {
+                    round.push(Item::Scene(Box::new(m)));
+                }
+            }
+            arrived |= drained > 0 || !round.is_empty();
+            let mut placed: Vec<Item> = std::iter::from_fn(|| order.pop()).collect();
+            if stopping {
+                placed.extend(order.drain());
+            }
+            // Estimates and scenes merged in by stamp (stable: the placed
+            // messages keep their order).
+            placed.append(&mut round);
+            placed.sort_by_key(Item::order);
+            let robot = &subs.robot;
+            // The trial history is the session robot's (one robot only).
+            let book_robot = robot == &req.robot;
+            for item in &placed {
+                if let Item::Event(e) = item {
+                    if req.split == SplitFiles::PerTrial
+                        && e.phase == TrialPhase::Approach
+                        && e.trial_id != current_trial
+                    {
+                        files.close()?;
+                        current_trial = e.trial_id;
+                    }
+                    if files.writer.is_none() {
+                        current_trial = e.trial_id;
                     }
                 }
-            };
-        }
-        // Events, the readings, events again: see handful_core::order.
-        drain!(subs.event, Event, Topic::TrialEvent);
-        drain!(subs.hand, Hand, Topic::HandState);
-        drain!(subs.arm, Arm, Topic::ArmState);
-        drain!(subs.event, Event, Topic::TrialEvent);
-        if let Some(s) = &subs.estimate {
-            while let Some(m) = s.receive()? {
-                round.push(Item::Estimate(m));
-            }
-        }
-        if let Some(s) = &subs.scene {
-            while let Some(m) = s.receive()? {
-                round.push(Item::Scene(Box::new(m)));
-            }
-        }
-        let arrived = drained > 0 || !round.is_empty();
-        let mut placed: Vec<Item> = std::iter::from_fn(|| order.pop()).collect();
-        if stopping {
-            placed.extend(order.drain());
-        }
-        // Estimates and scenes merged in by stamp (stable: the placed
-        // messages keep their order).
-        placed.append(&mut round);
-        placed.sort_by_key(Item::order);
-        let round = placed;
-        for item in &round {
-            if let Item::Event(e) = item {
-                if req.split == SplitFiles::PerTrial
-                    && e.phase == TrialPhase::Approach
-                    && e.trial_id != current_trial
-                {
-                    files.close()?;
-                    current_trial = e.trial_id;
+                let w = files.open(current_trial)?;
+                let gap = match item {
+                    Item::Hand(m) => gaps.see(robot, Topic::HandState, m.seq, m.stamp_ns),
+                    Item::Arm(m) => gaps.see(robot, Topic::ArmState, m.seq, m.stamp_ns),
+                    _ => None,
+                };
+                if let Some(g) = gap {
+                    tracing::warn!(
+                        robot = %g.robot,
+                        topic = %g.topic,
+                        missing = g.missing(),
+                        "gap: messages lost on the way (marked in the file)"
+                    );
+                    w.write_gap(&g)?;
+                    handful_core::bus::stats::topic(&g.topic).add_lost(g.missing());
+                    files_gaps.0 += 1;
+                    files_gaps.1 += g.missing();
                 }
-                if files.writer.is_none() {
-                    current_trial = e.trial_id;
+                match item {
+                    Item::Event(e) => {
+                        w.write_event(robot, e)?;
+                        if book_robot {
+                            trials.book.note(e);
+                        }
+                    }
+                    Item::Hand(m) => w.write(robot, m)?,
+                    Item::Arm(m) => w.write(robot, m)?,
+                    Item::Estimate(m) => w.write(robot, m)?,
+                    Item::Scene(m) => w.write(robot, m.as_ref())?,
                 }
-            }
-            let w = files.open(current_trial)?;
-            match item {
-                Item::Event(e) => {
-                    w.write_event(&robot, e)?;
-                    trials.book.note(e);
-                }
-                Item::Hand(m) => w.write(&robot, m)?,
-                Item::Arm(m) => w.write(&robot, m)?,
-                Item::Estimate(m) => w.write(&robot, m)?,
-                Item::Scene(m) => w.write(&robot, m.as_ref())?,
             }
         }
         if stopping {
@@ -354,6 +451,36 @@ pub fn record(
     }
     files.close()?;
     let mut report = files.report;
+    (report.gaps, report.missing) = files_gaps;
     report.wall_seconds = started.elapsed().as_secs_f64();
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_seq_jump_is_a_gap_and_a_restart_or_a_repeat_is_not() {
+        let (r, o) = (
+            "r".parse::<RobotName>().unwrap(),
+            "o".parse::<RobotName>().unwrap(),
+        );
+        let mut w = GapWatch::default();
+        assert_eq!(w.see(&r, Topic::HandState, 5, 50), None);
+        assert_eq!(w.see(&r, Topic::HandState, 6, 60), None);
+        // Another topic and another robot keep their own count.
+        assert_eq!(w.see(&r, Topic::ArmState, 100, 61), None);
+        assert_eq!(w.see(&o, Topic::HandState, 900, 62), None);
+        let g = w
+            .see(&r, Topic::HandState, 10, 100)
+            .expect("6 -> 10 misses 3");
+        assert_eq!((g.last_seq, g.next_seq, g.missing()), (6, 10, 3));
+        assert_eq!((g.from_ns, g.to_ns), (60, 100));
+        assert_eq!(g.topic, "hand/state");
+        // A source that starts again from 0 is a new run, not a gap.
+        assert_eq!(w.see(&r, Topic::HandState, 0, 200), None);
+        assert_eq!(w.see(&r, Topic::HandState, 1, 210), None);
+        assert_eq!(w.see(&r, Topic::ArmState, 101, 211), None);
+    }
 }

@@ -14,7 +14,9 @@ use serde::Serialize;
 use handful_core::msg::{ArmState, CountEstimate, HandState, Message, SceneState, TrialEvent};
 use handful_core::topic::{RobotName, Topic};
 
-use crate::format::{SessionInfo, TrialRecord, SESSION_METADATA, TRIAL_METADATA};
+use crate::format::{
+    Gap, SessionInfo, TrialRecord, GAP_METADATA, SESSION_METADATA, TRIAL_METADATA,
+};
 
 /// One decoded message with the robot whose channel it came on. Records
 /// are handed over one at a time, so their size does not add up; only the
@@ -57,6 +59,8 @@ pub struct LogScan {
     /// The last `handful.trial` record of each robot and trial.
     pub trials: BTreeMap<(String, u64), TrialRecord>,
     pub channels: BTreeMap<u16, ChannelInfo>,
+    /// Runs of messages the recorder marked as not received.
+    pub gaps: Vec<Gap>,
     pub messages: u64,
     /// The file ended with its footer and magic.
     pub complete: bool,
@@ -444,6 +448,10 @@ fn handle(
                 Ok(t) => {
                     out.trials.insert((t.robot.to_string(), t.trial_id), t);
                 }
+                Err(e) => out.problems.push(e.to_string()),
+            },
+            GAP_METADATA => match Gap::from_metadata(&m.metadata) {
+                Ok(g) => out.gaps.push(g),
                 Err(e) => out.problems.push(e.to_string()),
             },
             _ => {}

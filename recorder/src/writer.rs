@@ -42,6 +42,7 @@ pub const CHUNK_SIZE: u64 = 128 * 1024;
 pub struct WriteStats {
     pub messages: u64,
     pub trials: u64,
+    pub gaps: u64,
 }
 
 /// Writes one MCAP trial log: a channel per robot and topic, JSON
@@ -223,6 +224,16 @@ impl<W: Write + Seek> TrialLogWriter<W> {
             metadata: rec.to_metadata(),
         })?;
         self.stats.trials += 1;
+        Ok(())
+    }
+
+    /// Marks messages known not to have arrived.
+    pub fn write_gap(&mut self, gap: &crate::format::Gap) -> Result<(), WriteError> {
+        self.mcap.write_metadata(&mcap::records::Metadata {
+            name: crate::format::GAP_METADATA.into(),
+            metadata: gap.to_metadata(),
+        })?;
+        self.stats.gaps += 1;
         Ok(())
     }
 

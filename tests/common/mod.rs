@@ -64,6 +64,11 @@ impl Guard {
     pub fn take(&mut self) -> std::process::Child {
         self.0.take().expect("still running")
     }
+
+    /// The child's pid.
+    pub fn id(&self) -> u32 {
+        self.0.as_ref().expect("still running").id()
+    }
 }
 
 /// Starts `cmd` (stdout and stderr piped) and returns once a line of its

@@ -84,6 +84,18 @@ struct Paced<'a> {
     first_ns: Option<u64>,
     stop: &'a AtomicBool,
     sent: u64,
+    /// The run's own seq per sensor topic (hand, arm, scene): a trial
+    /// counts from 0, the run on across trials, so that a receiver sees a
+    /// lost message as a jump (a gap) even across a trial's start.
+    seqs: [u64; 3],
+}
+
+impl Paced<'_> {
+    fn next_seq(&mut self, topic: usize) -> u64 {
+        let s = self.seqs[topic];
+        self.seqs[topic] += 1;
+        s
+    }
 }
 
 impl Paced<'_> {
@@ -107,13 +119,21 @@ impl MessageSink for Paced<'_> {
     fn hand_state(&mut self, m: &HandState) {
         if self.wait(m.stamp_ns()) {
             self.sent += 1;
-            self.inner.hand_state(m)
+            let m = HandState {
+                seq: self.next_seq(0),
+                ..*m
+            };
+            self.inner.hand_state(&m)
         }
     }
     fn arm_state(&mut self, m: &ArmState) {
         if self.wait(m.stamp_ns()) {
             self.sent += 1;
-            self.inner.arm_state(m)
+            let m = ArmState {
+                seq: self.next_seq(1),
+                ..*m
+            };
+            self.inner.arm_state(&m)
         }
     }
     fn trial_event(&mut self, m: &TrialEvent) {
@@ -132,7 +152,11 @@ impl MessageSink for Paced<'_> {
     fn scene_state(&mut self, m: &SceneState) {
         if self.wait(m.stamp_ns()) {
             self.sent += 1;
-            self.inner.scene_state(m)
+            let m = SceneState {
+                seq: self.next_seq(2),
+                ..*m
+            };
+            self.inner.scene_state(&m)
         }
     }
 }
@@ -178,6 +202,7 @@ pub fn run_live_with(
         first_ns: None,
         stop,
         sent: 0,
+        seqs: [0; 3],
     };
     let mut i = req.first_trial;
     while req.trials.is_none_or(|n| i < n) && !stop.load(Ordering::Relaxed) {

@@ -267,6 +267,9 @@ pub fn table(live: &[Status]) -> String {
                 if r.totals.dropped > 0 {
                     cell += &format!(" dropped {}", r.totals.dropped);
                 }
+                if r.totals.lost > 0 {
+                    cell += &format!(" lost {}", r.totals.lost);
+                }
                 cell
             })
             .collect();
@@ -307,6 +310,7 @@ mod tests {
                     received: 0,
                     rejected: 3,
                     dropped: 0,
+                    lost: 7,
                 },
             },
         );
@@ -315,7 +319,7 @@ mod tests {
             topics,
         }]);
         assert!(
-            t.ends_with("r1 lab-pc bridge 42 hand/state out 250/s in 0/s rejected 3\n"),
+            t.ends_with("r1 lab-pc bridge 42 hand/state out 250/s in 0/s rejected 3 lost 7\n"),
             "{t}"
         );
     }

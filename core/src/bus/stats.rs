@@ -20,6 +20,9 @@ pub struct TopicStats {
     /// Messages this process could not deliver (a stuck subscriber) or
     /// chose not to handle (a consumer that fell behind).
     pub dropped: AtomicU64,
+    /// Messages known lost before they reached this process: a source's
+    /// seq jumped (a link that was down, a queue on the way that dropped).
+    pub lost: AtomicU64,
 }
 
 impl TopicStats {
@@ -34,6 +37,9 @@ impl TopicStats {
     }
     pub fn add_dropped(&self, n: u64) {
         self.dropped.fetch_add(n, Ordering::Relaxed);
+    }
+    pub fn add_lost(&self, n: u64) {
+        self.lost.fetch_add(n, Ordering::Relaxed);
     }
 }
 
@@ -66,6 +72,8 @@ pub struct Totals {
     pub rejected: u64,
     #[serde(default)]
     pub dropped: u64,
+    #[serde(default)]
+    pub lost: u64,
 }
 
 /// Every topic's totals, with the process's own clock.
@@ -91,6 +99,7 @@ pub fn snapshot() -> Snapshot {
                         received: s.received.load(Ordering::Relaxed),
                         rejected: s.rejected.load(Ordering::Relaxed),
                         dropped: s.dropped.load(Ordering::Relaxed),
+                        lost: s.lost.load(Ordering::Relaxed),
                     },
                 )
             })
