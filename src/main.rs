@@ -670,6 +670,10 @@ struct BenchLoadArgs {
     /// The estimator's --every.
     #[arg(long, default_value_t = 1)]
     every: u64,
+    /// The estimator's --queue (frames waiting before the oldest is
+    /// dropped).
+    #[arg(long, default_value_t = 4096)]
+    queue: usize,
     /// One trial's events (start ... end, labelled) per this many seconds.
     #[arg(long, default_value_t = 2.0)]
     trial_seconds: f64,
@@ -1188,6 +1192,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 hz: a.hz,
                 seconds: a.seconds,
                 every: a.every,
+                queue: a.queue,
                 trial_seconds: a.trial_seconds,
                 out: a.out,
             };

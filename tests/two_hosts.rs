@@ -769,3 +769,156 @@ fn a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap() {
         seqs.last()
     );
 }
+
+/// A TCP relay that delays every chunk by `delay` seconds each way and,
+/// every `every` seconds, holds everything for `stall` seconds (a burst of
+/// loss as TCP sees it: retransmission, then a rush). Stands in for tc
+/// netem, which this kernel lacks.
+const SLOW_LINK: &str = r#"
+import asyncio, sys, time
+listen, host, port = int(sys.argv[1]), sys.argv[2], int(sys.argv[3])
+delay, every, stall = float(sys.argv[4]), float(sys.argv[5]), float(sys.argv[6])
+t0 = time.monotonic()
+def held_until(t):
+    k = int((t - t0) // every)
+    start = t0 + k * every
+    return start + stall if k >= 1 and t < start + stall else t
+async def pump(reader, writer):
+    q = asyncio.Queue()
+    async def out():
+        while True:
+            due, data = await q.get()
+            if not data:
+                writer.close()
+                return
+            wait = held_until(max(due, time.monotonic())) - time.monotonic()
+            if wait > 0:
+                await asyncio.sleep(wait)
+            writer.write(data)
+            await writer.drain()
+    task = asyncio.create_task(out())
+    while True:
+        data = await reader.read(65536)
+        q.put_nowait((time.monotonic() + delay, data))
+        if not data:
+            break
+    await task
+async def handle(cr, cw):
+    ur, uw = await asyncio.open_connection(host, port)
+    await asyncio.gather(pump(cr, uw), pump(ur, cw))
+async def main():
+    server = await asyncio.start_server(handle, "127.0.0.1", listen)
+    print("slow link up", file=sys.stderr, flush=True)
+    async with server:
+        await server.serve_forever()
+asyncio.run(main())
+"#;
+
+/// Zenoh across a slow link (40 ms each way, and everything held for 1 s
+/// every 3 s) under a realtime bridge: nothing lost, nothing twice, no gap
+/// marked, and the label from the far side still comes back.
+#[test]
+fn a_slow_stalling_link_loses_nothing() {
+    let hosts = Hosts::new(2);
+    let pid = std::process::id();
+    let robot = format!("s{pid}");
+    let (host_a, host_b) = (format!("robot-s-{pid}"), format!("lab-s-{pid}"));
+    let at_a = format!("tcp/{}:7447", hosts.ip_a);
+    let (a, b) = (hosts.a.as_str(), hosts.b.as_str());
+    let file = tmp("slow-link").join("far.mcap");
+    let mut relay = Command::new("ip");
+    relay.args(["netns", "exec", b, "python3", "-c", SLOW_LINK, "7449"]);
+    relay.args([hosts.ip_a.as_str(), "7447", "0.04", "3", "1"]);
+    let _relay = start_ready(relay, Some("slow link up"));
+    let via_relay = "tcp/127.0.0.1:7449";
+    let local_b = "tcp/127.0.0.1:7448";
+    let common = ["--robot", robot.as_str(), "--no-multicast-scouting"];
+    let start = |ns: &str, host: &str, args: &[&str], ready: Option<&str>| {
+        let mut v: Vec<&str> = args.to_vec();
+        v.extend(common);
+        start_in(ns, host, &v, ready)
+    };
+    let gw_a = start(
+        a,
+        &host_a,
+        &["gateway", "-l", &at_a, "--json"],
+        Some("gateway up"),
+    );
+    let gw_b = start(
+        b,
+        &host_b,
+        &["gateway", "-e", via_relay, "-l", local_b, "--json"],
+        Some("gateway up"),
+    );
+    let rec = start(
+        b,
+        &host_b,
+        &[
+            "record",
+            "--out",
+            file.to_str().unwrap(),
+            "-e",
+            local_b,
+            "--json",
+        ],
+        Some("recording"),
+    );
+    wait_for_roles(a, &host_a, &at_a, &robot, &["gateway", "recorder"]);
+    let mut bridge_args = vec![
+        "bridge", "sim", "--trials", "6", "--rate", "realtime", "--count", "30", "--seed", "3",
+        "-e", &at_a,
+    ];
+    bridge_args.extend(common);
+    let bridge = in_ns(a, &host_a, &bridge_args);
+    assert!(
+        bridge.status.success(),
+        "{}",
+        String::from_utf8_lossy(&bridge.stderr)
+    );
+    let bridge: serde_json::Value = serde_json::from_slice(&bridge.stdout).unwrap();
+    let published = bridge["messages"].as_u64().unwrap();
+    let label = in_ns(
+        b,
+        &host_b,
+        &[
+            "label",
+            "--robot",
+            &robot,
+            "--trial",
+            "1",
+            "--count",
+            "2",
+            "-e",
+            local_b,
+            "--no-multicast-scouting",
+        ],
+    );
+    assert!(
+        label.status.success(),
+        "{}",
+        String::from_utf8_lossy(&label.stderr)
+    );
+    // Past the last stall and the delay.
+    std::thread::sleep(Duration::from_secs(3));
+    let report = finish(rec);
+    finish(gw_b);
+    finish(gw_a);
+    assert!(
+        bridge["wall_seconds"].as_f64().unwrap() > 6.0,
+        "the run must span stalls: {bridge}"
+    );
+    assert_eq!(report["messages"], published + 1, "{report}");
+    assert_eq!(report["gaps"], 0, "{report}");
+    let v = mcap_counts(&file);
+    assert_eq!(v["seq_breaks"], 0, "{v}");
+    let inspected = handful(&["inspect", file.to_str().unwrap(), "--json"]);
+    let files: serde_json::Value = serde_json::from_slice(&inspected.stdout).unwrap();
+    let t1 = files[0]["trials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["trial_id"] == 1)
+        .cloned()
+        .unwrap();
+    assert_eq!(t1["label"], 2, "{t1}");
+}

@@ -36,6 +36,8 @@ pub struct LoadRequest {
     pub seconds: f64,
     /// Estimate every n-th hand state (the estimator's --every).
     pub every: u64,
+    /// The estimator's work queue (its --queue).
+    pub queue: usize,
     /// One trial's events per this many seconds per robot.
     pub trial_seconds: f64,
     /// Where the recording goes (kept).
@@ -69,6 +71,7 @@ pub struct LoadBench {
     pub model: String,
     pub methods: String,
     pub every: u64,
+    pub queue: usize,
     pub per_robot: Vec<RobotLoad>,
     /// Messages sent by all sources / found in the recording.
     pub sent: u64,
@@ -105,6 +108,8 @@ pub struct LoadBench {
 /// One source's results, before the file is read.
 struct Source {
     load: RobotLoad,
+    /// When its last hand state went out.
+    done: Instant,
     estimate_us: Vec<f64>,
     decision_us: Vec<f64>,
 }
@@ -247,6 +252,7 @@ fn run_source(
             }
         }
     }
+    let done = Instant::now();
     // The estimates still on their way.
     let drain = Instant::now() + Duration::from_secs(5);
     while Instant::now() < drain {
@@ -258,6 +264,7 @@ fn run_source(
     std::thread::sleep(LINGER);
     Ok(Source {
         load,
+        done,
         estimate_us: t.estimate_us,
         decision_us: t.decision_us,
     })
@@ -285,6 +292,7 @@ pub fn bench_load(req: &LoadRequest) -> anyhow::Result<LoadBench> {
         req.trial_seconds
     );
     anyhow::ensure!(req.every >= 1, "--every {}: give 1 or more", req.every);
+    anyhow::ensure!(req.queue >= 1, "--queue {}: give 1 or more", req.queue);
     let model = crate::serve::load_model(&req.model)?;
     crate::live::parse_methods(&req.methods).map_err(|e| anyhow::anyhow!("--methods: {e}"))?;
     std::fs::create_dir_all(&req.out)?;
@@ -320,6 +328,7 @@ pub fn bench_load(req: &LoadRequest) -> anyhow::Result<LoadBench> {
     )?;
     let model_dir = req.model.to_str().expect("a UTF-8 path").to_string();
     let every = req.every.to_string();
+    let queue = req.queue.to_string();
     let mut estimator = spawn_ready(
         &req.exe,
         &host,
@@ -331,6 +340,8 @@ pub fn bench_load(req: &LoadRequest) -> anyhow::Result<LoadBench> {
             &req.methods,
             "--every",
             &every,
+            "--queue",
+            &queue,
             "--json",
         ]),
         "estimating",
@@ -377,7 +388,6 @@ pub fn bench_load(req: &LoadRequest) -> anyhow::Result<LoadBench> {
         sampler.join().expect("the sampler panicked");
         out
     });
-    let wall = t0.elapsed().as_secs_f64();
     let rec_cpu = cpu_seconds(rec_pid).unwrap_or(0.0) - rec_cpu0;
     let est_cpu = cpu_seconds(est_pid).unwrap_or(0.0) - est_cpu0;
     let est_out = interrupt(&mut estimator)?;
@@ -391,8 +401,11 @@ pub fn bench_load(req: &LoadRequest) -> anyhow::Result<LoadBench> {
     })?;
     let mut per_robot = Vec::new();
     let (mut estimate_us, mut decision_us) = (Vec::new(), Vec::new());
+    // From the first tick to the last hand state out.
+    let mut publishing = 0f64;
     for s in sources {
         let s = s?;
+        publishing = publishing.max(s.done.duration_since(t0).as_secs_f64());
         per_robot.push(s.load);
         estimate_us.extend(s.estimate_us);
         decision_us.extend(s.decision_us);
@@ -420,11 +433,12 @@ pub fn bench_load(req: &LoadRequest) -> anyhow::Result<LoadBench> {
         model: model.version.clone(),
         methods: req.methods.clone(),
         every: req.every,
+        queue: req.queue,
         per_robot,
         sent,
         recorded_of_sent: recorded,
         lost: sent - recorded,
-        achieved_hz: hand_sent as f64 / wall,
+        achieved_hz: hand_sent as f64 / publishing,
         recorder_messages: rec["messages"].as_u64().unwrap_or(0),
         recorder_gaps: scan,
         file: file.display().to_string(),
@@ -495,8 +509,8 @@ impl std::fmt::Display for LoadBench {
         let us = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.0}"));
         writeln!(
             f,
-            "{} robots x {} Hz hand + arm states for {} s into one recorder and one estimator ({}, {}, every {}):",
-            self.robots, self.hz, self.seconds, self.model, self.methods, self.every
+            "{} robots x {} Hz hand + arm states for {} s into one recorder and one estimator ({}, {}, every {}, queue {}):",
+            self.robots, self.hz, self.seconds, self.model, self.methods, self.every, self.queue
         )?;
         writeln!(
             f,
@@ -511,7 +525,7 @@ impl std::fmt::Display for LoadBench {
         )?;
         writeln!(
             f,
-            "  sources: {:.0} hand states/s together ({} late by > 1 ms)",
+            "  sources: {:.0} hand states/s together while publishing ({} late by > 1 ms)",
             self.achieved_hz,
             self.per_robot.iter().map(|r| r.late).sum::<u64>()
         )?;

@@ -4,7 +4,8 @@
 //! never waits on us), orders each round as the recorder does, runs the
 //! [`Tracker`] and queues the work; this thread estimates and publishes
 //! estimate/count. When estimating falls behind, the oldest per-frame work
-//! is dropped (counted); decisions never are. SIGHUP reloads the model
+//! is dropped (counted); decisions never are, and go before the frames
+//! waiting. SIGHUP reloads the model
 //! between two estimates while the receiver keeps queueing, so no frame is
 //! lost to a reload.
 
@@ -88,7 +89,15 @@ impl Queue {
                 handful_core::bus::stats::topic(Topic::HandState.path()).add_dropped(1);
             }
         }
-        items.push_back((w, at));
+        if w.decision {
+            // The decision goes before the frames waiting: it is what the
+            // grasp waits on before lifting.
+            let n = items.len();
+            let at_front = items.iter().position(|(w, _)| !w.decision);
+            items.insert(at_front.unwrap_or(n), (w, at));
+        } else {
+            items.push_back((w, at));
+        }
         self.ready.notify_one();
     }
 
@@ -355,4 +364,49 @@ pub fn serve(
     report.latency_p50_us = percentile(&latencies, 0.5);
     report.latency_p99_us = percentile(&latencies, 0.99);
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::live::Tracker;
+    use handful_core::msg::ObjectKind;
+
+    /// Work for hand state `seq` (decision or not), through a tracker.
+    fn work(seq: u64, decision: bool) -> Work {
+        let mut t = Tracker::new("r", ObjectKind::Ball, 1);
+        t.arm(&ArmState::default());
+        let mut w = t
+            .hand(&HandState {
+                stamp_ns: 1,
+                seq,
+                ..HandState::default()
+            })
+            .expect("an arm state came before");
+        w.decision = decision;
+        w
+    }
+
+    #[test]
+    fn a_full_queue_drops_the_oldest_frame_and_a_decision_goes_first() {
+        let q = Queue {
+            items: Mutex::new(VecDeque::new()),
+            ready: Condvar::new(),
+            cap: 3,
+            dropped: AtomicU64::new(0),
+        };
+        let now = Instant::now();
+        for seq in 0..3 {
+            q.push(work(seq, false), now);
+        }
+        q.push(work(10, true), now);
+        q.push(work(11, true), now);
+        q.push(work(3, false), now);
+        let order: Vec<(u64, bool)> = std::iter::from_fn(|| q.pop(Duration::ZERO))
+            .map(|(w, _)| (w.sample.before.0.seq, w.decision))
+            .collect();
+        // Frames 0, 1 and 2 made room; the decisions, in their order, first.
+        assert_eq!(order, [(10, true), (11, true), (3, false)]);
+        assert_eq!(q.dropped.load(Ordering::Relaxed), 3);
+    }
 }
