@@ -1360,6 +1360,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             // crash (a recorder asks for the labels it missed).
             let book = handful_core::bus::trials::TrialBook::default();
             let _trials = book.serve(&bus.session, &a.bus.robot, "bridge")?;
+            // Operators' labels too, given while no recorder may run.
+            let labels_done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let labels = handful_core::bus::trials::watch_labels(
+                book.clone(),
+                a.bus.robot.clone(),
+                labels_done.clone(),
+            );
             let first_trial = if a.resume {
                 let known = handful_core::bus::trials::ask(&bus.session, &a.bus.robot, RESUME_ASK)?;
                 let next = known.keys().next_back().map_or(0, |last| last + 1);
@@ -1497,6 +1504,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             // Let the subscribers take the last messages before we go.
             std::thread::sleep(handful_core::bus::ipc::LINGER);
+            labels_done.store(true, std::sync::atomic::Ordering::Relaxed);
+            let _ = labels.join();
             if let Some(e) = &sink.first_error {
                 anyhow::bail!(
                     "{} messages could not be published; the first: {e}",

@@ -274,6 +274,27 @@ fn a_resumed_recorder_fills_in_the_trials_that_ended_while_it_was_down() {
         assert!(start.elapsed() < Duration::from_secs(60), "no trials end");
         std::thread::sleep(Duration::from_millis(50));
     }
+    // An operator labels the first of them, with no recorder up: the
+    // bridge keeps it in its history.
+    let relabelled = *ends(&lines.lock().unwrap()).keys().next().unwrap();
+    let label = handful_on(
+        &host,
+        &bus(
+            &["label", "--trial", &relabelled.to_string(), "--count", "7"],
+            false,
+        )
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>(),
+    )
+    .output()
+    .unwrap();
+    assert!(
+        label.status.success(),
+        "{}",
+        String::from_utf8_lossy(&label.stderr)
+    );
+    std::thread::sleep(Duration::from_millis(300));
     // ... then a recorder resumes: it writes the next part, with the
     // records of the trials it missed.
     let rec = run(
@@ -304,6 +325,7 @@ fn a_resumed_recorder_fills_in_the_trials_that_ended_while_it_was_down() {
     assert!(Path::new(&second).exists(), "{report}");
     let v = python(LABELS, &[second.to_str().unwrap()]);
     for (id, label) in missed.iter().take(2) {
+        let label = if *id == relabelled { 7 } else { *label };
         assert_eq!(
             v["labels"][id.to_string()].as_str(),
             Some(label.to_string().as_str()),

@@ -14,7 +14,7 @@ use zenoh::query::Queryable;
 use zenoh::{Session, Wait};
 
 use crate::bus::net::NetError;
-use crate::msg::{TrialEvent, TrialPhase};
+use crate::msg::{LabelSource, TrialEvent, TrialPhase};
 use crate::sink::MessageSink;
 use crate::topic::RobotName;
 
@@ -48,7 +48,7 @@ impl TrialBook {
         if e.phase == TrialPhase::End {
             entry.ended = true;
         }
-        if e.label.get().is_some() {
+        if e.label.get().is_some() && entry.labelled.is_none_or(|l| !outranks(&l, e)) {
             entry.labelled = Some(*e);
         }
         while t.len() > BOOK_TRIALS {
@@ -87,6 +87,49 @@ impl TrialBook {
                 why: e.to_string(),
             })
     }
+}
+
+/// An operator's label outranks the simulator's, whichever came first (as
+/// in the recorder's trial records).
+fn outranks(a: &TrialEvent, b: &TrialEvent) -> bool {
+    a.source == LabelSource::Operator && b.source != LabelSource::Operator
+}
+
+/// Notes the labels operators give on this host's trial/event (`handful
+/// label`, here or through the gateway) into `book` until `stop`, so that
+/// a label given while no recorder runs is in the history a resumed
+/// recorder asks for. Its own thread: iceoryx2 ports stay where they were
+/// made.
+pub fn watch_labels(
+    book: TrialBook,
+    robot: RobotName,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let sub = crate::bus::ipc::IpcNode::new(&robot, "bridge-labels")
+            .and_then(|node| Ok((node.subscriber::<TrialEvent>()?, node)));
+        let (sub, _node) = match sub {
+            Ok(s) => s,
+            Err(e) => {
+                tracing::warn!("operators' labels are not kept for a resumed recorder: {e}");
+                return;
+            }
+        };
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            loop {
+                match sub.receive() {
+                    Ok(Some(e)) if e.source == LabelSource::Operator => book.note(&e),
+                    Ok(Some(_)) => {}
+                    Ok(None) => break,
+                    Err(e) => {
+                        tracing::warn!("reading trial/event for labels: {e}");
+                        break;
+                    }
+                }
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    })
 }
 
 /// Notes every trial event that passes on to the sink.
@@ -151,7 +194,9 @@ fn merge(ours: &mut TrialEntry, theirs: TrialEntry) {
         ours.start = theirs.start;
     }
     if let Some(l) = theirs.labelled {
-        if ours.labelled.is_none_or(|o| l.stamp_ns > o.stamp_ns) {
+        let newer =
+            |o: &TrialEvent| !outranks(o, &l) && (outranks(&l, o) || l.stamp_ns > o.stamp_ns);
+        if ours.labelled.is_none_or(|o| newer(&o)) {
             ours.labelled = Some(l);
         }
     }
@@ -161,7 +206,6 @@ fn merge(ours: &mut TrialEntry, theirs: TrialEntry) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::msg::LabelSource;
 
     fn event(id: u64, phase: TrialPhase, stamp: u64, label: Option<u32>) -> TrialEvent {
         TrialEvent {
@@ -186,6 +230,45 @@ mod tests {
         assert_eq!(e[&3].labelled.unwrap().label.get(), Some(2));
         assert!(e[&3].ended && !e[&4].ended);
         assert!(e[&4].labelled.is_none());
+    }
+
+    #[test]
+    fn an_operators_label_outranks_the_simulators_in_either_order() {
+        let operator = |id, stamp| TrialEvent {
+            source: LabelSource::Operator,
+            ..event(id, TrialPhase::Label, stamp, Some(5))
+        };
+        let book = TrialBook::default();
+        // Given while the trial ran, then the end's own label.
+        book.note(&operator(1, 2));
+        book.note(&event(1, TrialPhase::End, 3, Some(1)));
+        // Given after the end.
+        book.note(&event(2, TrialPhase::End, 4, Some(1)));
+        book.note(&operator(2, 5));
+        let e = book.entries();
+        assert_eq!(e[&1].labelled.unwrap().label.get(), Some(5));
+        assert_eq!(e[&2].labelled.unwrap().label.get(), Some(5));
+        // Merged answers too: the operator's, though stamped earlier.
+        let mut ours = TrialEntry {
+            labelled: Some(event(1, TrialPhase::End, 9, Some(1))),
+            ..TrialEntry::default()
+        };
+        merge(
+            &mut ours,
+            TrialEntry {
+                labelled: Some(operator(1, 2)),
+                ..TrialEntry::default()
+            },
+        );
+        assert_eq!(ours.labelled.unwrap().label.get(), Some(5));
+        merge(
+            &mut ours,
+            TrialEntry {
+                labelled: Some(event(1, TrialPhase::End, 20, Some(0))),
+                ..TrialEntry::default()
+            },
+        );
+        assert_eq!(ours.labelled.unwrap().label.get(), Some(5));
     }
 
     #[test]
