@@ -763,6 +763,33 @@ fn a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap() {
         })
         .collect();
     assert_eq!(jumps, hand_gaps, "{v}");
+    // A re-estimated copy keeps the gap records.
+    let re_dir = file.parent().unwrap().join("re");
+    let model = format!("{}/models/ball", env!("CARGO_MANIFEST_DIR"));
+    let re = handful(&[
+        "reestimate",
+        "--model",
+        &model,
+        file.to_str().unwrap(),
+        "--out",
+        re_dir.to_str().unwrap(),
+        "--methods",
+        "force",
+        "--json",
+    ]);
+    assert!(
+        re.status.success(),
+        "{}",
+        String::from_utf8_lossy(&re.stderr)
+    );
+    let gaps_of = |f: &std::path::Path| {
+        let out = handful(&["inspect", f.to_str().unwrap(), "--json"]);
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v[0]["gaps"].clone()
+    };
+    let original = gaps_of(&file);
+    assert!(!original.as_array().unwrap().is_empty(), "{original}");
+    assert_eq!(gaps_of(&re_dir.join("far.mcap")), original);
     assert!(
         *seqs.last().unwrap() > jumps[0].1 + 250,
         "too little after the outage: jumps {jumps:?}, last seq {:?}",

@@ -282,6 +282,10 @@ pub fn reestimate(
                 }
             }
         }
+        // What the recorder knew it missed stays marked in the copy.
+        for g in &scan.gaps {
+            w.write_gap(g)?;
+        }
         for t in scan.trials.values() {
             w.write_trial(t)?;
             if let Some(l) = t.label {
