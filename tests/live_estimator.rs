@@ -182,6 +182,9 @@ fn live_and_offline_estimates_agree_bit_for_bit_and_a_reload_loses_nothing() {
     let out = dir.join("re");
     let re = reestimate(&file, &out, "ensemble,closing,force,volume", true);
     assert_eq!(re["frames"].as_u64().unwrap(), frames, "{re}");
+    // Re-estimation streams in windows of 1024 frames: this run spans more
+    // than one, so a window's edge is inside what is compared.
+    assert!(frames > 1024, "{frames} frames: too few to cross a window");
     let v = estimates(&out.join("run.mcap"));
     let (live, new) = (&v["live"], &v["new"]);
     assert_eq!(live.as_object().unwrap().len() as u64, frames * 4);
@@ -208,6 +211,16 @@ fn live_and_offline_estimates_agree_bit_for_bit_and_a_reload_loses_nothing() {
         "{v}"
     );
     assert_eq!(decisions(new).len(), 12, "3 decisions x 4 methods");
+    // A model for other objects: refused, naming both, and no half copy
+    // is left in --out.
+    let wrong = dir.join("re-cube");
+    let (f, w) = (file.to_str().unwrap(), wrong.to_str().unwrap());
+    let cube = model("cube");
+    let bad = handful(&["reestimate", "--model", &cube, f, "--out", w]);
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("ball") && err.contains("cube"), "{err}");
+    assert!(!wrong.join("run.mcap").exists(), "a half copy was left");
     // The report's tables: the recorded decisions and the new ones, both
     // scored on the 3 labelled trials.
     assert_eq!(re["recorded"]["n"], 3, "{re}");

@@ -14,7 +14,7 @@ use serde::Serialize;
 use handful_core::msg::{CountEstimate, Method};
 use handful_core::topic::RobotName;
 use handful_recorder::format::{Compression, SessionInfo};
-use handful_recorder::reader::{scan_file, Record};
+use handful_recorder::reader::{scan_file, scan_file_topics, Record};
 use handful_recorder::writer::TrialLogWriter;
 
 use crate::evaluate::{evaluate, Evaluation, TrialEstimates};
@@ -118,6 +118,106 @@ fn write_record<W: std::io::Write + std::io::Seek>(
     }
 }
 
+/// Frames estimated per stretch of the copy (a few batches per core).
+const WINDOW: usize = BATCH * 4;
+
+/// A stretch of the input not yet written: its records in order, with
+/// slots for the estimates of the work they gave.
+#[derive(Default)]
+struct Window {
+    kept: Vec<Kept>,
+    pending: Vec<(usize, RobotName, Work)>,
+}
+
+/// What has been written of one copy.
+#[derive(Default)]
+struct Written {
+    frames: u64,
+    estimates: u64,
+    decisions: u64,
+    estimate_seconds: f64,
+}
+
+/// Estimates a window's work and writes the window into the copy.
+struct Sink<'a, W: std::io::Write + std::io::Seek> {
+    model: &'a Model,
+    methods: &'a [&'static str],
+    version: &'a str,
+    writer: &'a mut TrialLogWriter<W>,
+    new: &'a mut BTreeMap<(String, u64), Vec<CountEstimate>>,
+    written: &'a mut Written,
+}
+
+impl<W: std::io::Write + std::io::Seek> Sink<'_, W> {
+    fn flush(&mut self, window: &mut Window) -> anyhow::Result<()> {
+        // Estimate in batches on the live code path, the batches shared
+        // among the cores (each frame's numbers do not depend on its batch).
+        let estimating = std::time::Instant::now();
+        let chunks: Vec<&[(usize, RobotName, Work)]> = window.pending.chunks(BATCH).collect();
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let (model, methods) = (self.model, self.methods);
+        let results: Vec<(usize, candle_core::Result<Vec<CountEstimate>>)> =
+            std::thread::scope(|scope| {
+                let workers: Vec<_> = (0..threads.min(chunks.len()).max(1))
+                    .map(|_| {
+                        scope.spawn(|| {
+                            let mut mine = Vec::new();
+                            loop {
+                                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                                let Some(chunk) = chunks.get(i) else { break };
+                                let work: Vec<Work> =
+                                    chunk.iter().map(|(_, _, w)| w.clone()).collect();
+                                mine.push((i, estimate(model, &work, methods)));
+                            }
+                            mine
+                        })
+                    })
+                    .collect();
+                workers
+                    .into_iter()
+                    .flat_map(|w| w.join().expect("an estimating thread panicked"))
+                    .collect()
+            });
+        self.written.estimate_seconds += estimating.elapsed().as_secs_f64();
+        let mut by_chunk: Vec<Option<Vec<CountEstimate>>> = vec![None; chunks.len()];
+        for (i, r) in results {
+            by_chunk[i] = Some(r?);
+        }
+        let per = methods.len();
+        for (chunk, ests) in chunks.iter().zip(by_chunk) {
+            let ests = ests.expect("every batch estimated");
+            anyhow::ensure!(ests.len() == chunk.len() * per, "a method gave no estimate");
+            for ((slot, robot, w), e) in chunk.iter().zip(ests.chunks(per)) {
+                if let Kept::Estimates(_, v) = &mut window.kept[*slot] {
+                    v.extend_from_slice(e);
+                }
+                if w.decision {
+                    self.new
+                        .entry((robot.to_string(), w.sample.trial_id))
+                        .or_default()
+                        .extend_from_slice(e);
+                }
+            }
+            self.written.frames += chunk.len() as u64;
+        }
+        for k in window.kept.drain(..) {
+            match k {
+                Kept::Record(r) => write_record(self.writer, &r)?,
+                Kept::Estimates(robot, v) => {
+                    for e in &v {
+                        self.writer.write_on(&robot, Some(self.version), e)?;
+                        self.written.estimates += 1;
+                        self.written.decisions += e.decision as u64;
+                    }
+                }
+            }
+        }
+        window.pending.clear();
+        Ok(())
+    }
+}
+
 /// Re-estimates `inputs` with the model in `model_dir` into `out`.
 pub fn reestimate(
     model: &Model,
@@ -152,136 +252,101 @@ pub fn reestimate(
             "{} exists already: choose another --out or move it away (nothing is overwritten)",
             output.display()
         );
-        // Read: every record in order, the work it gives.
-        let mut kept: Vec<Kept> = Vec::new();
-        let mut trackers: BTreeMap<String, Tracker> = BTreeMap::new();
-        let mut pending: Vec<(usize, RobotName, Work)> = Vec::new();
-        let mut track_error = None;
-        let kind = model.card.object_kind;
-        let mut hand_states = 0u64;
-        let scan = scan_file(input, &mut |r| {
-            if track_error.is_some() {
-                return;
-            }
-            let (robot, work) = {
-                let robot = match &r {
-                    Record::Hand(rb, _)
-                    | Record::Arm(rb, _)
-                    | Record::Event(rb, _)
-                    | Record::Estimate(rb, _)
-                    | Record::Scene(rb, _) => rb.clone(),
-                };
-                let t = trackers
-                    .entry(robot.to_string())
-                    .or_insert_with(|| Tracker::new(robot.as_str(), kind, 1));
-                let work = match &r {
-                    Record::Hand(_, h) => {
-                        hand_states += 1;
-                        t.hand(h)
-                    }
-                    Record::Arm(_, a) => {
-                        t.arm(a);
-                        None
-                    }
-                    Record::Event(_, e) => match t.event(e) {
-                        Ok(w) => w,
-                        Err(e) => {
-                            track_error = Some(e);
-                            None
-                        }
-                    },
-                    Record::Estimate(rb, e) => {
-                        if e.decision {
-                            recorded
-                                .entry((rb.to_string(), e.trial_id))
-                                .or_default()
-                                .push(*e);
-                        }
-                        None
-                    }
-                    Record::Scene(..) => None,
-                };
-                (robot, work)
-            };
-            kept.push(Kept::Record(r));
-            if let Some(w) = work {
-                // The estimates go right after what they answer.
-                kept.push(Kept::Estimates(robot.clone(), Vec::new()));
-                pending.push((kept.len() - 1, robot, w));
-            }
-        })
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
-        if let Some(e) = track_error {
-            anyhow::bail!("{}: {e}", input.display());
-        }
-        // Estimate in batches on the live code path, the batches shared
-        // among the cores (each frame's numbers do not depend on its batch).
-        let estimating = std::time::Instant::now();
-        let chunks: Vec<&[(usize, RobotName, Work)]> = pending.chunks(BATCH).collect();
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let results: Vec<(usize, candle_core::Result<Vec<CountEstimate>>)> =
-            std::thread::scope(|scope| {
-                let workers: Vec<_> = (0..threads.min(chunks.len()).max(1))
-                    .map(|_| {
-                        scope.spawn(|| {
-                            let mut mine = Vec::new();
-                            loop {
-                                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                                let Some(chunk) = chunks.get(i) else { break };
-                                let work: Vec<Work> =
-                                    chunk.iter().map(|(_, _, w)| w.clone()).collect();
-                                mine.push((i, estimate(model, &work, methods)));
-                            }
-                            mine
-                        })
-                    })
-                    .collect();
-                workers
-                    .into_iter()
-                    .flat_map(|w| w.join().expect("an estimating thread panicked"))
-                    .collect()
-            });
-        estimate_seconds += estimating.elapsed().as_secs_f64();
-        let mut by_chunk: Vec<Option<Vec<CountEstimate>>> = vec![None; chunks.len()];
-        for (i, r) in results {
-            by_chunk[i] = Some(r?);
-        }
-        for (chunk, ests) in chunks.iter().zip(by_chunk) {
-            let ests = ests.expect("every batch estimated");
-            let per = methods.len();
-            anyhow::ensure!(ests.len() == chunk.len() * per, "a method gave no estimate");
-            for ((slot, robot, w), e) in chunk.iter().zip(ests.chunks(per)) {
-                if let Kept::Estimates(_, v) = &mut kept[*slot] {
-                    v.extend_from_slice(e);
-                }
-                if w.decision {
-                    new.entry((robot.to_string(), w.sample.trial_id))
-                        .or_default()
-                        .extend_from_slice(e);
-                }
-            }
-            frames += chunk.len() as u64;
-        }
-        // Write the copy.
-        let session = scan.session.clone().unwrap_or_else(|| {
+        // The session header first (a pass that decodes no message), so
+        // the copy can be written as the input streams by.
+        let head =
+            scan_file_topics(input, &|_| false, &mut |_| {}).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let session = head.session.clone().unwrap_or_else(|| {
             SessionInfo::new("unknown".parse().expect("a valid name"), "unknown", None)
         });
         let mut w = TrialLogWriter::create(&output, session, Compression::default())
             .map_err(|e| anyhow::anyhow!("{}: {e}", output.display()))?;
-        let (mut estimates, mut decisions) = (0u64, 0u64);
-        for k in &kept {
-            match k {
-                Kept::Record(r) => write_record(&mut w, r)?,
-                Kept::Estimates(robot, v) => {
-                    for e in v {
-                        w.write_on(robot, Some(&version), e)?;
-                        estimates += 1;
-                        decisions += e.decision as u64;
+        // Read every record in order and the work it gives; every WINDOW
+        // frames, estimate them and write that stretch of the copy, so
+        // memory stays bounded whatever the recording's length.
+        let mut window = Window::default();
+        let mut trackers: BTreeMap<String, Tracker> = BTreeMap::new();
+        let mut failure: Option<anyhow::Error> = None;
+        let kind = model.card.object_kind;
+        let mut hand_states = 0u64;
+        let mut written = Written::default();
+        let mut sink = Sink {
+            model,
+            methods,
+            version: &version,
+            writer: &mut w,
+            new: &mut new,
+            written: &mut written,
+        };
+        let scan = scan_file(input, &mut |r| {
+            if failure.is_some() {
+                return;
+            }
+            let robot = match &r {
+                Record::Hand(rb, _)
+                | Record::Arm(rb, _)
+                | Record::Event(rb, _)
+                | Record::Estimate(rb, _)
+                | Record::Scene(rb, _) => rb.clone(),
+            };
+            let t = trackers
+                .entry(robot.to_string())
+                .or_insert_with(|| Tracker::new(robot.as_str(), kind, 1));
+            let work = match &r {
+                Record::Hand(_, h) => {
+                    hand_states += 1;
+                    t.hand(h)
+                }
+                Record::Arm(_, a) => {
+                    t.arm(a);
+                    None
+                }
+                Record::Event(_, e) => match t.event(e) {
+                    Ok(w) => w,
+                    Err(e) => {
+                        failure = Some(anyhow::anyhow!("{}: {e}", input.display()));
+                        None
                     }
+                },
+                Record::Estimate(rb, e) => {
+                    if e.decision {
+                        recorded
+                            .entry((rb.to_string(), e.trial_id))
+                            .or_default()
+                            .push(*e);
+                    }
+                    None
+                }
+                Record::Scene(..) => None,
+            };
+            window.kept.push(Kept::Record(r));
+            if let Some(w) = work {
+                // The estimates go right after what they answer.
+                window.kept.push(Kept::Estimates(robot.clone(), Vec::new()));
+                window.pending.push((window.kept.len() - 1, robot, w));
+            }
+            if window.pending.len() >= WINDOW {
+                if let Err(e) = sink.flush(&mut window) {
+                    failure = Some(e);
                 }
             }
-        }
+        });
+        let scan = match (scan, failure) {
+            (Ok(scan), None) => sink.flush(&mut window).map(|_| scan),
+            (Err(e), _) => Err(anyhow::anyhow!("{e}")),
+            (_, Some(e)) => Err(e),
+        };
+        let scan = match scan {
+            Ok(scan) => scan,
+            Err(e) => {
+                // No half copy is left behind.
+                drop(w);
+                let _ = std::fs::remove_file(&output);
+                return Err(e);
+            }
+        };
+        frames += written.frames;
+        estimate_seconds += written.estimate_seconds;
         // What the recorder knew it missed stays marked in the copy.
         for g in &scan.gaps {
             w.write_gap(g)?;
@@ -293,6 +358,7 @@ pub fn reestimate(
             }
         }
         let stats = w.finish()?;
+        let (estimates, decisions) = (written.estimates, written.decisions);
         files.push(FileReport {
             input: input.display().to_string(),
             output: output.display().to_string(),
