@@ -5,7 +5,9 @@
 //! model for the wrong objects refused.
 
 mod common;
-use common::{finish, handful, handful_on, python, signal, start_ready, tmp, Guard};
+use common::{
+    finish, handful, handful_on, ok_json, python, refused, signal, start_ready, tmp, Guard,
+};
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
@@ -568,7 +570,7 @@ print(json.dumps({"counts": counts, "breaks": breaks}))
 #[test]
 fn several_robots_go_into_one_recorder_and_one_estimator() {
     let dir = tmp("load");
-    let out = handful(&[
+    let v = ok_json(&[
         "bench",
         "load",
         "--model",
@@ -585,12 +587,6 @@ fn several_robots_go_into_one_recorder_and_one_estimator() {
         dir.to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["lost"], 0, "{v}");
     assert_eq!(v["recorder_gaps"], 0, "{v}");
     let robots = v["per_robot"].as_array().unwrap();
@@ -625,9 +621,10 @@ fn several_robots_go_into_one_recorder_and_one_estimator() {
             "{c}"
         );
     }
-    let bad = handful(&["bench", "load", "--robots", "0"]);
-    assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("--robots 0: give 1 to 64"));
+    refused(
+        &["bench", "load", "--robots", "0"],
+        "--robots 0: give 1 to 64",
+    );
 }
 
 #[test]
@@ -651,10 +648,7 @@ fn a_recorder_of_several_robots_refuses_what_takes_one() {
             "--no-multicast-scouting",
         ];
         args.extend(extra);
-        let out = handful(&args);
-        assert!(!out.status.success(), "{extra:?}");
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert!(err.contains(why), "{err}");
+        refused(&args, why);
     }
     let bad = handful(&["record", "--out", "x.mcap", "--more-robots", "a b"]);
     assert!(!bad.status.success());

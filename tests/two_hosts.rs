@@ -7,7 +7,7 @@
 //! stores. Needs root for `ip netns` (CI runs as root).
 
 mod common;
-use common::{finish, free_port, handful, handful_on, signal, start_ready, tmp, Guard};
+use common::{finish, free_port, handful, handful_on, python, signal, start_ready, tmp, Guard};
 
 use std::io::{BufRead, BufReader, Read};
 use std::process::{Command, Stdio};
@@ -119,16 +119,36 @@ print(json.dumps({"counts": counts, "seq_breaks": bad}))
 "#;
 
 fn mcap_counts(file: &std::path::Path) -> serde_json::Value {
-    let py = Command::new("python3")
-        .args(["-c", COUNT, file.to_str().unwrap()])
-        .output()
-        .unwrap();
+    python(COUNT, &[file.to_str().unwrap()])
+}
+
+/// `handful args` in `ns`, which must succeed.
+fn ok_in(ns: &str, host: &str, args: &[&str]) -> std::process::Output {
+    let out = in_ns(ns, host, args);
     assert!(
-        py.status.success(),
-        "{}",
-        String::from_utf8_lossy(&py.stderr)
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&py.stdout).unwrap()
+    out
+}
+
+/// `handful inspect --json` of a one-file recording: its report.
+fn inspect(file: &std::path::Path) -> serde_json::Value {
+    let out = handful(&["inspect", file.to_str().unwrap(), "--json"]);
+    let files: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    files[0].clone()
+}
+
+/// Trial `id`'s summary in `inspect`'s report of `file`.
+fn trial_of(file: &std::path::Path, id: u64) -> serde_json::Value {
+    inspect(file)["trials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["trial_id"] == id)
+        .cloned()
+        .unwrap_or_else(|| panic!("no trial {id} in {}", file.display()))
 }
 
 /// `handful ps --json` from `ns`, until `roles` are all listed.
@@ -245,7 +265,7 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
     // A sees B's recorder: B's declarations have crossed the link.
     wait_for_roles(a, &host_a, &at_a, &robot, &["gateway", "recorder", "echo"]);
 
-    let bridge = in_ns(
+    let bridge = ok_in(
         a,
         &host_a,
         &[
@@ -266,17 +286,12 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
             "--no-multicast-scouting",
         ],
     );
-    assert!(
-        bridge.status.success(),
-        "{}",
-        String::from_utf8_lossy(&bridge.stderr)
-    );
     let bridge: serde_json::Value = serde_json::from_slice(&bridge.stdout).unwrap();
     let published = bridge["messages"].as_u64().unwrap();
 
     // A label from the far side: B's recorder takes it, and it crosses
     // back to the bridge's host.
-    let label = in_ns(
+    ok_in(
         b,
         &host_b,
         &[
@@ -291,11 +306,6 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
             local_b,
             "--no-multicast-scouting",
         ],
-    );
-    assert!(
-        label.status.success(),
-        "{}",
-        String::from_utf8_lossy(&label.stderr)
     );
 
     // Wait for the recorder to have everything, then stop all cleanly.
@@ -317,15 +327,7 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
         .sum();
     assert_eq!(total, published + 1, "{v}");
     assert_eq!(v["seq_breaks"], 0, "{v}");
-    let inspected = handful(&["inspect", file.to_str().unwrap(), "--json"]);
-    let files: serde_json::Value = serde_json::from_slice(&inspected.stdout).unwrap();
-    let t1 = files[0]["trials"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["trial_id"] == 1)
-        .cloned()
-        .unwrap();
+    let t1 = trial_of(&file, 1);
     assert_eq!(t1["label"], 3, "the far operator's label: {t1}");
 
     // On A: the bridge's own events (from iceoryx2) and the label from B,
@@ -534,15 +536,7 @@ fn a_python_zenoh_client_reads_our_schema_and_labels_a_trial() {
     std::thread::sleep(Duration::from_millis(500));
     let _ = finish(rec);
     let counts = finish(gw);
-    let inspected = handful(&["inspect", file.to_str().unwrap(), "--json"]);
-    let files: serde_json::Value = serde_json::from_slice(&inspected.stdout).unwrap();
-    let t0 = files[0]["trials"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["trial_id"] == 0)
-        .cloned()
-        .unwrap();
+    let t0 = trial_of(&file, 0);
     assert_eq!(t0["label"], 2, "the Python client's label: {t0}");
     let events = counts
         .as_array()
@@ -725,18 +719,7 @@ fn a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap() {
             "a gateway grew from {before} to {down} KiB while the link was down"
         );
     }
-    let v = {
-        let out = Command::new("python3")
-            .args(["-c", GAPS, file.to_str().unwrap(), &robot])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
-    };
+    let v = python(GAPS, &[file.to_str().unwrap(), &robot]);
     let seqs: Vec<u64> = v["seqs"]
         .as_array()
         .unwrap()
@@ -782,14 +765,9 @@ fn a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap() {
         "{}",
         String::from_utf8_lossy(&re.stderr)
     );
-    let gaps_of = |f: &std::path::Path| {
-        let out = handful(&["inspect", f.to_str().unwrap(), "--json"]);
-        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        v[0]["gaps"].clone()
-    };
-    let original = gaps_of(&file);
+    let original = inspect(&file)["gaps"].clone();
     assert!(!original.as_array().unwrap().is_empty(), "{original}");
-    assert_eq!(gaps_of(&re_dir.join("far.mcap")), original);
+    assert_eq!(inspect(&re_dir.join("far.mcap"))["gaps"], original);
     assert!(
         *seqs.last().unwrap() > jumps[0].1 + 250,
         "too little after the outage: jumps {jumps:?}, last seq {:?}",
@@ -896,15 +874,10 @@ fn a_slow_stalling_link_loses_nothing() {
         "-e", &at_a,
     ];
     bridge_args.extend(common);
-    let bridge = in_ns(a, &host_a, &bridge_args);
-    assert!(
-        bridge.status.success(),
-        "{}",
-        String::from_utf8_lossy(&bridge.stderr)
-    );
+    let bridge = ok_in(a, &host_a, &bridge_args);
     let bridge: serde_json::Value = serde_json::from_slice(&bridge.stdout).unwrap();
     let published = bridge["messages"].as_u64().unwrap();
-    let label = in_ns(
+    ok_in(
         b,
         &host_b,
         &[
@@ -920,11 +893,6 @@ fn a_slow_stalling_link_loses_nothing() {
             "--no-multicast-scouting",
         ],
     );
-    assert!(
-        label.status.success(),
-        "{}",
-        String::from_utf8_lossy(&label.stderr)
-    );
     // Past the last stall and the delay.
     std::thread::sleep(Duration::from_secs(3));
     let report = finish(rec);
@@ -938,14 +906,6 @@ fn a_slow_stalling_link_loses_nothing() {
     assert_eq!(report["gaps"], 0, "{report}");
     let v = mcap_counts(&file);
     assert_eq!(v["seq_breaks"], 0, "{v}");
-    let inspected = handful(&["inspect", file.to_str().unwrap(), "--json"]);
-    let files: serde_json::Value = serde_json::from_slice(&inspected.stdout).unwrap();
-    let t1 = files[0]["trials"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["trial_id"] == 1)
-        .cloned()
-        .unwrap();
+    let t1 = trial_of(&file, 1);
     assert_eq!(t1["label"], 2, "{t1}");
 }
