@@ -61,13 +61,18 @@ pub struct EstimatorBench {
     /// candle's time over PyTorch's (below 1: candle faster).
     pub autoencoder_ratio: Option<f64>,
     pub classifier_ratio: Option<f64>,
-    /// One frame at a time, the live estimator's case.
+    /// One frame at a time, the live estimator's case (its forward pass,
+    /// [`crate::infer`]).
     pub ensemble: Latency,
+    /// The same ensemble one frame at a time through candle (the
+    /// reference: the framework it was trained in).
+    pub ensemble_candle: Latency,
     pub closing: Latency,
     pub all_methods: Latency,
-    /// Ensemble frames per second when batched 1000 at a time (offline
-    /// re-estimation's case).
+    /// Ensemble frames per second on one thread when batched 1000 at a
+    /// time (offline re-estimation's case), ours and candle's.
     pub ensemble_batched_per_s: f64,
+    pub ensemble_candle_batched_per_s: f64,
 }
 
 fn threads() -> usize {
@@ -206,16 +211,19 @@ pub fn bench_estimator(req: &EstimatorBenchRequest) -> anyhow::Result<EstimatorB
         std::hint::black_box(model.estimate_samples(std::slice::from_ref(s))?);
     }
     let frames = req.frames.max(10);
-    let (mut ens, mut clo, mut all) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ens, mut cand, mut clo, mut all) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for i in 0..frames {
         let s = &samples[i % samples.len()];
+        let t = Instant::now();
+        std::hint::black_box(model.infer.predict_parts(std::slice::from_ref(&s.before.0)));
+        ens.push(t.elapsed().as_secs_f64() * 1e6);
         let t = Instant::now();
         std::hint::black_box(
             model
                 .ensemble
                 .predict_parts(std::slice::from_ref(&s.before.0))?,
         );
-        ens.push(t.elapsed().as_secs_f64() * 1e6);
+        cand.push(t.elapsed().as_secs_f64() * 1e6);
         let t = Instant::now();
         let input = s.before_input();
         let bound = model.volume.bound(&input.hand.joints);
@@ -229,12 +237,17 @@ pub fn bench_estimator(req: &EstimatorBenchRequest) -> anyhow::Result<EstimatorB
     let hands: Vec<_> = (0..1000)
         .map(|i| samples[i % samples.len()].before.0)
         .collect();
-    let t = Instant::now();
     let reps = 5;
+    let t = Instant::now();
+    for _ in 0..reps {
+        std::hint::black_box(model.infer.predict_parts(&hands));
+    }
+    let batched = (reps * hands.len()) as f64 / t.elapsed().as_secs_f64();
+    let t = Instant::now();
     for _ in 0..reps {
         std::hint::black_box(model.ensemble.predict_parts(&hands)?);
     }
-    let batched = (reps * hands.len()) as f64 / t.elapsed().as_secs_f64();
+    let batched_candle = (reps * hands.len()) as f64 / t.elapsed().as_secs_f64();
     Ok(EstimatorBench {
         rows: samples.len(),
         epochs,
@@ -251,9 +264,11 @@ pub fn bench_estimator(req: &EstimatorBenchRequest) -> anyhow::Result<EstimatorB
         torch,
         torch_version,
         ensemble: latency(ens),
+        ensemble_candle: latency(cand),
         closing: latency(clo),
         all_methods: latency(all),
         ensemble_batched_per_s: batched,
+        ensemble_candle_batched_per_s: batched_candle,
     })
 }
 
@@ -289,6 +304,7 @@ impl std::fmt::Display for EstimatorBench {
         )?;
         for (name, l) in [
             ("ensemble", &self.ensemble),
+            ("ensemble in candle (reference)", &self.ensemble_candle),
             ("closing", &self.closing),
             ("all methods", &self.all_methods),
         ] {
@@ -300,8 +316,8 @@ impl std::fmt::Display for EstimatorBench {
         }
         writeln!(
             f,
-            "ensemble batched 1000: {:.0} frames/s",
-            self.ensemble_batched_per_s
+            "ensemble batched 1000, one thread: {:.0} frames/s (candle {:.0} frames/s)",
+            self.ensemble_batched_per_s, self.ensemble_candle_batched_per_s
         )
     }
 }

@@ -15,99 +15,64 @@ use crate::autoencoder::{Autoencoder, GridConv};
 use crate::ensemble::{raw_inputs, Ensemble, Normaliser, PartOutputs};
 use crate::mlp::Mlp;
 
-/// A layer `y = W x + b`, `W` row-major `n_out x n_in`; a convolution's
-/// matrix is mostly zeros (a 3 x 3 kernel on a 4 x 6 grid), so its rows
-/// are kept as their nonzero entries only.
+/// Outputs summed side by side: four AVX registers of eight lanes.
+const GROUP: usize = 32;
+
+/// A layer `y = W x + b`, summed output by output in input order:
+/// `y[o] = b[o] + fma(W[o,i2], x[i2], fma(W[o,i1], x[i1], fma(W[o,i0],
+/// x[i0], 0)))...`, each step a fused multiply-add (one rounding, the same
+/// in hardware and in the C library's `fmaf`). Every output is
+/// its own running sum, so it can be one lane of a vector register, of any
+/// width, beside other outputs and other frames, and give the same bits:
+/// one frame live and a thousand offline, with AVX2 or without.
 #[derive(Clone, Debug)]
 struct Dense {
-    w: Vec<f32>,
+    /// `W` transposed: row `i` holds input `i`'s weight into each output,
+    /// zero-padded to `n_pad` (a multiple of [`GROUP`]).
+    wt: Vec<f32>,
     b: Vec<f32>,
     n_in: usize,
-    /// Per output: (input index, weight) of the nonzero weights, in input
-    /// order; when set, `w` is unused.
-    sparse: Option<Vec<Vec<(u32, f32)>>>,
-}
-
-/// `Σ w x[i]` over a sparse row, in its order.
-fn sparse_dot(row: &[(u32, f32)], x: &[f32]) -> f32 {
-    let mut acc = 0.0f32;
-    for &(i, w) in row {
-        acc += w * x[i as usize];
-    }
-    acc
-}
-
-/// Running sums in [`dot`]: lane `k` takes elements `k, k + 32, ...`.
-const LANES: usize = 32;
-
-/// Adds the 32 lanes and the tail in one fixed order: lanes `k`, `k + 8`,
-/// `k + 16`, `k + 24` pairwise into 8, those 8 pairwise, then the tail.
-#[inline(always)]
-fn reduce(l: &[f32; LANES], tail: f32) -> f32 {
-    let s: [f32; 8] = std::array::from_fn(|k| (l[k] + l[8 + k]) + (l[16 + k] + l[24 + k]));
-    ((s[0] + s[4]) + (s[1] + s[5])) + ((s[2] + s[6]) + (s[3] + s[7])) + tail
-}
-
-/// `a . b` in a fixed order (multiply, then add; no fused multiply-add,
-/// no reassociation), so [`dot_avx2`] gives exactly the same bits.
-fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
-    let mut lanes = [0.0f32; LANES];
-    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..LANES {
-            lanes[k] += x[k] * y[k];
-        }
-    }
-    let mut tail = 0.0f32;
-    for (x, y) in ra.iter().zip(rb) {
-        tail += x * y;
-    }
-    reduce(&lanes, tail)
-}
-
-/// [`dot_lanes`] with four AVX registers of eight lanes.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
-    use std::arch::x86_64::*;
-    let n = a.len().min(b.len());
-    let full = n / LANES * LANES;
-    let mut acc = [_mm256_setzero_ps(); 4];
-    let mut i = 0;
-    while i < full {
-        for (r, acc) in acc.iter_mut().enumerate() {
-            // SAFETY: i + 8 * r + 8 <= full <= n, inside both slices.
-            let x = unsafe { _mm256_loadu_ps(a.as_ptr().add(i + 8 * r)) };
-            let y = unsafe { _mm256_loadu_ps(b.as_ptr().add(i + 8 * r)) };
-            *acc = _mm256_add_ps(*acc, _mm256_mul_ps(x, y));
-        }
-        i += LANES;
-    }
-    let mut lanes = [0.0f32; LANES];
-    for (r, acc) in acc.iter().enumerate() {
-        // SAFETY: lanes holds 32 floats; 8 * r + 8 <= 32.
-        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr().add(8 * r), *acc) };
-    }
-    let mut tail = 0.0f32;
-    for k in full..n {
-        tail += a[k] * b[k];
-    }
-    reduce(&lanes, tail)
-}
-
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU has AVX2 (checked just above).
-            return unsafe { dot_avx2(a, b) };
-        }
-    }
-    dot_lanes(a, b)
+    n_pad: usize,
+    /// Per group of [`GROUP`] outputs: the inputs with a nonzero weight
+    /// into any of them, in input order (a convolution's matrix is mostly
+    /// zeros; a skipped input would only have added `+0.0` to each sum,
+    /// which leaves a finite sum as it was).
+    inputs: Vec<Vec<u32>>,
 }
 
 impl Dense {
+    /// From `w`, row-major `n_out x n_in`.
+    fn new(w: &[f32], b: Vec<f32>, n_in: usize) -> Dense {
+        let n_out = b.len();
+        debug_assert_eq!(w.len(), n_out * n_in);
+        let n_pad = n_out.div_ceil(GROUP) * GROUP;
+        let mut wt = vec![0.0f32; n_in * n_pad];
+        for o in 0..n_out {
+            for i in 0..n_in {
+                wt[i * n_pad + o] = w[o * n_in + i];
+            }
+        }
+        let inputs = (0..n_pad / GROUP)
+            .map(|g| {
+                (0..n_in)
+                    .filter(|&i| {
+                        wt[i * n_pad + g * GROUP..][..GROUP]
+                            .iter()
+                            .any(|v| *v != 0.0)
+                    })
+                    .map(|i| i as u32)
+                    .collect()
+            })
+            .collect();
+        Dense {
+            wt,
+            b,
+            n_in,
+            n_pad,
+            inputs,
+        }
+    }
+
     fn from_linear(l: &Linear) -> candle_core::Result<Dense> {
         let w = l.weight().to_vec2::<f32>()?;
         let n_in = w.first().map_or(0, Vec::len);
@@ -115,61 +80,304 @@ impl Dense {
             Some(b) => b.to_vec1::<f32>()?,
             None => vec![0.0; w.len()],
         };
-        Ok(Dense {
-            w: w.into_iter().flatten().collect(),
-            b,
-            n_in,
-            sparse: None,
-        })
+        let w: Vec<f32> = w.into_iter().flatten().collect();
+        Ok(Dense::new(&w, b, n_in))
     }
 
     fn from_conv(c: &GridConv) -> candle_core::Result<Dense> {
         let (w, b, n_in, _) = c.dense()?;
-        let sparse = w
-            .chunks_exact(n_in)
-            .map(|row| {
-                row.iter()
-                    .enumerate()
-                    .filter(|(_, v)| **v != 0.0)
-                    .map(|(i, v)| (i as u32, *v))
-                    .collect()
-            })
-            .collect();
-        Ok(Dense {
-            w: Vec::new(),
-            b,
-            n_in,
-            sparse: Some(sparse),
-        })
+        Ok(Dense::new(&w, b, n_in))
     }
 
-    /// The layer on each row of `xs`: output by output, each row in turn
-    /// (a weight row stays in cache across the batch; every output of
-    /// every row is the same [`dot`], whatever the batch).
-    fn apply(&self, xs: &[Vec<f32>], relu: bool) -> Vec<Vec<f32>> {
-        let mut ys = vec![vec![0.0f32; self.b.len()]; xs.len()];
-        if let Some(rows) = &self.sparse {
-            for (o, (b, row)) in self.b.iter().zip(rows).enumerate() {
-                for (x, y) in xs.iter().zip(ys.iter_mut()) {
-                    let v = b + sparse_dot(row, x);
-                    y[o] = if relu { v.max(0.0) } else { v };
-                }
-            }
-            return ys;
-        }
-        for (o, (b, row)) in self
-            .b
-            .iter()
-            .zip(self.w.chunks_exact(self.n_in))
-            .enumerate()
+    fn n_out(&self) -> usize {
+        self.b.len()
+    }
+
+    /// The layer on each frame of `xs` (frames of `n_in` values, one after
+    /// another), its outputs the same way.
+    fn apply(&self, xs: &[f32], relu: bool) -> Vec<f32> {
+        assert_eq!(
+            xs.len() % self.n_in.max(1),
+            0,
+            "whole frames of {} inputs",
+            self.n_in
+        );
+        let frames = xs.len() / self.n_in.max(1);
+        let mut sums = vec![0.0f32; frames * self.n_pad];
+        self.sums(xs, &mut sums);
+        let n_out = self.n_out();
+        let mut ys = vec![0.0f32; frames * n_out];
+        for (y, s) in ys
+            .chunks_exact_mut(n_out)
+            .zip(sums.chunks_exact(self.n_pad))
         {
-            for (x, y) in xs.iter().zip(ys.iter_mut()) {
-                debug_assert_eq!(x.len(), self.n_in);
-                let v = b + dot(row, x);
-                y[o] = if relu { v.max(0.0) } else { v };
+            for ((y, s), b) in y.iter_mut().zip(s).zip(&self.b) {
+                let v = b + s;
+                *y = if relu { v.max(0.0) } else { v };
             }
         }
         ys
+    }
+
+    /// Each frame's running sums (`n_pad` per frame) into `sums`.
+    fn sums(&self, xs: &[f32], sums: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F (checked just above).
+                unsafe { self.sums_avx512(xs, sums) };
+                return;
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                // SAFETY: the CPU has AVX2 and FMA (checked just above).
+                unsafe { self.sums_avx2(xs, sums) };
+                return;
+            }
+        }
+        self.sums_plain(xs, sums);
+    }
+
+    /// [`Dense::sums`] one float at a time: the reference order.
+    fn sums_plain(&self, xs: &[f32], sums: &mut [f32]) {
+        for (x, s) in xs
+            .chunks_exact(self.n_in)
+            .zip(sums.chunks_exact_mut(self.n_pad))
+        {
+            for (g, inputs) in self.inputs.iter().enumerate() {
+                let s = &mut s[g * GROUP..][..GROUP];
+                for &i in inputs {
+                    let i = i as usize;
+                    let w = &self.wt[i * self.n_pad + g * GROUP..][..GROUP];
+                    for (s, w) in s.iter_mut().zip(w) {
+                        *s = w.mul_add(x[i], *s);
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`Dense::sums_plain`] with eight outputs per register, two frames at
+    /// a time (each weight row loaded once for both).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn sums_avx2(&self, xs: &[f32], sums: &mut [f32]) {
+        let frames = xs.len() / self.n_in.max(1);
+        assert!(sums.len() >= frames * self.n_pad);
+        // Group by group, so its weights stay in the first-level cache
+        // while every frame goes by; two frames at a time share each
+        // weight load. A lone frame (live) takes two groups at a time when
+        // they read the same inputs, for eight running sums in flight.
+        let mut g = 0;
+        while g < self.inputs.len() {
+            let inputs = &self.inputs[g];
+            let twin = self.inputs.get(g + 1) == Some(inputs);
+            let mut f = 0;
+            while f < frames {
+                let pair = f + 1 < frames;
+                let at = f * self.n_pad + g * GROUP;
+                // SAFETY: frames f (and f + 1 for a pair) are inside xs,
+                // every listed input is < n_in, groups g (and g + 1 for a
+                // twin) are inside a row of n_pad, and sums holds
+                // frames * n_pad.
+                unsafe {
+                    let x = xs.as_ptr().add(f * self.n_in);
+                    let to = sums.as_mut_ptr().add(at);
+                    if pair {
+                        let [[a], [b]] = group_avx2::<2, 1>(
+                            &self.wt,
+                            self.n_pad,
+                            g,
+                            inputs,
+                            [x, x.add(self.n_in)],
+                        );
+                        store_avx2(&a, to);
+                        store_avx2(&b, to.add(self.n_pad));
+                    } else if twin {
+                        let [[a, b]] = group_avx2::<1, 2>(&self.wt, self.n_pad, g, inputs, [x]);
+                        store_avx2(&a, to);
+                        store_avx2(&b, to.add(GROUP));
+                    } else {
+                        let [[a]] = group_avx2::<1, 1>(&self.wt, self.n_pad, g, inputs, [x]);
+                        store_avx2(&a, to);
+                    }
+                }
+                f += if pair { 2 } else { 1 };
+            }
+            // A lone frame did both twins at once; with pairs of frames
+            // the second twin still waits.
+            g += if twin && frames == 1 { 2 } else { 1 };
+        }
+    }
+}
+
+impl Dense {
+    /// [`Dense::sums_plain`] with sixteen outputs per register, four frames
+    /// at a time (a lone frame: one at a time, two groups when they read
+    /// the same inputs).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn sums_avx512(&self, xs: &[f32], sums: &mut [f32]) {
+        let frames = xs.len() / self.n_in.max(1);
+        assert!(sums.len() >= frames * self.n_pad);
+        let (n_in, n_pad) = (self.n_in, self.n_pad);
+        let mut g = 0;
+        while g < self.inputs.len() {
+            let inputs = &self.inputs[g];
+            let twin = frames == 1 && self.inputs.get(g + 1) == Some(inputs);
+            let mut f = 0;
+            while f < frames {
+                let left = frames - f;
+                // SAFETY: frames f..f + 4 (as many as are left) are inside
+                // xs, every listed input is < n_in, groups g (and g + 1 for
+                // a twin) are inside a row of n_pad, and sums holds
+                // frames * n_pad.
+                unsafe {
+                    let x = |k: usize| xs.as_ptr().add((f + k) * n_in);
+                    let base = sums.as_mut_ptr();
+                    let to = |k: usize| base.add((f + k) * n_pad + g * GROUP);
+                    let wt = &self.wt;
+                    match left {
+                        4.. => {
+                            let a = group_avx512::<4, 1>(
+                                wt,
+                                n_pad,
+                                g,
+                                inputs,
+                                [x(0), x(1), x(2), x(3)],
+                            );
+                            for (k, [a]) in a.iter().enumerate() {
+                                store_avx512(a, to(k));
+                            }
+                        }
+                        3 => {
+                            let a = group_avx512::<3, 1>(wt, n_pad, g, inputs, [x(0), x(1), x(2)]);
+                            for (k, [a]) in a.iter().enumerate() {
+                                store_avx512(a, to(k));
+                            }
+                        }
+                        2 => {
+                            let a = group_avx512::<2, 1>(wt, n_pad, g, inputs, [x(0), x(1)]);
+                            for (k, [a]) in a.iter().enumerate() {
+                                store_avx512(a, to(k));
+                            }
+                        }
+                        _ if twin => {
+                            let [[a, b]] = group_avx512::<1, 2>(wt, n_pad, g, inputs, [x(0)]);
+                            store_avx512(&a, to(0));
+                            store_avx512(&b, to(0).add(GROUP));
+                        }
+                        _ => {
+                            let [[a]] = group_avx512::<1, 1>(wt, n_pad, g, inputs, [x(0)]);
+                            store_avx512(&a, to(0));
+                        }
+                    }
+                }
+                f += left.min(4);
+            }
+            g += if twin { 2 } else { 1 };
+        }
+    }
+}
+
+/// [`group_avx2`] in 16-lane registers.
+///
+/// # Safety
+/// AVX-512F; as [`group_avx2`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn group_avx512<const T: usize, const G: usize>(
+    wt: &[f32],
+    n_pad: usize,
+    g: usize,
+    inputs: &[u32],
+    xs: [*const f32; T],
+) -> [[[std::arch::x86_64::__m512; 2]; G]; T] {
+    use std::arch::x86_64::*;
+    let mut acc = [[[_mm512_setzero_ps(); 2]; G]; T];
+    for &i in inputs {
+        let i = i as usize;
+        debug_assert!(i * n_pad + (g + G) * GROUP <= wt.len());
+        // SAFETY: as the function's contract.
+        unsafe {
+            let row = wt.as_ptr().add(i * n_pad + g * GROUP);
+            let w: [[__m512; 2]; G] = std::array::from_fn(|k| {
+                std::array::from_fn(|r| _mm512_loadu_ps(row.add(k * GROUP + 16 * r)))
+            });
+            for (acc, x) in acc.iter_mut().zip(xs) {
+                let x = _mm512_set1_ps(*x.add(i));
+                for (acc, w) in acc.iter_mut().zip(&w) {
+                    for (a, w) in acc.iter_mut().zip(w) {
+                        *a = _mm512_fmadd_ps(*w, x, *a);
+                    }
+                }
+            }
+        }
+    }
+    acc
+}
+
+/// Stores two 16-lane registers at `to`.
+///
+/// # Safety
+/// AVX-512F; `to` has room for 32 floats.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn store_avx512(a: &[std::arch::x86_64::__m512; 2], to: *mut f32) {
+    for (r, a) in a.iter().enumerate() {
+        // SAFETY: as the function's contract.
+        unsafe { std::arch::x86_64::_mm512_storeu_ps(to.add(16 * r), *a) };
+    }
+}
+
+/// The running sums of groups `g..g + G` (32 outputs each) for `T`
+/// frames, over the inputs the groups share.
+///
+/// # Safety
+/// AVX2 and FMA; each `xs[t]` points at a frame with every listed input;
+/// `wt` holds `n_pad` weights per listed input, `n_pad >= (g + G) * GROUP`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn group_avx2<const T: usize, const G: usize>(
+    wt: &[f32],
+    n_pad: usize,
+    g: usize,
+    inputs: &[u32],
+    xs: [*const f32; T],
+) -> [[[std::arch::x86_64::__m256; 4]; G]; T] {
+    use std::arch::x86_64::*;
+    let mut acc = [[[_mm256_setzero_ps(); 4]; G]; T];
+    for &i in inputs {
+        let i = i as usize;
+        debug_assert!(i * n_pad + (g + G) * GROUP <= wt.len());
+        // SAFETY: as the function's contract.
+        unsafe {
+            let row = wt.as_ptr().add(i * n_pad + g * GROUP);
+            let w: [[__m256; 4]; G] = std::array::from_fn(|k| {
+                std::array::from_fn(|r| _mm256_loadu_ps(row.add(k * GROUP + 8 * r)))
+            });
+            for (acc, x) in acc.iter_mut().zip(xs) {
+                let x = _mm256_set1_ps(*x.add(i));
+                for (acc, w) in acc.iter_mut().zip(&w) {
+                    for (a, w) in acc.iter_mut().zip(w) {
+                        *a = _mm256_fmadd_ps(*w, x, *a);
+                    }
+                }
+            }
+        }
+    }
+    acc
+}
+
+/// Stores four registers at `to`.
+///
+/// # Safety
+/// AVX2; `to` has room for 32 floats.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn store_avx2(a: &[std::arch::x86_64::__m256; 4], to: *mut f32) {
+    for (r, a) in a.iter().enumerate() {
+        // SAFETY: as the function's contract.
+        unsafe { std::arch::x86_64::_mm256_storeu_ps(to.add(8 * r), *a) };
     }
 }
 
@@ -185,13 +393,18 @@ impl Net {
             .collect::<candle_core::Result<_>>()?))
     }
 
-    fn apply(&self, xs: &[Vec<f32>]) -> Vec<Vec<f32>> {
+    /// The net on frames of its input size laid end to end.
+    fn apply(&self, xs: &[f32]) -> Vec<f32> {
         let last = self.0.len() - 1;
-        let mut h = xs.to_vec();
-        for (i, l) in self.0.iter().enumerate() {
+        let mut h = self.0[0].apply(xs, last > 0);
+        for (i, l) in self.0.iter().enumerate().skip(1) {
             h = l.apply(&h, i < last);
         }
         h
+    }
+
+    fn n_out(&self) -> usize {
+        self.0.last().map_or(0, Dense::n_out)
     }
 }
 
@@ -214,31 +427,28 @@ impl Encoder {
         })
     }
 
-    fn encode(&self, images: &[Vec<f32>]) -> Vec<Vec<f32>> {
+    /// The 6-value codes of 24-cell images laid end to end.
+    fn encode(&self, images: &[f32]) -> Vec<f32> {
         let h = self.conv1.apply(images, true);
         let h = self.conv2.apply(&h, true);
         // (6, 4, 6) -> (6, 2, 3), as candle's max_pool2d(2).
-        let pooled: Vec<Vec<f32>> = h
-            .iter()
-            .map(|h| {
-                let mut pooled = Vec::with_capacity(36);
-                for c in 0..6 {
-                    for py in 0..2 {
-                        for px in 0..3 {
-                            let at = |y: usize, x: usize| h[c * 24 + y * 6 + x];
-                            let (y, x) = (2 * py, 2 * px);
-                            pooled.push(
-                                at(y, x)
-                                    .max(at(y, x + 1))
-                                    .max(at(y + 1, x))
-                                    .max(at(y + 1, x + 1)),
-                            );
-                        }
+        let mut pooled = Vec::with_capacity(h.len() / 4);
+        for h in h.chunks_exact(144) {
+            for c in 0..6 {
+                for py in 0..2 {
+                    for px in 0..3 {
+                        let at = |y: usize, x: usize| h[c * 24 + y * 6 + x];
+                        let (y, x) = (2 * py, 2 * px);
+                        pooled.push(
+                            at(y, x)
+                                .max(at(y, x + 1))
+                                .max(at(y + 1, x))
+                                .max(at(y + 1, x + 1)),
+                        );
                     }
                 }
-                pooled
-            })
-            .collect();
+            }
+        }
         self.code.apply(&pooled, false)
     }
 }
@@ -290,41 +500,56 @@ impl FrozenEnsemble {
         if hands.is_empty() {
             return Vec::new();
         }
-        let raw: Vec<Vec<f32>> = hands
-            .iter()
-            .map(|h| self.raw_norm.apply(&raw_inputs(h)))
-            .collect();
+        let n = hands.len();
+        let mut raw = Vec::with_capacity(n * 106);
+        for h in hands {
+            raw.extend(self.raw_norm.apply(&raw_inputs(h)));
+        }
         let naive = self.naive.apply(&raw);
+        // Each pad's images end to end; F1 and F2 share one encoder.
+        let mut images = [
+            Vec::with_capacity(n * 24),
+            Vec::with_capacity(n * 48),
+            Vec::with_capacity(n * 24),
+        ];
         let pads: Vec<[[f32; 24]; 4]> = hands
             .iter()
             .map(|h| crate::ensemble::pad_images(h, self.pad_scale))
             .collect();
-        let pad = |k: usize| -> Vec<Vec<f32>> { pads.iter().map(|p| p[k].to_vec()).collect() };
-        let (palm, f1, f2, f3) = (
-            self.palm.encode(&pad(0)),
-            self.f12.encode(&pad(1)),
-            self.f12.encode(&pad(2)),
-            self.f3.encode(&pad(3)),
-        );
-        let coded: Vec<Vec<f32>> = hands
-            .iter()
-            .enumerate()
-            .map(|(i, h)| {
-                let mut v: Vec<f32> = h.joints.iter().map(|x| *x as f32).collect();
-                for c in [&palm[i], &f1[i], &f2[i], &f3[i]] {
-                    v.extend_from_slice(c);
-                }
-                v.extend(h.strain.iter().map(|x| *x as f32));
-                self.coded_norm.apply(&v)
-            })
-            .collect();
+        for p in &pads {
+            images[0].extend_from_slice(&p[0]);
+            images[2].extend_from_slice(&p[3]);
+        }
+        for k in [1, 2] {
+            for p in &pads {
+                images[1].extend_from_slice(&p[k]);
+            }
+        }
+        let palm = self.palm.encode(&images[0]);
+        let f12 = self.f12.encode(&images[1]);
+        let f3 = self.f3.encode(&images[2]);
+        let (f1, f2) = f12.split_at(n * 6);
+        let mut coded = Vec::with_capacity(n * 34);
+        for (i, h) in hands.iter().enumerate() {
+            let mut v: Vec<f32> = h.joints.iter().map(|x| *x as f32).collect();
+            for c in [&palm, f1, f2, &f3] {
+                v.extend_from_slice(&c[i * 6..][..6]);
+            }
+            v.extend(h.strain.iter().map(|x| *x as f32));
+            coded.extend(self.coded_norm.apply(&v));
+        }
         let encoder = self.encoder.apply(&coded);
         let regression = self.regression.apply(&coded);
-        (0..hands.len())
+        let (kn, ke, kr) = (
+            self.naive.n_out(),
+            self.encoder.n_out(),
+            self.regression.n_out(),
+        );
+        (0..n)
             .map(|i| PartOutputs {
-                naive: softmax(&naive[i]),
-                encoder: softmax(&encoder[i]),
-                regression: regression[i][0],
+                naive: softmax(&naive[i * kn..][..kn]),
+                encoder: softmax(&encoder[i * ke..][..ke]),
+                regression: regression[i * kr],
             })
             .collect()
     }
@@ -386,22 +611,67 @@ mod tests {
             }
             assert!((c.regression - o.regression).abs() < 1e-4, "{c:?} {o:?}");
         }
-        // The AVX2 and the plain dot products agree bit for bit (a live
-        // estimator and a re-estimation on another CPU give the same).
-        let (a, b): (Vec<f32>, Vec<f32>) = (0..300)
-            .map(|i| {
-                (
-                    ((i * 37) % 101) as f32 * 0.013 - 0.6,
-                    ((i * 53) % 97) as f32 * 0.021 - 1.0,
-                )
-            })
-            .unzip();
-        for n in [0, 7, 32, 34, 64, 106, 256, 300] {
-            assert_eq!(
-                dot(&a[..n], &b[..n]).to_bits(),
-                dot_lanes(&a[..n], &b[..n]).to_bits(),
-                "{n}"
-            );
+        // The vector and the plain sums agree bit for bit (a live
+        // estimator and a re-estimation on another CPU give the same),
+        // for any number of frames, on a dense layer and a sparse one.
+        let mut v = 0x2545_f491_u64;
+        let mut next = move || {
+            v ^= v << 13;
+            v ^= v >> 7;
+            v ^= v << 17;
+            (v % 20_001) as f32 / 10_000.0 - 1.0
+        };
+        for (n_in, n_out, zeros) in [(106, 256, 0.0), (34, 5, 0.0), (288, 144, 0.6), (7, 33, 0.3)] {
+            let w: Vec<f32> = (0..n_in * n_out)
+                .map(|_| {
+                    let x = next();
+                    if (x + 1.0) / 2.0 < zeros {
+                        0.0
+                    } else {
+                        x
+                    }
+                })
+                .collect();
+            let layer = Dense::new(&w, (0..n_out).map(|_| next()).collect(), n_in);
+            let xs: Vec<f32> = (0..n_in * 7).map(|_| next() * 3.0).collect();
+            let mut plain = vec![0.0; 7 * layer.n_pad];
+            layer.sums_plain(&xs, &mut plain);
+            // Every kernel this CPU can run, whatever the frame count.
+            type Kernel = fn(&Dense, &[f32], &mut [f32]);
+            let mut kernels: Vec<(&str, Kernel)> = vec![("dispatch", Dense::sums)];
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU has AVX2 and FMA.
+                    kernels.push(("avx2", |l, x, s| unsafe { l.sums_avx2(x, s) }));
+                }
+                if std::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has AVX-512F.
+                    kernels.push(("avx512", |l, x, s| unsafe { l.sums_avx512(x, s) }));
+                }
+            }
+            for (name, kernel) in &kernels {
+                for frames in 1..=7 {
+                    let mut fast = vec![0.0; frames * layer.n_pad];
+                    kernel(&layer, &xs[..frames * n_in], &mut fast);
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(
+                        bits(&fast),
+                        bits(&plain[..frames * layer.n_pad]),
+                        "{name}: {n_in}x{n_out}, {frames} frames"
+                    );
+                }
+            }
+            // And the sums are the layer's: W x, to float rounding.
+            for o in 0..n_out {
+                let exact: f64 = (0..n_in)
+                    .map(|i| w[o * n_in + i] as f64 * xs[i] as f64)
+                    .sum();
+                assert!(
+                    (plain[o] as f64 - exact).abs() < 1e-3,
+                    "{n_in}x{n_out} output {o}"
+                );
+            }
         }
         // One at a time or all together: the same bits.
         for (h, o) in hs.iter().zip(&ours) {

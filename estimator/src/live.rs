@@ -219,7 +219,7 @@ pub fn estimate(
     work: &[Work],
     methods: &[&str],
 ) -> candle_core::Result<Vec<CountEstimate>> {
-    let samples: Vec<Sample> = work.iter().map(|w| w.sample.clone()).collect();
+    let samples: Vec<&Sample> = work.iter().map(|w| &w.sample).collect();
     let all = model.estimate_samples_by(&samples, methods)?;
     let mut out = Vec::with_capacity(work.len() * methods.len());
     for (w, t) in work.iter().zip(all) {

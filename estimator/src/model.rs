@@ -23,6 +23,7 @@ use crate::infer::FrozenEnsemble;
 use crate::samples::{DataFile, Sample};
 use crate::volume::VolumeBound;
 use crate::{class_of, finite_inputs, point_estimate, Estimator, TrialInput};
+use std::borrow::Borrow;
 
 pub const MODEL_FORMAT: &str = "handful-model";
 pub const MODEL_VERSION: u32 = 1;
@@ -245,13 +246,14 @@ impl Model {
 
     /// [`Model::estimate_samples`] computing only `methods` (names as
     /// there; the others are absent from the result).
-    pub fn estimate_samples_by(
+    pub fn estimate_samples_by<S: Borrow<Sample>>(
         &self,
-        samples: &[Sample],
+        samples: &[S],
         methods: &[&str],
     ) -> candle_core::Result<Vec<TrialEstimates>> {
         let want = |m: &str| methods.contains(&m);
-        let inputs: Vec<TrialInput> = samples.iter().map(Sample::before_input).collect();
+        let samples: Vec<&Sample> = samples.iter().map(|s| s.borrow()).collect();
+        let inputs: Vec<TrialInput> = samples.iter().map(|s| s.before_input()).collect();
         let hands: Vec<_> = samples.iter().map(|s| s.before.0).collect();
         let ok: Vec<bool> = inputs.iter().map(finite_inputs).collect();
         let ensemble_parts = [

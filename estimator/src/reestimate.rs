@@ -11,10 +11,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use handful_core::msg::{CountEstimate, Method};
-use handful_core::topic::RobotName;
+use handful_core::msg::{ArmState, CountEstimate, HandState, Method, TrialEvent};
+use handful_core::topic::{RobotName, Topic};
 use handful_recorder::format::{Compression, SessionInfo};
-use handful_recorder::reader::{scan_file, scan_file_topics, Record};
+use handful_recorder::reader::{scan_file_raw, scan_file_topics};
 use handful_recorder::writer::TrialLogWriter;
 
 use crate::evaluate::{evaluate, Evaluation, TrialEstimates};
@@ -94,128 +94,343 @@ fn decisions_table(
         .collect()
 }
 
-/// A recorded message, kept in file order until written back (held by
-/// value: most are hand states, boxing them would only add allocations).
-#[allow(clippy::large_enum_variant)]
-enum Kept {
-    Record(Record),
-    /// New estimates to write here.
-    Estimates(RobotName, Vec<CountEstimate>),
-}
-
-fn write_record<W: std::io::Write + std::io::Seek>(
-    w: &mut TrialLogWriter<W>,
-    r: &Record,
-) -> Result<(), handful_recorder::writer::WriteError> {
-    match r {
-        Record::Hand(robot, m) => w.write(robot, m),
-        Record::Arm(robot, m) => w.write(robot, m),
-        // Events through write() (their trial records are copied as
-        // recorded, below).
-        Record::Event(robot, m) => w.write(robot, m),
-        Record::Estimate(robot, m) => w.write(robot, m),
-        Record::Scene(robot, m) => w.write(robot, m.as_ref()),
-    }
-}
-
 /// Frames estimated per stretch of the copy (a few batches per core).
 const WINDOW: usize = BATCH * 4;
 
-/// A stretch of the input not yet written: its records in order, with
-/// slots for the estimates of the work they gave.
-#[derive(Default)]
+/// Stretches read ahead of the estimating and estimated ahead of the
+/// writing: the three stages overlap, memory stays a few windows.
+const WINDOWS_IN_FLIGHT: usize = 2;
+
+/// A message kept in file order until written back.
+enum Kept {
+    /// A recorded message as stored: its robot (an index into the
+    /// window's robots), topic, stamp and bytes (a range of the window's
+    /// arena). The copy gets the same bytes, not a re-encoding.
+    Stored {
+        robot: u32,
+        topic: Topic,
+        stamp_ns: u64,
+        at: usize,
+        len: usize,
+    },
+    /// New estimates to write here, right after what they answer.
+    Estimates {
+        robot: u32,
+        ests: Vec<CountEstimate>,
+    },
+}
+
+/// A stretch of the input not yet written: its messages in order, and
+/// the work they gave with the slot of each one's estimates.
 struct Window {
+    robots: Vec<RobotName>,
+    bytes: Vec<u8>,
     kept: Vec<Kept>,
-    pending: Vec<(usize, RobotName, Work)>,
+    work: Vec<Work>,
+    slots: Vec<usize>,
+}
+
+impl Window {
+    /// Room for a usual window (about three messages of a few hundred
+    /// bytes per frame), so filling one moves nothing.
+    fn new() -> Window {
+        Window {
+            robots: Vec::new(),
+            bytes: Vec::with_capacity(WINDOW * 2048),
+            kept: Vec::with_capacity(WINDOW * 5),
+            work: Vec::with_capacity(WINDOW),
+            slots: Vec::with_capacity(WINDOW),
+        }
+    }
+}
+
+/// What the reading stage found besides the windows.
+struct ReadSide {
+    scan: handful_recorder::reader::LogScan,
+    hand_states: u64,
+    /// The recorded decisions by (robot, trial).
+    recorded: BTreeMap<(String, u64), Vec<CountEstimate>>,
+}
+
+/// The reading stage: decodes what the trackers need, keeps every message's
+/// bytes, and hands over a window every [`WINDOW`] frames.
+fn read_windows(
+    input: &Path,
+    kind: handful_core::msg::ObjectKind,
+    to_estimate: std::sync::mpsc::SyncSender<Window>,
+) -> anyhow::Result<ReadSide> {
+    let mut robots: Vec<RobotName> = Vec::new();
+    let mut trackers: Vec<Tracker> = Vec::new();
+    let mut window = Window::new();
+    let mut failure: Option<anyhow::Error> = None;
+    // The later stages stopped (their error is reported, not this one).
+    let mut stopped = false;
+    let mut hand_states = 0u64;
+    let mut recorded: BTreeMap<(String, u64), Vec<CountEstimate>> = BTreeMap::new();
+    let scan = scan_file_raw(input, &mut |m| {
+        if failure.is_some() || stopped {
+            return true;
+        }
+        let r = match robots.iter().position(|r| r == m.robot) {
+            Some(r) => r,
+            None => {
+                robots.push(m.robot.clone());
+                trackers.push(Tracker::new(m.robot.as_str(), kind, 1));
+                robots.len() - 1
+            }
+        };
+        let t = &mut trackers[r];
+        let work = match m.topic {
+            Topic::HandState => match serde_json::from_slice::<HandState>(m.data) {
+                Ok(h) => {
+                    hand_states += 1;
+                    t.hand(&h)
+                }
+                Err(_) => return false,
+            },
+            Topic::ArmState => match serde_json::from_slice::<ArmState>(m.data) {
+                Ok(a) => {
+                    t.arm(&a);
+                    None
+                }
+                Err(_) => return false,
+            },
+            Topic::TrialEvent => match serde_json::from_slice::<TrialEvent>(m.data) {
+                Ok(e) => match t.event(&e) {
+                    Ok(w) => w,
+                    Err(e) => {
+                        failure = Some(anyhow::anyhow!("{}: {e}", input.display()));
+                        None
+                    }
+                },
+                Err(_) => return false,
+            },
+            Topic::EstimateCount => match serde_json::from_slice::<CountEstimate>(m.data) {
+                Ok(e) => {
+                    if e.decision {
+                        recorded
+                            .entry((m.robot.to_string(), e.trial_id))
+                            .or_default()
+                            .push(e);
+                    }
+                    None
+                }
+                Err(_) => return false,
+            },
+            // Nothing here needs the scene: copied as stored.
+            Topic::SimScene => None,
+        };
+        let at = window.bytes.len();
+        window.bytes.extend_from_slice(m.data);
+        window.kept.push(Kept::Stored {
+            robot: r as u32,
+            topic: m.topic,
+            stamp_ns: m.log_time,
+            at,
+            len: m.data.len(),
+        });
+        if let Some(w) = work {
+            window.kept.push(Kept::Estimates {
+                robot: r as u32,
+                ests: Vec::new(),
+            });
+            window.slots.push(window.kept.len() - 1);
+            window.work.push(w);
+        }
+        if window.work.len() >= WINDOW {
+            window.robots.clone_from(&robots);
+            if to_estimate
+                .send(std::mem::replace(&mut window, Window::new()))
+                .is_err()
+            {
+                stopped = true;
+            }
+        }
+        true
+    });
+    let scan = scan.map_err(|e| anyhow::anyhow!("{e}"))?;
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    window.robots.clone_from(&robots);
+    // A refused send means a later stage stopped: it reports why.
+    let _ = to_estimate.send(window);
+    Ok(ReadSide {
+        scan,
+        hand_states,
+        recorded,
+    })
+}
+
+/// The estimating stage's work on one window: its frames in batches on
+/// the live code path, the batches shared among the cores (each frame's
+/// numbers do not depend on its batch); decisions also go to `new`.
+fn estimate_window(
+    model: &Model,
+    methods: &[&'static str],
+    window: &mut Window,
+    new: &mut BTreeMap<(String, u64), Vec<CountEstimate>>,
+) -> anyhow::Result<()> {
+    let chunks: Vec<&[Work]> = window.work.chunks(BATCH).collect();
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<(usize, candle_core::Result<Vec<CountEstimate>>)> =
+        std::thread::scope(|scope| {
+            let workers: Vec<_> = (0..threads.min(chunks.len()).max(1))
+                .map(|_| {
+                    scope.spawn(|| {
+                        let mut mine = Vec::new();
+                        loop {
+                            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let Some(chunk) = chunks.get(i) else { break };
+                            mine.push((i, estimate(model, chunk, methods)));
+                        }
+                        mine
+                    })
+                })
+                .collect();
+            workers
+                .into_iter()
+                .flat_map(|w| w.join().expect("an estimating thread panicked"))
+                .collect()
+        });
+    let mut by_chunk: Vec<Option<Vec<CountEstimate>>> = vec![None; chunks.len()];
+    for (i, r) in results {
+        by_chunk[i] = Some(r?);
+    }
+    let per = methods.len();
+    let ests: Vec<CountEstimate> = by_chunk
+        .into_iter()
+        .flat_map(|e| e.expect("every batch estimated"))
+        .collect();
+    anyhow::ensure!(
+        ests.len() == window.work.len() * per,
+        "a method gave no estimate"
+    );
+    for ((slot, w), e) in window.slots.iter().zip(&window.work).zip(ests.chunks(per)) {
+        if let Kept::Estimates { robot, ests } = &mut window.kept[*slot] {
+            ests.extend_from_slice(e);
+            if w.decision {
+                new.entry((
+                    window.robots[*robot as usize].to_string(),
+                    w.sample.trial_id,
+                ))
+                .or_default()
+                .extend_from_slice(e);
+            }
+        }
+    }
+    Ok(())
 }
 
 /// What has been written of one copy.
 #[derive(Default)]
 struct Written {
-    frames: u64,
     estimates: u64,
     decisions: u64,
-    estimate_seconds: f64,
 }
 
-/// Estimates a window's work and writes the window into the copy.
-struct Sink<'a, W: std::io::Write + std::io::Seek> {
-    model: &'a Model,
-    methods: &'a [&'static str],
-    version: &'a str,
-    writer: &'a mut TrialLogWriter<W>,
-    new: &'a mut BTreeMap<(String, u64), Vec<CountEstimate>>,
-    written: &'a mut Written,
-}
-
-impl<W: std::io::Write + std::io::Seek> Sink<'_, W> {
-    fn flush(&mut self, window: &mut Window) -> anyhow::Result<()> {
-        // Estimate in batches on the live code path, the batches shared
-        // among the cores (each frame's numbers do not depend on its batch).
-        let estimating = std::time::Instant::now();
-        let chunks: Vec<&[(usize, RobotName, Work)]> = window.pending.chunks(BATCH).collect();
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let next = std::sync::atomic::AtomicUsize::new(0);
-        let (model, methods) = (self.model, self.methods);
-        let results: Vec<(usize, candle_core::Result<Vec<CountEstimate>>)> =
-            std::thread::scope(|scope| {
-                let workers: Vec<_> = (0..threads.min(chunks.len()).max(1))
-                    .map(|_| {
-                        scope.spawn(|| {
-                            let mut mine = Vec::new();
-                            loop {
-                                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                                let Some(chunk) = chunks.get(i) else { break };
-                                let work: Vec<Work> =
-                                    chunk.iter().map(|(_, _, w)| w.clone()).collect();
-                                mine.push((i, estimate(model, &work, methods)));
-                            }
-                            mine
-                        })
-                    })
-                    .collect();
-                workers
-                    .into_iter()
-                    .flat_map(|w| w.join().expect("an estimating thread panicked"))
-                    .collect()
-            });
-        self.written.estimate_seconds += estimating.elapsed().as_secs_f64();
-        let mut by_chunk: Vec<Option<Vec<CountEstimate>>> = vec![None; chunks.len()];
-        for (i, r) in results {
-            by_chunk[i] = Some(r?);
-        }
-        let per = methods.len();
-        for (chunk, ests) in chunks.iter().zip(by_chunk) {
-            let ests = ests.expect("every batch estimated");
-            anyhow::ensure!(ests.len() == chunk.len() * per, "a method gave no estimate");
-            for ((slot, robot, w), e) in chunk.iter().zip(ests.chunks(per)) {
-                if let Kept::Estimates(_, v) = &mut window.kept[*slot] {
-                    v.extend_from_slice(e);
-                }
-                if w.decision {
-                    self.new
-                        .entry((robot.to_string(), w.sample.trial_id))
-                        .or_default()
-                        .extend_from_slice(e);
-                }
-            }
-            self.written.frames += chunk.len() as u64;
-        }
-        for k in window.kept.drain(..) {
-            match k {
-                Kept::Record(r) => write_record(self.writer, &r)?,
-                Kept::Estimates(robot, v) => {
-                    for e in &v {
-                        self.writer.write_on(&robot, Some(self.version), e)?;
-                        self.written.estimates += 1;
-                        self.written.decisions += e.decision as u64;
-                    }
+/// The writing stage's work on one window: every message in order.
+fn write_window<W: std::io::Write + std::io::Seek>(
+    writer: &mut TrialLogWriter<W>,
+    version: &str,
+    window: &Window,
+    written: &mut Written,
+) -> Result<(), handful_recorder::writer::WriteError> {
+    for k in &window.kept {
+        match k {
+            Kept::Stored {
+                robot,
+                topic,
+                stamp_ns,
+                at,
+                len,
+            } => writer.write_encoded(
+                &window.robots[*robot as usize],
+                *topic,
+                None,
+                *stamp_ns,
+                &window.bytes[*at..at + len],
+            )?,
+            Kept::Estimates { robot, ests } => {
+                for e in ests {
+                    writer.write_on(&window.robots[*robot as usize], Some(version), e)?;
+                    written.estimates += 1;
+                    written.decisions += e.decision as u64;
                 }
             }
         }
-        window.pending.clear();
-        Ok(())
     }
+    Ok(())
+}
+
+type CopyWriter = TrialLogWriter<std::io::BufWriter<std::fs::File>>;
+
+/// One input copied: what was read, the frames estimated, the time spent
+/// estimating, what was written, and the writer to finish the copy with.
+struct Copied {
+    read: ReadSide,
+    frames: u64,
+    estimate_seconds: f64,
+    written: Written,
+    writer: CopyWriter,
+}
+
+/// One input into its copy, the three stages (reading, estimating,
+/// writing) overlapped on their own threads.
+fn copy_one(
+    model: &Model,
+    methods: &[&'static str],
+    version: &str,
+    input: &Path,
+    mut writer: CopyWriter,
+    new: &mut BTreeMap<(String, u64), Vec<CountEstimate>>,
+) -> anyhow::Result<Copied> {
+    let (to_estimate, read) = std::sync::mpsc::sync_channel::<Window>(WINDOWS_IN_FLIGHT);
+    let (to_write, estimated) = std::sync::mpsc::sync_channel::<Window>(WINDOWS_IN_FLIGHT);
+    let kind = model.card.object_kind;
+    std::thread::scope(|scope| {
+        let reading = scope.spawn(move || read_windows(input, kind, to_estimate));
+        let writing = scope.spawn(move || {
+            let mut written = Written::default();
+            for window in estimated {
+                write_window(&mut writer, version, &window, &mut written)?;
+            }
+            Ok::<_, handful_recorder::writer::WriteError>((written, writer))
+        });
+        let (mut frames, mut estimate_seconds) = (0u64, 0.0);
+        let mut failed: Option<anyhow::Error> = None;
+        for mut window in read {
+            let started = std::time::Instant::now();
+            if let Err(e) = estimate_window(model, methods, &mut window, new) {
+                failed = Some(e);
+                break;
+            }
+            estimate_seconds += started.elapsed().as_secs_f64();
+            frames += window.work.len() as u64;
+            if to_write.send(window).is_err() {
+                break;
+            }
+        }
+        // Closing both ends stops the other stages early after a failure.
+        drop(to_write);
+        let read_side = reading.join().expect("the reading thread panicked");
+        let write_side = writing.join().expect("the writing thread panicked");
+        // The first stage's error first: a later stage may only have
+        // stopped because of it.
+        let read_side = read_side?;
+        if let Some(e) = failed {
+            return Err(e);
+        }
+        let (written, writer) = write_side.map_err(|e| anyhow::anyhow!("{e}"))?;
+        Ok(Copied {
+            read: read_side,
+            frames,
+            estimate_seconds,
+            written,
+            writer,
+        })
+    })
 }
 
 /// Re-estimates `inputs` with the model in `model_dir` into `out`.
@@ -259,94 +474,32 @@ pub fn reestimate(
         let session = head.session.clone().unwrap_or_else(|| {
             SessionInfo::new("unknown".parse().expect("a valid name"), "unknown", None)
         });
-        let mut w = TrialLogWriter::create(&output, session, Compression::default())
+        let w = TrialLogWriter::create(&output, session, Compression::default())
             .map_err(|e| anyhow::anyhow!("{}: {e}", output.display()))?;
-        // Read every record in order and the work it gives; every WINDOW
-        // frames, estimate them and write that stretch of the copy, so
-        // memory stays bounded whatever the recording's length.
-        let mut window = Window::default();
-        let mut trackers: BTreeMap<String, Tracker> = BTreeMap::new();
-        let mut failure: Option<anyhow::Error> = None;
-        let kind = model.card.object_kind;
-        let mut hand_states = 0u64;
-        let mut written = Written::default();
-        let mut sink = Sink {
-            model,
-            methods,
-            version: &version,
-            writer: &mut w,
-            new: &mut new,
-            written: &mut written,
-        };
-        let scan = scan_file(input, &mut |r| {
-            if failure.is_some() {
-                return;
-            }
-            let robot = match &r {
-                Record::Hand(rb, _)
-                | Record::Arm(rb, _)
-                | Record::Event(rb, _)
-                | Record::Estimate(rb, _)
-                | Record::Scene(rb, _) => rb.clone(),
-            };
-            let t = trackers
-                .entry(robot.to_string())
-                .or_insert_with(|| Tracker::new(robot.as_str(), kind, 1));
-            let work = match &r {
-                Record::Hand(_, h) => {
-                    hand_states += 1;
-                    t.hand(h)
-                }
-                Record::Arm(_, a) => {
-                    t.arm(a);
-                    None
-                }
-                Record::Event(_, e) => match t.event(e) {
-                    Ok(w) => w,
-                    Err(e) => {
-                        failure = Some(anyhow::anyhow!("{}: {e}", input.display()));
-                        None
-                    }
-                },
-                Record::Estimate(rb, e) => {
-                    if e.decision {
-                        recorded
-                            .entry((rb.to_string(), e.trial_id))
-                            .or_default()
-                            .push(*e);
-                    }
-                    None
-                }
-                Record::Scene(..) => None,
-            };
-            window.kept.push(Kept::Record(r));
-            if let Some(w) = work {
-                // The estimates go right after what they answer.
-                window.kept.push(Kept::Estimates(robot.clone(), Vec::new()));
-                window.pending.push((window.kept.len() - 1, robot, w));
-            }
-            if window.pending.len() >= WINDOW {
-                if let Err(e) = sink.flush(&mut window) {
-                    failure = Some(e);
-                }
-            }
-        });
-        let scan = match (scan, failure) {
-            (Ok(scan), None) => sink.flush(&mut window).map(|_| scan),
-            (Err(e), _) => Err(anyhow::anyhow!("{e}")),
-            (_, Some(e)) => Err(e),
-        };
-        let scan = match scan {
-            Ok(scan) => scan,
+        let Copied {
+            read,
+            frames: estimated,
+            estimate_seconds: seconds,
+            written,
+            writer: mut w,
+        } = match copy_one(model, methods, &version, input, w, &mut new) {
+            Ok(done) => done,
             Err(e) => {
-                // No half copy is left behind.
-                drop(w);
+                // No half copy is left behind (the writer is closed).
                 let _ = std::fs::remove_file(&output);
                 return Err(e);
             }
         };
-        frames += written.frames;
-        estimate_seconds += written.estimate_seconds;
+        let ReadSide {
+            scan,
+            hand_states,
+            recorded: here,
+        } = read;
+        for (k, v) in here {
+            recorded.entry(k).or_default().extend(v);
+        }
+        frames += estimated;
+        estimate_seconds += seconds;
         // What the recorder knew it missed stays marked in the copy.
         for g in &scan.gaps {
             w.write_gap(g)?;
@@ -358,14 +511,13 @@ pub fn reestimate(
             }
         }
         let stats = w.finish()?;
-        let (estimates, decisions) = (written.estimates, written.decisions);
         files.push(FileReport {
             input: input.display().to_string(),
             output: output.display().to_string(),
             messages: stats.messages,
             hand_states,
-            estimates,
-            decisions,
+            estimates: written.estimates,
+            decisions: written.decisions,
             problems: scan.problems.clone(),
         });
     }

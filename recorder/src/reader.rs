@@ -242,6 +242,9 @@ pub fn scan_raw_from(
             .with_record_length_limit(MAX_RECORD),
     );
     let mut undecodable = 0u64;
+    // One zstd context for every chunk (making one per chunk showed in
+    // profiles of long files).
+    let mut unzstd = zstd::bulk::Decompressor::new().map_err(open_err)?;
     while let Some(event) = reader.next_event() {
         let rec = match event {
             Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
@@ -273,7 +276,7 @@ pub fn scan_raw_from(
                     out.problems.push(format!("skipped a chunk: {why}"));
                     continue;
                 }
-                let content = match decompress(&header, &data) {
+                let content = match decompress(&header, &data, &mut unzstd) {
                     Ok(c) => c,
                     Err(why) => {
                         out.problems.push(format!("skipped a chunk: {why}"));
@@ -344,12 +347,18 @@ fn plausible_chunk(h: &mcap::records::ChunkHeader, stored: usize) -> Result<(), 
 }
 
 /// A chunk's records, decompressed into at most its declared size.
-fn decompress(h: &mcap::records::ChunkHeader, data: &[u8]) -> Result<Vec<u8>, String> {
+fn decompress(
+    h: &mcap::records::ChunkHeader,
+    data: &[u8],
+    unzstd: &mut zstd::bulk::Decompressor,
+) -> Result<Vec<u8>, String> {
     use std::io::Read;
     let size = h.uncompressed_size as usize;
     let out = match h.compression.as_str() {
         "" => data.to_vec(),
-        "zstd" => zstd::bulk::decompress(data, size).map_err(|e| format!("zstd: {e}"))?,
+        "zstd" => unzstd
+            .decompress(data, size)
+            .map_err(|e| format!("zstd: {e}"))?,
         "lz4" => {
             let mut out = Vec::with_capacity(size);
             lz4::Decoder::new(data)

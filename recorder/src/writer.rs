@@ -53,7 +53,9 @@ pub struct TrialLogWriter<W: Write + Seek> {
     mcap: mcap::Writer<W>,
     session: SessionInfo,
     schemas: HashMap<Topic, u16>,
-    channels: HashMap<(RobotName, Topic, Option<String>), u16>,
+    /// Channel ids by topic, then robot and suffix (a few per topic:
+    /// looked up without allocating a key per message).
+    channels: HashMap<Topic, Vec<(RobotName, Option<String>, u16)>>,
     sequence: HashMap<u16, u32>,
     open: HashMap<(RobotName, u64), TrialRecord>,
     stats: WriteStats,
@@ -123,8 +125,11 @@ impl<W: Write + Seek> TrialLogWriter<W> {
         topic: Topic,
         suffix: Option<&str>,
     ) -> Result<u16, WriteError> {
-        let key = (robot.clone(), topic, suffix.map(str::to_string));
-        if let Some(id) = self.channels.get(&key) {
+        let known = self.channels.get(&topic).and_then(|v| {
+            v.iter()
+                .find(|(r, s, _)| r == robot && s.as_deref() == suffix)
+        });
+        if let Some((_, _, id)) = known {
             return Ok(*id);
         }
         let info = MessageInfo::for_topic(topic);
@@ -155,7 +160,11 @@ impl<W: Write + Seek> TrialLogWriter<W> {
         let id = self
             .mcap
             .add_channel(schema, &name, MESSAGE_ENCODING, &meta)?;
-        self.channels.insert(key, id);
+        self.channels.entry(topic).or_default().push((
+            robot.clone(),
+            suffix.map(str::to_string),
+            id,
+        ));
         Ok(id)
     }
 
@@ -174,20 +183,36 @@ impl<W: Write + Seek> TrialLogWriter<W> {
         suffix: Option<&str>,
         m: &M,
     ) -> Result<(), WriteError> {
-        let channel_id = self.channel(robot, M::TOPIC, suffix)?;
         let data = serde_json::to_vec(m).map_err(|error| WriteError::Encode {
             schema: M::SCHEMA_NAME,
             error,
         })?;
+        self.write_encoded(robot, M::TOPIC, suffix, m.stamp_ns(), &data)
+    }
+
+    /// Writes a message already in its stored form (the JSON bytes of a
+    /// `topic` message, as a reader's `RawMessage` holds them), stamped
+    /// `stamp_ns`: a copy keeps a recording's bytes as they were, without
+    /// decoding and encoding them again. The caller vouches that `data`
+    /// is a `topic` message.
+    pub fn write_encoded(
+        &mut self,
+        robot: &RobotName,
+        topic: Topic,
+        suffix: Option<&str>,
+        stamp_ns: u64,
+        data: &[u8],
+    ) -> Result<(), WriteError> {
+        let channel_id = self.channel(robot, topic, suffix)?;
         let seq = self.sequence.entry(channel_id).or_insert(0);
         let header = mcap::records::MessageHeader {
             channel_id,
             sequence: *seq,
-            log_time: m.stamp_ns(),
-            publish_time: m.stamp_ns(),
+            log_time: stamp_ns,
+            publish_time: stamp_ns,
         };
         *seq = seq.wrapping_add(1);
-        self.mcap.write_to_known_channel(&header, &data)?;
+        self.mcap.write_to_known_channel(&header, data)?;
         self.stats.messages += 1;
         Ok(())
     }
