@@ -113,7 +113,7 @@ impl Dense {
         {
             for ((y, s), b) in y.iter_mut().zip(s).zip(&self.b) {
                 let v = b + s;
-                *y = if relu { v.max(0.0) } else { v };
+                *y = if relu { relu_of(v) } else { v };
             }
         }
         ys
@@ -381,6 +381,253 @@ unsafe fn store_avx2(a: &[std::arch::x86_64::__m256; 4], to: *mut f32) {
     }
 }
 
+/// The pad grid: 4 rows of 6 cells (cell `y * 6 + x`).
+const ROWS: usize = 4;
+const COLS: usize = 6;
+/// A row of the zero-bordered input plane, and the plane's length: the
+/// output is computed on 4 rows of [`PITCH`] (the last two columns
+/// thrown away), so that each kernel element reads one run of 32
+/// consecutive inputs (starting at `dy * PITCH + dx`, at most 18).
+const PITCH: usize = 8;
+const PLANE: usize = 56;
+
+/// A 3 x 3 convolution on the pad grid, padded, stride 1, summed as the
+/// layer matrix would be ([`Dense`]): per output, over input channels,
+/// then kernel rows, then kernel columns, one fused multiply-add each.
+/// The zero border adds `+0.0` to a sum where the matrix has no entry,
+/// which leaves a finite sum as it was: the same bits as the matrix
+/// (tested), at half the multiply-adds and for every output channel at
+/// once.
+#[derive(Clone, Debug)]
+struct Conv3 {
+    c_in: usize,
+    c_out: usize,
+    /// `w[(c * c_in + ic) * 9 + dy * 3 + dx]`.
+    w: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+impl Conv3 {
+    /// The convolution whose layer matrix is `d` (`c_out` channels of the
+    /// pad grid), if it is one: every entry checked.
+    fn from_dense(d: &Dense) -> Option<Conv3> {
+        let cells = ROWS * COLS;
+        if !d.n_in.is_multiple_of(cells) || !d.n_out().is_multiple_of(cells) {
+            return None;
+        }
+        let (c_in, c_out) = (d.n_in / cells, d.n_out() / cells);
+        let entry = |o: usize, i: usize| d.wt[i * d.n_pad + o];
+        // The kernel as an inner cell (1, 1) sees it.
+        let mut w = vec![0.0f32; c_out * c_in * 9];
+        for c in 0..c_out {
+            for ic in 0..c_in {
+                for k in 0..9 {
+                    let (dy, dx) = (k / 3, k % 3);
+                    w[(c * c_in + ic) * 9 + k] =
+                        entry(c * cells + COLS + 1, ic * cells + dy * COLS + dx);
+                }
+            }
+        }
+        let mut bias = Vec::with_capacity(c_out);
+        for c in 0..c_out {
+            let b = d.b[c * cells];
+            if d.b[c * cells..(c + 1) * cells]
+                .iter()
+                .any(|v| v.to_bits() != b.to_bits())
+            {
+                return None;
+            }
+            bias.push(b);
+        }
+        for c in 0..c_out {
+            for (y, x) in (0..ROWS).flat_map(|y| (0..COLS).map(move |x| (y, x))) {
+                for ic in 0..c_in {
+                    for (iy, ix) in (0..ROWS).flat_map(|y| (0..COLS).map(move |x| (y, x))) {
+                        let (dy, dx) = (iy + 1)
+                            .checked_sub(y)
+                            .zip((ix + 1).checked_sub(x))
+                            .unwrap_or((9, 9));
+                        let want = if dy < 3 && dx < 3 {
+                            w[(c * c_in + ic) * 9 + dy * 3 + dx]
+                        } else {
+                            0.0
+                        };
+                        if entry(c * cells + y * COLS + x, ic * cells + iy * COLS + ix).to_bits()
+                            != want.to_bits()
+                        {
+                            return None;
+                        }
+                    }
+                }
+            }
+        }
+        Some(Conv3 {
+            c_in,
+            c_out,
+            w,
+            bias,
+        })
+    }
+
+    /// The layer on frames of `c_in` images laid end to end.
+    fn apply(&self, xs: &[f32], relu: bool) -> Vec<f32> {
+        let cells = ROWS * COLS;
+        let frames = xs.len() / (self.c_in * cells);
+        // The planes' borders are written once and stay zero.
+        let mut planes = vec![0.0f32; self.c_in * PLANE];
+        let mut ys = vec![0.0f32; frames * self.c_out * cells];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F (checked just above).
+                unsafe { self.apply_avx512(xs, relu, &mut planes, &mut ys) };
+                return ys;
+            }
+        }
+        self.apply_plain(xs, relu, &mut planes, &mut ys);
+        ys
+    }
+
+    /// [`Conv3::apply`] one float at a time: the reference order.
+    fn apply_plain(&self, xs: &[f32], relu: bool, planes: &mut [f32], ys: &mut [f32]) {
+        const N: usize = ROWS * PITCH;
+        let cells = ROWS * COLS;
+        let mut sums = [0.0f32; N];
+        for (x, y) in xs
+            .chunks_exact(self.c_in * cells)
+            .zip(ys.chunks_exact_mut(self.c_out * cells))
+        {
+            for (plane, image) in planes.chunks_exact_mut(PLANE).zip(x.chunks_exact(cells)) {
+                for (r, row) in image.chunks_exact(COLS).enumerate() {
+                    plane[(r + 1) * PITCH + 1..][..COLS].copy_from_slice(row);
+                }
+            }
+            for (c, y) in y.chunks_exact_mut(cells).enumerate() {
+                sums.fill(0.0);
+                for ic in 0..self.c_in {
+                    let plane = &planes[ic * PLANE..][..PLANE];
+                    for k in 0..9 {
+                        let w = self.w[(c * self.c_in + ic) * 9 + k];
+                        let run = &plane[(k / 3) * PITCH + k % 3..][..N];
+                        for (s, x) in sums.iter_mut().zip(run) {
+                            *s = w.mul_add(*x, *s);
+                        }
+                    }
+                }
+                for (r, y) in y.chunks_exact_mut(COLS).enumerate() {
+                    for (y, s) in y.iter_mut().zip(&sums[r * PITCH..]) {
+                        let v = self.bias[c] + s;
+                        *y = if relu { relu_of(v) } else { v };
+                    }
+                }
+            }
+        }
+    }
+
+    /// [`Conv3::apply_plain`] with 16 lanes per register: two image rows
+    /// per masked load into the planes, up to six output channels at a
+    /// time sharing each load of the input, and two rows of outputs per
+    /// masked store.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn apply_avx512(&self, xs: &[f32], relu: bool, planes: &mut [f32], ys: &mut [f32]) {
+        use std::arch::x86_64::*;
+        const BLOCK: usize = 6;
+        // Two rows of six in sixteen lanes: plane columns 1..=6 and 9..=14.
+        const INNER: __mmask16 = 0b0111_1110_0111_1110;
+        // Two rows of eight sums: their first six columns.
+        const FIRST_SIX: __mmask16 = 0b0011_1111_0011_1111;
+        let cells = ROWS * COLS;
+        let frames = xs.len() / (self.c_in * cells);
+        assert!(planes.len() >= self.c_in * PLANE && ys.len() >= frames * self.c_out * cells);
+        let zero = _mm512_setzero_ps();
+        for f in 0..frames {
+            // SAFETY: frame f's c_in images are inside xs; a plane row
+            // pair (r + 1) * 8 .. + 16 ends at 48 <= PLANE.
+            unsafe {
+                let x = xs.as_ptr().add(f * self.c_in * cells);
+                for ic in 0..self.c_in {
+                    for r in [0, 2] {
+                        let v = _mm512_maskz_expandloadu_ps(INNER, x.add(ic * cells + r * COLS));
+                        _mm512_storeu_ps(planes.as_mut_ptr().add(ic * PLANE + (r + 1) * PITCH), v);
+                    }
+                }
+            }
+            let mut c0 = 0;
+            while c0 < self.c_out {
+                let block = BLOCK.min(self.c_out - c0);
+                let mut acc = [[zero; 2]; BLOCK];
+                for ic in 0..self.c_in {
+                    for k in 0..9 {
+                        // SAFETY: the run starts at most 18 into a plane
+                        // of 56 and is 32 long.
+                        let x = unsafe {
+                            let run = planes.as_ptr().add(ic * PLANE + (k / 3) * PITCH + k % 3);
+                            [_mm512_loadu_ps(run), _mm512_loadu_ps(run.add(16))]
+                        };
+                        for (b, acc) in acc.iter_mut().enumerate().take(block) {
+                            let w = _mm512_set1_ps(self.w[((c0 + b) * self.c_in + ic) * 9 + k]);
+                            acc[0] = _mm512_fmadd_ps(w, x[0], acc[0]);
+                            acc[1] = _mm512_fmadd_ps(w, x[1], acc[1]);
+                        }
+                    }
+                }
+                for (b, acc) in acc.iter().enumerate().take(block) {
+                    let c = c0 + b;
+                    let bias = _mm512_set1_ps(self.bias[c]);
+                    for (half, a) in acc.iter().enumerate() {
+                        let v = _mm512_add_ps(bias, *a);
+                        // max(v, +0) is +0 for v <= 0 and NaN: relu_of.
+                        let v = if relu { _mm512_max_ps(v, zero) } else { v };
+                        // SAFETY: channel c's rows 2 * half and 2 * half + 1
+                        // are 12 floats inside frame f's outputs.
+                        unsafe {
+                            let to = ys
+                                .as_mut_ptr()
+                                .add((f * self.c_out + c) * cells + half * 2 * COLS);
+                            _mm512_mask_compressstoreu_ps(to.cast(), FIRST_SIX, v);
+                        }
+                    }
+                }
+                c0 += block;
+            }
+        }
+    }
+}
+
+/// ReLU: `v` when above zero, else `+0.0` (NaN included), one definition
+/// for every path (the vector one is `max(v, +0)`, which gives the same).
+fn relu_of(v: f32) -> f32 {
+    if v > 0.0 {
+        v
+    } else {
+        0.0
+    }
+}
+
+/// A convolution as [`Conv3`] when its matrix is one, else as the matrix.
+#[derive(Clone, Debug)]
+enum ConvLayer {
+    Direct(Conv3),
+    Matrix(Dense),
+}
+
+impl ConvLayer {
+    fn new(d: Dense) -> ConvLayer {
+        match Conv3::from_dense(&d) {
+            Some(c) => ConvLayer::Direct(c),
+            None => ConvLayer::Matrix(d),
+        }
+    }
+
+    fn apply(&self, xs: &[f32], relu: bool) -> Vec<f32> {
+        match self {
+            ConvLayer::Direct(c) => c.apply(xs, relu),
+            ConvLayer::Matrix(d) => d.apply(xs, relu),
+        }
+    }
+}
+
 #[derive(Clone, Debug)]
 struct Net(Vec<Dense>);
 
@@ -412,8 +659,8 @@ impl Net {
 /// 2x2 max-pool of the 4 x 6 grid, the 6-value code.
 #[derive(Clone, Debug)]
 struct Encoder {
-    conv1: Dense,
-    conv2: Dense,
+    conv1: ConvLayer,
+    conv2: ConvLayer,
     code: Dense,
 }
 
@@ -421,8 +668,8 @@ impl Encoder {
     fn new(ae: &Autoencoder) -> candle_core::Result<Encoder> {
         let (c1, c2, code) = ae.encoder_layers();
         Ok(Encoder {
-            conv1: Dense::from_conv(c1)?,
-            conv2: Dense::from_conv(c2)?,
+            conv1: ConvLayer::new(Dense::from_conv(c1)?),
+            conv2: ConvLayer::new(Dense::from_conv(c2)?),
             code: Dense::from_linear(code)?,
         })
     }
@@ -595,6 +842,55 @@ mod tests {
                 h
             })
             .collect()
+    }
+
+    #[test]
+    fn the_direct_convolutions_give_the_layer_matrix_bits() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/ball");
+        let model = Model::open(&dir).unwrap();
+        let e = &model.ensemble;
+        let mut v = 0x1234_5678_u64;
+        let mut next = move || {
+            v ^= v << 13;
+            v ^= v >> 7;
+            v ^= v << 17;
+            (v % 20_001) as f32 / 10_000.0 - 1.0
+        };
+        for ae in [&e.palm.model, &e.f3.model, &e.f12.model] {
+            let (c1, c2, _) = ae.encoder_layers();
+            for layer in [c1, c2] {
+                let d = Dense::from_conv(layer).unwrap();
+                let conv = Conv3::from_dense(&d).expect("the pad convolutions are 3 x 3 ones");
+                // Images with empty cells, as tactile pads have.
+                let xs: Vec<f32> = (0..d.n_in * 5)
+                    .map(|_| {
+                        let x = next();
+                        if x < 0.0 {
+                            0.0
+                        } else {
+                            x * 2.0
+                        }
+                    })
+                    .collect();
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                for relu in [false, true] {
+                    assert_eq!(bits(&conv.apply(&xs, relu)), bits(&d.apply(&xs, relu)));
+                }
+                // The plain path gives the same (the dispatch above took
+                // the vector one where the CPU has it).
+                for relu in [false, true] {
+                    let mut planes = vec![0.0; conv.c_in * PLANE];
+                    let mut plain = vec![0.0; 5 * conv.c_out * 24];
+                    conv.apply_plain(&xs, relu, &mut planes, &mut plain);
+                    assert_eq!(bits(&plain), bits(&conv.apply(&xs, relu)));
+                }
+            }
+            // A matrix that is no convolution stays a matrix.
+            let mut d = Dense::from_conv(c1).unwrap();
+            d.wt[23 * d.n_pad] = 0.5;
+            assert!(Conv3::from_dense(&d).is_none());
+            assert!(matches!(ConvLayer::new(d), ConvLayer::Matrix(_)));
+        }
     }
 
     #[test]

@@ -22,7 +22,7 @@ use std::collections::VecDeque;
 
 use handful_core::msg::{ArmState, CountEstimate, HandState, ObjectKind, TrialEvent, TrialPhase};
 
-use crate::closing::ClosingTrace;
+use crate::closing::{ClosingTrace, CLOSING_FEATURES};
 use crate::model::Model;
 use crate::samples::Sample;
 
@@ -100,6 +100,9 @@ pub struct Tracker {
     /// The last hand state and the arm state it was paired with.
     last: Option<(HandState, ArmState)>,
     hands: u64,
+    /// Whether samples carry the closing phase's features (only the
+    /// `closing` method reads them; computing them costs per frame).
+    closing_features: bool,
 }
 
 impl Tracker {
@@ -114,7 +117,16 @@ impl Tracker {
             trial: None,
             last: None,
             hands: 0,
+            closing_features: true,
         }
+    }
+
+    /// Whether samples carry the closing phase's features: say which
+    /// methods will estimate them (without `closing`, the features are
+    /// left zero and not computed).
+    pub fn for_methods(mut self, methods: &[&str]) -> Self {
+        self.closing_features = methods.contains(&"closing");
+        self
     }
 
     pub fn arm(&mut self, a: &ArmState) {
@@ -134,8 +146,10 @@ impl Tracker {
 
     fn sample(&self, hand: HandState, arm: ArmState) -> Sample {
         let (trial_id, kind, closing) = match &self.trial {
-            Some(t) => (t.id, t.kind, t.trace.features()),
-            None => (0, self.kind, ClosingTrace::new().features()),
+            Some(t) if self.closing_features => (t.id, t.kind, t.trace.features()),
+            Some(t) => (t.id, t.kind, [0.0; CLOSING_FEATURES]),
+            None if self.closing_features => (0, self.kind, ClosingTrace::new().features()),
+            None => (0, self.kind, [0.0; CLOSING_FEATURES]),
         };
         Sample {
             robot: self.robot.clone(),

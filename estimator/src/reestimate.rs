@@ -157,6 +157,7 @@ struct ReadSide {
 fn read_windows(
     input: &Path,
     kind: handful_core::msg::ObjectKind,
+    methods: &[&str],
     to_estimate: std::sync::mpsc::SyncSender<Window>,
 ) -> anyhow::Result<ReadSide> {
     let mut robots: Vec<RobotName> = Vec::new();
@@ -175,7 +176,7 @@ fn read_windows(
             Some(r) => r,
             None => {
                 robots.push(m.robot.clone());
-                trackers.push(Tracker::new(m.robot.as_str(), kind, 1));
+                trackers.push(Tracker::new(m.robot.as_str(), kind, 1).for_methods(methods));
                 robots.len() - 1
             }
         };
@@ -390,7 +391,7 @@ fn copy_one(
     let (to_write, estimated) = std::sync::mpsc::sync_channel::<Window>(WINDOWS_IN_FLIGHT);
     let kind = model.card.object_kind;
     std::thread::scope(|scope| {
-        let reading = scope.spawn(move || read_windows(input, kind, to_estimate));
+        let reading = scope.spawn(move || read_windows(input, kind, methods, to_estimate));
         let writing = scope.spawn(move || {
             let mut written = Written::default();
             for window in estimated {
@@ -474,7 +475,8 @@ pub fn reestimate(
         let session = head.session.clone().unwrap_or_else(|| {
             SessionInfo::new("unknown".parse().expect("a valid name"), "unknown", None)
         });
-        let w = TrialLogWriter::create(&output, session, Compression::default())
+        // Compressed on the writing stage's own thread (0 zstd workers).
+        let w = TrialLogWriter::create_with(&output, session, Compression::default(), Some(0))
             .map_err(|e| anyhow::anyhow!("{}: {e}", output.display()))?;
         let Copied {
             read,

@@ -248,7 +248,8 @@ pub fn serve(
         let receivers: Vec<_> = robots
             .iter()
             .map(|robot| {
-                let tracker = Tracker::new(robot.as_str(), model.card.object_kind, req.every);
+                let tracker = Tracker::new(robot.as_str(), model.card.object_kind, req.every)
+                    .for_methods(&req.methods);
                 let (queue, hands, ready, done) = (&queue, &hands, &ready, &receivers_done);
                 scope.spawn(move || {
                     let r = receive(robot, tracker, queue, hands, ready, stop);

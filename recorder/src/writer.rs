@@ -71,6 +71,20 @@ impl TrialLogWriter<BufWriter<File>> {
         session: SessionInfo,
         compression: Compression,
     ) -> Result<Self, WriteError> {
+        Self::create_with(path, session, compression, None)
+    }
+
+    /// [`TrialLogWriter::create`] with `compression_threads` zstd worker
+    /// threads (None: the mcap crate's default, one per core; 0: on the
+    /// writing thread). A chunk's compression is waited for when the
+    /// chunk closes either way, so a writer that has a thread of its own
+    /// (`handful reestimate`'s) saves the hand-over by compressing there.
+    pub fn create_with(
+        path: &Path,
+        session: SessionInfo,
+        compression: Compression,
+        compression_threads: Option<u32>,
+    ) -> Result<Self, WriteError> {
         // Never over an existing recording: what is recorded stays.
         let file = File::options()
             .write(true)
@@ -83,18 +97,35 @@ impl TrialLogWriter<BufWriter<File>> {
                     error,
                 },
             })?;
-        Self::new(BufWriter::new(file), session, compression)
+        Self::new_with(
+            BufWriter::new(file),
+            session,
+            compression,
+            compression_threads,
+        )
     }
 }
 
 impl<W: Write + Seek> TrialLogWriter<W> {
     pub fn new(w: W, session: SessionInfo, compression: Compression) -> Result<Self, WriteError> {
-        let mut mcap = mcap::WriteOptions::new()
+        Self::new_with(w, session, compression, None)
+    }
+
+    fn new_with(
+        w: W,
+        session: SessionInfo,
+        compression: Compression,
+        compression_threads: Option<u32>,
+    ) -> Result<Self, WriteError> {
+        let mut options = mcap::WriteOptions::new()
             .profile(PROFILE)
             .library(format!("handful {}", env!("CARGO_PKG_VERSION")))
             .compression(compression.to_mcap())
-            .chunk_size(Some(CHUNK_SIZE))
-            .create(w)?;
+            .chunk_size(Some(CHUNK_SIZE));
+        if let Some(n) = compression_threads {
+            options = options.compression_threads(n);
+        }
+        let mut mcap = options.create(w)?;
         mcap.write_metadata(&mcap::records::Metadata {
             name: SESSION_METADATA.into(),
             metadata: session.to_metadata(),
