@@ -27,6 +27,9 @@ use crate::ensemble::ModelError;
 use crate::live::{estimate, TrackError, Tracker, Work};
 use crate::model::Model;
 
+/// Longest sleep between two looks at the ports with nothing announced.
+const WAKE_TIMEOUT: Duration = Duration::from_millis(5);
+
 #[derive(Clone, Debug)]
 pub struct ServeRequest {
     pub model: PathBuf,
@@ -144,10 +147,11 @@ fn receive(
             node.subscriber::<TrialEvent>()?,
             node.subscriber::<HandState>()?,
             node.subscriber::<ArmState>()?,
+            node.wake()?,
             node,
         ))
     })();
-    let (events, hand, arm, _node) = match ports {
+    let (events, hand, arm, wake, _node) = match ports {
         Ok(p) => {
             ready.lock().unwrap_or_else(|e| e.into_inner()).push(Ok(()));
             p
@@ -211,7 +215,9 @@ fn receive(
             break;
         }
         if drained == 0 {
-            std::thread::sleep(Duration::from_micros(50));
+            // Asleep until a publisher of the robot sends (the timeout
+            // only bounds the wait should a wake-up be lost).
+            wake.wait(WAKE_TIMEOUT)?;
         }
     }
     Ok(())

@@ -59,8 +59,12 @@ pub struct TopicReport {
 const INBOUND_QUEUE: usize = 4096;
 
 /// How long a gateway direction keeps polling after its last message
-/// before it rests (blocks or sleeps).
+/// before it rests (blocks, or sleeps on the robot's wake service).
 const SPIN_AFTER_TRAFFIC: Duration = Duration::from_millis(5);
+
+/// Longest rest of the outbound direction between two looks at the ports
+/// with nothing announced on the robot's wake service.
+const WAKE_TIMEOUT: Duration = Duration::from_millis(5);
 
 /// A sample from Zenoh and the topic it came on.
 struct Inbound {
@@ -300,6 +304,7 @@ pub fn run_gateway(
                 subscribe::<CountEstimate>(session, robot, &queue)?,
                 subscribe::<SceneState>(session, robot, &queue)?,
             ];
+            let wake = node.wake()?;
             ready(&counts);
             let mut idle_since = Instant::now();
             while !stop.load(Ordering::Relaxed) {
@@ -311,8 +316,11 @@ pub fn run_gateway(
                 if moved > 0 {
                     idle_since = Instant::now();
                 } else if idle_since.elapsed() > SPIN_AFTER_TRAFFIC {
-                    // Idle for a while: poll gently. While busy, spin.
-                    std::thread::sleep(Duration::from_micros(200));
+                    // Idle for a while: asleep until a publisher of the
+                    // robot sends (the timeout bounds the wait should a
+                    // wake-up be lost, and lets `stop` be seen). While
+                    // busy, spin: a wake-up costs tens of microseconds.
+                    wake.wait(WAKE_TIMEOUT)?;
                 } else {
                     std::thread::yield_now();
                 }

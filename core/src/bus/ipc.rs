@@ -229,9 +229,75 @@ impl IpcNode {
             service: service.clone(),
             why: format!("{e:?}"),
         })?;
+        let (wake_service, wake_factory) = self.wake_service()?;
+        let wake = wake_factory
+            .notifier_builder()
+            .create()
+            .map_err(|e| IpcError::Port {
+                port: "notifier",
+                service: wake_service,
+                why: format!("{e:?}"),
+            })?;
         Ok(IpcPublisher {
             port,
             stats: crate::bus::stats::topic(M::TOPIC.path()),
+            service,
+            wake,
+            _factory: factory,
+            _wake_factory: wake_factory,
+        })
+    }
+
+    /// The robot's wake-up event service, `handful/<robot>/wake`: every
+    /// handful publisher notifies it after a send that reached a
+    /// subscriber, so a reader of several topics can sleep until there is
+    /// something to read instead of polling ([`IpcWake`]).
+    fn wake_service(
+        &self,
+    ) -> Result<
+        (
+            String,
+            iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+        ),
+        IpcError,
+    > {
+        let key = format!("handful/{}/wake", self.robot);
+        let err = |why: String| IpcError::Service {
+            service: key.clone(),
+            why,
+        };
+        let name = ServiceName::new(&key).map_err(|e| err(format!("{e:?}")))?;
+        let l = self.limits;
+        let factory = self
+            .node
+            .service_builder(&name)
+            .event()
+            // Every publisher of every topic notifies: five topics' worth.
+            .max_notifiers(l.max_publishers * 5)
+            .max_listeners(l.max_subscribers)
+            .max_nodes(l.max_nodes)
+            .open_or_create()
+            .map_err(|e| {
+                err(format!(
+                    "{e:?} (another program may hold this name with other settings)"
+                ))
+            })?;
+        Ok((key, factory))
+    }
+
+    /// A wake-up listener for this robot's topics (see [`IpcWake`]).
+    pub fn wake(&self) -> Result<IpcWake, IpcError> {
+        let (service, factory) = self.wake_service()?;
+        let listener = factory
+            .listener_builder()
+            .create()
+            .map_err(|e| IpcError::Port {
+                port: "listener",
+                service: service.clone(),
+                why: format!("{e:?}"),
+            })?;
+        Ok(IpcWake {
+            listener,
             service,
             _factory: factory,
         })
@@ -262,7 +328,9 @@ pub struct IpcPublisher<M: Message> {
     port: iceoryx2::port::publisher::Publisher<ipc::Service, M, ()>,
     service: String,
     stats: Arc<TopicStats>,
+    wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
     _factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, M, ()>,
+    _wake_factory: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
 }
 
 impl<M: Message> IpcPublisher<M> {
@@ -282,6 +350,14 @@ impl<M: Message> IpcPublisher<M> {
             .send()
             .map_err(|e| io(format!("send: {e:?}")))?;
         self.stats.add_sent(1);
+        if delivered > 0 {
+            // A reader that sleeps on the robot's wake service looks now.
+            // The message is delivered already: a failed wake-up only
+            // delays it to the reader's next look, so it is not an error.
+            if let Err(e) = self.wake.notify() {
+                tracing::debug!(service = %self.service, "wake-up not sent: {e:?}");
+            }
+        }
         Ok(delivered)
     }
 
@@ -292,6 +368,33 @@ impl<M: Message> IpcPublisher<M> {
     /// This port's id, as the samples it sends carry it.
     pub fn id(&self) -> iceoryx2::identifiers::UniquePublisherId {
         self.port.id()
+    }
+}
+
+/// Sleeps until a handful publisher of the robot sent something (or a
+/// time has passed): what a process that reads several topics waits on
+/// between looks, instead of polling. A wake-up sent while the reader was
+/// busy is kept and ends the next wait at once, so nothing is missed by
+/// draining first and waiting after.
+pub struct IpcWake {
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    service: String,
+    _factory: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+}
+
+impl IpcWake {
+    /// Waits at most `timeout` for a wake-up; true if one came (every one
+    /// pending is taken). A signal (SIGINT, SIGHUP) ends the wait early,
+    /// as a wake-up does, so the caller sees its stop or reload flag.
+    pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
+        match self.listener.timed_wait(|_| {}, timeout) {
+            Ok(n) => Ok(n > 0),
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(true),
+            Err(e) => Err(IpcError::Io {
+                service: self.service.clone(),
+                why: format!("wait: {e:?}"),
+            }),
+        }
     }
 }
 
@@ -405,5 +508,45 @@ impl crate::sink::MessageSink for IpcSink {
     fn scene_state(&mut self, m: &crate::msg::SceneState) {
         let r = self.scene.send(m);
         self.done(r);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::HandState;
+
+    #[test]
+    fn a_send_wakes_the_robots_listener_and_a_quiet_wait_times_out() {
+        // A domain of this test's own (the process id keeps parallel runs apart).
+        let host = format!("wake{}", std::process::id());
+        let robot: RobotName = "waketest".parse().unwrap();
+        let node = IpcNode::in_domain(&robot, "wake-test", &host).unwrap();
+        let publisher = node.publisher::<HandState>(Delivery::Latest).unwrap();
+        let subscriber = node.subscriber::<HandState>().unwrap();
+        let wake = node.wake().unwrap();
+        // Whatever port creation announced, taken.
+        while wake.wait(Duration::from_millis(20)).unwrap() {}
+        let started = std::time::Instant::now();
+        assert!(
+            !wake.wait(Duration::from_millis(30)).unwrap(),
+            "nothing was sent"
+        );
+        assert!(started.elapsed() >= Duration::from_millis(25));
+        let h = HandState {
+            seq: 7,
+            ..HandState::default()
+        };
+        assert_eq!(publisher.send(&h).unwrap(), 1);
+        // Sent before the wait began: the wake-up was kept for it.
+        assert!(
+            wake.wait(Duration::from_secs(2)).unwrap(),
+            "the send woke no one"
+        );
+        assert_eq!(subscriber.receive().unwrap().map(|h| h.seq), Some(7));
+        // A send no subscriber gets wakes no one.
+        drop(subscriber);
+        assert_eq!(publisher.send(&h).unwrap(), 0);
+        assert!(!wake.wait(Duration::from_millis(30)).unwrap());
     }
 }
