@@ -33,7 +33,7 @@ pub const METHODS: [Method; 4] = [
 pub struct DemoRequest {
     /// The handful binary the processes run.
     pub exe: PathBuf,
-    /// The run directory (default runs/<UTC timestamp>).
+    /// The run directory (default `runs/<UTC timestamp>`).
     pub out: Option<PathBuf>,
     pub objects: ObjectKind,
     pub trials: u64,

@@ -121,7 +121,7 @@ impl From<Endpoint> for String {
 /// Where a process meets the others.
 #[derive(Clone, Debug, PartialEq, clap::Args, Serialize)]
 pub struct BusArgs {
-    /// Robot name: the <robot> in every topic handful/<robot>/<topic>.
+    /// Robot name: ROBOT in every topic handful/ROBOT/TOPIC.
     #[arg(
         long,
         default_value = "sim",

@@ -1,6 +1,6 @@
 //! The message schema: every message handful sends, defined once.
 //!
-//! Each message is declared with [`message!`], which gives it, from that one
+//! Each message is declared with `message!`, which gives it, from that one
 //! definition: serde JSON (the wire format on Zenoh and in MCAP), a JSON
 //! Schema (schemars) whose `$id` carries the schema name and version, a
 //! `#[repr(C)]` layout that iceoryx2 sends zero-copy (`ZeroCopySend`, with
@@ -26,7 +26,7 @@ pub const COUNT_CLASSES: usize = 5;
 /// Most objects a [`SceneState`] can describe.
 pub const MAX_SCENE_OBJECTS: usize = 256;
 
-/// What every message type offers, derived by [`message!`].
+/// What every message type offers, derived by `message!`.
 pub trait Message:
     Serialize + DeserializeOwned + JsonSchema + ZeroCopySend + Copy + std::fmt::Debug + 'static
 {

@@ -9,7 +9,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// Every topic handful publishes. Each is carried by exactly one message
-/// type (see [`crate::msg::MESSAGES`]).
+/// type (see [`crate::msg::MessageInfo::for_topic`]).
 #[derive(
     Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema, clap::ValueEnum,
 )]

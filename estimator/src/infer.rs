@@ -2,8 +2,10 @@
 //! time. Why not candle here: its matrix products take another summation
 //! order for one row than for many, so a frame estimated live (alone) and
 //! the same frame re-estimated offline (in a batch) differed in the last
-//! bits. Here every frame goes through the same loops whatever the batch,
-//! so live and offline agree bit for bit; and one frame costs no tensor
+//! bits. Here every output of every frame is its own chain of fused
+//! multiply-adds in a fixed order (`Dense`, `Conv3` below), whatever the
+//! batch and whichever kernel runs it (AVX-512, AVX2 + FMA, plain), so live
+//! and offline agree bit for bit; and one frame costs no tensor
 //! allocations. Training stays in candle; this reads its weights (equal to
 //! candle's outputs to float rounding, tested).
 
@@ -15,7 +17,8 @@ use crate::autoencoder::{Autoencoder, GridConv};
 use crate::ensemble::{raw_inputs, Ensemble, Normaliser, PartOutputs};
 use crate::mlp::Mlp;
 
-/// Outputs summed side by side: four AVX registers of eight lanes.
+/// Outputs summed side by side: four AVX2 registers of eight lanes, or
+/// two AVX-512 registers of sixteen.
 const GROUP: usize = 32;
 
 /// A layer `y = W x + b`, summed output by output in input order:
@@ -24,7 +27,7 @@ const GROUP: usize = 32;
 /// in hardware and in the C library's `fmaf`). Every output is
 /// its own running sum, so it can be one lane of a vector register, of any
 /// width, beside other outputs and other frames, and give the same bits:
-/// one frame live and a thousand offline, with AVX2 or without.
+/// one frame live and a thousand offline, with AVX-512, AVX2 or neither.
 #[derive(Clone, Debug)]
 struct Dense {
     /// `W` transposed: row `i` holds input `i`'s weight into each output,

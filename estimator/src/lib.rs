@@ -10,7 +10,7 @@
 //! averaged); and ours, [`closing`] (boosted trees, [`gbdt`], on the
 //! closing phase). [`samples`] reads labelled trials, [`train`] fits a
 //! [`model`] directory, [`evaluate`] computes the paper's tables, [`plots`]
-//! draws them, [`bench`] times all of it against PyTorch.
+//! draws them, [`mod@bench`] times all of it against PyTorch.
 
 pub mod autoencoder;
 pub mod bench;

@@ -2,7 +2,7 @@
 //! that a source keeps up to date (the simulator's). Any RTDE client
 //! connects to it as to a real e-Series controller: protocol version 2,
 //! controller version 5.x, output recipes over the variables of
-//! [`rtde::OUTPUTS`] (anything else answers NOT_FOUND), start, pause, data
+//! [`crate::ur::rtde::OUTPUTS`] (anything else answers NOT_FOUND), start, pause, data
 //! packages at the asked frequency (at most 500 Hz).
 
 use std::io::{ErrorKind, Read, Write};
