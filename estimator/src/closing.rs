@@ -310,11 +310,13 @@ impl ClosingModel {
 
     /// Calibrated distributions and expected counts of `rows`.
     pub fn predict(&self, rows: &[Vec<f32>]) -> Vec<([f32; COUNT_CLASSES], f64)> {
-        rows.iter()
-            .map(|r| {
-                let p = calibrated(&self.classes.scores(r), self.card.temperature);
-                (p, self.count.predict(r)[0].max(0.0))
-            })
+        // Tree by tree over all the rows (the same bits as row by row).
+        let classes = self.classes.scores_many(rows);
+        let counts = self.count.predict_many(rows);
+        classes
+            .iter()
+            .zip(counts)
+            .map(|(c, n)| (calibrated(c, self.card.temperature), n[0].max(0.0)))
             .collect()
     }
 
@@ -365,5 +367,44 @@ impl ClosingModel {
             classes: f.classes,
             card,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn many_rows_tree_by_tree_give_each_rows_own_bits() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/ball");
+        let model = crate::model::Model::open(&dir).unwrap();
+        let c = &model.closing;
+        let mut v = 0x51ed_2701_u64;
+        let rows: Vec<Vec<f32>> = (0..9)
+            .map(|_| {
+                (0..CLOSING_INPUTS)
+                    .map(|_| {
+                        v ^= v << 13;
+                        v ^= v >> 7;
+                        v ^= v << 17;
+                        (v % 4001) as f32 / 1000.0 - 2.0
+                    })
+                    .collect()
+            })
+            .collect();
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for m in [&c.count, &c.classes] {
+            let many = m.scores_many(&rows);
+            let each = m.predict_many(&rows);
+            for (r, row) in rows.iter().enumerate() {
+                assert_eq!(bits(&many[r]), bits(&m.scores(row)));
+                assert_eq!(bits(&each[r]), bits(&m.predict(row)));
+            }
+        }
+        // And the model's batch is each row's own answer.
+        let all = c.predict(&rows);
+        for (row, p) in rows.iter().zip(&all) {
+            assert_eq!(c.predict(std::slice::from_ref(row))[0], *p);
+        }
     }
 }

@@ -408,6 +408,31 @@ impl Gbdt {
         s
     }
 
+    /// [`Gbdt::scores`] of many rows, tree by tree: each tree is walked
+    /// for every row while it is in cache (row by row, the whole forest
+    /// streamed through the cache for each row). Each row's scores add the
+    /// same leaves in the same order as one row alone: the same bits.
+    pub fn scores_many<R: AsRef<[f32]>>(&self, rows: &[R]) -> Vec<Vec<f64>> {
+        let mut s: Vec<Vec<f64>> = rows.iter().map(|_| self.base.clone()).collect();
+        for round in &self.trees {
+            for (o, t) in round.iter().enumerate() {
+                for (s, x) in s.iter_mut().zip(rows) {
+                    s[o] += t.predict(x.as_ref());
+                }
+            }
+        }
+        s
+    }
+
+    /// [`Gbdt::predict`] of many rows (the same bits as one at a time).
+    pub fn predict_many<R: AsRef<[f32]>>(&self, rows: &[R]) -> Vec<Vec<f64>> {
+        let s = self.scores_many(rows);
+        match self.loss {
+            Loss::Squared => s,
+            Loss::Softmax(_) => s.iter().map(|s| softmax(s)).collect(),
+        }
+    }
+
     /// Squared loss: the prediction; softmax: the class probabilities.
     pub fn predict(&self, x: &[f32]) -> Vec<f64> {
         let s = self.scores(x);

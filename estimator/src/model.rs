@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use handful_core::msg::{CountEstimate, Method, ObjectKind, COUNT_CLASSES};
 
-use crate::closing::{closing_inputs, ClosingCard, ClosingModel, CLOSING_FEATURES};
+use crate::closing::{closing_inputs, ClosingCard, ClosingModel};
 use crate::ensemble::{regression_distribution, Ensemble, ModelError};
 use crate::evaluate::TrialEstimates;
 use crate::force::ForceRegression;
@@ -268,11 +268,22 @@ impl Model {
         } else {
             Vec::new()
         };
+        // The volume bound of each sample, once for both methods that use
+        // it (a convex hull per frame).
+        let bounds: Vec<f64> = if want("closing") {
+            inputs
+                .iter()
+                .map(|i| self.volume.bound(&i.hand.joints))
+                .collect()
+        } else {
+            Vec::new()
+        };
         let closing = if want("closing") {
             let closing_rows: Vec<Vec<f32>> = samples
                 .iter()
                 .zip(&inputs)
-                .map(|(s, i)| self.closing_row(i, &s.closing))
+                .zip(&bounds)
+                .map(|((s, i), b)| closing_inputs(&i.hand, &i.arm, *b, &s.closing))
                 .collect();
             self.closing.predict(&closing_rows)
         } else {
@@ -294,7 +305,11 @@ impl Model {
                     est.insert("force_after", f.estimate(&after));
                 }
                 if want("volume") {
-                    est.insert("volume", self.volume.estimate(input));
+                    let e = match bounds.get(i) {
+                        Some(b) => self.volume.estimate_from(input, || *b),
+                        None => self.volume.estimate(input),
+                    };
+                    est.insert("volume", e);
                 }
                 if let Some(p) = probs.get(i) {
                     let valid = ok[i] && p.all_finite();
@@ -332,11 +347,6 @@ impl Model {
                 }
             })
             .collect())
-    }
-
-    fn closing_row(&self, input: &TrialInput, closing: &[f32; CLOSING_FEATURES]) -> Vec<f32> {
-        let bound = self.volume.bound(&input.hand.joints);
-        closing_inputs(&input.hand, &input.arm, bound, closing)
     }
 }
 

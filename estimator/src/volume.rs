@@ -90,12 +90,17 @@ impl Estimator for VolumeBound {
     /// The estimate is the whole number of objects that fit: the bound,
     /// rounded down (count is capped at 4 = ">= 4"; `expected` is not).
     fn estimate(&self, input: &TrialInput) -> CountEstimate {
+        self.estimate_from(input, || self.bound(&input.hand.joints))
+    }
+}
+
+impl VolumeBound {
+    /// [`Estimator::estimate`] with the bound of `input`'s joints computed
+    /// by `bound` (a caller that has it already, for the closing method's
+    /// inputs, passes it on instead of building the hull twice).
+    pub fn estimate_from(&self, input: &TrialInput, bound: impl FnOnce() -> f64) -> CountEstimate {
         let valid = finite_inputs(input) && input.object_kind == self.object_kind;
-        let bound = if valid {
-            self.bound(&input.hand.joints)
-        } else {
-            f64::NAN
-        };
+        let bound = if valid { bound() } else { f64::NAN };
         let mut e = point_estimate(Method::Volume, "volume", input, bound.floor(), valid);
         e.volume_bound = if valid {
             Maybe::some(bound)
