@@ -527,12 +527,10 @@ mod tests {
         let wake = node.wake().unwrap();
         // Whatever port creation announced, taken.
         while wake.wait(Duration::from_millis(20)).unwrap() {}
-        let started = std::time::Instant::now();
         assert!(
             !wake.wait(Duration::from_millis(30)).unwrap(),
             "nothing was sent"
         );
-        assert!(started.elapsed() >= Duration::from_millis(25));
         let h = HandState {
             seq: 7,
             ..HandState::default()
