@@ -99,6 +99,22 @@ pub fn remove_dead_nodes(config: &iceoryx2::config::Config) -> usize {
     removed
 }
 
+/// The iceoryx2 name of the service `key`.
+fn service_name(key: &str) -> Result<ServiceName, IpcError> {
+    ServiceName::new(key).map_err(|e| IpcError::Service {
+        service: key.to_string(),
+        why: format!("{e:?}"),
+    })
+}
+
+/// Why service `key` did not open, as the user can act on it.
+fn not_opened(key: &str, e: impl std::fmt::Debug) -> IpcError {
+    IpcError::Service {
+        service: key.to_string(),
+        why: format!("{e:?} (another program may hold this name with other settings)"),
+    }
+}
+
 pub struct IpcNode {
     node: Node<ipc::Service>,
     config: iceoryx2::config::Config,
@@ -164,11 +180,7 @@ impl IpcNode {
         IpcError,
     > {
         let key = M::TOPIC.key(&self.robot);
-        let err = |why: String| IpcError::Service {
-            service: key.clone(),
-            why,
-        };
-        let name = ServiceName::new(&key).map_err(|e| err(format!("{e:?}")))?;
+        let name = service_name(&key)?;
         let l = self.limits;
         let factory = self
             .node
@@ -181,11 +193,7 @@ impl IpcNode {
             .max_subscribers(l.max_subscribers)
             .max_nodes(l.max_nodes)
             .open_or_create()
-            .map_err(|e| {
-                err(format!(
-                    "{e:?} (another program may hold this name with other settings)"
-                ))
-            })?;
+            .map_err(|e| not_opened(&key, e))?;
         Ok((key, factory))
     }
 
@@ -262,11 +270,7 @@ impl IpcNode {
         IpcError,
     > {
         let key = format!("handful/{}/wake", self.robot);
-        let err = |why: String| IpcError::Service {
-            service: key.clone(),
-            why,
-        };
-        let name = ServiceName::new(&key).map_err(|e| err(format!("{e:?}")))?;
+        let name = service_name(&key)?;
         let l = self.limits;
         let factory = self
             .node
@@ -277,11 +281,7 @@ impl IpcNode {
             .max_listeners(l.max_subscribers)
             .max_nodes(l.max_nodes)
             .open_or_create()
-            .map_err(|e| {
-                err(format!(
-                    "{e:?} (another program may hold this name with other settings)"
-                ))
-            })?;
+            .map_err(|e| not_opened(&key, e))?;
         Ok((key, factory))
     }
 
