@@ -133,6 +133,28 @@ fn ok_in(ns: &str, host: &str, args: &[&str]) -> std::process::Output {
     out
 }
 
+/// `handful label` of `robot`'s trial `trial` from namespace `ns`, over
+/// its host's Zenoh endpoint `endpoint`.
+fn label_in(ns: &str, host: &str, robot: &str, trial: u64, count: u32, endpoint: &str) {
+    let (trial, count) = (trial.to_string(), count.to_string());
+    ok_in(
+        ns,
+        host,
+        &[
+            "label",
+            "--robot",
+            robot,
+            "--trial",
+            &trial,
+            "--count",
+            &count,
+            "-e",
+            endpoint,
+            "--no-multicast-scouting",
+        ],
+    );
+}
+
 /// `handful inspect --json` of a one-file recording: its report.
 fn inspect(file: &std::path::Path) -> serde_json::Value {
     let out = handful(&["inspect", file.to_str().unwrap(), "--json"]);
@@ -291,22 +313,7 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
 
     // A label from the far side: B's recorder takes it, and it crosses
     // back to the bridge's host.
-    ok_in(
-        b,
-        &host_b,
-        &[
-            "label",
-            "--robot",
-            &robot,
-            "--trial",
-            "1",
-            "--count",
-            "3",
-            "-e",
-            local_b,
-            "--no-multicast-scouting",
-        ],
-    );
+    label_in(b, &host_b, &robot, 1, 3, local_b);
 
     // Wait for the recorder to have everything, then stop all cleanly.
     std::thread::sleep(Duration::from_secs(1));
@@ -877,22 +884,7 @@ fn a_slow_stalling_link_loses_nothing() {
     let bridge = ok_in(a, &host_a, &bridge_args);
     let bridge: serde_json::Value = serde_json::from_slice(&bridge.stdout).unwrap();
     let published = bridge["messages"].as_u64().unwrap();
-    ok_in(
-        b,
-        &host_b,
-        &[
-            "label",
-            "--robot",
-            &robot,
-            "--trial",
-            "1",
-            "--count",
-            "2",
-            "-e",
-            local_b,
-            "--no-multicast-scouting",
-        ],
-    );
+    label_in(b, &host_b, &robot, 1, 2, local_b);
     // Past the last stall and the delay.
     std::thread::sleep(Duration::from_secs(3));
     let report = finish(rec);
