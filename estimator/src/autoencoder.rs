@@ -53,12 +53,13 @@ pub fn pad_image(kind: PadKind, cells: &[f64; CELLS_PER_PAD]) -> [f32; CELLS_PER
 pub const CODE: usize = 6;
 
 /// A 3x3, stride 1, padding 1 convolution (or transposed convolution) on
-/// a fixed `h` x `w` grid, computed as one matrix product: on grids this
-/// small the whole layer is a (c_in h w) x (c_out h w) matrix gathered from
-/// the kernel, which is several times faster to train than im2col per
-/// call. Weights are stored as candle's conv2d (c_out, c_in, 3, 3) and
-/// conv_transpose2d (c_in, c_out, 3, 3) store them, with the same names,
-/// and the result equals theirs (tested).
+/// a fixed `h` x `w` grid. Trained as a direct convolution
+/// ([`crate::padconv`]); for inference the whole layer is one
+/// (c_in h w) x (c_out h w) matrix gathered from the kernel
+/// ([`GridConv::freeze`], [`GridConv::dense`]). Weights are stored as
+/// candle's conv2d (c_out, c_in, 3, 3) and conv_transpose2d (c_in, c_out,
+/// 3, 3) store them, with the same names, and both forms equal theirs
+/// (tested).
 pub struct GridConv {
     weight: Tensor,
     bias: Tensor,
@@ -68,6 +69,7 @@ pub struct GridConv {
     c_in: usize,
     c_out: usize,
     cells: usize,
+    transposed: bool,
     /// The layer matrix, once the weights are final ([`GridConv::freeze`]):
     /// inference then skips the gather.
     frozen: std::sync::OnceLock<Tensor>,
@@ -124,6 +126,7 @@ impl GridConv {
             c_in,
             c_out,
             cells,
+            transposed,
             frozen: std::sync::OnceLock::new(),
         })
     }
@@ -169,18 +172,20 @@ impl GridConv {
         Ok(())
     }
 
-    /// (batch, c_in, h, w) -> (batch, c_out, h, w).
+    /// (batch, c_in, h, w) -> (batch, c_out, h, w): while training the
+    /// direct convolution ([`crate::padconv`]), once frozen the layer
+    /// matrix (one product, no gradients wanted).
     pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
         let (b, c, h, w) = x.dims4()?;
         debug_assert_eq!((c, h * w), (self.c_in, self.cells));
-        let m = match self.frozen.get() {
-            Some(m) => m.clone(),
-            None => self.matrix()?,
-        };
-        let y = x.reshape((b, self.c_in * self.cells))?.matmul(&m)?;
-        y.reshape((b, self.c_out, self.cells))?
-            .broadcast_add(&self.bias.reshape((1, self.c_out, 1))?)?
-            .reshape((b, self.c_out, h, w))
+        match self.frozen.get() {
+            Some(m) => x
+                .reshape((b, self.c_in * self.cells))?
+                .matmul(m)?
+                .reshape((b, self.c_out, h, w))?
+                .broadcast_add(&self.bias.reshape((1, self.c_out, 1, 1))?),
+            None => crate::padconv::pad_conv(x, &self.weight, &self.bias, self.transposed),
+        }
     }
 }
 

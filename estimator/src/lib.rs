@@ -26,6 +26,7 @@ pub mod infer;
 pub mod live;
 pub mod mlp;
 pub mod model;
+pub mod padconv;
 pub mod plots;
 pub mod reestimate;
 pub mod samples;

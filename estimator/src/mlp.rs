@@ -6,7 +6,7 @@
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{linear, Linear, Module, Optimizer, ParamsAdamW, VarBuilder, VarMap};
-use rand::{Rng, SeedableRng};
+use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// The hidden widths of the paper's classifiers.
@@ -80,15 +80,37 @@ impl DropoutMasks {
         }
         let keep = 1.0 - p;
         let n = h.elem_count();
-        let mask: Vec<f32> = (0..n)
-            .map(|_| {
-                if self.rng.random::<f32>() < keep {
-                    1.0 / keep
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let scale = 1.0 / keep;
+        // A unit is kept when its random byte is below keep x 256: one
+        // draw of the stream serves eight units (exact for keep a multiple
+        // of 1/256, as the paper's 0.5; otherwise a 32-bit draw each).
+        let bytes = keep * 256.0;
+        let mask: Vec<f32> = if bytes.fract() == 0.0 {
+            let below = bytes as u32;
+            let mut mask = Vec::with_capacity(n);
+            while mask.len() < n {
+                let draw = self.rng.next_u64().to_le_bytes();
+                let take = (n - mask.len()).min(8);
+                mask.extend(draw[..take].iter().map(|b| {
+                    if u32::from(*b) < below {
+                        scale
+                    } else {
+                        0.0
+                    }
+                }));
+            }
+            mask
+        } else {
+            (0..n)
+                .map(|_| {
+                    if self.rng.random::<f32>() < keep {
+                        scale
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        };
         h * Tensor::from_vec(mask, h.shape(), h.device())?
     }
 }
@@ -305,4 +327,43 @@ pub fn predict(model: &Mlp, x: &[Vec<f32>]) -> candle_core::Result<Vec<Vec<f32>>
     let xb = Tensor::from_vec(flat, (x.len(), inputs), &Device::Cpu)?;
     let probs = candle_nn::ops::softmax_last_dim(&model.forward(&xb, None)?)?;
     probs.to_vec2::<f32>()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each unit is kept (scaled by 1 / keep) or dropped, about `keep` of
+    /// them kept, the same masks from the same seed: by bytes for the
+    /// paper's 0.5, by 32-bit draws otherwise.
+    #[test]
+    fn dropout_keeps_its_share_scaled_and_repeats_from_a_seed() {
+        let h = Tensor::ones((500, 37), DType::F32, &Device::Cpu).unwrap();
+        for p in [0.5f32, 0.3] {
+            let keep = 1.0 - p;
+            let masked = |seed| {
+                DropoutMasks::new(seed)
+                    .apply(&h, p)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1::<f32>()
+                    .unwrap()
+            };
+            let m = masked(3);
+            assert!(m.iter().all(|v| *v == 0.0 || *v == 1.0 / keep), "{p}");
+            let kept = m.iter().filter(|v| **v > 0.0).count() as f32 / m.len() as f32;
+            assert!(
+                (kept - keep).abs() < 0.02,
+                "kept {kept} of units with p {p}"
+            );
+            assert_eq!(m, masked(3));
+            assert_ne!(m, masked(4));
+        }
+        let same = DropoutMasks::new(1).apply(&h, 0.0).unwrap();
+        assert_eq!(
+            same.sum_all().unwrap().to_scalar::<f32>().unwrap(),
+            500.0 * 37.0
+        );
+    }
 }
