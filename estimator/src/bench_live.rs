@@ -60,7 +60,6 @@ fn time_path(
     let arms = node.publisher::<ArmState>(Delivery::Reliable)?;
     let estimates = node.subscriber::<CountEstimate>()?;
     let period = Duration::from_secs_f64(1.0 / rate_hz);
-    let t0 = Instant::now();
     let mut sent: HashMap<u64, Instant> = HashMap::new();
     let mut latencies = Vec::with_capacity(frames);
     // Warm-up until estimates come back (routes, first-call costs).
@@ -90,6 +89,10 @@ fn time_path(
     }
     std::thread::sleep(Duration::from_millis(200));
     while estimates.receive()?.is_some() {}
+    // The schedule starts now: from before the warm-up, the first frames
+    // would be overdue and go out in one burst (which the median hid and
+    // the 99th percentile measured).
+    let t0 = Instant::now();
     for i in 0..frames {
         let due = t0 + period * i as u32;
         while Instant::now() < due {
