@@ -590,6 +590,10 @@ enum BenchCommand {
     /// estimator process, on one host and across two; the re-estimation
     /// rate over recordings.
     Live(BenchLiveArgs),
+    /// The far side of `bench live`'s raw iceoryx2 reference (started by
+    /// it): answers pings until told to stop.
+    #[command(hide = true)]
+    LiveEcho(BenchLiveEchoArgs),
     /// Many robots (synthetic sources here, at a fixed rate) into one
     /// recorder and one estimator process: loss counted in the file,
     /// estimate latency, memory and CPU.
@@ -627,6 +631,13 @@ struct BenchViewArgs {
     dir: PathBuf,
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Args)]
+struct BenchLiveEchoArgs {
+    /// Service name prefix (`<service>/ping`, `/pong`, `/wake`).
+    #[arg(long)]
+    service: String,
 }
 
 #[derive(Args)]
@@ -1182,6 +1193,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out: a.out,
             };
             print(&handful_estimator::bench_live::bench_live(&req)?, a.json)
+        }
+        Command::Bench(BenchCommand::LiveEcho(a)) => {
+            handful_core::bus::round_trip::echo(
+                &a.service,
+                std::time::Duration::from_secs(30),
+                &mut || eprintln!("echoing"),
+            )?;
+            Ok(())
         }
         Command::Bench(BenchCommand::Load(a)) => {
             let req = handful_estimator::bench_load::LoadRequest {

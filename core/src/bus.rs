@@ -15,6 +15,7 @@ pub mod gateway;
 pub mod ipc;
 pub mod net;
 pub mod presence;
+pub mod round_trip;
 pub mod stats;
 pub mod throughput;
 pub mod tools;

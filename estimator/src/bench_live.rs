@@ -4,8 +4,10 @@
 //! in a second domain behind two real `handful gateway` processes and
 //! Zenoh TCP on loopback (the hand state goes over, the estimate comes
 //! back). Beside each: the estimator's own latency (arrival to
-//! publication) from its report, in the same run. And the re-estimation
-//! rate over a recording, in frames per second.
+//! publication) from its report, in the same run; before them, the
+//! reference: a raw iceoryx2 round trip to a second process asleep on an
+//! event listener, on the same schedule. And the re-estimation rate over a
+//! recording, in frames per second.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -29,12 +31,27 @@ pub struct PathLatency {
     pub estimator_p99_us: Option<f64>,
 }
 
+/// The reference: a raw iceoryx2 round trip to a process asleep on an
+/// event listener that answers at once ([`handful_core::bus::round_trip`]).
+#[derive(Clone, Debug, Serialize)]
+pub struct RawRoundTrip {
+    pub frames: usize,
+    pub received: usize,
+    pub p50_us: f64,
+    pub p99_us: f64,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct LiveBench {
     pub model: String,
     pub methods: String,
     pub rate_hz: f64,
+    /// Measured first, on the same schedule as the live paths.
+    pub raw_iceoryx2: RawRoundTrip,
     pub one_host: PathLatency,
+    /// One host's p50 and p99 over the raw round trip's.
+    pub one_host_ratio_p50: f64,
+    pub one_host_ratio_p99: f64,
     pub two_hosts: PathLatency,
     pub reestimate: Option<crate::reestimate::ReestimateReport>,
 }
@@ -182,6 +199,22 @@ pub fn bench_live(req: &LiveBenchRequest) -> anyhow::Result<LiveBench> {
         v
     };
 
+    // The reference: raw iceoryx2 to a second process and back.
+    let service = format!("bench-live-raw/{pid}");
+    let _echo = spawn_ready(
+        &req.exe,
+        &format!("blR{pid}"),
+        &s(&["bench", "live-echo", "--service", &service]),
+        "echoing",
+    )?;
+    let raw = handful_core::bus::round_trip::ping(&service, req.frames, req.rate_hz)?;
+    let raw_iceoryx2 = RawRoundTrip {
+        frames: req.frames,
+        received: raw.len(),
+        p50_us: pct(&raw, 0.5),
+        p99_us: pct(&raw, 0.99),
+    };
+
     // One host.
     let robot: RobotName = format!("bl{pid}").parse()?;
     let host = format!("blA{pid}");
@@ -224,6 +257,9 @@ pub fn bench_live(req: &LiveBenchRequest) -> anyhow::Result<LiveBench> {
         model: model.version.clone(),
         methods: req.methods.clone(),
         rate_hz: req.rate_hz,
+        one_host_ratio_p50: one_host.p50_us / raw_iceoryx2.p50_us,
+        one_host_ratio_p99: one_host.p99_us / raw_iceoryx2.p99_us,
+        raw_iceoryx2,
         one_host,
         two_hosts,
         reestimate,
@@ -238,6 +274,16 @@ impl std::fmt::Display for LiveBench {
             self.model, self.methods, self.rate_hz
         )?;
         let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.0}"));
+        let r = &self.raw_iceoryx2;
+        writeln!(
+            f,
+            "  {:<18} p50 {:>7.0} us  p99 {:>7.0} us  ({} of {}); the reference: a process asleep on a listener answers",
+            "raw iceoryx2",
+            r.p50_us,
+            r.p99_us,
+            r.received,
+            r.frames
+        )?;
         for (name, p) in [
             ("one host", &self.one_host),
             ("two hosts (Zenoh)", &self.two_hosts),
@@ -253,6 +299,11 @@ impl std::fmt::Display for LiveBench {
                 opt(p.estimator_p99_us)
             )?;
         }
+        writeln!(
+            f,
+            "  one host over raw iceoryx2: {:.2}x at p50, {:.2}x at p99",
+            self.one_host_ratio_p50, self.one_host_ratio_p99
+        )?;
         if let Some(r) = &self.reestimate {
             writeln!(
                 f,
