@@ -12,13 +12,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use iceoryx2::prelude::*;
 use serde::Serialize;
 use zenoh::Wait;
 
 use crate::bus::gateway::run_gateway;
 use crate::bus::ipc::{Delivery, IpcNode};
 use crate::bus::net::open_session;
+use crate::bus::round_trip::{raw_node, raw_publisher, raw_service};
 use crate::bus::BusArgs;
 use crate::msg::HandState;
 use crate::topic::RobotName;
@@ -117,34 +117,12 @@ pub fn bench_bus(n: usize, rate_hz: f64) -> anyhow::Result<BusBench> {
     // Raw iceoryx2, the same payload size, busy polling as above.
     let raw_iceoryx2 = {
         let name = format!("bench-raw/{pid}");
-        let node = NodeBuilder::new()
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()?;
-        // The same service settings as handful's (no overflow, a deep
-        // queue, a publisher that waits): the same work, without handful.
-        let service = node
-            .service_builder(&ServiceName::new(&name)?)
-            .publish_subscribe::<[u64; 108]>()
-            .enable_safe_overflow(false)
-            .subscriber_max_buffer_size(1024)
-            .open_or_create()?;
+        let node = raw_node()?;
+        let service = raw_service(&node, &name)?;
         let sub = service.subscriber_builder().buffer_size(1024).create()?;
         let sender = std::thread::spawn(move || -> anyhow::Result<()> {
-            let node = NodeBuilder::new()
-                .signal_handling_mode(SignalHandlingMode::Disabled)
-                .create::<ipc::Service>()?;
-            let service = node
-                .service_builder(&ServiceName::new(&name)?)
-                .publish_subscribe::<[u64; 108]>()
-                .enable_safe_overflow(false)
-                .subscriber_max_buffer_size(1024)
-                .open_or_create()?;
-            let publisher = service
-                .publisher_builder()
-                .backpressure_strategy(
-                    iceoryx2::port::backpressure_strategy::BackpressureStrategy::RetryUntilDelivered,
-                )
-                .create()?;
+            let node = raw_node()?;
+            let publisher = raw_publisher(&raw_service(&node, &name)?)?;
             std::thread::sleep(Duration::from_millis(100));
             for _ in 0..n {
                 let mut payload = [0u64; 108];

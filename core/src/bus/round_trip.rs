@@ -17,8 +17,46 @@ use iceoryx2::prelude::*;
 
 /// A HandState's size in 8-byte words; word 0 carries the sequence
 /// number, word 1 [`STOP`] to end the echo.
-type Payload = [u64; 108];
+pub(crate) type Payload = [u64; 108];
 const STOP: u64 = u64::MAX;
+
+/// A node of raw iceoryx2 (no handful around it) for the references.
+pub(crate) fn raw_node() -> anyhow::Result<Node<ipc::Service>> {
+    Ok(NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()?)
+}
+
+/// A raw service with handful's settings (no overflow, a deep queue), so
+/// that a reference does the same work without handful.
+pub(crate) fn raw_service(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> anyhow::Result<
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, Payload, ()>,
+> {
+    Ok(node
+        .service_builder(&ServiceName::new(name)?)
+        .publish_subscribe::<Payload>()
+        .enable_safe_overflow(false)
+        .subscriber_max_buffer_size(1024)
+        .open_or_create()?)
+}
+
+/// A publisher that waits for a full subscriber, as handful's reliable
+/// delivery does.
+pub(crate) fn raw_publisher(
+    service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        Payload,
+        (),
+    >,
+) -> anyhow::Result<iceoryx2::port::publisher::Publisher<ipc::Service, Payload, ()>> {
+    Ok(service
+        .publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .create()?)
+}
 
 struct Ports {
     sub: iceoryx2::port::subscriber::Subscriber<ipc::Service, Payload, ()>,
@@ -28,24 +66,12 @@ struct Ports {
 
 /// Opens `<name>/<from>` to receive and `<name>/<to>` to send.
 fn ports(name: &str, from: &str, to: &str) -> anyhow::Result<Ports> {
-    let node = NodeBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()?;
-    let service = |topic: &str| {
-        node.service_builder(&ServiceName::new(&format!("{name}/{topic}"))?)
-            .publish_subscribe::<Payload>()
-            .enable_safe_overflow(false)
-            .subscriber_max_buffer_size(1024)
-            .open_or_create()
-            .map_err(anyhow::Error::from)
-    };
-    let (incoming, outgoing) = (service(from)?, service(to)?);
+    let node = raw_node()?;
+    let incoming = raw_service(&node, &format!("{name}/{from}"))?;
+    let outgoing = raw_service(&node, &format!("{name}/{to}"))?;
     Ok(Ports {
         sub: incoming.subscriber_builder().buffer_size(1024).create()?,
-        publisher: outgoing
-            .publisher_builder()
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .create()?,
+        publisher: raw_publisher(&outgoing)?,
         _node: node,
     })
 }
