@@ -490,6 +490,12 @@ struct EstimatorArgs {
     /// Extra time per estimate, us (to rehearse a slower model).
     #[arg(long, default_value_t = 0)]
     extra_delay_us: u64,
+    /// Keep polling this many us after the last message instead of
+    /// sleeping, receiving and estimating on one thread: no wake-up in
+    /// each frame's latency, one core taken while data flows (0: sleep at
+    /// once). One robot only.
+    #[arg(long, default_value_t = 0, value_name = "US")]
+    busy_poll: u64,
     /// Print the report as JSON at the end.
     #[arg(long)]
     json: bool,
@@ -638,6 +644,9 @@ struct BenchLiveEchoArgs {
     /// Service name prefix (`<service>/ping`, `/pong`, `/wake`).
     #[arg(long)]
     service: String,
+    /// Poll this many us after the last ping before sleeping.
+    #[arg(long, default_value_t = 0)]
+    busy_poll: u64,
 }
 
 #[derive(Args)]
@@ -659,6 +668,10 @@ struct BenchLiveArgs {
     /// Scratch directory for the re-estimated copies (removed after).
     #[arg(long, default_value = "runs/bench-live")]
     out: PathBuf,
+    /// The polling paths' window (the estimator's --busy-poll), us:
+    /// longer than the frame period keeps them polling while frames come.
+    #[arg(long, default_value_t = 10_000, value_name = "US")]
+    busy_poll: u64,
     #[arg(long)]
     json: bool,
 }
@@ -1191,6 +1204,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 rate_hz: a.rate,
                 recordings: a.recordings,
                 out: a.out,
+                busy_poll_us: a.busy_poll,
             };
             print(&handful_estimator::bench_live::bench_live(&req)?, a.json)
         }
@@ -1198,6 +1212,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             handful_core::bus::round_trip::echo(
                 &a.service,
                 std::time::Duration::from_secs(30),
+                std::time::Duration::from_micros(a.busy_poll),
                 &mut || eprintln!("echoing"),
             )?;
             Ok(())
@@ -1812,6 +1827,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 every: a.every,
                 queue: a.queue,
                 extra_delay: std::time::Duration::from_micros(a.extra_delay_us),
+                busy_poll: std::time::Duration::from_micros(a.busy_poll),
             };
             let stop = stop_flag()?;
             let reload = handful_core::process::reload_flag()?;

@@ -122,9 +122,20 @@ fn decisions(v: &serde_json::Value) -> Vec<(String, serde_json::Value)> {
 
 #[test]
 fn live_and_offline_estimates_agree_bit_for_bit_and_a_reload_loses_nothing() {
-    let dir = tmp("live-estimator");
-    let host = format!("le{}", std::process::id());
-    let robot = format!("le{}", std::process::id());
+    live_against_offline("le", &[]);
+}
+
+/// The same with the estimator polling instead of sleeping (one thread
+/// receives and estimates): the same estimates, the same reload.
+#[test]
+fn a_polling_estimator_agrees_bit_for_bit_and_reloads_too() {
+    live_against_offline("lp", &["--busy-poll", "10000"]);
+}
+
+fn live_against_offline(name: &str, estimator_flags: &[&str]) {
+    let dir = tmp(&format!("live-estimator-{name}"));
+    let host = format!("{name}{}", std::process::id());
+    let robot = format!("{name}{}", std::process::id());
     let file = dir.join("run.mcap");
     let rec = start(
         &host,
@@ -138,20 +149,19 @@ fn live_and_offline_estimates_agree_bit_for_bit_and_a_reload_loses_nothing() {
         ],
         "recording",
     );
-    let est = start(
-        &host,
-        &[
-            "estimator",
-            "--robot",
-            &robot,
-            "--model",
-            &model("ball"),
-            "--methods",
-            "ensemble,closing,force,volume",
-            "--json",
-        ],
-        "estimating",
-    );
+    let ball = model("ball");
+    let mut args = vec![
+        "estimator",
+        "--robot",
+        &robot,
+        "--model",
+        &ball,
+        "--methods",
+        "ensemble,closing,force,volume",
+        "--json",
+    ];
+    args.extend(estimator_flags);
+    let est = start(&host, &args, "estimating");
     let pid = est.0.as_ref().unwrap().id();
     // A reload in the middle of the run.
     let reloader = std::thread::spawn(move || {
@@ -385,6 +395,19 @@ fn a_model_for_other_objects_or_bad_flags_are_refused() {
         ),
         (
             vec![
+                "estimator",
+                "--model",
+                &model("ball"),
+                "--more-robots",
+                "other",
+                "--busy-poll",
+                "5000",
+            ],
+            "--busy-poll serves one robot",
+        ),
+        (vec!["bench", "live", "--busy-poll", "0"], "--busy-poll 0"),
+        (
+            vec![
                 "reestimate",
                 "--model",
                 &model("ball"),
@@ -454,7 +477,7 @@ fn the_live_bench_times_both_paths_and_reestimation() {
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    for path in ["one_host", "two_hosts"] {
+    for path in ["one_host", "one_host_busy_poll", "two_hosts"] {
         // An estimator that falls behind drops frames by design (tested on
         // its own above); a loaded machine running a debug build does.
         let got = v[path]["received"].as_u64().unwrap();
@@ -462,6 +485,10 @@ fn the_live_bench_times_both_paths_and_reestimation() {
         assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0);
         assert!(v[path]["estimator_p50_us"].as_f64().unwrap() > 0.0);
     }
+    for raw in ["raw_iceoryx2", "raw_iceoryx2_busy_poll"] {
+        assert_eq!(v[raw]["received"], 100, "{raw}: {v}");
+    }
+    assert_eq!(v["busy_poll_us"], 10_000, "{v}");
     let re = &v["reestimate"];
     assert!(re["frames"].as_u64().unwrap() > 1000, "{re}");
     assert!(re["frames_per_second"].as_f64().unwrap() > 0.0);

@@ -6,7 +6,9 @@
 //! back). Beside each: the estimator's own latency (arrival to
 //! publication) from its report, in the same run; before them, the
 //! reference: a raw iceoryx2 round trip to a second process asleep on an
-//! event listener, on the same schedule. And the re-estimation rate over a
+//! event listener, on the same schedule. Then the same on one host with
+//! polling instead of sleeping (`handful estimator --busy-poll`, an echo
+//! that polls as the reference). And the re-estimation rate over a
 //! recording, in frames per second.
 
 use std::collections::HashMap;
@@ -52,6 +54,13 @@ pub struct LiveBench {
     /// One host's p50 and p99 over the raw round trip's.
     pub one_host_ratio_p50: f64,
     pub one_host_ratio_p99: f64,
+    /// The echo polling for `busy_poll_us` after each ping.
+    pub raw_iceoryx2_busy_poll: RawRoundTrip,
+    /// The estimator with `--busy-poll busy_poll_us`.
+    pub one_host_busy_poll: PathLatency,
+    pub busy_poll_us: u64,
+    pub one_host_busy_poll_ratio_p50: f64,
+    pub one_host_busy_poll_ratio_p99: f64,
     pub two_hosts: PathLatency,
     pub reestimate: Option<crate::reestimate::ReestimateReport>,
 }
@@ -172,12 +181,18 @@ pub struct LiveBenchRequest {
     /// Recordings to time re-estimation on (none: skipped).
     pub recordings: Vec<PathBuf>,
     pub out: PathBuf,
+    /// The busy-poll window of the polling paths, us (> 0).
+    pub busy_poll_us: u64,
 }
 
 pub fn bench_live(req: &LiveBenchRequest) -> anyhow::Result<LiveBench> {
     anyhow::ensure!(
         req.rate_hz > 0.0 && req.rate_hz.is_finite() && req.frames > 0,
         "give a positive rate and at least one frame"
+    );
+    anyhow::ensure!(
+        req.busy_poll_us > 0,
+        "--busy-poll 0: give the polling paths' window in us (> 0)"
     );
     let model = crate::serve::load_model(&req.model)?;
     let methods = crate::live::parse_methods(&req.methods).map_err(|e| anyhow::anyhow!(e))?;
@@ -199,32 +214,49 @@ pub fn bench_live(req: &LiveBenchRequest) -> anyhow::Result<LiveBench> {
         v
     };
 
-    // The reference: raw iceoryx2 to a second process and back.
-    let service = format!("bench-live-raw/{pid}");
-    let _echo = spawn_ready(
-        &req.exe,
-        &format!("blR{pid}"),
-        &s(&["bench", "live-echo", "--service", &service]),
-        "echoing",
-    )?;
-    let raw = handful_core::bus::round_trip::ping(&service, req.frames, req.rate_hz)?;
-    let raw_iceoryx2 = RawRoundTrip {
-        frames: req.frames,
-        received: raw.len(),
-        p50_us: pct(&raw, 0.5),
-        p99_us: pct(&raw, 0.99),
+    // The reference: raw iceoryx2 to a second process and back, asleep
+    // between pings or polling.
+    let raw_round_trip = |busy_poll_us: u64| -> anyhow::Result<RawRoundTrip> {
+        let service = format!("bench-live-raw/{pid}/{busy_poll_us}");
+        let busy = busy_poll_us.to_string();
+        let _echo = spawn_ready(
+            &req.exe,
+            &format!("blR{pid}"),
+            &s(&[
+                "bench",
+                "live-echo",
+                "--service",
+                &service,
+                "--busy-poll",
+                &busy,
+            ]),
+            "echoing",
+        )?;
+        let raw = handful_core::bus::round_trip::ping(&service, req.frames, req.rate_hz)?;
+        Ok(RawRoundTrip {
+            frames: req.frames,
+            received: raw.len(),
+            p50_us: pct(&raw, 0.5),
+            p99_us: pct(&raw, 0.99),
+        })
     };
-
-    // One host.
-    let robot: RobotName = format!("bl{pid}").parse()?;
-    let host = format!("blA{pid}");
-    let mut est = spawn_ready(
-        &req.exe,
-        &host,
-        &estimator_args(robot.as_str(), &[]),
-        "estimating",
-    )?;
-    let one_host = time_path(&robot, &host, req.frames, req.rate_hz, &mut est)?;
+    // One host, the estimator asleep between frames or polling.
+    let one_host_path = |busy_poll_us: u64| -> anyhow::Result<PathLatency> {
+        let robot: RobotName = format!("bl{pid}x{busy_poll_us}").parse()?;
+        let host = format!("blA{pid}x{busy_poll_us}");
+        let busy = busy_poll_us.to_string();
+        let mut est = spawn_ready(
+            &req.exe,
+            &host,
+            &estimator_args(robot.as_str(), &["--busy-poll", &busy]),
+            "estimating",
+        )?;
+        time_path(&robot, &host, req.frames, req.rate_hz, &mut est)
+    };
+    let raw_iceoryx2 = raw_round_trip(0)?;
+    let one_host = one_host_path(0)?;
+    let raw_iceoryx2_busy_poll = raw_round_trip(req.busy_poll_us)?;
+    let one_host_busy_poll = one_host_path(req.busy_poll_us)?;
 
     // Two hosts: the estimator behind both gateways.
     let robot: RobotName = format!("bm{pid}").parse()?;
@@ -259,8 +291,13 @@ pub fn bench_live(req: &LiveBenchRequest) -> anyhow::Result<LiveBench> {
         rate_hz: req.rate_hz,
         one_host_ratio_p50: one_host.p50_us / raw_iceoryx2.p50_us,
         one_host_ratio_p99: one_host.p99_us / raw_iceoryx2.p99_us,
+        one_host_busy_poll_ratio_p50: one_host_busy_poll.p50_us / raw_iceoryx2_busy_poll.p50_us,
+        one_host_busy_poll_ratio_p99: one_host_busy_poll.p99_us / raw_iceoryx2_busy_poll.p99_us,
+        busy_poll_us: req.busy_poll_us,
         raw_iceoryx2,
         one_host,
+        raw_iceoryx2_busy_poll,
+        one_host_busy_poll,
         two_hosts,
         reestimate,
     })
@@ -274,20 +311,14 @@ impl std::fmt::Display for LiveBench {
             self.model, self.methods, self.rate_hz
         )?;
         let opt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.0}"));
-        let r = &self.raw_iceoryx2;
-        writeln!(
-            f,
-            "  {:<18} p50 {:>7.0} us  p99 {:>7.0} us  ({} of {}); the reference: a process asleep on a listener answers",
-            "raw iceoryx2",
-            r.p50_us,
-            r.p99_us,
-            r.received,
-            r.frames
-        )?;
-        for (name, p) in [
-            ("one host", &self.one_host),
-            ("two hosts (Zenoh)", &self.two_hosts),
-        ] {
+        let raw = |f: &mut std::fmt::Formatter, name: &str, r: &RawRoundTrip, how: &str| {
+            writeln!(
+                f,
+                "  {name:<18} p50 {:>7.0} us  p99 {:>7.0} us  ({} of {}); the reference: a process {how} answers",
+                r.p50_us, r.p99_us, r.received, r.frames
+            )
+        };
+        let path = |f: &mut std::fmt::Formatter, name: &str, p: &PathLatency| {
             writeln!(
                 f,
                 "  {name:<18} p50 {:>7.0} us  p99 {:>7.0} us  ({} of {}); in the estimator p50 {} us, p99 {} us",
@@ -297,13 +328,29 @@ impl std::fmt::Display for LiveBench {
                 p.frames,
                 opt(p.estimator_p50_us),
                 opt(p.estimator_p99_us)
-            )?;
-        }
+            )
+        };
+        raw(
+            f,
+            "raw iceoryx2",
+            &self.raw_iceoryx2,
+            "asleep on a listener",
+        )?;
+        path(f, "one host", &self.one_host)?;
         writeln!(
             f,
             "  one host over raw iceoryx2: {:.2}x at p50, {:.2}x at p99",
             self.one_host_ratio_p50, self.one_host_ratio_p99
         )?;
+        let busy = format!("polling {} us", self.busy_poll_us);
+        raw(f, "raw, polling", &self.raw_iceoryx2_busy_poll, &busy)?;
+        path(f, "one host, polling", &self.one_host_busy_poll)?;
+        writeln!(
+            f,
+            "  polling over raw polling: {:.2}x at p50, {:.2}x at p99",
+            self.one_host_busy_poll_ratio_p50, self.one_host_busy_poll_ratio_p99
+        )?;
+        path(f, "two hosts (Zenoh)", &self.two_hosts)?;
         if let Some(r) = &self.reestimate {
             writeln!(
                 f,

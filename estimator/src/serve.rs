@@ -8,6 +8,15 @@
 //! waiting. SIGHUP reloads the model
 //! between two estimates while the receiver keeps queueing, so no frame is
 //! lost to a reload.
+//!
+//! With a busy-poll window (`--busy-poll`, one robot), one thread does
+//! both: it keeps polling the ports for that long after the last message
+//! instead of sleeping, and estimates between two looks. On this machine
+//! waking a sleeping process costs ~100 us at the median and ~0.5 ms at
+//! the 99th percentile (docs/benchmarks.md); polling takes a core while
+//! data flows instead. The queue, its dropping rule and reloads are the
+//! same; the messages wait in iceoryx2's buffers while a frame is
+//! estimated.
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -17,7 +26,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use handful_core::bus::ipc::{Delivery, IpcError, IpcNode};
+use handful_core::bus::ipc::{Delivery, IpcError, IpcNode, IpcPublisher};
 use handful_core::msg::{ArmState, CountEstimate, HandState, TrialEvent};
 use handful_core::order::StampOrder;
 use handful_core::report::percentile;
@@ -44,6 +53,10 @@ pub struct ServeRequest {
     pub queue: usize,
     /// Extra time spent on each estimate (to rehearse a slower model).
     pub extra_delay: Duration,
+    /// Zero: sleep on the wake-up service when nothing is waiting. Else
+    /// keep polling this long after the last message (see the module
+    /// docs); one robot only.
+    pub busy_poll: Duration,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
@@ -72,6 +85,8 @@ pub enum ServeError {
     Track(#[from] TrackError),
     #[error("estimating: {0}")]
     Estimate(String),
+    #[error("--busy-poll serves one robot on its one thread; {0} were given (drop --more-robots or --busy-poll)")]
+    BusyPollRobots(usize),
 }
 
 struct Queue {
@@ -112,6 +127,87 @@ impl Queue {
             .unwrap_or_else(|e| e.into_inner());
         items.pop_front()
     }
+
+    fn try_pop(&self) -> Option<(Work, Instant)> {
+        self.items
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pop_front()
+    }
+}
+
+/// The estimating side: the model (reloaded when asked) and the tallies.
+struct Estimating<'r> {
+    req: &'r ServeRequest,
+    model: Model,
+    report: ServeReport,
+    latencies: Vec<f64>,
+}
+
+impl Estimating<'_> {
+    /// Reads the model again if SIGHUP asked for it; a model that fails to
+    /// load or is for other objects is refused and the running one kept.
+    fn reload_if_asked(&mut self, reload: &AtomicBool) {
+        if !reload.swap(false, Ordering::Relaxed) {
+            return;
+        }
+        let (req, model) = (self.req, &mut self.model);
+        match load_model(&req.model) {
+            Ok(m) if m.card.object_kind == model.card.object_kind => {
+                tracing::info!(from = %model.version, to = %m.version, "model reloaded");
+                *model = m;
+                self.report.reloads += 1;
+            }
+            Ok(m) => {
+                tracing::error!(
+                    "reload refused: {} is for {} objects, the running model for {}",
+                    req.model.display(),
+                    m.card.object_kind.name(),
+                    model.card.object_kind.name()
+                );
+                self.report.failed_reloads += 1;
+            }
+            Err(e) => {
+                tracing::error!("reload failed, keeping {}: {e}", model.version);
+                self.report.failed_reloads += 1;
+            }
+        }
+    }
+
+    /// Estimates one piece of work that arrived `at` and publishes it.
+    fn estimate(
+        &mut self,
+        publisher: &IpcPublisher<CountEstimate>,
+        work: &Work,
+        at: Instant,
+    ) -> Result<(), ServeError> {
+        let mut estimates = estimate(&self.model, std::slice::from_ref(work), &self.req.methods)
+            .map_err(|e| ServeError::Estimate(e.to_string()))?;
+        if !self.req.extra_delay.is_zero() {
+            std::thread::sleep(self.req.extra_delay);
+        }
+        let latency = at.elapsed();
+        for e in &mut estimates {
+            e.latency_ns = latency.as_nanos() as u64;
+            publisher.send(e)?;
+        }
+        self.latencies.push(latency.as_secs_f64() * 1e6);
+        self.report.estimates += estimates.len() as u64;
+        if work.decision {
+            self.report.decisions += 1;
+        } else {
+            self.report.estimated_frames += 1;
+        }
+        Ok(())
+    }
+}
+
+/// What the receiving thread does between two looks at its ports when it
+/// also estimates (busy-poll mode).
+struct Inline<'a, 'r> {
+    estimating: &'a mut Estimating<'r>,
+    reload: &'a AtomicBool,
+    on_ready: &'a mut dyn FnMut(&Model),
 }
 
 /// Loads `dir` and checks it fits this build and the method list.
@@ -132,7 +228,9 @@ enum Input {
 
 /// The receiving side (its own thread: iceoryx2 ports stay where they
 /// were made). Ends when `stop` is set or on a trial the model cannot
-/// take (the error says which).
+/// take (the error says which). With `inline`, it also estimates and
+/// publishes, polling for `req.busy_poll` after the last message before
+/// it sleeps.
 fn receive(
     robot: &RobotName,
     mut tracker: Tracker,
@@ -140,20 +238,31 @@ fn receive(
     hands: &AtomicU64,
     ready: &Mutex<Vec<Result<(), String>>>,
     stop: &AtomicBool,
+    mut inline: Option<Inline<'_, '_>>,
 ) -> Result<(), ServeError> {
     let ports = (|| -> Result<_, IpcError> {
         let node = IpcNode::new(robot, "estimator-in")?;
-        Ok((
+        let subscribers = (
             node.subscriber::<TrialEvent>()?,
             node.subscriber::<HandState>()?,
             node.subscriber::<ArmState>()?,
             node.wake()?,
-            node,
-        ))
+        );
+        // Inline, the estimates go out from this thread.
+        let publisher = match inline {
+            Some(_) => Some(
+                IpcNode::new(robot, "estimator")?.publisher::<CountEstimate>(Delivery::Reliable)?,
+            ),
+            None => None,
+        };
+        Ok((subscribers, publisher, node))
     })();
-    let (events, hand, arm, wake, _node) = match ports {
+    let ((events, hand, arm, wake), publisher, _node) = match ports {
         Ok(p) => {
             ready.lock().unwrap_or_else(|e| e.into_inner()).push(Ok(()));
+            if let Some(i) = inline.as_mut() {
+                (i.on_ready)(&i.estimating.model);
+            }
             p
         }
         Err(e) => {
@@ -184,6 +293,10 @@ fn receive(
         }
         Ok(())
     };
+    let busy_poll = inline
+        .as_ref()
+        .map_or(Duration::ZERO, |i| i.estimating.req.busy_poll);
+    let mut last_message = Instant::now();
     loop {
         let stopping = stop.load(Ordering::Relaxed);
         let mut drained = 0usize;
@@ -214,11 +327,41 @@ fn receive(
             }
             break;
         }
-        if drained == 0 {
+        if drained > 0 {
+            last_message = now;
+            if inline.is_some() {
+                // Polling, the wake-ups are not waited on: taken so they
+                // do not pile up.
+                wake.take_pending()?;
+            }
+        }
+        if let (Some(i), Some(publisher)) = (inline.as_mut(), publisher.as_ref()) {
+            i.estimating.reload_if_asked(i.reload);
+            // One piece of work, then a look at the ports again: what
+            // came meanwhile is ordered and queued before the next.
+            if let Some((work, at)) = queue.try_pop() {
+                i.estimating.estimate(publisher, &work, at)?;
+                continue;
+            }
+        }
+        if drained > 0 {
+            continue;
+        }
+        if last_message.elapsed() < busy_poll {
+            // Yield, not spin: a task woken on this core runs at once
+            // rather than at the next tick.
+            std::thread::yield_now();
+        } else {
             // Asleep until a publisher of the robot sends (the timeout
             // only bounds the wait should a wake-up be lost).
             wake.wait(WAKE_TIMEOUT)?;
         }
+    }
+    if let (Some(i), Some(publisher)) = (inline.as_mut(), publisher.as_ref()) {
+        while let Some((work, at)) = queue.try_pop() {
+            i.estimating.estimate(publisher, &work, at)?;
+        }
+        std::thread::sleep(handful_core::bus::ipc::LINGER);
     }
     Ok(())
 }
@@ -231,7 +374,21 @@ pub fn serve(
     reload: &AtomicBool,
     on_ready: &mut dyn FnMut(&Model),
 ) -> Result<ServeReport, ServeError> {
-    let mut model = load_model(&req.model)?;
+    let mut robots = vec![req.robot.clone()];
+    for r in &req.more_robots {
+        if !robots.contains(r) {
+            robots.push(r.clone());
+        }
+    }
+    if !req.busy_poll.is_zero() && robots.len() > 1 {
+        return Err(ServeError::BusyPollRobots(robots.len()));
+    }
+    let mut estimating = Estimating {
+        req,
+        model: load_model(&req.model)?,
+        report: ServeReport::default(),
+        latencies: Vec::new(),
+    };
     let queue = Queue {
         items: Mutex::new(VecDeque::new()),
         ready: Condvar::new(),
@@ -240,25 +397,63 @@ pub fn serve(
     };
     let hands = AtomicU64::new(0);
     let ready = Mutex::new(Vec::new());
-    let mut robots = vec![req.robot.clone()];
-    for r in &req.more_robots {
-        if !robots.contains(r) {
-            robots.push(r.clone());
-        }
+    let tracker = |robot: &RobotName, model: &Model| {
+        Tracker::new(robot.as_str(), model.card.object_kind, req.every).for_methods(&req.methods)
+    };
+    if !req.busy_poll.is_zero() {
+        let t = tracker(&req.robot, &estimating.model);
+        let inline = Inline {
+            estimating: &mut estimating,
+            reload,
+            on_ready,
+        };
+        receive(&req.robot, t, &queue, &hands, &ready, stop, Some(inline))?;
+    } else {
+        serve_threads(
+            &robots,
+            &mut estimating,
+            &queue,
+            (&hands, &ready),
+            (stop, reload),
+            on_ready,
+            &tracker,
+        )?;
     }
+    let Estimating {
+        model,
+        mut report,
+        mut latencies,
+        ..
+    } = estimating;
+    latencies.sort_by(f64::total_cmp);
+    report.model = model.version.clone();
+    report.hand_states = hands.load(Ordering::Relaxed);
+    report.dropped = queue.dropped.load(Ordering::Relaxed);
+    report.latency_p50_us = percentile(&latencies, 0.5);
+    report.latency_p99_us = percentile(&latencies, 0.99);
+    Ok(report)
+}
+
+/// A receiving thread per robot, estimating on this one.
+fn serve_threads(
+    robots: &[RobotName],
+    estimating: &mut Estimating<'_>,
+    queue: &Queue,
+    (hands, ready): (&AtomicU64, &Mutex<Vec<Result<(), String>>>),
+    (stop, reload): (&AtomicBool, &AtomicBool),
+    on_ready: &mut dyn FnMut(&Model),
+    tracker: &dyn Fn(&RobotName, &Model) -> Tracker,
+) -> Result<(), ServeError> {
     // Receivers that have ended.
     let receivers_done = AtomicUsize::new(0);
-    let mut report = ServeReport::default();
-    let mut latencies: Vec<f64> = Vec::new();
     std::thread::scope(|scope| -> Result<(), ServeError> {
         let receivers: Vec<_> = robots
             .iter()
             .map(|robot| {
-                let tracker = Tracker::new(robot.as_str(), model.card.object_kind, req.every)
-                    .for_methods(&req.methods);
-                let (queue, hands, ready, done) = (&queue, &hands, &ready, &receivers_done);
+                let tracker = tracker(robot, &estimating.model);
+                let done = &receivers_done;
                 scope.spawn(move || {
-                    let r = receive(robot, tracker, queue, hands, ready, stop);
+                    let r = receive(robot, tracker, queue, hands, ready, stop, None);
                     if r.is_err() {
                         // A trial the model cannot take ends the whole
                         // estimator, as with one robot.
@@ -289,7 +484,7 @@ pub fn serve(
                 std::thread::sleep(Duration::from_millis(5));
             }
             let mut out = std::collections::HashMap::new();
-            for robot in &robots {
+            for robot in robots {
                 let node = IpcNode::new(robot, "estimator")?;
                 let publisher = node.publisher::<CountEstimate>(Delivery::Reliable)?;
                 out.insert(robot.as_str().to_string(), (publisher, node));
@@ -297,32 +492,11 @@ pub fn serve(
             Ok(out)
         })();
         let result = started.and_then(|publishers| {
-            on_ready(&model);
+            on_ready(&estimating.model);
             // Until told to stop and the receiver is done, then the queue
             // is drained.
             loop {
-                if reload.swap(false, Ordering::Relaxed) {
-                    match load_model(&req.model) {
-                        Ok(m) if m.card.object_kind == model.card.object_kind => {
-                            tracing::info!(from = %model.version, to = %m.version, "model reloaded");
-                            model = m;
-                            report.reloads += 1;
-                        }
-                        Ok(m) => {
-                            tracing::error!(
-                                "reload refused: {} is for {} objects, the running model for {}",
-                                req.model.display(),
-                                m.card.object_kind.name(),
-                                model.card.object_kind.name()
-                            );
-                            report.failed_reloads += 1;
-                        }
-                        Err(e) => {
-                            tracing::error!("reload failed, keeping {}: {e}", model.version);
-                            report.failed_reloads += 1;
-                        }
-                    }
-                }
+                estimating.reload_if_asked(reload);
                 let Some((work, at)) = queue.pop(Duration::from_millis(20)) else {
                     if all_done() {
                         break;
@@ -332,23 +506,7 @@ pub fn serve(
                 let (publisher, _) = publishers
                     .get(&work.sample.robot)
                     .expect("work comes from the robots' own receivers");
-                let mut estimates = estimate(&model, std::slice::from_ref(&work), &req.methods)
-                    .map_err(|e| ServeError::Estimate(e.to_string()))?;
-                if !req.extra_delay.is_zero() {
-                    std::thread::sleep(req.extra_delay);
-                }
-                let latency = at.elapsed();
-                for e in &mut estimates {
-                    e.latency_ns = latency.as_nanos() as u64;
-                    publisher.send(e)?;
-                }
-                latencies.push(latency.as_secs_f64() * 1e6);
-                report.estimates += estimates.len() as u64;
-                if work.decision {
-                    report.decisions += 1;
-                } else {
-                    report.estimated_frames += 1;
-                }
+                estimating.estimate(publisher, &work, at)?;
             }
             std::thread::sleep(handful_core::bus::ipc::LINGER);
             Ok(())
@@ -363,14 +521,7 @@ pub fn serve(
             }
         }
         result.and(received)
-    })?;
-    latencies.sort_by(f64::total_cmp);
-    report.model = model.version.clone();
-    report.hand_states = hands.load(Ordering::Relaxed);
-    report.dropped = queue.dropped.load(Ordering::Relaxed);
-    report.latency_p50_us = percentile(&latencies, 0.5);
-    report.latency_p99_us = percentile(&latencies, 0.99);
-    Ok(report)
+    })
 }
 
 #[cfg(test)]

@@ -396,6 +396,19 @@ impl IpcWake {
             }),
         }
     }
+
+    /// Takes the wake-ups pending without waiting: a reader that polls
+    /// instead of sleeping calls it so they do not pile up (a full
+    /// listener buffer makes the publishers' notifications fail).
+    pub fn take_pending(&self) -> Result<(), IpcError> {
+        match self.listener.try_wait(|_| {}) {
+            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+            Err(e) => Err(IpcError::Io {
+                service: self.service.clone(),
+                why: format!("wait: {e:?}"),
+            }),
+        }
+    }
 }
 
 pub struct IpcSubscriber<M: Message> {

@@ -3,7 +3,8 @@
 //! listener as the estimator's receiving thread is, answering each ping at
 //! once. What it measures is this machine's floor for "publish, wake a
 //! sleeping process, answer, receive": the live path's latency beside it
-//! is what estimating adds.
+//! is what estimating adds. With a busy-poll window the echo polls
+//! instead, the reference for `handful estimator --busy-poll`.
 //!
 //! Services `<name>/ping` and `<name>/pong` carry a HandState-sized
 //! payload (864 bytes) with the same queue, overflow and back-pressure
@@ -86,11 +87,17 @@ fn wake_service(
         .open_or_create()?)
 }
 
-/// The far side: sleeps on `<name>/wake`, answers every ping on
-/// `<name>/pong` with its payload, until a ping says stop or nothing has
-/// come for `idle`. `on_ready` is called once its ports exist. Returns the
-/// pings answered.
-pub fn echo(name: &str, idle: Duration, on_ready: &mut dyn FnMut()) -> anyhow::Result<u64> {
+/// The far side: sleeps on `<name>/wake` (after polling for `busy_poll`
+/// since the last ping, as `handful estimator --busy-poll` does), answers
+/// every ping on `<name>/pong` with its payload, until a ping says stop or
+/// nothing has come for `idle`. `on_ready` is called once its ports
+/// exist. Returns the pings answered.
+pub fn echo(
+    name: &str,
+    idle: Duration,
+    busy_poll: Duration,
+    on_ready: &mut dyn FnMut(),
+) -> anyhow::Result<u64> {
     let ports = ports(name, "ping", "pong")?;
     let wake = wake_service(&ports._node, name)?;
     let listener = wake.listener_builder().create()?;
@@ -111,6 +118,12 @@ pub fn echo(name: &str, idle: Duration, on_ready: &mut dyn FnMut()) -> anyhow::R
         }
         if stop || last.elapsed() > idle {
             return Ok(answered);
+        }
+        if last.elapsed() < busy_poll {
+            // The wake-ups still come; taken so they do not pile up.
+            let _ = listener.try_wait(|_| {});
+            std::thread::yield_now();
+            continue;
         }
         // A wake-up sent before the wait began is kept for it.
         let _ = listener.timed_wait(|_| {}, Duration::from_millis(5));
@@ -192,25 +205,32 @@ mod tests {
     use super::*;
 
     /// Every timed ping comes back (the warm-up's are not counted), the
-    /// echo answers them all and stops when told.
+    /// echo answers them all and stops when told, asleep or polling.
     #[test]
     fn every_ping_comes_back_and_the_echo_stops_when_told() {
-        let name = format!("round-trip-test/{}", std::process::id());
-        let (ready_tx, ready) = std::sync::mpsc::channel();
-        let n = name.clone();
-        let far = std::thread::spawn(move || {
-            echo(&n, Duration::from_secs(20), &mut || {
-                ready_tx.send(()).unwrap()
-            })
-        });
-        ready.recv().unwrap();
-        let us = ping(&name, 30, 500.0).unwrap();
-        assert_eq!(us.len(), 30);
-        assert!(us.windows(2).all(|w| w[0] <= w[1]), "sorted");
-        assert!(us[0] > 0.0);
-        let answered = far.join().unwrap().unwrap();
-        // 30 timed, at least 50 of the warm-up, and the stop.
-        assert!(answered >= 81, "{answered}");
+        let mut name = String::new();
+        for busy_poll in [Duration::ZERO, Duration::from_millis(3)] {
+            name = format!(
+                "round-trip-test/{}/{}",
+                std::process::id(),
+                busy_poll.as_micros()
+            );
+            let (ready_tx, ready) = std::sync::mpsc::channel();
+            let n = name.clone();
+            let far = std::thread::spawn(move || {
+                echo(&n, Duration::from_secs(20), busy_poll, &mut || {
+                    ready_tx.send(()).unwrap()
+                })
+            });
+            ready.recv().unwrap();
+            let us = ping(&name, 30, 500.0).unwrap();
+            assert_eq!(us.len(), 30, "{busy_poll:?}");
+            assert!(us.windows(2).all(|w| w[0] <= w[1]), "sorted");
+            assert!(us[0] > 0.0);
+            let answered = far.join().unwrap().unwrap();
+            // 30 timed, at least 50 of the warm-up, and the stop.
+            assert!(answered >= 81, "{busy_poll:?}: {answered}");
+        }
         assert!(ping(&name, 1, 0.0)
             .unwrap_err()
             .to_string()
