@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use handful_core::bus::ipc::{IpcError, IpcNode, IpcSubscriber};
+use handful_core::bus::ipc::{IpcError, IpcNode, IpcSubscriber, IpcWake};
 use handful_core::bus::trials::{TrialBook, TrialEntry};
 use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent, TrialPhase};
 use handful_core::order::StampOrder;
@@ -27,6 +27,9 @@ use handful_core::topic::{RobotName, Topic};
 
 use crate::format::{Compression, Gap, SessionInfo};
 use crate::writer::{TrialLogWriter, WriteError};
+
+/// Longest sleep between two looks at the ports with nothing announced.
+const WAKE_TIMEOUT: Duration = Duration::from_millis(5);
 
 /// How a recording is cut into files.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -311,6 +314,11 @@ pub fn record(
         });
         nodes.push(node);
     }
+    // Asleep between messages: the robots' publishers wake this side.
+    let wakes = nodes
+        .iter()
+        .map(IpcNode::wake)
+        .collect::<Result<Vec<_>, _>>()?;
     let mut files = Files {
         req: req.clone(),
         writer: None,
@@ -352,103 +360,108 @@ pub fn record(
     let mut gaps = GapWatch::default();
     // Gaps marked and messages they miss.
     let mut files_gaps = (0u64, 0u64);
-    loop {
-        // Read the flag before draining: what was sent before the stop is
-        // still written.
-        let stopping = stop.load(Ordering::Relaxed);
-        let mut arrived = false;
-        for (subs, order) in all_subs.iter().zip(orders.iter_mut()) {
-            let mut round: Vec<Item> = Vec::new();
-            let mut drained = 0usize;
-            macro_rules! drain {
-                ($sub:expr, $variant:ident, $topic:expr) => {
-                    if let Some(s) = &$sub {
-                        while let Some(m) = s.receive()? {
-                            order.push($topic, m.stamp_ns, Item::$variant(m));
-                            drained += 1;
+    IpcWake::on_any(&wakes, |wait| -> Result<(), RecordError> {
+        loop {
+            // Read the flag before draining: what was sent before the stop is
+            // still written.
+            let stopping = stop.load(Ordering::Relaxed);
+            let mut arrived = false;
+            for (subs, order) in all_subs.iter().zip(orders.iter_mut()) {
+                let mut round: Vec<Item> = Vec::new();
+                let mut drained = 0usize;
+                macro_rules! drain {
+                    ($sub:expr, $variant:ident, $topic:expr) => {
+                        if let Some(s) = &$sub {
+                            while let Some(m) = s.receive()? {
+                                order.push($topic, m.stamp_ns, Item::$variant(m));
+                                drained += 1;
+                            }
+                        }
+                    };
+                }
+                // Events, the readings, events again: see handful_core::order.
+                drain!(subs.event, Event, Topic::TrialEvent);
+                drain!(subs.hand, Hand, Topic::HandState);
+                drain!(subs.arm, Arm, Topic::ArmState);
+                drain!(subs.event, Event, Topic::TrialEvent);
+                if let Some(s) = &subs.estimate {
+                    while let Some(m) = s.receive()? {
+                        round.push(Item::Estimate(m));
+                    }
+                }
+                if let Some(s) = &subs.scene {
+                    while let Some(m) = s.receive()? {
+                        round.push(Item::Scene(Box::new(m)));
+                    }
+                }
+                arrived |= drained > 0 || !round.is_empty();
+                let mut placed: Vec<Item> = std::iter::from_fn(|| order.pop()).collect();
+                if stopping {
+                    placed.extend(order.drain());
+                }
+                // Estimates and scenes merged in by stamp (stable: the placed
+                // messages keep their order).
+                placed.append(&mut round);
+                placed.sort_by_key(Item::order);
+                let robot = &subs.robot;
+                // The trial history is the session robot's (one robot only).
+                let book_robot = robot == &req.robot;
+                for item in &placed {
+                    if let Item::Event(e) = item {
+                        if req.split == SplitFiles::PerTrial
+                            && e.phase == TrialPhase::Approach
+                            && e.trial_id != current_trial
+                        {
+                            files.close()?;
+                            current_trial = e.trial_id;
+                        }
+                        if files.writer.is_none() {
+                            current_trial = e.trial_id;
                         }
                     }
-                };
-            }
-            // Events, the readings, events again: see handful_core::order.
-            drain!(subs.event, Event, Topic::TrialEvent);
-            drain!(subs.hand, Hand, Topic::HandState);
-            drain!(subs.arm, Arm, Topic::ArmState);
-            drain!(subs.event, Event, Topic::TrialEvent);
-            if let Some(s) = &subs.estimate {
-                while let Some(m) = s.receive()? {
-                    round.push(Item::Estimate(m));
+                    let w = files.open(current_trial)?;
+                    let gap = match item {
+                        Item::Hand(m) => gaps.see(robot, Topic::HandState, m.seq, m.stamp_ns),
+                        Item::Arm(m) => gaps.see(robot, Topic::ArmState, m.seq, m.stamp_ns),
+                        _ => None,
+                    };
+                    if let Some(g) = gap {
+                        tracing::warn!(
+                            robot = %g.robot,
+                            topic = %g.topic,
+                            missing = g.missing(),
+                            "gap: messages lost on the way (marked in the file)"
+                        );
+                        w.write_gap(&g)?;
+                        handful_core::bus::stats::topic(&g.topic).add_lost(g.missing());
+                        files_gaps.0 += 1;
+                        files_gaps.1 += g.missing();
+                    }
+                    match item {
+                        Item::Event(e) => {
+                            w.write_event(robot, e)?;
+                            if book_robot {
+                                trials.book.note(e);
+                            }
+                        }
+                        Item::Hand(m) => w.write(robot, m)?,
+                        Item::Arm(m) => w.write(robot, m)?,
+                        Item::Estimate(m) => w.write(robot, m)?,
+                        Item::Scene(m) => w.write(robot, m.as_ref())?,
+                    }
                 }
             }
-            if let Some(s) = &subs.scene {
-                while let Some(m) = s.receive()? {
-                    round.push(Item::Scene(Box::new(m)));
-                }
-            }
-            arrived |= drained > 0 || !round.is_empty();
-            let mut placed: Vec<Item> = std::iter::from_fn(|| order.pop()).collect();
             if stopping {
-                placed.extend(order.drain());
+                break;
             }
-            // Estimates and scenes merged in by stamp (stable: the placed
-            // messages keep their order).
-            placed.append(&mut round);
-            placed.sort_by_key(Item::order);
-            let robot = &subs.robot;
-            // The trial history is the session robot's (one robot only).
-            let book_robot = robot == &req.robot;
-            for item in &placed {
-                if let Item::Event(e) = item {
-                    if req.split == SplitFiles::PerTrial
-                        && e.phase == TrialPhase::Approach
-                        && e.trial_id != current_trial
-                    {
-                        files.close()?;
-                        current_trial = e.trial_id;
-                    }
-                    if files.writer.is_none() {
-                        current_trial = e.trial_id;
-                    }
-                }
-                let w = files.open(current_trial)?;
-                let gap = match item {
-                    Item::Hand(m) => gaps.see(robot, Topic::HandState, m.seq, m.stamp_ns),
-                    Item::Arm(m) => gaps.see(robot, Topic::ArmState, m.seq, m.stamp_ns),
-                    _ => None,
-                };
-                if let Some(g) = gap {
-                    tracing::warn!(
-                        robot = %g.robot,
-                        topic = %g.topic,
-                        missing = g.missing(),
-                        "gap: messages lost on the way (marked in the file)"
-                    );
-                    w.write_gap(&g)?;
-                    handful_core::bus::stats::topic(&g.topic).add_lost(g.missing());
-                    files_gaps.0 += 1;
-                    files_gaps.1 += g.missing();
-                }
-                match item {
-                    Item::Event(e) => {
-                        w.write_event(robot, e)?;
-                        if book_robot {
-                            trials.book.note(e);
-                        }
-                    }
-                    Item::Hand(m) => w.write(robot, m)?,
-                    Item::Arm(m) => w.write(robot, m)?,
-                    Item::Estimate(m) => w.write(robot, m)?,
-                    Item::Scene(m) => w.write(robot, m.as_ref())?,
-                }
+            if !arrived {
+                // The timeout bounds the wait should a wake-up be lost (and
+                // releases what the order holds past its wait).
+                wait(WAKE_TIMEOUT)?;
             }
         }
-        if stopping {
-            break;
-        }
-        if !arrived {
-            std::thread::sleep(Duration::from_micros(200));
-        }
-    }
+        Ok(())
+    })??;
     files.close()?;
     let mut report = files.report;
     (report.gaps, report.missing) = files_gaps;

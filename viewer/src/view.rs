@@ -272,10 +272,11 @@ fn receive(
             node.subscriber::<TrialEvent>()?,
             node.subscriber::<CountEstimate>()?,
             node.subscriber::<SceneState>()?,
+            node.wake()?,
             node,
         ))
     })();
-    let (hand, arm, event, estimate, scene, _node) = match subs {
+    let (hand, arm, event, estimate, scene, wake, _node) = match subs {
         Ok(s) => {
             set_ready(Ok(()));
             s
@@ -320,7 +321,9 @@ fn receive(
             return Ok(());
         }
         if n == 0 {
-            std::thread::sleep(Duration::from_micros(500));
+            // Asleep until a publisher of the robot sends (the timeout
+            // bounds the wait should a wake-up be lost).
+            wake.wait(Duration::from_millis(5))?;
         }
     }
 }

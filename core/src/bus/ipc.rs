@@ -397,6 +397,58 @@ impl IpcWake {
         }
     }
 
+    /// Runs `body` with a wait on all of `wakes` at once (a recorder of
+    /// several robots): [`IpcWake::wait`]'s contract, until any of them is
+    /// woken or the timeout has passed, the woken ones' wake-ups taken.
+    /// The wait set behind it is made once, for the whole of `body`.
+    pub fn on_any<R>(
+        wakes: &[IpcWake],
+        body: impl FnOnce(&mut dyn FnMut(Duration) -> Result<bool, IpcError>) -> R,
+    ) -> Result<R, IpcError> {
+        match wakes {
+            [] => Ok(body(&mut |t| {
+                std::thread::sleep(t);
+                Ok(false)
+            })),
+            [one] => Ok(body(&mut |t| one.wait(t))),
+            _ => {
+                let io = |why: String| IpcError::Io {
+                    service: wakes[0].service.clone(),
+                    why,
+                };
+                let waitset = iceoryx2::waitset::WaitSetBuilder::new()
+                    .signal_handling_mode(SignalHandlingMode::Disabled)
+                    .create::<ipc::Service>()
+                    .map_err(|e| io(format!("wait set: {e:?}")))?;
+                let guards = wakes
+                    .iter()
+                    .map(|w| waitset.attach_notification(&w.listener))
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(|e| io(format!("wait set: {e:?}")))?;
+                let mut woken = vec![false; wakes.len()];
+                let mut wait = |t: Duration| -> Result<bool, IpcError> {
+                    woken.fill(false);
+                    waitset
+                        .wait_and_process_once_with_timeout(
+                            |id| {
+                                for (k, g) in guards.iter().enumerate() {
+                                    woken[k] |= id.has_event_from(g);
+                                }
+                                CallbackProgression::Continue
+                            },
+                            t,
+                        )
+                        .map_err(|e| io(format!("wait: {e:?}")))?;
+                    for (w, _) in wakes.iter().zip(&woken).filter(|(_, &k)| k) {
+                        w.take_pending()?;
+                    }
+                    Ok(woken.contains(&true))
+                };
+                Ok(body(&mut wait))
+            }
+        }
+    }
+
     /// Takes the wake-ups pending without waiting: a reader that polls
     /// instead of sleeping calls it so they do not pile up (a full
     /// listener buffer makes the publishers' notifications fail).
@@ -559,5 +611,54 @@ mod tests {
         drop(subscriber);
         assert_eq!(publisher.send(&h).unwrap(), 0);
         assert!(!wake.wait(Duration::from_millis(30)).unwrap());
+    }
+
+    /// Waiting on two robots' wake services: a send of either ends the
+    /// wait, its wake-ups are all taken, a quiet pair times out.
+    #[test]
+    fn a_send_of_either_robot_ends_a_wait_on_both() {
+        let host = format!("wakeany{}", std::process::id());
+        let robots: Vec<RobotName> = ["waketest1", "waketest2"]
+            .iter()
+            .map(|r| r.parse().unwrap())
+            .collect();
+        let nodes: Vec<IpcNode> = robots
+            .iter()
+            .map(|r| IpcNode::in_domain(r, "wake-any-test", &host).unwrap())
+            .collect();
+        let publishers: Vec<_> = nodes
+            .iter()
+            .map(|n| n.publisher::<HandState>(Delivery::Latest).unwrap())
+            .collect();
+        let _subscribers: Vec<_> = nodes
+            .iter()
+            .map(|n| n.subscriber::<HandState>().unwrap())
+            .collect();
+        let wakes: Vec<IpcWake> = nodes.iter().map(|n| n.wake().unwrap()).collect();
+        IpcWake::on_any(&wakes, |wait| {
+            while wait(Duration::from_millis(20)).unwrap() {}
+            assert!(!wait(Duration::from_millis(30)).unwrap());
+            for p in publishers.iter().rev() {
+                assert_eq!(p.send(&HandState::default()).unwrap(), 1);
+                assert!(
+                    wait(Duration::from_secs(2)).unwrap(),
+                    "the send woke no one"
+                );
+                // Taken by that wait: the next one times out.
+                assert!(!wait(Duration::from_millis(30)).unwrap());
+            }
+        })
+        .unwrap();
+        // One robot: its own wait; none: a plain sleep.
+        publishers[0].send(&HandState::default()).unwrap();
+        IpcWake::on_any(&wakes[..1], |wait| {
+            assert!(wait(Duration::from_secs(2)).unwrap());
+        })
+        .unwrap();
+        IpcWake::on_any(
+            &[],
+            |wait| assert!(!wait(Duration::from_millis(1)).unwrap()),
+        )
+        .unwrap();
     }
 }
