@@ -316,17 +316,44 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
     let b2 = bridge(&host, &robot, "2", "max");
     std::thread::sleep(Duration::from_millis(500));
     let slow = finish(slow);
-    let recorded = finish(rec);
     assert!(
         slow["dropped"].as_u64().unwrap() > 0,
         "it fell behind: {slow}"
     );
     assert_eq!(slow["decisions"], 2, "{slow}");
-    // The recorder got every bridge message of both runs, and every
+    // The same polling (one thread receives and estimates): the messages
+    // that came during an estimate are queued by the same rule.
+    let slow_polling = start(
+        &host,
+        &as_str(&est_args(&[
+            "--extra-delay-us",
+            "5000",
+            "--queue",
+            "64",
+            "--busy-poll",
+            "10000",
+        ])),
+        "estimating",
+    );
+    let b3 = bridge(&host, &robot, "2", "max");
+    std::thread::sleep(Duration::from_millis(500));
+    let slow_polling = finish(slow_polling);
+    let recorded = finish(rec);
+    assert!(
+        slow_polling["dropped"].as_u64().unwrap() > 0,
+        "it fell behind: {slow_polling}"
+    );
+    assert_eq!(slow_polling["decisions"], 2, "{slow_polling}");
+    // The recorder got every bridge message of the three runs, and every
     // estimate the estimators published.
-    let published = b["messages"].as_u64().unwrap() + b2["messages"].as_u64().unwrap();
-    let published_estimates =
-        resumed["estimates"].as_u64().unwrap() + slow["estimates"].as_u64().unwrap();
+    let published = [&b, &b2, &b3]
+        .iter()
+        .map(|b| b["messages"].as_u64().unwrap())
+        .sum::<u64>();
+    let published_estimates = [&resumed, &slow, &slow_polling]
+        .iter()
+        .map(|r| r["estimates"].as_u64().unwrap())
+        .sum::<u64>();
     let total = recorded["messages"].as_u64().unwrap();
     assert!(
         total >= published + published_estimates,
@@ -340,7 +367,8 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
     let v = estimates(&out.join("run.mcap"));
     let live = decisions(&v["live"]);
     let new: std::collections::BTreeMap<_, _> = decisions(&v["new"]).into_iter().collect();
-    // Trials 1..3 of the first run and both of the second (ids restart).
+    // Trials 1..3 of the first run and those of the later ones (ids
+    // restart).
     let whole: Vec<_> = live.iter().filter(|(k, _)| !k.starts_with("0/")).collect();
     assert!(whole.len() >= 3, "{live:?}");
     for (k, e) in whole {
