@@ -14,6 +14,7 @@ pub mod bench;
 pub mod gateway;
 pub mod ipc;
 pub mod net;
+pub mod pace;
 pub mod presence;
 pub mod round_trip;
 pub mod stats;

@@ -16,12 +16,15 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
-use zenoh::Session;
+use zenoh::{Session, Wait};
 
 use iceoryx2::identifiers::UniquePublisherId;
 
+use iceoryx2::service::ipc_threadsafe;
+
 use crate::bus::ipc::{Delivery, IpcError, IpcNode, IpcPublisher, IpcSubscriber};
 use crate::bus::net::{declare_subscriber, Decoder, NetError, NetPublisher, Rejects};
+use crate::bus::pace::{Pacer, Rest};
 use crate::msg::{ArmState, CountEstimate, HandState, Message, SceneState, TrialEvent};
 use crate::topic::{RobotName, Topic};
 
@@ -54,23 +57,17 @@ pub struct TopicReport {
     pub rejected: u64,
 }
 
-/// Samples from Zenoh waiting for the inbound thread; when it is full the
-/// Zenoh receive path waits (back-pressure to the sender), nothing drops.
-const INBOUND_QUEUE: usize = 4096;
+/// The outbound side's pacing ([`Pacer`]): polling starts this long
+/// before a periodic message is due (more than a wake-up takes here)...
+const POLL_LEAD: Duration = Duration::from_micros(500);
 
-/// How long a gateway direction keeps polling after its last message
-/// before it rests (blocks, or sleeps on the robot's wake service).
-const SPIN_AFTER_TRAFFIC: Duration = Duration::from_millis(5);
+/// ... and goes on this long after it was due (or after the last message
+/// while the traffic has no pattern) before the side sleeps.
+const POLL_GRACE: Duration = Duration::from_millis(5);
 
 /// Longest rest of the outbound direction between two looks at the ports
 /// with nothing announced on the robot's wake service.
 const WAKE_TIMEOUT: Duration = Duration::from_millis(5);
-
-/// A sample from Zenoh and the topic it came on.
-struct Inbound {
-    topic: Topic,
-    sample: zenoh::sample::Sample,
-}
 
 /// Outbound, one topic: this host's iceoryx2 -> Zenoh.
 struct OutLane<M: Message> {
@@ -112,37 +109,78 @@ impl<M: Message> OutLane<M> {
     }
 }
 
-/// Inbound, one topic: Zenoh -> this host's iceoryx2.
+/// Inbound, one topic: Zenoh -> this host's iceoryx2, in Zenoh's own
+/// receive callback (no hand-over to another thread: on two cores a
+/// thread woken per message costs more than the decoding).
 struct InLane<M: Message> {
     decoder: Decoder<M>,
-    to_ipc: IpcPublisher<M>,
+    to_ipc: IpcPublisher<M, ipc_threadsafe::Service>,
     counts: Arc<TopicCounts>,
+    host: String,
+    failed: Arc<Failure>,
 }
 
 impl<M: Message> InLane<M> {
     fn new(
-        node: &IpcNode,
+        node: &IpcNode<ipc_threadsafe::Service>,
         robot: &RobotName,
+        host: &str,
         counts: Arc<TopicCounts>,
+        failed: Arc<Failure>,
     ) -> Result<Self, GatewayError> {
         Ok(InLane {
             decoder: Decoder::with_rejects(robot, counts.rejects.clone()),
             to_ipc: node.publisher(Delivery::Reliable)?,
             counts,
+            host: host.to_string(),
+            failed,
         })
     }
 
-    fn take(&self, sample: &zenoh::sample::Sample, host: &str) -> Result<(), GatewayError> {
+    /// Publishes one sample into iceoryx2 (a reliable publisher: while a
+    /// local subscriber is full this waits, and so does Zenoh's receive
+    /// path: back-pressure to the sender, nothing dropped).
+    fn take(&self, sample: &zenoh::sample::Sample) {
         let Some((r, _)) = self.decoder.decode(sample) else {
-            return Ok(());
+            return;
         };
-        if r.host.as_deref() == Some(host) {
+        if r.host.as_deref() == Some(self.host.as_str()) {
             self.counts.own_host.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        match self.to_ipc.send(&r.msg) {
+            Ok(_) => {
+                self.counts.from_net.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => self.failed.set(e.to_string()),
+        }
+    }
+}
+
+/// The first failure of the inbound side (in Zenoh's callbacks, which
+/// cannot return one): the gateway's loop sees it and stops with it.
+#[derive(Default)]
+struct Failure {
+    any: AtomicBool,
+    first: std::sync::Mutex<Option<String>>,
+}
+
+impl Failure {
+    fn set(&self, why: String) {
+        let mut first = self.first.lock().unwrap_or_else(|e| e.into_inner());
+        if first.is_none() {
+            tracing::error!("gateway inbound side: {why}");
+            *first = Some(why);
+        }
+        self.any.store(true, Ordering::Release);
+    }
+
+    fn check(&self) -> Result<(), GatewayError> {
+        if !self.any.load(Ordering::Acquire) {
             return Ok(());
         }
-        self.to_ipc.send(&r.msg)?;
-        self.counts.from_net.fetch_add(1, Ordering::Relaxed);
-        Ok(())
+        let first = self.first.lock().unwrap_or_else(|e| e.into_inner());
+        Err(GatewayError::Inbound(first.clone().unwrap_or_default()))
     }
 }
 
@@ -175,84 +213,24 @@ impl GatewayCounts {
     }
 }
 
-/// The inbound side, on its own thread (iceoryx2 ports stay on the thread
-/// that made them): waits on the Zenoh samples and publishes them into
-/// iceoryx2. Sends its publishers' ids to `ids` once they exist.
-fn run_inbound(
-    robot: &RobotName,
-    host: &str,
-    counts: &GatewayCounts,
-    samples: std::sync::mpsc::Receiver<Inbound>,
-    ids: std::sync::mpsc::Sender<Result<Vec<UniquePublisherId>, String>>,
-    stop: &AtomicBool,
-) -> Result<(), GatewayError> {
-    let made = (|| -> Result<_, GatewayError> {
-        let node = IpcNode::in_domain(robot, "gateway-in", host)?;
-        Ok((
-            InLane::<HandState>::new(&node, robot, counts.of(Topic::HandState))?,
-            InLane::<ArmState>::new(&node, robot, counts.of(Topic::ArmState))?,
-            InLane::<TrialEvent>::new(&node, robot, counts.of(Topic::TrialEvent))?,
-            InLane::<CountEstimate>::new(&node, robot, counts.of(Topic::EstimateCount))?,
-            InLane::<SceneState>::new(&node, robot, counts.of(Topic::SimScene))?,
-            node,
-        ))
-    })();
-    let (hand, arm, event, estimate, scene, _node) = match made {
-        Ok(lanes) => lanes,
-        Err(e) => {
-            let _ = ids.send(Err(e.to_string()));
-            return Err(e);
-        }
-    };
-    let _ = ids.send(Ok(vec![
-        hand.to_ipc.id(),
-        arm.to_ipc.id(),
-        event.to_ipc.id(),
-        estimate.to_ipc.id(),
-        scene.to_ipc.id(),
-    ]));
-    while !stop.load(Ordering::Relaxed) {
-        // Blocking with a short timeout: no spinning while Zenoh is quiet
-        // (on two cores a spinning thread here slows everything else on
-        // the path more than the wake-up costs), a prompt stop.
-        let Ok(Inbound { topic, sample }) = samples.recv_timeout(Duration::from_millis(20)) else {
-            continue;
-        };
-        match topic {
-            Topic::HandState => hand.take(&sample, host)?,
-            Topic::ArmState => arm.take(&sample, host)?,
-            Topic::TrialEvent => event.take(&sample, host)?,
-            Topic::EstimateCount => estimate.take(&sample, host)?,
-            Topic::SimScene => scene.take(&sample, host)?,
-        }
-    }
-    Ok(())
-}
-
-/// Declares the Zenoh subscriber of `M` feeding the inbound queue.
-fn subscribe<M: Message>(
+/// Declares the Zenoh subscriber of `M` whose callback publishes into
+/// iceoryx2 through `lane`.
+fn subscribe<M: Message + Send + Sync>(
     session: &Session,
     robot: &RobotName,
-    queue: &std::sync::mpsc::SyncSender<Inbound>,
+    lane: InLane<M>,
 ) -> Result<zenoh::pubsub::Subscriber<()>, GatewayError> {
-    let queue = queue.clone();
-    let callback = zenoh::handlers::Callback::from(move |sample| {
-        // Blocks while the queue is full; fails only once the gateway is
-        // stopping.
-        let _ = queue.send(Inbound {
-            topic: M::TOPIC,
-            sample,
-        });
-    });
+    let callback = zenoh::handlers::Callback::from(move |sample| lane.take(&sample));
     Ok(declare_subscriber::<M, _>(session, robot, true, callback)?)
 }
 
 /// Runs the gateway for `robot` until `stop` is set. `ready` is called
 /// once every port exists, with the counts to watch.
 ///
-/// Outbound (this thread) polls the local iceoryx2 subscribers, spinning
-/// while traffic flows and sleeping briefly when idle; inbound (a second
-/// thread) blocks on the Zenoh samples, so a quiet direction costs no CPU.
+/// Outbound (this thread) polls the local iceoryx2 subscribers around the
+/// times messages are due and sleeps on the robot's wake service between;
+/// inbound runs in Zenoh's receive callbacks, so a quiet direction costs
+/// no CPU and a sample from Zenoh wakes no thread of ours.
 pub fn run_gateway(
     session: &Session,
     robot: &RobotName,
@@ -266,70 +244,76 @@ pub fn run_gateway(
             .map(|t| (*t, Arc::new(TopicCounts::default())))
             .collect(),
     };
-    let (queue, samples) = std::sync::mpsc::sync_channel(INBOUND_QUEUE);
-    let (ids_tx, ids_rx) = std::sync::mpsc::channel();
-    let inbound_stop = AtomicBool::new(false);
-    std::thread::scope(|scope| {
-        let inbound = std::thread::Builder::new()
-            .name("gateway-in".into())
-            .spawn_scoped(scope, || {
-                run_inbound(robot, host, &counts, samples, ids_tx, &inbound_stop)
-            })
-            .expect("spawning the inbound thread");
-        let result = (|| -> Result<(), GatewayError> {
-            let own = ids_rx
-                .recv()
-                .map_err(|_| GatewayError::Inbound("ended before it started".into()))?
-                .map_err(GatewayError::Inbound)?;
-            let node = IpcNode::in_domain(robot, "gateway", host)?;
-            let out = |t| counts.of(t);
-            let hand =
-                OutLane::<HandState>::new(&node, session, robot, host, out(Topic::HandState))?;
-            let arm = OutLane::<ArmState>::new(&node, session, robot, host, out(Topic::ArmState))?;
-            let event =
-                OutLane::<TrialEvent>::new(&node, session, robot, host, out(Topic::TrialEvent))?;
-            let estimate = OutLane::<CountEstimate>::new(
-                &node,
-                session,
-                robot,
-                host,
-                out(Topic::EstimateCount),
-            )?;
-            let scene =
-                OutLane::<SceneState>::new(&node, session, robot, host, out(Topic::SimScene))?;
-            let _subscribers = [
-                subscribe::<HandState>(session, robot, &queue)?,
-                subscribe::<ArmState>(session, robot, &queue)?,
-                subscribe::<TrialEvent>(session, robot, &queue)?,
-                subscribe::<CountEstimate>(session, robot, &queue)?,
-                subscribe::<SceneState>(session, robot, &queue)?,
-            ];
-            let wake = node.wake()?;
-            ready(&counts);
-            let mut idle_since = Instant::now();
-            while !stop.load(Ordering::Relaxed) {
-                let moved = hand.pump(&own)?
-                    + arm.pump(&own)?
-                    + event.pump(&own)?
-                    + estimate.pump(&own)?
-                    + scene.pump(&own)?;
-                if moved > 0 {
-                    idle_since = Instant::now();
-                } else if idle_since.elapsed() > SPIN_AFTER_TRAFFIC {
-                    // Idle for a while: asleep until a publisher of the
-                    // robot sends (the timeout bounds the wait should a
-                    // wake-up be lost, and lets `stop` be seen). While
-                    // busy, spin: a wake-up costs tens of microseconds.
-                    wake.wait(WAKE_TIMEOUT)?;
-                } else {
-                    std::thread::yield_now();
+    let failed = Arc::new(Failure::default());
+    let in_node = IpcNode::shared_in_domain(robot, "gateway-in", host)?;
+    let in_lane = |t| counts.of(t);
+    let (f, h) = (&failed, host);
+    let hand_in =
+        InLane::<HandState>::new(&in_node, robot, h, in_lane(Topic::HandState), f.clone())?;
+    let arm_in = InLane::<ArmState>::new(&in_node, robot, h, in_lane(Topic::ArmState), f.clone())?;
+    let event_in =
+        InLane::<TrialEvent>::new(&in_node, robot, h, in_lane(Topic::TrialEvent), f.clone())?;
+    let estimate_in =
+        InLane::<CountEstimate>::new(&in_node, robot, h, in_lane(Topic::EstimateCount), f.clone())?;
+    let scene_in =
+        InLane::<SceneState>::new(&in_node, robot, h, in_lane(Topic::SimScene), f.clone())?;
+    // What the inbound side injects, by publisher: not sent back out.
+    let own = [
+        hand_in.to_ipc.id(),
+        arm_in.to_ipc.id(),
+        event_in.to_ipc.id(),
+        estimate_in.to_ipc.id(),
+        scene_in.to_ipc.id(),
+    ];
+    let node = IpcNode::in_domain(robot, "gateway", host)?;
+    let out = |t| counts.of(t);
+    let hand = OutLane::<HandState>::new(&node, session, robot, host, out(Topic::HandState))?;
+    let arm = OutLane::<ArmState>::new(&node, session, robot, host, out(Topic::ArmState))?;
+    let event = OutLane::<TrialEvent>::new(&node, session, robot, host, out(Topic::TrialEvent))?;
+    let estimate =
+        OutLane::<CountEstimate>::new(&node, session, robot, host, out(Topic::EstimateCount))?;
+    let scene = OutLane::<SceneState>::new(&node, session, robot, host, out(Topic::SimScene))?;
+    let subscribers = [
+        subscribe(session, robot, hand_in)?,
+        subscribe(session, robot, arm_in)?,
+        subscribe(session, robot, event_in)?,
+        subscribe(session, robot, estimate_in)?,
+        subscribe(session, robot, scene_in)?,
+    ];
+    let wake = node.wake()?;
+    ready(&counts);
+    let mut pace = Pacer::new(POLL_LEAD, POLL_GRACE, WAKE_TIMEOUT);
+    let result = (|| -> Result<(), GatewayError> {
+        while !stop.load(Ordering::Relaxed) {
+            failed.check()?;
+            let moved = hand.pump(&own)?
+                + arm.pump(&own)?
+                + event.pump(&own)?
+                + estimate.pump(&own)?
+                + scene.pump(&own)?;
+            if moved > 0 {
+                pace.arrived(Instant::now());
+                continue;
+            }
+            // Asleep until a publisher of the robot sends or the next
+            // message is nearly due; polling around the due time, where a
+            // wake-up would cost tens of microseconds.
+            match pace.rest(Instant::now()) {
+                Rest::Poll => std::thread::yield_now(),
+                Rest::Sleep(d) => {
+                    wake.wait(d)?;
                 }
             }
-            Ok(())
-        })();
-        inbound_stop.store(true, Ordering::Relaxed);
-        let inbound = inbound.join().expect("the inbound thread panicked");
-        result.and(inbound)
-    })?;
+        }
+        Ok(())
+    })();
+    // No callback runs once its subscriber is undeclared: the inbound
+    // publishers are not used after this.
+    for s in subscribers {
+        if let Err(e) = s.undeclare().wait() {
+            tracing::debug!("undeclaring a gateway subscriber: {e}");
+        }
+    }
+    result.and(failed.check())?;
     Ok(counts)
 }

@@ -115,8 +115,13 @@ fn not_opened(key: &str, e: impl std::fmt::Debug) -> IpcError {
     }
 }
 
-pub struct IpcNode {
-    node: Node<ipc::Service>,
+/// `S` is iceoryx2's service flavour: `ipc::Service` (ports stay on the
+/// thread that made them) unless a port must be used from other threads,
+/// as the gateway's inbound publishers are from Zenoh's callbacks
+/// (`ipc_threadsafe::Service`: the same shared memory and services, its
+/// ports behind a mutex, so both kinds of port meet on one service).
+pub struct IpcNode<S: iceoryx2::service::Service = ipc::Service> {
+    node: Node<S>,
     config: iceoryx2::config::Config,
     robot: RobotName,
     limits: ServiceLimits,
@@ -134,6 +139,19 @@ impl IpcNode {
 
     /// A node in the iceoryx2 domain of `host`.
     pub fn in_domain(robot: &RobotName, role: &str, host: &str) -> Result<Self, IpcError> {
+        Self::build(robot, role, host)
+    }
+}
+
+impl IpcNode<ipc_threadsafe::Service> {
+    /// A node in the domain of `host` whose ports any thread may use.
+    pub fn shared_in_domain(robot: &RobotName, role: &str, host: &str) -> Result<Self, IpcError> {
+        Self::build(robot, role, host)
+    }
+}
+
+impl<S: iceoryx2::service::Service> IpcNode<S> {
+    fn build(robot: &RobotName, role: &str, host: &str) -> Result<Self, IpcError> {
         let err = |why: String| IpcError::Node {
             robot: robot.to_string(),
             why,
@@ -156,7 +174,7 @@ impl IpcNode {
             .config(&config)
             .name(&name)
             .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<ipc::Service>()
+            .create::<S>()
             .map_err(|e| err(format!("{e:?}")))?;
         Ok(IpcNode {
             node,
@@ -175,7 +193,7 @@ impl IpcNode {
     ) -> Result<
         (
             String,
-            iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, M, ()>,
+            iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, M, ()>,
         ),
         IpcError,
     > {
@@ -197,7 +215,10 @@ impl IpcNode {
         Ok((key, factory))
     }
 
-    pub fn publisher<M: Message>(&self, delivery: Delivery) -> Result<IpcPublisher<M>, IpcError> {
+    pub fn publisher<M: Message>(
+        &self,
+        delivery: Delivery,
+    ) -> Result<IpcPublisher<M, S>, IpcError> {
         let (service, factory) = self.service::<M>()?;
         let stats = crate::bus::stats::topic(M::TOPIC.path());
         let builder = factory.publisher_builder();
@@ -265,7 +286,7 @@ impl IpcNode {
     ) -> Result<
         (
             String,
-            iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+            iceoryx2::service::port_factory::event::PortFactory<S>,
         ),
         IpcError,
     > {
@@ -284,7 +305,9 @@ impl IpcNode {
             .map_err(|e| not_opened(&key, e))?;
         Ok((key, factory))
     }
+}
 
+impl IpcNode {
     /// A wake-up listener for this robot's topics (see [`IpcWake`]).
     pub fn wake(&self) -> Result<IpcWake, IpcError> {
         let (service, factory) = self.wake_service()?;
@@ -324,16 +347,16 @@ impl IpcNode {
     }
 }
 
-pub struct IpcPublisher<M: Message> {
-    port: iceoryx2::port::publisher::Publisher<ipc::Service, M, ()>,
+pub struct IpcPublisher<M: Message, S: iceoryx2::service::Service = ipc::Service> {
+    port: iceoryx2::port::publisher::Publisher<S, M, ()>,
     service: String,
     stats: Arc<TopicStats>,
-    wake: iceoryx2::port::notifier::Notifier<ipc::Service>,
-    _factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, M, ()>,
-    _wake_factory: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    wake: iceoryx2::port::notifier::Notifier<S>,
+    _factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, M, ()>,
+    _wake_factory: iceoryx2::service::port_factory::event::PortFactory<S>,
 }
 
-impl<M: Message> IpcPublisher<M> {
+impl<M: Message, S: iceoryx2::service::Service> IpcPublisher<M, S> {
     /// Writes `msg` straight into shared memory and delivers it; returns
     /// how many subscribers got it.
     pub fn send(&self, msg: &M) -> Result<usize, IpcError> {
@@ -386,8 +409,38 @@ impl IpcWake {
     /// Waits at most `timeout` for a wake-up; true if one came (every one
     /// pending is taken). A signal (SIGINT, SIGHUP) ends the wait early,
     /// as a wake-up does, so the caller sees its stop or reload flag.
+    ///
+    /// The wait is a `ppoll` on the listener's socket, which a notifier
+    /// writes to when it wakes it: iceoryx2's own timed wait uses the
+    /// socket's receive timeout, which the kernel counts in ticks (4 ms at
+    /// this machine's 250 Hz), too coarse for a reader that sleeps until
+    /// shortly before its next message is due ([`crate::bus::pace`]).
     pub fn wait(&self, timeout: Duration) -> Result<bool, IpcError> {
-        match self.listener.timed_wait(|_| {}, timeout) {
+        // SAFETY: the descriptor belongs to the listener, which outlives
+        // this call; ppoll only reads it.
+        let fd = unsafe { self.listener.file_descriptor().native_handle() };
+        let mut watch = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        let limit = libc::timespec {
+            tv_sec: timeout.as_secs().min(i32::MAX as u64) as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+        let ready = unsafe { libc::ppoll(&mut watch, 1, &limit, std::ptr::null()) };
+        if ready < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() == std::io::ErrorKind::Interrupted {
+                return Ok(true);
+            }
+            return Err(IpcError::Io {
+                service: self.service.clone(),
+                why: format!("wait: {e}"),
+            });
+        }
+        match self.listener.try_wait(|_| {}) {
             Ok(n) => Ok(n > 0),
             Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(true),
             Err(e) => Err(IpcError::Io {
@@ -611,6 +664,40 @@ mod tests {
         drop(subscriber);
         assert_eq!(publisher.send(&h).unwrap(), 0);
         assert!(!wake.wait(Duration::from_millis(30)).unwrap());
+    }
+
+    /// A port of a thread-safe node (the gateway's inbound side, used
+    /// from Zenoh's callbacks) meets plain ports on the same service, and
+    /// its send ends a wait already under way (not at the timeout).
+    #[test]
+    fn a_send_from_another_thread_wakes_a_waiting_reader() {
+        let host = format!("wakeshared{}", std::process::id());
+        let robot: RobotName = "waketest3".parse().unwrap();
+        let node = IpcNode::in_domain(&robot, "wake-reader", &host).unwrap();
+        let subscriber = node.subscriber::<HandState>().unwrap();
+        let wake = node.wake().unwrap();
+        let shared = IpcNode::shared_in_domain(&robot, "wake-sender", &host).unwrap();
+        let publisher = shared.publisher::<HandState>(Delivery::Reliable).unwrap();
+        while wake.wait(Duration::from_millis(20)).unwrap() {}
+        let sender = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(50));
+            let h = HandState {
+                seq: 11,
+                ..HandState::default()
+            };
+            // The publisher comes back: its unread samples go with it.
+            (publisher.send(&h).unwrap(), publisher)
+        });
+        let asked = Duration::from_secs(60);
+        let start = std::time::Instant::now();
+        assert!(wake.wait(asked).unwrap(), "the send woke no one");
+        assert!(
+            start.elapsed() < asked / 2,
+            "the wait ran to its timeout instead of ending at the send"
+        );
+        let (delivered, _publisher) = sender.join().unwrap();
+        assert_eq!(delivered, 1);
+        assert_eq!(subscriber.receive().unwrap().map(|h| h.seq), Some(11));
     }
 
     /// Waiting on two robots' wake services: a send of either ends the
