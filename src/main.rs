@@ -1562,8 +1562,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             let stop = stop_flag()?;
             let bus = join(&a.bus, "recorder")?;
-            let book = handful_core::bus::trials::TrialBook::default();
-            let _trials = book.serve(&bus.session, &a.bus.robot, "recorder")?;
+            // Each robot's trial history, answered for all of them (a
+            // bridge of any of them that restarts asks for its last trial).
+            let robots = req.robots();
+            let books: Vec<_> = robots
+                .iter()
+                .map(|_| handful_core::bus::trials::TrialBook::default())
+                .collect();
+            let _trials = robots
+                .iter()
+                .zip(&books)
+                .map(|(r, b)| b.serve(&bus.session, r, "recorder"))
+                .collect::<Result<Vec<_>, _>>()?;
             // Only a real resume asks: a first start has missed nothing.
             let resuming = req.resume
                 && match req.split {
@@ -1582,7 +1592,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let report = record(
                 &req,
                 &handful_recorder::live::Trials {
-                    book: &book,
+                    books: &books,
                     ask: resuming.then_some(&ask as &dyn Fn() -> _),
                 },
                 &stop,

@@ -337,6 +337,78 @@ fn a_resumed_recorder_fills_in_the_trials_that_ended_while_it_was_down() {
     assert_eq!(earlier["labels"], serde_json::json!({}), "{earlier}");
 }
 
+/// A recorder of several robots answers each robot's trial history: a
+/// bridge of the extra robot that restarts with `--resume` (its first run
+/// gone, with that run's own history) learns from the recorder alone
+/// where to go on.
+#[test]
+fn a_recorder_of_several_robots_answers_every_robots_trial_history() {
+    let dir = tmp("faults-more-history");
+    let pid = std::process::id();
+    let (host, main, extra) = (format!("fm{pid}"), format!("fm{pid}"), format!("fx{pid}"));
+    let listen = format!("tcp/127.0.0.1:{}", free_port());
+    let file = dir.join("trials.mcap");
+    let rec = start_ready(
+        handful_on(
+            &host,
+            &[
+                "record",
+                "--out",
+                file.to_str().unwrap(),
+                "--robot",
+                &main,
+                "--more-robots",
+                &extra,
+                "--no-multicast-scouting",
+                "-l",
+                &listen,
+                "--json",
+            ],
+        ),
+        Some("recording"),
+    );
+    let bridge = |more: &[&str]| {
+        let mut args = vec![
+            "bridge",
+            "sim",
+            "--robot",
+            &extra,
+            "--rate",
+            "max",
+            "--count",
+            "30",
+            "--no-multicast-scouting",
+            "-e",
+            &listen,
+            "--log-format",
+            "json",
+        ];
+        args.extend(more);
+        let out = handful_on(&host, &args).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "bridge {more:?}: {err}");
+        err
+    };
+    bridge(&["--trials", "2"]);
+    let resumed = bridge(&["--trials", "1", "--resume"]);
+    let report = finish(rec);
+    let resuming = resumed
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .find(|l| l["fields"]["message"] == "resuming")
+        .unwrap_or_else(|| panic!("no resuming line: {resumed}"));
+    assert_eq!(
+        (
+            resuming["fields"]["known"].as_u64(),
+            resuming["fields"]["first_trial"].as_u64()
+        ),
+        (Some(2), Some(2)),
+        "the resumed bridge did not learn of trials 0 and 1: {resuming}"
+    );
+    assert!(report["trials"].as_u64().unwrap() >= 2, "{report}");
+    assert_eq!(report["gaps"], 0, "{report}");
+}
+
 #[test]
 fn a_process_that_keeps_dying_at_start_is_given_up() {
     let dir = tmp("faults-giveup");

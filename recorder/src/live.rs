@@ -72,11 +72,12 @@ pub struct RecordReport {
     pub wall_seconds: f64,
 }
 
-/// A recorder's share of the bus's trial history: the book it answers
-/// from, and (resuming) how to ask the others, once its subscriptions
-/// exist (so that every trial is either in the answer or received live).
+/// A recorder's share of the bus's trial history: the books it answers
+/// from, one per robot of [`RecordRequest::robots`] in that order, and
+/// (resuming) how to ask the others, once its subscriptions exist (so that
+/// every trial is either in the answer or received live).
 pub struct Trials<'a> {
-    pub book: &'a TrialBook,
+    pub books: &'a [TrialBook],
     pub ask: Option<&'a dyn Fn() -> BTreeMap<u64, TrialEntry>>,
 }
 
@@ -281,6 +282,13 @@ pub fn record(
 ) -> Result<RecordReport, RecordError> {
     let started = Instant::now();
     req.check()?;
+    if trials.books.len() != req.robots().len() {
+        return Err(RecordError::Request(format!(
+            "{} trial books for {} robots: one per robot",
+            trials.books.len(),
+            req.robots().len()
+        )));
+    }
     if req.split == SplitFiles::PerTrial {
         std::fs::create_dir_all(&req.out).map_err(|e| RecordError::Io {
             path: req.out.display().to_string(),
@@ -333,7 +341,7 @@ pub fn record(
         let w = files.open(id)?;
         for e in t.start.iter().chain(t.labelled.iter()) {
             w.write_event(&robot, e)?;
-            trials.book.note(e);
+            trials.books[0].note(e);
         }
         files.report.trials_filled_in += 1;
         if req.split == SplitFiles::PerTrial {
@@ -366,7 +374,7 @@ pub fn record(
             // still written.
             let stopping = stop.load(Ordering::Relaxed);
             let mut arrived = false;
-            for (subs, order) in all_subs.iter().zip(orders.iter_mut()) {
+            for ((subs, order), book) in all_subs.iter().zip(orders.iter_mut()).zip(trials.books) {
                 let mut round: Vec<Item> = Vec::new();
                 let mut drained = 0usize;
                 macro_rules! drain {
@@ -404,8 +412,6 @@ pub fn record(
                 placed.append(&mut round);
                 placed.sort_by_key(Item::order);
                 let robot = &subs.robot;
-                // The trial history is the session robot's (one robot only).
-                let book_robot = robot == &req.robot;
                 for item in &placed {
                     if let Item::Event(e) = item {
                         if req.split == SplitFiles::PerTrial
@@ -440,9 +446,7 @@ pub fn record(
                     match item {
                         Item::Event(e) => {
                             w.write_event(robot, e)?;
-                            if book_robot {
-                                trials.book.note(e);
-                            }
+                            book.note(e);
                         }
                         Item::Hand(m) => w.write(robot, m)?,
                         Item::Arm(m) => w.write(robot, m)?,
