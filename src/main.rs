@@ -314,7 +314,8 @@ struct BridgeSimArgs {
     bus: BusArgs,
     #[command(flatten)]
     sim: PileArgs,
-    /// Trials to run (default: until stopped).
+    /// Trials to run, counted by trial id: a bridge started with --resume
+    /// goes on until this many have run in all (default: until stopped).
     #[arg(long)]
     trials: Option<u64>,
     #[arg(long, default_value_t = 7)]

@@ -390,7 +390,8 @@ fn a_recorder_of_several_robots_answers_every_robots_trial_history() {
         err
     };
     bridge(&["--trials", "2"]);
-    let resumed = bridge(&["--trials", "1", "--resume"]);
+    // --trials counts by id: the resumed bridge runs trial 2 only.
+    let resumed = bridge(&["--trials", "3", "--resume"]);
     let report = finish(rec);
     let resuming = resumed
         .lines()
@@ -405,7 +406,7 @@ fn a_recorder_of_several_robots_answers_every_robots_trial_history() {
         (Some(2), Some(2)),
         "the resumed bridge did not learn of trials 0 and 1: {resuming}"
     );
-    assert!(report["trials"].as_u64().unwrap() >= 2, "{report}");
+    assert_eq!(report["trials"], 3, "{report}");
     assert_eq!(report["gaps"], 0, "{report}");
 }
 
