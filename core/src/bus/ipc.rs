@@ -440,6 +440,12 @@ impl IpcWake {
                 why: format!("wait: {e}"),
             });
         }
+        self.take()
+    }
+
+    /// Takes every wake-up pending, without waiting; true if there was one
+    /// (or a signal came).
+    fn take(&self) -> Result<bool, IpcError> {
         match self.listener.try_wait(|_| {}) {
             Ok(n) => Ok(n > 0),
             Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(true),
@@ -506,13 +512,7 @@ impl IpcWake {
     /// instead of sleeping calls it so they do not pile up (a full
     /// listener buffer makes the publishers' notifications fail).
     pub fn take_pending(&self) -> Result<(), IpcError> {
-        match self.listener.try_wait(|_| {}) {
-            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
-            Err(e) => Err(IpcError::Io {
-                service: self.service.clone(),
-                why: format!("wait: {e:?}"),
-            }),
-        }
+        self.take().map(|_| ())
     }
 }
 
