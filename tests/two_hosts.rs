@@ -422,17 +422,23 @@ with zenoh.open(conf) as session:
         attachments.add(s.attachment.to_bytes().decode() if s.attachment else "")
     # Bad input on our key: garbage, a wrong schema version, an oversized
     # payload, a NaN. The gateway must count and drop each, and go on.
+    # Blocking congestion control: Zenoh's default for put drops what its
+    # send queue cannot take (a 1 MiB payload on a loaded machine), and
+    # the test counts every one at the gateway.
     key = f"handful/{robot}/hand/state"
     good = json.dumps(msg)
-    session.put(key, b"garbage")
-    session.put(key, good, attachment=json.dumps({"schema": "handful.HandState/v99", "host": "py"}))
-    session.put(key, b" " * ((1 << 20) + 1))
-    session.put(key, good.replace(str(msg["seq"]), "NaN", 1))
+    block = zenoh.CongestionControl.BLOCK
+    session.put(key, b"garbage", congestion_control=block)
+    session.put(key, good, attachment=json.dumps({"schema": "handful.HandState/v99", "host": "py"}),
+                congestion_control=block)
+    session.put(key, b" " * ((1 << 20) + 1), congestion_control=block)
+    session.put(key, good.replace(str(msg["seq"]), "NaN", 1), congestion_control=block)
     label = {"stamp_ns": time.time_ns(), "trial_id": 0, "phase": "label", "label": 2,
              "source": "operator", "object_kind": "ball", "pile_count": 0,
              "pre_grasp": {"spread": 0.0, "fingers": [0.0] * 3, "wrist_pose": [0.0] * 6}}
     errors += ["label: " + e.message for e in event.iter_errors(label)]
-    session.put(f"handful/{robot}/trial/event", json.dumps(label), encoding=zenoh.Encoding.APPLICATION_JSON)
+    session.put(f"handful/{robot}/trial/event", json.dumps(label), encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=block)
     time.sleep(1.0)
 print(json.dumps({"received": len(got), "seq": got, "errors": errors[:5],
                   "encodings": sorted(encodings), "attachments": sorted(attachments),
