@@ -340,6 +340,8 @@ fn the_bus_bench_runs_every_path_beside_its_reference() {
         "raw_iceoryx2",
         "through_gateways",
         "raw_zenoh",
+        "through_gateways_sleeping",
+        "raw_zenoh_sleeping",
     ] {
         assert_eq!(v[path]["messages"], 50, "{path}: {v}");
         assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0, "{path}");

@@ -53,17 +53,25 @@ pub struct BusBench {
     pub raw_iceoryx2: Latency,
     /// handful's over raw's, at the median.
     pub ipc_ratio_p50: f64,
+    /// Read by a polling reader on the far side.
     pub through_gateways: Latency,
     pub raw_zenoh: Latency,
     pub zenoh_ratio_p50: f64,
+    /// Read by a sleeping reader on the far side.
+    pub through_gateways_sleeping: Latency,
+    pub raw_zenoh_sleeping: Latency,
+    pub zenoh_ratio_p50_sleeping: f64,
 }
 
 fn now_ns(t0: Instant) -> u64 {
     t0.elapsed().as_nanos() as u64
 }
 
-/// Polls `next` (the send time of a message that arrived, if one did)
-/// until `n` arrived or `wait` is over; the latencies in us.
+/// Calls `next` (the send time of a message that arrived, if one did)
+/// until `n` arrived or `wait` is over; the latencies in us. Between
+/// empty looks the reader yields, as `handful estimator --busy-poll`
+/// does: a thread woken on its core (Zenoh's) runs at once, not at the
+/// next tick.
 fn receive_latencies(
     n: usize,
     wait: Duration,
@@ -73,8 +81,9 @@ fn receive_latencies(
     let mut us = Vec::with_capacity(n);
     let deadline = Instant::now() + wait;
     while us.len() < n && Instant::now() < deadline {
-        if let Some(sent) = next()? {
-            us.push((now_ns(t0) - sent) as f64 / 1e3);
+        match next()? {
+            Some(sent) => us.push((now_ns(t0) - sent) as f64 / 1e3),
+            None => std::thread::yield_now(),
         }
     }
     Ok(us)
@@ -140,147 +149,192 @@ pub fn bench_bus(n: usize, rate_hz: f64) -> anyhow::Result<BusBench> {
         latency(us)
     };
 
-    // Two hosts: domain A publishes, its gateway and B's carry, B receives.
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let args = |listen: bool| -> anyhow::Result<BusArgs> {
-        let mut a = BusArgs {
-            no_multicast_scouting: true,
-            ..BusArgs::default()
-        };
-        if listen {
-            a.listen = vec![endpoint.parse()?];
-        } else {
-            a.connect = vec![endpoint.parse()?];
-        }
-        Ok(a)
-    };
-    let (host_a, host_b) = (format!("benchA{pid}"), format!("benchB{pid}"));
-    let through_gateways = {
-        let stop = Arc::new(AtomicBool::new(false));
-        let (ready_tx, ready) = std::sync::mpsc::channel();
-        let mut gateways = Vec::new();
-        for (host, listen) in [(host_a.clone(), true), (host_b.clone(), false)] {
-            let (robot, stop, tx, a) =
-                (robot.clone(), stop.clone(), ready_tx.clone(), args(listen)?);
-            gateways.push(std::thread::spawn(move || -> anyhow::Result<()> {
-                let s = open_session(&a)?;
-                run_gateway(&s, &robot, &host, &stop, &mut |_| {
-                    let _ = tx.send(());
-                })?;
-                Ok(())
-            }));
-        }
-        ready.recv()?;
-        ready.recv()?;
-        let node = IpcNode::in_domain(&robot, "bench-recv", &host_b)?;
-        let sub = node.subscriber::<HandState>()?;
-        let (r, ha) = (robot.clone(), host_a.clone());
-        let sender = std::thread::spawn(move || -> anyhow::Result<()> {
-            let node = IpcNode::in_domain(&r, "bench-send", &ha)?;
-            let publisher = node.publisher::<HandState>(Delivery::Reliable)?;
-            // Routes form in the first moments: warm up.
-            for _ in 0..200 {
-                publisher.send(&HandState::default())?;
-                std::thread::sleep(Duration::from_millis(2));
-            }
-            std::thread::sleep(Duration::from_millis(300));
-            for _ in 0..n {
-                let h = HandState {
-                    seq: now_ns(t0),
-                    stamp_ns: 1,
-                    ..HandState::default()
-                };
-                publisher.send(&h)?;
-                std::thread::sleep(period);
-            }
-            std::thread::sleep(crate::bus::ipc::LINGER);
-            Ok(())
-        });
-        // Warm-up messages carry stamp 0: skipped.
-        let us = receive_latencies(n, period * n as u32 + Duration::from_secs(10), t0, || {
-            Ok(sub.receive()?.filter(|h| h.stamp_ns == 1).map(|h| h.seq))
-        })?;
-        sender.join().expect("sender")?;
-        stop.store(true, Ordering::Relaxed);
-        for g in gateways {
-            g.join().expect("gateway")?;
-        }
-        latency(us)
-    };
-
-    // Raw Zenoh: the same JSON put by one session, received by the other.
-    let raw_zenoh = {
-        let port = std::net::TcpListener::bind("127.0.0.1:0")?
-            .local_addr()?
-            .port();
-        let e = format!("tcp/127.0.0.1:{port}");
-        let a = BusArgs {
-            listen: vec![e.parse()?],
-            no_multicast_scouting: true,
-            ..BusArgs::default()
-        };
-        let b = BusArgs {
-            connect: vec![e.parse()?],
-            no_multicast_scouting: true,
-            ..BusArgs::default()
-        };
-        let (sa, sb) = (open_session(&a)?, open_session(&b)?);
-        let key = format!("bench/raw/{pid}");
-        let sub = sb
-            .declare_subscriber(&key)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let k = key.clone();
-        let sender = std::thread::spawn(move || -> anyhow::Result<()> {
-            let publisher = sa
-                .declare_publisher(k)
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .wait()
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            for _ in 0..200 {
-                publisher
-                    .put(b"warm".to_vec())
-                    .wait()
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
-                std::thread::sleep(Duration::from_millis(2));
-            }
-            std::thread::sleep(Duration::from_millis(300));
-            for _ in 0..n {
-                let h = HandState {
-                    seq: now_ns(t0),
-                    ..HandState::default()
-                };
-                let json = serde_json::to_vec(&h)?;
-                publisher
-                    .put(json)
-                    .wait()
-                    .map_err(|e| anyhow::anyhow!("{e}"))?;
-                std::thread::sleep(period);
-            }
-            Ok(())
-        });
-        let us = receive_latencies(n, period * n as u32 + Duration::from_secs(10), t0, || {
-            Ok(sub.try_recv().ok().flatten().and_then(|s| {
-                serde_json::from_slice::<HandState>(&s.payload().to_bytes())
-                    .ok()
-                    .map(|h| h.seq)
-            }))
-        })?;
-        sender.join().expect("sender")?;
-        latency(us)
-    };
+    // Two hosts, each path read by a polling reader, then by a sleeping one.
+    let through_gateways = bench_through_gateways(n, period, t0, Reading::Polling)?;
+    let raw_zenoh = bench_raw_zenoh(n, period, t0, Reading::Polling)?;
+    let through_gateways_sleeping = bench_through_gateways(n, period, t0, Reading::Sleeping)?;
+    let raw_zenoh_sleeping = bench_raw_zenoh(n, period, t0, Reading::Sleeping)?;
     Ok(BusBench {
         rate_hz,
         ipc_ratio_p50: handful_ipc.p50_us / raw_iceoryx2.p50_us,
         zenoh_ratio_p50: through_gateways.p50_us / raw_zenoh.p50_us,
+        zenoh_ratio_p50_sleeping: through_gateways_sleeping.p50_us / raw_zenoh_sleeping.p50_us,
         handful_ipc,
         raw_iceoryx2,
         through_gateways,
         raw_zenoh,
+        through_gateways_sleeping,
+        raw_zenoh_sleeping,
     })
+}
+
+/// How the far side's reader waits for the next message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Reading {
+    /// Looks again at once (a core of its own).
+    Polling,
+    /// Sleeps until woken (iceoryx2's wake service; Zenoh's channel), as
+    /// the recorder and the estimator do by default. Both "hosts" share
+    /// this machine's two cores: a polling reader takes one of them from
+    /// the Zenoh threads of the path it measures, which two real hosts
+    /// would not.
+    Sleeping,
+}
+
+/// The longest a sleeping reader sleeps before it looks again.
+const READ_NAP: Duration = Duration::from_millis(50);
+
+fn zenoh_endpoints() -> anyhow::Result<(BusArgs, BusArgs)> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint: String = format!("tcp/127.0.0.1:{port}");
+    let listen = BusArgs {
+        listen: vec![endpoint.parse()?],
+        no_multicast_scouting: true,
+        ..BusArgs::default()
+    };
+    let connect = BusArgs {
+        connect: vec![endpoint.parse()?],
+        no_multicast_scouting: true,
+        ..BusArgs::default()
+    };
+    Ok((listen, connect))
+}
+
+/// Domain A publishes, its gateway and B's carry, B receives.
+fn bench_through_gateways(
+    n: usize,
+    period: Duration,
+    t0: Instant,
+    reading: Reading,
+) -> anyhow::Result<Latency> {
+    let pid = std::process::id();
+    let robot: RobotName = format!("bench{pid}").parse()?;
+    let (listen, connect) = zenoh_endpoints()?;
+    let (host_a, host_b) = (format!("benchA{pid}"), format!("benchB{pid}"));
+    let stop = Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready) = std::sync::mpsc::channel();
+    let mut gateways = Vec::new();
+    for (host, a) in [(host_a.clone(), listen), (host_b.clone(), connect)] {
+        let (robot, stop, tx) = (robot.clone(), stop.clone(), ready_tx.clone());
+        gateways.push(std::thread::spawn(move || -> anyhow::Result<()> {
+            let s = open_session(&a)?;
+            run_gateway(&s, &robot, &host, &stop, &mut |_| {
+                let _ = tx.send(());
+            })?;
+            Ok(())
+        }));
+    }
+    ready.recv()?;
+    ready.recv()?;
+    let node = IpcNode::in_domain(&robot, "bench-recv", &host_b)?;
+    let sub = node.subscriber::<HandState>()?;
+    let wake = node.wake()?;
+    let (r, ha) = (robot.clone(), host_a.clone());
+    let sender = std::thread::spawn(move || -> anyhow::Result<()> {
+        let node = IpcNode::in_domain(&r, "bench-send", &ha)?;
+        let publisher = node.publisher::<HandState>(Delivery::Reliable)?;
+        // Routes form in the first moments: warm up.
+        for _ in 0..200 {
+            publisher.send(&HandState::default())?;
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        for _ in 0..n {
+            let h = HandState {
+                seq: now_ns(t0),
+                stamp_ns: 1,
+                ..HandState::default()
+            };
+            publisher.send(&h)?;
+            std::thread::sleep(period);
+        }
+        std::thread::sleep(crate::bus::ipc::LINGER);
+        Ok(())
+    });
+    // Warm-up messages carry stamp 0: skipped.
+    let us = receive_latencies(n, period * n as u32 + Duration::from_secs(10), t0, || {
+        while let Some(h) = sub.receive()? {
+            if reading == Reading::Polling {
+                // Not waited on, but taken: a full listener would make
+                // the publisher's wake-ups fail.
+                wake.take_pending()?;
+            }
+            if h.stamp_ns == 1 {
+                return Ok(Some(h.seq));
+            }
+        }
+        if reading == Reading::Sleeping {
+            wake.wait(READ_NAP)?;
+        }
+        Ok(None)
+    })?;
+    sender.join().expect("sender")?;
+    stop.store(true, Ordering::Relaxed);
+    for g in gateways {
+        g.join().expect("gateway")?;
+    }
+    Ok(latency(us))
+}
+
+/// Raw Zenoh: the same JSON put by one session, received by the other.
+fn bench_raw_zenoh(
+    n: usize,
+    period: Duration,
+    t0: Instant,
+    reading: Reading,
+) -> anyhow::Result<Latency> {
+    let (listen, connect) = zenoh_endpoints()?;
+    let (sa, sb) = (open_session(&listen)?, open_session(&connect)?);
+    let key = format!("bench/raw/{}", std::process::id());
+    let sub = sb
+        .declare_subscriber(&key)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let sender = std::thread::spawn(move || -> anyhow::Result<()> {
+        let publisher = sa
+            .declare_publisher(key)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        for _ in 0..200 {
+            publisher
+                .put(b"warm".to_vec())
+                .wait()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        for _ in 0..n {
+            let h = HandState {
+                seq: now_ns(t0),
+                ..HandState::default()
+            };
+            let json = serde_json::to_vec(&h)?;
+            publisher
+                .put(json)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            std::thread::sleep(period);
+        }
+        Ok(())
+    });
+    let us = receive_latencies(n, period * n as u32 + Duration::from_secs(10), t0, || {
+        let sample = match reading {
+            Reading::Polling => sub.try_recv(),
+            Reading::Sleeping => sub.recv_timeout(READ_NAP),
+        }
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        // Warm-up payloads are not JSON: skipped.
+        Ok(sample.and_then(|s| {
+            serde_json::from_slice::<HandState>(&s.payload().to_bytes())
+                .ok()
+                .map(|h| h.seq)
+        }))
+    })?;
+    sender.join().expect("sender")?;
+    Ok(latency(us))
 }
 
 impl std::fmt::Display for BusBench {
@@ -296,8 +350,17 @@ impl std::fmt::Display for BusBench {
         row(f, "handful over iceoryx2", &self.handful_ipc)?;
         row(f, "raw iceoryx2", &self.raw_iceoryx2)?;
         writeln!(f, "  ratio at p50: {:.2}", self.ipc_ratio_p50)?;
+        writeln!(f, "Two hosts, the far reader polling:")?;
         row(f, "handful through 2 gateways", &self.through_gateways)?;
         row(f, "raw Zenoh put/subscribe", &self.raw_zenoh)?;
-        writeln!(f, "  ratio at p50: {:.2}", self.zenoh_ratio_p50)
+        writeln!(f, "  ratio at p50: {:.2}", self.zenoh_ratio_p50)?;
+        writeln!(f, "Two hosts, the far reader sleeping until woken:")?;
+        row(
+            f,
+            "handful through 2 gateways",
+            &self.through_gateways_sleeping,
+        )?;
+        row(f, "raw Zenoh put/subscribe", &self.raw_zenoh_sleeping)?;
+        writeln!(f, "  ratio at p50: {:.2}", self.zenoh_ratio_p50_sleeping)
     }
 }

@@ -130,7 +130,7 @@ impl<M: Message> InLane<M> {
     ) -> Result<Self, GatewayError> {
         Ok(InLane {
             decoder: Decoder::with_rejects(robot, counts.rejects.clone()),
-            to_ipc: node.publisher(Delivery::Reliable)?,
+            to_ipc: node.inbound_publisher(Delivery::Reliable)?,
             counts,
             host: host.to_string(),
             failed,
@@ -280,7 +280,7 @@ pub fn run_gateway(
         subscribe(session, robot, estimate_in)?,
         subscribe(session, robot, scene_in)?,
     ];
-    let wake = node.wake()?;
+    let wake = node.gateway_wake()?;
     ready(&counts);
     let mut pace = Pacer::new(POLL_LEAD, POLL_GRACE, WAKE_TIMEOUT);
     let result = (|| -> Result<(), GatewayError> {
@@ -295,8 +295,9 @@ pub fn run_gateway(
                 pace.arrived(Instant::now());
                 continue;
             }
-            // Asleep until a publisher of the robot sends or the next
-            // message is nearly due; polling around the due time, where a
+            // Asleep until a publisher of the robot on this host sends
+            // (not the inbound side: its sends are skipped here) or the
+            // next message is nearly due; polling around the due time, where a
             // wake-up would cost tens of microseconds.
             match pace.rest(Instant::now()) {
                 Rest::Poll => std::thread::yield_now(),

@@ -215,9 +215,31 @@ impl<S: iceoryx2::service::Service> IpcNode<S> {
         Ok((key, factory))
     }
 
+    /// A publisher for what enters the bus on this host: its sends wake
+    /// the host's readers ([`IpcNode::wake`]) and its gateway's outbound
+    /// side ([`IpcNode::gateway_wake`]).
     pub fn publisher<M: Message>(
         &self,
         delivery: Delivery,
+    ) -> Result<IpcPublisher<M, S>, IpcError> {
+        self.publisher_waking(delivery, true)
+    }
+
+    /// A publisher for what the gateway's inbound side brings in from the
+    /// net: its sends wake the host's readers but not the gateway's
+    /// outbound side, which would only skip them (woken for nothing once
+    /// per message that arrives).
+    pub fn inbound_publisher<M: Message>(
+        &self,
+        delivery: Delivery,
+    ) -> Result<IpcPublisher<M, S>, IpcError> {
+        self.publisher_waking(delivery, false)
+    }
+
+    fn publisher_waking<M: Message>(
+        &self,
+        delivery: Delivery,
+        wakes_gateway: bool,
     ) -> Result<IpcPublisher<M, S>, IpcError> {
         let (service, factory) = self.service::<M>()?;
         let stats = crate::bus::stats::topic(M::TOPIC.path());
@@ -258,31 +280,45 @@ impl<S: iceoryx2::service::Service> IpcNode<S> {
             service: service.clone(),
             why: format!("{e:?}"),
         })?;
-        let (wake_service, wake_factory) = self.wake_service()?;
-        let wake = wake_factory
-            .notifier_builder()
-            .create()
-            .map_err(|e| IpcError::Port {
-                port: "notifier",
-                service: wake_service,
-                why: format!("{e:?}"),
-            })?;
+        let notifier = |key: &str| -> Result<Notifying<S>, IpcError> {
+            let (wake_service, factory) = self.wake_service(key)?;
+            let port = factory
+                .notifier_builder()
+                .create()
+                .map_err(|e| IpcError::Port {
+                    port: "notifier",
+                    service: wake_service,
+                    why: format!("{e:?}"),
+                })?;
+            Ok(Notifying {
+                port,
+                _factory: factory,
+            })
+        };
         Ok(IpcPublisher {
             port,
             stats: crate::bus::stats::topic(M::TOPIC.path()),
             service,
-            wake,
+            wake: notifier(READERS_WAKE)?,
+            gateway_wake: if wakes_gateway {
+                Some(notifier(GATEWAY_WAKE)?)
+            } else {
+                None
+            },
             _factory: factory,
-            _wake_factory: wake_factory,
         })
     }
 
-    /// The robot's wake-up event service, `handful/<robot>/wake`: every
-    /// handful publisher notifies it after a send that reached a
+    /// One of the robot's wake-up event services, `handful/<robot>/<key>`:
+    /// a handful publisher notifies it after a send that reached a
     /// subscriber, so a reader of several topics can sleep until there is
-    /// something to read instead of polling ([`IpcWake`]).
+    /// something to read instead of polling ([`IpcWake`]). Readers listen
+    /// on [`READERS_WAKE`], which every publisher notifies; the gateway's
+    /// outbound side on [`GATEWAY_WAKE`], which the gateway's own inbound
+    /// publishers leave alone.
     fn wake_service(
         &self,
+        key: &str,
     ) -> Result<
         (
             String,
@@ -290,7 +326,7 @@ impl<S: iceoryx2::service::Service> IpcNode<S> {
         ),
         IpcError,
     > {
-        let key = format!("handful/{}/wake", self.robot);
+        let key = format!("handful/{}/{key}", self.robot);
         let name = service_name(&key)?;
         let l = self.limits;
         let factory = self
@@ -310,7 +346,17 @@ impl<S: iceoryx2::service::Service> IpcNode<S> {
 impl IpcNode {
     /// A wake-up listener for this robot's topics (see [`IpcWake`]).
     pub fn wake(&self) -> Result<IpcWake, IpcError> {
-        let (service, factory) = self.wake_service()?;
+        self.wake_on(READERS_WAKE)
+    }
+
+    /// The gateway's outbound wake-up listener: woken by what publishers
+    /// of this host send, not by the gateway's inbound side.
+    pub fn gateway_wake(&self) -> Result<IpcWake, IpcError> {
+        self.wake_on(GATEWAY_WAKE)
+    }
+
+    fn wake_on(&self, key: &str) -> Result<IpcWake, IpcError> {
+        let (service, factory) = self.wake_service(key)?;
         let listener = factory
             .listener_builder()
             .create()
@@ -347,13 +393,25 @@ impl IpcNode {
     }
 }
 
+/// The wake-up service readers listen on.
+const READERS_WAKE: &str = "wake";
+/// The wake-up service the gateway's outbound side listens on.
+const GATEWAY_WAKE: &str = "wake/gateway";
+
+/// A notifier with the service it belongs to.
+struct Notifying<S: iceoryx2::service::Service> {
+    port: iceoryx2::port::notifier::Notifier<S>,
+    _factory: iceoryx2::service::port_factory::event::PortFactory<S>,
+}
+
 pub struct IpcPublisher<M: Message, S: iceoryx2::service::Service = ipc::Service> {
     port: iceoryx2::port::publisher::Publisher<S, M, ()>,
     service: String,
     stats: Arc<TopicStats>,
-    wake: iceoryx2::port::notifier::Notifier<S>,
+    wake: Notifying<S>,
+    /// None for the gateway's inbound publishers.
+    gateway_wake: Option<Notifying<S>>,
     _factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, M, ()>,
-    _wake_factory: iceoryx2::service::port_factory::event::PortFactory<S>,
 }
 
 impl<M: Message, S: iceoryx2::service::Service> IpcPublisher<M, S> {
@@ -377,8 +435,10 @@ impl<M: Message, S: iceoryx2::service::Service> IpcPublisher<M, S> {
             // A reader that sleeps on the robot's wake service looks now.
             // The message is delivered already: a failed wake-up only
             // delays it to the reader's next look, so it is not an error.
-            if let Err(e) = self.wake.notify() {
-                tracing::debug!(service = %self.service, "wake-up not sent: {e:?}");
+            for wake in std::iter::once(&self.wake).chain(&self.gateway_wake) {
+                if let Err(e) = wake.port.notify() {
+                    tracing::debug!(service = %self.service, "wake-up not sent: {e:?}");
+                }
             }
         }
         Ok(delivered)
@@ -664,6 +724,45 @@ mod tests {
         drop(subscriber);
         assert_eq!(publisher.send(&h).unwrap(), 0);
         assert!(!wake.wait(Duration::from_millis(30)).unwrap());
+    }
+
+    /// The gateway's outbound side is woken by this host's publishers,
+    /// not by its own inbound side's, which the host's readers still are.
+    #[test]
+    fn the_inbound_side_wakes_the_readers_and_not_the_gateway() {
+        let host = format!("wakegw{}", std::process::id());
+        let robot: RobotName = "waketest4".parse().unwrap();
+        let node = IpcNode::in_domain(&robot, "wake-gw", &host).unwrap();
+        let subscriber = node.subscriber::<HandState>().unwrap();
+        let (reader, gateway) = (node.wake().unwrap(), node.gateway_wake().unwrap());
+        let local = node.publisher::<HandState>(Delivery::Latest).unwrap();
+        let inbound = node
+            .inbound_publisher::<HandState>(Delivery::Latest)
+            .unwrap();
+        for w in [&reader, &gateway] {
+            while w.wait(Duration::from_millis(20)).unwrap() {}
+        }
+        let h = HandState::default();
+        assert_eq!(inbound.send(&h).unwrap(), 1);
+        assert!(
+            reader.wait(Duration::from_secs(2)).unwrap(),
+            "reader not woken"
+        );
+        assert!(
+            !gateway.wait(Duration::from_millis(50)).unwrap(),
+            "the inbound side woke the gateway"
+        );
+        assert_eq!(local.send(&h).unwrap(), 1);
+        assert!(
+            reader.wait(Duration::from_secs(2)).unwrap(),
+            "reader not woken"
+        );
+        assert!(
+            gateway.wait(Duration::from_secs(2)).unwrap(),
+            "a local send did not wake the gateway"
+        );
+        assert!(subscriber.receive().unwrap().is_some());
+        assert!(subscriber.receive().unwrap().is_some());
     }
 
     /// A port of a thread-safe node (the gateway's inbound side, used
