@@ -14,7 +14,7 @@ use serde::Serialize;
 use handful_core::msg::{ArmState, CountEstimate, HandState, Method, TrialEvent};
 use handful_core::topic::{RobotName, Topic};
 use handful_recorder::format::{Compression, SessionInfo};
-use handful_recorder::reader::{scan_file_raw, scan_file_topics};
+use handful_recorder::reader::{read_session, scan_file_raw};
 use handful_recorder::writer::TrialLogWriter;
 
 use crate::evaluate::{evaluate, Evaluation, TrialEstimates};
@@ -468,13 +468,13 @@ pub fn reestimate(
             "{} exists already: choose another --out or move it away (nothing is overwritten)",
             output.display()
         );
-        // The session header first (a pass that decodes no message), so
-        // the copy can be written as the input streams by.
-        let head =
-            scan_file_topics(input, &|_| false, &mut |_| {}).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let session = head.session.clone().unwrap_or_else(|| {
-            SessionInfo::new("unknown".parse().expect("a valid name"), "unknown", None)
-        });
+        // The session header first (a pass that opens no chunk), so the
+        // copy can be written as the input streams by.
+        let session = read_session(input)
+            .map_err(|e| anyhow::anyhow!("{e}"))?
+            .unwrap_or_else(|| {
+                SessionInfo::new("unknown".parse().expect("a valid name"), "unknown", None)
+            });
         // Compressed on the writing stage's own thread (0 zstd workers).
         let w = TrialLogWriter::create_with(&output, session, Compression::default(), Some(0))
             .map_err(|e| anyhow::anyhow!("{}: {e}", output.display()))?;

@@ -17,7 +17,7 @@ use handful_core::topic::{RobotName, Topic};
 use crate::dataset::{read_trials, DatasetOptions};
 use crate::format::{Compression, SessionInfo, MESSAGE_ENCODING, SCHEMA_ENCODING};
 use crate::reader::scan;
-use crate::writer::{TrialLogWriter, CHUNK_SIZE};
+use crate::writer::{TrialLogWriter, CHUNK_SIZE, ZSTD_LEVEL};
 
 #[derive(Clone, Debug, Serialize)]
 pub struct BenchReport {
@@ -155,6 +155,7 @@ pub fn bench_trial_log(trials: usize, repeats: usize) -> anyhow::Result<BenchRep
         let mut buf = Cursor::new(Vec::with_capacity(payload_bytes / 4));
         let mut w = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
+            .compression_level(ZSTD_LEVEL)
             .chunk_size(Some(CHUNK_SIZE))
             .create(&mut buf)?;
         let mut ids = BTreeMap::new();

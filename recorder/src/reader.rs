@@ -215,9 +215,35 @@ fn read_up_to(input: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
 /// [`scan_raw`] over any reader, in constant memory: one record (at most
 /// a chunk) at a time.
 pub fn scan_raw_from(
+    input: impl Read,
+    name: &str,
+    on_raw: &mut dyn FnMut(RawMessage) -> bool,
+) -> Result<LogScan, ReadError> {
+    scan_records(input, name, on_raw, true)
+}
+
+/// The session record of the trial log at `path`, read without opening
+/// its chunks: the session is a metadata record outside them, so this
+/// reads the file's bytes and decompresses none (a tool that must know
+/// the session before it streams the messages, as re-estimation does).
+/// The last one if there are several, as [`scan_file`] gives it.
+pub fn read_session(path: &Path) -> Result<Option<SessionInfo>, ReadError> {
+    let file = File::open(path).map_err(|error| ReadError::Open {
+        path: path.display().to_string(),
+        error,
+    })?;
+    let name = path.display().to_string();
+    let scan = scan_records(BufReader::new(file), &name, &mut |_| true, false)?;
+    Ok(scan.session)
+}
+
+/// The scan behind [`scan_raw_from`]; `open_chunks` false skips the
+/// chunks (and so every message) unread.
+fn scan_records(
     mut input: impl Read,
     name: &str,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
+    open_chunks: bool,
 ) -> Result<LogScan, ReadError> {
     let open_err = |error| ReadError::Open {
         path: name.to_string(),
@@ -251,6 +277,11 @@ pub fn scan_raw_from(
                 let buf = reader.insert(need);
                 let got = read_up_to(&mut input, buf).map_err(open_err)?;
                 reader.notify_read(got);
+                continue;
+            }
+            Ok(mcap::sans_io::LinearReadEvent::Record { opcode, .. })
+                if !open_chunks && opcode == mcap::records::op::CHUNK =>
+            {
                 continue;
             }
             Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data }) => {

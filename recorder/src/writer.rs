@@ -37,6 +37,13 @@ pub enum WriteError {
 /// of one robot at full rate, and still compresses well.
 pub const CHUNK_SIZE: u64 = 128 * 1024;
 
+/// The zstd level of every trial log: level 1 rather than zstd's default
+/// 3 made `handful reestimate` (whose copy's compression is its largest
+/// serial stage) 67,000-69,000 frames/s instead of 62,000-64,000, and the
+/// 504-trial copy 80 MB instead of 82 (128 KiB chunks of JSON: the higher
+/// level finds little more).
+pub const ZSTD_LEVEL: u32 = 1;
+
 /// Counts of what has been written.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct WriteStats {
@@ -124,6 +131,9 @@ impl<W: Write + Seek> TrialLogWriter<W> {
             .chunk_size(Some(CHUNK_SIZE));
         if let Some(n) = compression_threads {
             options = options.compression_threads(n);
+        }
+        if compression == Compression::Zstd {
+            options = options.compression_level(ZSTD_LEVEL);
         }
         let mut mcap = options.create(w)?;
         mcap.write_metadata(&mcap::records::Metadata {

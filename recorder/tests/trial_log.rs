@@ -123,6 +123,15 @@ fn every_message_and_the_ground_truth_come_back() {
             _ => true,
         }));
         let session = scan.session.unwrap();
+        // The session alone, no chunk opened: the same record.
+        let path = std::env::temp_dir().join(format!(
+            "hf-session-{}-{compression:?}.mcap",
+            std::process::id()
+        ));
+        std::fs::write(&path, &bytes).unwrap();
+        let alone = handful_recorder::reader::read_session(&path);
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(alone.unwrap().as_ref(), Some(&session), "{compression:?}");
         assert_eq!(session.robot.as_str(), "lab1");
         assert_eq!(session.sensor_profile, "bh8-real");
         assert_eq!(session.seed, Some(3));
@@ -177,6 +186,14 @@ fn bad_files_give_a_clear_error() {
     ));
     let e = scan(b"PK\x03\x04 a zip file", "x.zip", &mut |_| {}).unwrap_err();
     assert!(e.to_string().contains("not an MCAP file"), "{e}");
+    let zip = std::env::temp_dir().join(format!("hf-notmcap-{}.zip", std::process::id()));
+    std::fs::write(&zip, b"PK\x03\x04 a zip file").unwrap();
+    let e = handful_recorder::reader::read_session(&zip).unwrap_err();
+    std::fs::remove_file(&zip).unwrap();
+    assert!(e.to_string().contains("not an MCAP file"), "{e}");
+    let missing = std::env::temp_dir().join("hf-no-such-file.mcap");
+    let e = handful_recorder::reader::read_session(&missing).unwrap_err();
+    assert!(e.to_string().contains("hf-no-such-file.mcap"), "{e}");
 }
 
 /// Cut anywhere: what is read is a prefix of what was written, and a
