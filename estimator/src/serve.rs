@@ -16,7 +16,9 @@
 //! the 99th percentile (docs/benchmarks.md); polling takes a core while
 //! data flows instead. The queue, its dropping rule and reloads are the
 //! same; the messages wait in iceoryx2's buffers while a frame is
-//! estimated.
+//! estimated. Between frames the model runs now and then on a frame it
+//! has seen, result thrown away, to keep its weights in the cache
+//! ([`WARM_EVERY`]).
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -142,7 +144,20 @@ struct Estimating<'r> {
     model: Model,
     report: ServeReport,
     latencies: Vec<f64>,
+    /// The first frame estimated and when the model last ran (busy-poll
+    /// mode keeps its weights in the cache between frames).
+    last_work: Option<Work>,
+    ran_at: Instant,
 }
+
+/// Busy-polling, the model runs on a frame it has seen again (the result
+/// thrown away) when it has not run for this long, so that its weights
+/// are in this core's cache when the next frame comes rather than evicted
+/// by whatever ran between frames: the estimator's own time fell from
+/// p50 27-64 / p99 80-260 us to 20-25 / 51-119 us (`handful bench live`,
+/// six runs each, docs/benchmarks.md), for a run of the model about every
+/// 500 us of polling that a polling core spends anyway.
+const WARM_EVERY: Duration = Duration::from_micros(500);
 
 impl Estimating<'_> {
     /// Reads the model again if SIGHUP asked for it; a model that fails to
@@ -183,6 +198,10 @@ impl Estimating<'_> {
     ) -> Result<(), ServeError> {
         let mut estimates = estimate(&self.model, std::slice::from_ref(work), &self.req.methods)
             .map_err(|e| ServeError::Estimate(e.to_string()))?;
+        self.ran_at = Instant::now();
+        if self.last_work.is_none() {
+            self.last_work = Some(work.clone());
+        }
         if !self.req.extra_delay.is_zero() {
             std::thread::sleep(self.req.extra_delay);
         }
@@ -199,6 +218,24 @@ impl Estimating<'_> {
             self.report.estimated_frames += 1;
         }
         Ok(())
+    }
+}
+
+impl Estimating<'_> {
+    /// Runs the model on the first frame it estimated if it has been idle
+    /// for [`WARM_EVERY`] (nothing is published or counted).
+    fn keep_warm(&mut self) {
+        if self.ran_at.elapsed() < WARM_EVERY {
+            return;
+        }
+        if let Some(w) = &self.last_work {
+            let _ = std::hint::black_box(estimate(
+                &self.model,
+                std::slice::from_ref(w),
+                &self.req.methods,
+            ));
+        }
+        self.ran_at = Instant::now();
     }
 }
 
@@ -348,6 +385,9 @@ fn receive(
             continue;
         }
         if last_message.elapsed() < busy_poll {
+            if let Some(i) = inline.as_mut() {
+                i.estimating.keep_warm();
+            }
             // Yield, not spin: a task woken on this core runs at once
             // rather than at the next tick.
             std::thread::yield_now();
@@ -388,6 +428,8 @@ pub fn serve(
         model: load_model(&req.model)?,
         report: ServeReport::default(),
         latencies: Vec::new(),
+        last_work: None,
+        ran_at: Instant::now(),
     };
     let queue = Queue {
         items: Mutex::new(VecDeque::new()),
