@@ -588,7 +588,8 @@ enum BenchCommand {
     /// Trial-log write (against the raw mcap crate), read and dataset speed.
     TrialLog(BenchTrialLogArgs),
     /// HandState latency on one host (beside raw iceoryx2) and through two
-    /// gateways (beside raw Zenoh), in the same run.
+    /// gateways (beside raw Zenoh), the far reader polling then sleeping,
+    /// in the same run.
     Bus(BenchBusArgs),
     /// HandState at a fixed rate through both gateways into a recorder
     /// process, counted in its file; then the ceiling at full speed.

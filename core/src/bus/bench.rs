@@ -2,7 +2,8 @@
 //! over handful's iceoryx2 ports beside raw iceoryx2 with the same
 //! payload, and across two hosts (two iceoryx2 domains and two Zenoh
 //! sessions on this machine) through the gateways beside a raw Zenoh
-//! put/subscribe of the same JSON, all in the same run.
+//! put/subscribe of the same JSON, all in the same run. Across hosts the
+//! far reader polls, then (both paths again) sleeps until woken.
 //!
 //! A message carries its send time (ns since the run's start) in `seq`;
 //! the receiver subtracts it from its own clock. Publisher and receiver
@@ -184,11 +185,12 @@ enum Reading {
 /// The longest a sleeping reader sleeps before it looks again.
 const READ_NAP: Duration = Duration::from_millis(50);
 
+/// Two sessions' flags on a free loopback port: one listens, one connects.
 fn zenoh_endpoints() -> anyhow::Result<(BusArgs, BusArgs)> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
-    let endpoint: String = format!("tcp/127.0.0.1:{port}");
+    let endpoint = format!("tcp/127.0.0.1:{port}");
     let listen = BusArgs {
         listen: vec![endpoint.parse()?],
         no_multicast_scouting: true,
