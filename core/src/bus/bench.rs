@@ -348,7 +348,11 @@ impl std::fmt::Display for BusBench {
                 l.p50_us, l.p99_us, l.messages
             )
         };
-        writeln!(f, "HandState publish -> receive at {} Hz:", self.rate_hz)?;
+        writeln!(
+            f,
+            "HandState publish -> receive at {} Hz, one host:",
+            self.rate_hz
+        )?;
         row(f, "handful over iceoryx2", &self.handful_ipc)?;
         row(f, "raw iceoryx2", &self.raw_iceoryx2)?;
         writeln!(f, "  ratio at p50: {:.2}", self.ipc_ratio_p50)?;
