@@ -144,9 +144,9 @@ struct Estimating<'r> {
     model: Model,
     report: ServeReport,
     latencies: Vec<f64>,
-    /// The first frame estimated and when the model last ran (busy-poll
-    /// mode keeps its weights in the cache between frames).
-    last_work: Option<Work>,
+    /// A frame estimated (the first) and when the model last ran:
+    /// busy-polling keeps its weights in the cache between frames.
+    seen_work: Option<Work>,
     ran_at: Instant,
 }
 
@@ -199,8 +199,8 @@ impl Estimating<'_> {
         let mut estimates = estimate(&self.model, std::slice::from_ref(work), &self.req.methods)
             .map_err(|e| ServeError::Estimate(e.to_string()))?;
         self.ran_at = Instant::now();
-        if self.last_work.is_none() {
-            self.last_work = Some(work.clone());
+        if self.seen_work.is_none() {
+            self.seen_work = Some(work.clone());
         }
         if !self.req.extra_delay.is_zero() {
             std::thread::sleep(self.req.extra_delay);
@@ -219,16 +219,14 @@ impl Estimating<'_> {
         }
         Ok(())
     }
-}
 
-impl Estimating<'_> {
     /// Runs the model on the first frame it estimated if it has been idle
     /// for [`WARM_EVERY`] (nothing is published or counted).
     fn keep_warm(&mut self) {
         if self.ran_at.elapsed() < WARM_EVERY {
             return;
         }
-        if let Some(w) = &self.last_work {
+        if let Some(w) = &self.seen_work {
             let _ = std::hint::black_box(estimate(
                 &self.model,
                 std::slice::from_ref(w),
@@ -428,7 +426,7 @@ pub fn serve(
         model: load_model(&req.model)?,
         report: ServeReport::default(),
         latencies: Vec::new(),
-        last_work: None,
+        seen_work: None,
         ran_at: Instant::now(),
     };
     let queue = Queue {

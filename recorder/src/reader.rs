@@ -92,11 +92,16 @@ pub fn scan_file_raw(
     path: &Path,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
 ) -> Result<LogScan, ReadError> {
-    let file = File::open(path).map_err(|error| ReadError::Open {
-        path: path.display().to_string(),
-        error,
-    })?;
-    scan_raw_from(BufReader::new(file), &path.display().to_string(), on_raw)
+    scan_records(open(path)?, &path.display().to_string(), on_raw, true)
+}
+
+fn open(path: &Path) -> Result<BufReader<File>, ReadError> {
+    File::open(path)
+        .map(BufReader::new)
+        .map_err(|error| ReadError::Open {
+            path: path.display().to_string(),
+            error,
+        })
 }
 
 /// Checks that `path` opens and starts like an MCAP file, before anything
@@ -228,13 +233,8 @@ pub fn scan_raw_from(
 /// the session before it streams the messages, as re-estimation does).
 /// The last one if there are several, as [`scan_file`] gives it.
 pub fn read_session(path: &Path) -> Result<Option<SessionInfo>, ReadError> {
-    let file = File::open(path).map_err(|error| ReadError::Open {
-        path: path.display().to_string(),
-        error,
-    })?;
     let name = path.display().to_string();
-    let scan = scan_records(BufReader::new(file), &name, &mut |_| true, false)?;
-    Ok(scan.session)
+    Ok(scan_records(open(path)?, &name, &mut |_| true, false)?.session)
 }
 
 /// The scan behind [`scan_raw_from`]; `open_chunks` false skips the
