@@ -591,6 +591,10 @@ enum BenchCommand {
     /// gateways (beside raw Zenoh), the far reader polling then sleeping,
     /// in the same run.
     Bus(BenchBusArgs),
+    /// One end of `bench bus --namespaces`'s raw Zenoh reference (started
+    /// by it in a namespace): puts, or receives and prints the latencies.
+    #[command(hide = true)]
+    BusPeer(BenchBusPeerArgs),
     /// HandState at a fixed rate through both gateways into a recorder
     /// process, counted in its file; then the ceiling at full speed.
     Throughput(BenchThroughputArgs),
@@ -622,8 +626,30 @@ struct BenchBusArgs {
     /// Publish rate, Hz.
     #[arg(long, default_value_t = 1000.0)]
     rate: f64,
+    /// Make the two hosts two network namespaces joined by a veth pair,
+    /// with real gateway processes in them (needs root and iproute2),
+    /// instead of two Zenoh sessions of this process on loopback.
+    #[arg(long)]
+    namespaces: bool,
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Args)]
+struct BenchBusPeerArgs {
+    /// `send` listens on the endpoint and puts; `receive` connects.
+    #[arg(value_parser = ["send", "receive"])]
+    role: String,
+    #[arg(long)]
+    endpoint: String,
+    #[arg(long)]
+    key: String,
+    #[arg(long)]
+    messages: usize,
+    #[arg(long)]
+    rate: f64,
+    #[arg(long, value_enum)]
+    reading: handful_core::bus::bench::Reading,
 }
 
 #[derive(Args)]
@@ -674,6 +700,10 @@ struct BenchLiveArgs {
     /// longer than the frame period keeps them polling while frames come.
     #[arg(long, default_value_t = 10_000, value_name = "US")]
     busy_poll: u64,
+    /// Make the two hosts two network namespaces joined by a veth pair
+    /// (needs root and iproute2) instead of loopback.
+    #[arg(long)]
+    namespaces: bool,
     #[arg(long)]
     json: bool,
 }
@@ -1179,10 +1209,33 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if !(a.rate > 0.0 && a.rate <= 100_000.0) || a.messages == 0 {
                 anyhow::bail!("--rate must be in (0, 100000] Hz and --messages at least 1");
             }
+            let exe = std::env::current_exe()?;
+            let cross = if a.namespaces {
+                handful_core::bus::bench::CrossHost::Namespaces(&exe)
+            } else {
+                handful_core::bus::bench::CrossHost::Loopback
+            };
             print(
-                &handful_core::bus::bench::bench_bus(a.messages, a.rate)?,
+                &handful_core::bus::bench::bench_bus(a.messages, a.rate, cross)?,
                 a.json,
             )
+        }
+        Command::Bench(BenchCommand::BusPeer(a)) => {
+            let send = a.role == "send";
+            let ready = if send { "listening" } else { "subscribed" };
+            let got = handful_core::bus::bench::bus_peer(
+                send,
+                &a.endpoint,
+                &a.key,
+                a.messages,
+                a.rate,
+                a.reading,
+                &mut || eprintln!("{ready}"),
+            )?;
+            if let Some(us) = got {
+                println!("{}", serde_json::to_string(&us)?);
+            }
+            Ok(())
         }
         Command::Bench(BenchCommand::View(a)) => {
             anyhow::ensure!(
@@ -1207,6 +1260,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 recordings: a.recordings,
                 out: a.out,
                 busy_poll_us: a.busy_poll,
+                namespaces: a.namespaces,
             };
             print(&handful_estimator::bench_live::bench_live(&req)?, a.json)
         }

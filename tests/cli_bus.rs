@@ -335,6 +335,7 @@ fn the_bus_bench_runs_every_path_beside_its_reference() {
         String::from_utf8_lossy(&out.stderr)
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["cross_host"], "loopback", "{v}");
     for path in [
         "handful_ipc",
         "raw_iceoryx2",
@@ -347,6 +348,42 @@ fn the_bus_bench_runs_every_path_beside_its_reference() {
         assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0, "{path}");
     }
     assert!(v["ipc_ratio_p50"].as_f64().unwrap() > 0.0);
+}
+
+/// The cross-host paths again with real gateway processes in two network
+/// namespaces over a veth pair, and raw Zenoh between a process in each.
+#[test]
+fn the_bus_bench_runs_across_two_network_namespaces() {
+    let out = handful(&[
+        "bench",
+        "bus",
+        "--messages",
+        "50",
+        "--rate",
+        "500",
+        "--namespaces",
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["cross_host"], "namespaces", "{v}");
+    for path in [
+        "through_gateways",
+        "raw_zenoh",
+        "through_gateways_sleeping",
+        "raw_zenoh_sleeping",
+    ] {
+        assert_eq!(v[path]["messages"], 50, "{path}: {v}");
+        assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0, "{path}");
+    }
+    // Its namespaces are gone (named hfbb<pid>a/b).
+    let list = Command::new("ip").args(["netns", "list"]).output().unwrap();
+    let list = String::from_utf8_lossy(&list.stdout);
+    assert!(!list.contains("hfbb"), "left behind: {list}");
 }
 
 #[test]

@@ -494,6 +494,8 @@ fn the_live_bench_times_both_paths_and_reestimation() {
         "100".into(),
         "--out".into(),
         dir.join("scratch").display().to_string(),
+        // The two hosts as two network namespaces (CI runs as root).
+        "--namespaces".into(),
         "--json".into(),
         "--recordings".into(),
     ];
@@ -517,6 +519,7 @@ fn the_live_bench_times_both_paths_and_reestimation() {
         assert_eq!(v[raw]["received"], 100, "{raw}: {v}");
     }
     assert_eq!(v["busy_poll_us"], 10_000, "{v}");
+    assert_eq!(v["two_hosts_across"], "namespaces", "{v}");
     let re = &v["reestimate"];
     assert!(re["frames"].as_u64().unwrap() > 1000, "{re}");
     assert!(re["frames_per_second"].as_f64().unwrap() > 0.0);

@@ -9,6 +9,7 @@
 mod common;
 use common::{finish, free_port, handful, handful_on, python, signal, start_ready, tmp, Guard};
 
+use handful_core::process::NamespacePair;
 use std::io::{BufRead, BufReader, Read};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -26,56 +27,13 @@ fn run(cmd: &str, args: &[&str]) {
     );
 }
 
-/// Two network namespaces and the veth pair between them, removed on drop.
-struct Hosts {
-    a: String,
-    b: String,
-    ip_a: String,
-    /// A's end of the link, to take down and up.
-    veth_a: String,
-}
-
-impl Hosts {
-    /// The pair for test number `n` of this process (names and addresses
-    /// differ per test: the tests run at once).
-    fn new(n: u32) -> Hosts {
-        let pid = std::process::id();
-        let (a, b) = (format!("hf{n}a{pid}"), format!("hf{n}b{pid}"));
-        let net = format!("10.{}.{}", 200 + pid % 50, (pid / 50 + n * 97) % 250);
-        let (ip_a, ip_b) = (format!("{net}.1"), format!("{net}.2"));
-        let hosts = Hosts {
-            a: a.clone(),
-            b: b.clone(),
-            ip_a: ip_a.clone(),
-            veth_a: format!("v{n}a{pid}"),
-        };
-        run("ip", &["netns", "add", &a]);
-        run("ip", &["netns", "add", &b]);
-        let (va, vb) = (format!("v{n}a{pid}"), format!("v{n}b{pid}"));
-        run(
-            "ip",
-            &["link", "add", &va, "type", "veth", "peer", "name", &vb],
-        );
-        for (ns, dev, ip) in [(&a, &va, &ip_a), (&b, &vb, &ip_b)] {
-            run("ip", &["link", "set", dev, "netns", ns]);
-            run(
-                "ip",
-                &["-n", ns, "addr", "add", &format!("{ip}/24"), "dev", dev],
-            );
-            run("ip", &["-n", ns, "link", "set", dev, "up"]);
-            run("ip", &["-n", ns, "link", "set", "lo", "up"]);
-        }
-        hosts
-    }
-}
-
-impl Drop for Hosts {
-    fn drop(&mut self) {
-        // Deleting a namespace removes its end of the veth pair, and so both.
-        for ns in [&self.a, &self.b] {
-            let _ = Command::new("ip").args(["netns", "del", ns]).status();
-        }
-    }
+/// Two network namespaces and the veth pair between them, removed on
+/// drop: the pair for test number `n` of this process (names and
+/// addresses differ per test: the tests run at once).
+fn hosts(n: u32) -> NamespacePair {
+    let pid = std::process::id();
+    let net = [(200 + pid % 50) as u8, ((pid / 50 + n * 97) % 250) as u8];
+    NamespacePair::create(&format!("{n}x{pid}"), net).unwrap()
 }
 
 /// `handful args` inside namespace `ns` as host `host`, once its log says
@@ -211,7 +169,7 @@ fn wait_for_roles(ns: &str, host: &str, connect: &str, robot: &str, roles: &[&st
 
 #[test]
 fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
-    let hosts = Hosts::new(0);
+    let hosts = hosts(0);
     let pid = std::process::id();
     let robot = format!("n{pid}");
     let (host_a, host_b) = (format!("robot-pc-{pid}"), format!("lab-pc-{pid}"));
@@ -601,7 +559,7 @@ print(json.dumps({"gaps": gaps, "seqs": seqs}))
 /// qdisc, so delay and loss are not emulated: see docs/bus.md.)
 #[test]
 fn a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap() {
-    let hosts = Hosts::new(1);
+    let hosts = hosts(1);
     let pid = std::process::id();
     let robot = format!("g{pid}");
     let (host_a, host_b) = (format!("robot-g-{pid}"), format!("lab-g-{pid}"));
@@ -837,7 +795,7 @@ asyncio.run(main())
 /// marked, and the label from the far side still comes back.
 #[test]
 fn a_slow_stalling_link_loses_nothing() {
-    let hosts = Hosts::new(2);
+    let hosts = hosts(2);
     let pid = std::process::id();
     let robot = format!("s{pid}");
     let (host_a, host_b) = (format!("robot-s-{pid}"), format!("lab-s-{pid}"));

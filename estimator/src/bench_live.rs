@@ -3,7 +3,9 @@
 //! estimator shares this process's iceoryx2 domain; across hosts it runs
 //! in a second domain behind two real `handful gateway` processes and
 //! Zenoh TCP on loopback (the hand state goes over, the estimate comes
-//! back). Beside each: the estimator's own latency (arrival to
+//! back), or, with `namespaces`, over a veth pair between two network
+//! namespaces (gateway A in one; gateway B and the estimator in the
+//! other). Beside each: the estimator's own latency (arrival to
 //! publication) from its report, in the same run; before them, the
 //! reference: a raw iceoryx2 round trip to a second process asleep on an
 //! event listener, on the same schedule. Then the same on one host with
@@ -19,7 +21,9 @@ use serde::Serialize;
 
 use handful_core::bus::ipc::{Delivery, IpcNode, LINGER};
 use handful_core::msg::{ArmState, CountEstimate, HandState};
-use handful_core::process::{gateway_pair, interrupt, spawn_ready, Proc};
+use handful_core::process::{
+    gateway_pair, interrupt, spawn_ready, spawn_ready_in, NamespacePair, Proc,
+};
 use handful_core::topic::RobotName;
 
 #[derive(Clone, Debug, Serialize)]
@@ -62,6 +66,8 @@ pub struct LiveBench {
     pub one_host_busy_poll_ratio_p50: f64,
     pub one_host_busy_poll_ratio_p99: f64,
     pub two_hosts: PathLatency,
+    /// How the two hosts were made: "loopback" or "namespaces".
+    pub two_hosts_across: &'static str,
     pub reestimate: Option<crate::reestimate::ReestimateReport>,
 }
 
@@ -183,6 +189,9 @@ pub struct LiveBenchRequest {
     pub out: PathBuf,
     /// The busy-poll window of the polling paths, us (> 0).
     pub busy_poll_us: u64,
+    /// Two network namespaces over a veth pair for the two hosts (root),
+    /// instead of loopback.
+    pub namespaces: bool,
 }
 
 pub fn bench_live(req: &LiveBenchRequest) -> anyhow::Result<LiveBench> {
@@ -262,8 +271,17 @@ pub fn bench_live(req: &LiveBenchRequest) -> anyhow::Result<LiveBench> {
     let robot: RobotName = format!("bm{pid}").parse()?;
     let (host_a, host_b) = (format!("bmA{pid}"), format!("bmB{pid}"));
     let r = robot.to_string();
-    let (_gw_a, _gw_b, endpoint) = gateway_pair(&req.exe, &r, &host_a, &host_b)?;
-    let mut est = spawn_ready(
+    let pair = match req.namespaces {
+        true => Some(NamespacePair::create(
+            &format!("bm{pid}"),
+            [78, (pid % 250) as u8],
+        )?),
+        false => None,
+    };
+    let link = pair.as_ref().map(|p| (p, p.fresh_port()));
+    let (_gw_a, _gw_b, endpoint) = gateway_pair(&req.exe, &r, &host_a, &host_b, link)?;
+    let mut est = spawn_ready_in(
+        pair.as_ref().map(|p| p.b.as_str()),
         &req.exe,
         &host_b,
         &estimator_args(&r, &["-e", &endpoint, "--no-multicast-scouting"]),
@@ -299,6 +317,11 @@ pub fn bench_live(req: &LiveBenchRequest) -> anyhow::Result<LiveBench> {
         raw_iceoryx2_busy_poll,
         one_host_busy_poll,
         two_hosts,
+        two_hosts_across: if req.namespaces {
+            "namespaces"
+        } else {
+            "loopback"
+        },
         reestimate,
     })
 }
@@ -350,7 +373,11 @@ impl std::fmt::Display for LiveBench {
             "  polling over raw polling: {:.2}x at p50, {:.2}x at p99",
             self.one_host_busy_poll_ratio_p50, self.one_host_busy_poll_ratio_p99
         )?;
-        path(f, "two hosts (Zenoh)", &self.two_hosts)?;
+        let across = match self.two_hosts_across {
+            "namespaces" => "two hosts (netns)",
+            _ => "two hosts (Zenoh)",
+        };
+        path(f, across, &self.two_hosts)?;
         if let Some(r) = &self.reestimate {
             writeln!(
                 f,

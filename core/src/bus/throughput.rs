@@ -58,7 +58,7 @@ pub fn bench_throughput(
     let (host_a, host_b) = (format!("tpA{pid}"), format!("tpB{pid}"));
     let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
     let r = robot.to_string();
-    let (_gw_a, _gw_b, endpoint) = gateway_pair(exe, &r, &host_a, &host_b)?;
+    let (_gw_a, _gw_b, endpoint) = gateway_pair(exe, &r, &host_a, &host_b, None)?;
     let file: PathBuf = dir.join(format!("throughput-{}.mcap", target_hz as u64));
     // The bench's own file from an earlier run (the recorder never
     // overwrites).
