@@ -347,7 +347,16 @@ fn the_bus_bench_runs_every_path_beside_its_reference() {
         assert_eq!(v[path]["messages"], 50, "{path}: {v}");
         assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0, "{path}");
     }
-    assert!(v["ipc_ratio_p50"].as_f64().unwrap() > 0.0);
+    for ratio in [
+        "ipc_ratio_p50",
+        "ipc_ratio_p99",
+        "zenoh_ratio_p50",
+        "zenoh_ratio_p99",
+        "zenoh_ratio_p50_sleeping",
+        "zenoh_ratio_p99_sleeping",
+    ] {
+        assert!(v[ratio].as_f64().unwrap() > 0.0, "{ratio}: {v}");
+    }
 }
 
 /// The cross-host paths again with real gateway processes in two network

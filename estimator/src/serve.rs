@@ -332,6 +332,7 @@ fn receive(
         .as_ref()
         .map_or(Duration::ZERO, |i| i.estimating.req.busy_poll);
     let mut last_message = Instant::now();
+    let mut wakes_owed = false;
     loop {
         let stopping = stop.load(Ordering::Relaxed);
         let mut drained = 0usize;
@@ -364,11 +365,10 @@ fn receive(
         }
         if drained > 0 {
             last_message = now;
-            if inline.is_some() {
-                // Polling, the wake-ups are not waited on: taken so they
-                // do not pile up.
-                wake.take_pending()?;
-            }
+            // Polling, the wake-ups are not waited on: taken so they do
+            // not pile up, once there is nothing to do (a system call, not
+            // to be made between a frame and its estimate).
+            wakes_owed |= inline.is_some();
         }
         if let (Some(i), Some(publisher)) = (inline.as_mut(), publisher.as_ref()) {
             i.estimating.reload_if_asked(i.reload);
@@ -381,6 +381,10 @@ fn receive(
         }
         if drained > 0 {
             continue;
+        }
+        if wakes_owed {
+            wake.take_pending()?;
+            wakes_owed = false;
         }
         if last_message.elapsed() < busy_poll {
             if let Some(i) = inline.as_mut() {

@@ -63,16 +63,19 @@ pub struct BusBench {
     pub cross_host: &'static str,
     pub handful_ipc: Latency,
     pub raw_iceoryx2: Latency,
-    /// handful's over raw's, at the median.
+    /// handful's over raw's, at the median and the 99th percentile.
     pub ipc_ratio_p50: f64,
+    pub ipc_ratio_p99: f64,
     /// Read by a polling reader on the far side.
     pub through_gateways: Latency,
     pub raw_zenoh: Latency,
     pub zenoh_ratio_p50: f64,
+    pub zenoh_ratio_p99: f64,
     /// Read by a sleeping reader on the far side.
     pub through_gateways_sleeping: Latency,
     pub raw_zenoh_sleeping: Latency,
     pub zenoh_ratio_p50_sleeping: f64,
+    pub zenoh_ratio_p99_sleeping: f64,
 }
 
 /// This machine's CLOCK_MONOTONIC in ns, the same in every process.
@@ -203,8 +206,11 @@ pub fn bench_bus(n: usize, rate_hz: f64, cross: CrossHost) -> anyhow::Result<Bus
             Hosts::Namespaces(..) => "namespaces",
         },
         ipc_ratio_p50: handful_ipc.p50_us / raw_iceoryx2.p50_us,
+        ipc_ratio_p99: handful_ipc.p99_us / raw_iceoryx2.p99_us,
         zenoh_ratio_p50: through_gateways.p50_us / raw_zenoh.p50_us,
+        zenoh_ratio_p99: through_gateways.p99_us / raw_zenoh.p99_us,
         zenoh_ratio_p50_sleeping: through_gateways_sleeping.p50_us / raw_zenoh_sleeping.p50_us,
+        zenoh_ratio_p99_sleeping: through_gateways_sleeping.p99_us / raw_zenoh_sleeping.p99_us,
         handful_ipc,
         raw_iceoryx2,
         through_gateways,
@@ -351,20 +357,27 @@ fn bench_through_gateways(
         Ok(())
     });
     // Warm-up messages carry stamp 0: skipped.
+    let mut wakes_owed = false;
     let us = receive_latencies(n, period * n as u32 + Duration::from_secs(20), || {
         while let Some(h) = sub.receive()? {
-            if reading == Reading::Polling {
-                // Not waited on, but taken: a full listener would make
-                // the publisher's wake-ups fail.
-                wake.take_pending()?;
-            }
+            wakes_owed = true;
             if h.stamp_ns == 1 {
                 return Ok(Some(h.seq));
             }
             warmed.store(true, Ordering::Relaxed);
         }
-        if reading == Reading::Sleeping {
-            wake.wait(READ_NAP)?;
+        match reading {
+            Reading::Sleeping => {
+                wake.wait(READ_NAP)?;
+            }
+            // Not waited on, but taken once nothing waits (as the polling
+            // estimator does): a full listener would make the publisher's
+            // wake-ups fail.
+            Reading::Polling if wakes_owed => {
+                wake.take_pending()?;
+                wakes_owed = false;
+            }
+            Reading::Polling => {}
         }
         Ok(None)
     })?;
@@ -578,7 +591,11 @@ impl std::fmt::Display for BusBench {
         )?;
         row(f, "handful over iceoryx2", &self.handful_ipc)?;
         row(f, "raw iceoryx2", &self.raw_iceoryx2)?;
-        writeln!(f, "  ratio at p50: {:.2}", self.ipc_ratio_p50)?;
+        writeln!(
+            f,
+            "  ratio at p50: {:.2}, at p99: {:.2}",
+            self.ipc_ratio_p50, self.ipc_ratio_p99
+        )?;
         let hosts = match self.cross_host {
             "namespaces" => "two network namespaces over veth",
             _ => "one process on loopback",
@@ -586,7 +603,11 @@ impl std::fmt::Display for BusBench {
         writeln!(f, "Two hosts ({hosts}), the far reader polling:")?;
         row(f, "handful through 2 gateways", &self.through_gateways)?;
         row(f, "raw Zenoh put/subscribe", &self.raw_zenoh)?;
-        writeln!(f, "  ratio at p50: {:.2}", self.zenoh_ratio_p50)?;
+        writeln!(
+            f,
+            "  ratio at p50: {:.2}, at p99: {:.2}",
+            self.zenoh_ratio_p50, self.zenoh_ratio_p99
+        )?;
         writeln!(
             f,
             "Two hosts ({hosts}), the far reader sleeping until woken:"
@@ -597,6 +618,10 @@ impl std::fmt::Display for BusBench {
             &self.through_gateways_sleeping,
         )?;
         row(f, "raw Zenoh put/subscribe", &self.raw_zenoh_sleeping)?;
-        writeln!(f, "  ratio at p50: {:.2}", self.zenoh_ratio_p50_sleeping)
+        writeln!(
+            f,
+            "  ratio at p50: {:.2}, at p99: {:.2}",
+            self.zenoh_ratio_p50_sleeping, self.zenoh_ratio_p99_sleeping
+        )
     }
 }
