@@ -363,16 +363,15 @@ fn the_bus_bench_runs_every_path_beside_its_reference() {
 /// namespaces over a veth pair, and raw Zenoh between a process in each.
 #[test]
 fn the_bus_bench_runs_across_two_network_namespaces() {
-    let out = handful(&[
-        "bench",
-        "bus",
-        "--messages",
-        "50",
-        "--rate",
-        "500",
-        "--namespaces",
-        "--json",
-    ]);
+    let bench = Command::new(env!("CARGO_BIN_EXE_handful"))
+        .args(["bench", "bus", "--messages", "50", "--rate", "500"])
+        .args(["--namespaces", "--json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = bench.id();
+    let out = bench.wait_with_output().unwrap();
     assert!(
         out.status.success(),
         "{}",
@@ -390,9 +389,86 @@ fn the_bus_bench_runs_across_two_network_namespaces() {
         assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0, "{path}");
     }
     // Its namespaces are gone (named hfbb<pid>a/b).
+    let list = namespaces();
+    assert!(!list.contains(&format!("hfbb{pid}")), "left behind: {list}");
+}
+
+fn namespaces() -> String {
     let list = Command::new("ip").args(["netns", "list"]).output().unwrap();
-    let list = String::from_utf8_lossy(&list.stdout);
-    assert!(!list.contains("hfbb"), "left behind: {list}");
+    String::from_utf8_lossy(&list.stdout).into_owned()
+}
+
+/// The processes in network namespace `ns`.
+fn pids_in(ns: &str) -> Vec<u32> {
+    let out = Command::new("ip")
+        .args(["netns", "pids", ns])
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout)
+        .split_whitespace()
+        .filter_map(|p| p.parse().ok())
+        .collect()
+}
+
+/// Running, not a zombie waiting to be reaped.
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        stat.rsplit(')')
+            .next()
+            .is_some_and(|rest| !rest.trim_start().starts_with('Z'))
+    })
+}
+
+/// Ctrl-C in the middle of the namespaces' part: the bench exits with 130
+/// and takes its namespaces (and so the veth pair) and its gateways with
+/// it.
+#[test]
+fn an_interrupted_namespace_bench_leaves_nothing_behind() {
+    // 6 s per path: the on-host paths first, then the namespaces' four.
+    let mut bench = spawn(
+        &[
+            "bench",
+            "bus",
+            "--messages",
+            "600",
+            "--rate",
+            "100",
+            "--namespaces",
+        ],
+        Stdio::null(),
+    );
+    let pid = bench.id();
+    let (a, b) = (format!("hfbb{pid}a"), format!("hfbb{pid}b"));
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    // Both gateways up, one in each namespace.
+    let inside = loop {
+        let inside = [pids_in(&a), pids_in(&b)].concat();
+        if namespaces().contains(&b) && !pids_in(&a).is_empty() && !pids_in(&b).is_empty() {
+            break inside;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no namespaces: {}",
+            namespaces()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    signal(pid, 2);
+    let status = bench.take().wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{status}");
+    let list = namespaces();
+    assert!(
+        !list.contains(&a) && !list.contains(&b),
+        "left behind: {list}"
+    );
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while inside.iter().any(|&p| alive(p)) {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "still running: {inside:?}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
 }
 
 #[test]

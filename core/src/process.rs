@@ -7,7 +7,7 @@ use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, Once};
 
 /// A flag set when the process gets SIGINT or SIGTERM (a second signal of
 /// either kind ends the process at once, for a stuck shutdown).
@@ -37,8 +37,68 @@ impl Drop for Proc {
         if let Some(c) = self.0.as_mut() {
             let _ = c.kill();
             let _ = c.wait();
+            leftovers().children.retain(|&pid| pid != c.id());
         }
     }
+}
+
+/// What this process has made outside itself and drops remove: the
+/// children it started and the namespaces it made. A signal that ends the
+/// process skips the drops, so once it has made a namespace SIGINT or
+/// SIGTERM undoes these and exits (a bench stopped with Ctrl-C leaves no
+/// namespaces, veth pairs or gateways behind).
+struct Leftovers {
+    children: Vec<u32>,
+    namespaces: Vec<String>,
+}
+
+static LEFTOVERS: Mutex<Leftovers> = Mutex::new(Leftovers {
+    children: Vec::new(),
+    namespaces: Vec::new(),
+});
+
+fn leftovers() -> std::sync::MutexGuard<'static, Leftovers> {
+    // A panic elsewhere while holding it leaves lists still worth undoing.
+    LEFTOVERS.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// From the first namespace on: SIGINT or SIGTERM stops the children
+/// (SIGTERM, their clean finish), deletes the namespaces and exits with
+/// 128 + the signal.
+fn undo_leftovers_on_signal() -> anyhow::Result<()> {
+    static INSTALLED: Once = Once::new();
+    let mut result = Ok(());
+    INSTALLED.call_once(|| {
+        use signal_hook::consts::{SIGINT, SIGTERM};
+        match signal_hook::iterator::Signals::new([SIGINT, SIGTERM]) {
+            Ok(mut signals) => {
+                std::thread::spawn(move || {
+                    if let Some(sig) = signals.forever().next() {
+                        let left = leftovers();
+                        for &pid in &left.children {
+                            // SAFETY: kill(2) on a pid of ours; no memory involved.
+                            unsafe { libc::kill(pid as libc::pid_t, libc::SIGTERM) };
+                        }
+                        for ns in &left.namespaces {
+                            delete_namespace(ns);
+                        }
+                        std::process::exit(128 + sig);
+                    }
+                });
+            }
+            Err(e) => result = Err(anyhow::anyhow!("watching for SIGINT and SIGTERM: {e}")),
+        }
+    });
+    result
+}
+
+/// Deleting a namespace removes its end of a veth pair, and so both; its
+/// processes keep it until they end.
+fn delete_namespace(ns: &str) {
+    let _ = Command::new("ip")
+        .args(["netns", "del", ns])
+        .stderr(Stdio::null())
+        .status();
 }
 
 /// Starts `exe args` with host id `host` and returns once a line of its
@@ -71,6 +131,7 @@ pub fn spawn_ready_in(
         .stderr(Stdio::piped())
         .spawn()
         .map_err(|e| anyhow::anyhow!("starting {}: {e}", exe.display()))?;
+    leftovers().children.push(child.id());
     let mut err = BufReader::new(child.stderr.take().expect("piped"));
     let mut line = String::new();
     let mut log = String::new();
@@ -79,6 +140,7 @@ pub fn spawn_ready_in(
         if err.read_line(&mut line)? == 0 {
             let _ = child.kill();
             let _ = child.wait();
+            leftovers().children.retain(|&pid| pid != child.id());
             anyhow::bail!(
                 "{} {} ended before it was ready{}: {}",
                 exe.display(),
@@ -110,7 +172,9 @@ pub fn interrupt(p: &mut Proc) -> anyhow::Result<std::process::Output> {
         .success();
     anyhow::ensure!(ok, "could not signal process {pid}");
     let child = p.0.take().expect("running");
-    Ok(child.wait_with_output()?)
+    let out = child.wait_with_output();
+    leftovers().children.retain(|&p| p != pid);
+    Ok(out?)
 }
 
 /// Two "hosts" on this machine joined over Zenoh: a `handful gateway` with
@@ -201,9 +265,16 @@ impl NamespacePair {
             veth_b: format!("v{tag}b"),
             next_port: std::cell::Cell::new(7447),
         };
+        undo_leftovers_on_signal()?;
         for (side, ns) in [("a", &mut pair.a), ("b", &mut pair.b)] {
             let name = format!("hf{tag}{side}");
-            ip(&["netns", "add", &name])?;
+            // Listed first: a signal between the two deletes it too.
+            leftovers().namespaces.push(name.clone());
+            let made = ip(&["netns", "add", &name]);
+            if made.is_err() {
+                leftovers().namespaces.retain(|n| *n != name);
+            }
+            made?;
             *ns = name;
         }
         let (va, vb) = (pair.veth_a.clone(), pair.veth_b.clone());
@@ -220,10 +291,10 @@ impl NamespacePair {
 
 impl Drop for NamespacePair {
     fn drop(&mut self) {
-        // Deleting a namespace removes its end of the veth pair, and so both.
         for ns in [&self.a, &self.b] {
             if !ns.is_empty() {
-                let _ = Command::new("ip").args(["netns", "del", ns]).status();
+                delete_namespace(ns);
+                leftovers().namespaces.retain(|n| n != ns);
             }
         }
         // A pair made before its namespaces failed.
