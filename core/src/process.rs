@@ -42,6 +42,19 @@ impl Drop for Proc {
     }
 }
 
+impl Proc {
+    /// Waits for the child to end by itself; its output (the pipes it was
+    /// started with).
+    pub fn wait_with_output(mut self) -> std::io::Result<std::process::Output> {
+        let child = self.0.take().expect("running");
+        let pid = child.id();
+        let out = child.wait_with_output();
+        // Ended and reaped: its pid may be another process's from now on.
+        leftovers().children.retain(|&p| p != pid);
+        out
+    }
+}
+
 /// What this process has made outside itself and drops remove: the
 /// children it started and the namespaces it made. A signal that ends the
 /// process skips the drops, so once it has made a namespace SIGINT or
@@ -171,10 +184,8 @@ pub fn interrupt(p: &mut Proc) -> anyhow::Result<std::process::Output> {
         .status()?
         .success();
     anyhow::ensure!(ok, "could not signal process {pid}");
-    let child = p.0.take().expect("running");
-    let out = child.wait_with_output();
-    leftovers().children.retain(|&p| p != pid);
-    Ok(out?)
+    let child = Proc(p.0.take());
+    Ok(child.wait_with_output()?)
 }
 
 /// Two "hosts" on this machine joined over Zenoh: a `handful gateway` with

@@ -449,15 +449,15 @@ fn bench_raw_zenoh(
         .map(|s| s.to_string())
         .collect()
     };
-    let mut sender = spawn_ready_in(Some(&pair.a), exe, "benchRawA", &peer("send"), "listening")?;
-    let mut receiver = spawn_ready_in(
+    let sender = spawn_ready_in(Some(&pair.a), exe, "benchRawA", &peer("send"), "listening")?;
+    let receiver = spawn_ready_in(
         Some(&pair.b),
         exe,
         "benchRawB",
         &peer("receive"),
         "subscribed",
     )?;
-    let got = receiver.0.take().expect("running").wait_with_output()?;
+    let got = receiver.wait_with_output()?;
     anyhow::ensure!(
         got.status.success(),
         "the raw Zenoh receiver in {} failed ({})",
@@ -466,7 +466,7 @@ fn bench_raw_zenoh(
     );
     let us: Vec<f64> = serde_json::from_slice(&got.stdout)
         .map_err(|e| anyhow::anyhow!("the raw Zenoh receiver's latencies: {e}"))?;
-    let sent = sender.0.take().expect("running").wait()?;
+    let sent = sender.wait_with_output()?.status;
     anyhow::ensure!(
         sent.success(),
         "the raw Zenoh sender in {} failed ({sent})",
