@@ -8,6 +8,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use handful_core::msg::COUNT_CLASSES;
 
@@ -112,29 +113,37 @@ pub fn confusion_png(
     let root = BitMapBackend::new(path, (520, 520)).into_drawing_area();
     root.fill(&WHITE).map_err(e2s)?;
     let n = COUNT_CLASSES as i32;
+    // Segmented axes: a class is a cell, its label and count at the centre.
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 20))
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(50)
-        .build_cartesian_2d(0..n, 0..n)
+        // An integer range includes its end: classes 0..=n-1.
+        .build_cartesian_2d((0..n - 1).into_segmented(), (0..n - 1).into_segmented())
         .map_err(e2s)?;
+    let class_at = |v: &SegmentValue<i32>, row: bool| match v {
+        SegmentValue::CenterOf(c) => {
+            let i = if row { n - 1 - c } else { *c };
+            CLASS_NAMES.get(i as usize).unwrap_or(&"").to_string()
+        }
+        _ => String::new(),
+    };
     chart
         .configure_mesh()
         .disable_mesh()
         .x_labels(COUNT_CLASSES)
         .y_labels(COUNT_CLASSES)
-        .x_label_formatter(&|v| CLASS_NAMES.get(*v as usize).unwrap_or(&"").to_string())
-        .y_label_formatter(&|v| {
-            CLASS_NAMES
-                .get((n - 1 - *v) as usize)
-                .unwrap_or(&"")
-                .to_string()
-        })
+        .x_label_formatter(&|v| class_at(v, false))
+        .y_label_formatter(&|v| class_at(v, true))
         .x_desc("estimated")
         .y_desc("true")
         .draw()
         .map_err(e2s)?;
+    let centred = ("sans-serif", 18)
+        .into_font()
+        .into_text_style(&root)
+        .pos(Pos::new(HPos::Center, VPos::Center));
     for (t, row) in m.iter().enumerate() {
         let total: u32 = row.iter().sum();
         for (e, &count) in row.iter().enumerate() {
@@ -143,23 +152,28 @@ pub fn confusion_png(
             } else {
                 0.0
             };
-            let y = n - 1 - t as i32;
+            let (x, y) = (e as i32, n - 1 - t as i32);
             let shade = RGBColor(
                 (255.0 - 200.0 * share) as u8,
                 (255.0 - 140.0 * share) as u8,
                 255,
             );
+            // The far edge of the last cell is the axis' end.
+            let edge = |v: i32| match v {
+                v if v == n => SegmentValue::Last,
+                v => SegmentValue::Exact(v),
+            };
             chart
                 .draw_series([Rectangle::new(
-                    [(e as i32, y), (e as i32 + 1, y + 1)],
+                    [(edge(x), edge(y)), (edge(x + 1), edge(y + 1))],
                     shade.filled(),
                 )])
                 .map_err(e2s)?;
             chart
                 .draw_series([Text::new(
                     count.to_string(),
-                    (e as i32, y + 1),
-                    ("sans-serif", 18).into_font(),
+                    (SegmentValue::CenterOf(x), SegmentValue::CenterOf(y)),
+                    centred.clone(),
                 )])
                 .map_err(e2s)?;
         }
