@@ -410,12 +410,25 @@ fn pids_in(ns: &str) -> Vec<u32> {
         .collect()
 }
 
+/// A process by its pid and start time (field 22 of /proc/<pid>/stat), so
+/// that a pid taken again by another process is not mistaken for it.
+type ProcessId = (u32, u64);
+
+fn started(pid: u32) -> Option<ProcessId> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // After the name in parentheses: state, then fields 4 on; 22 is the
+    // 20th of them.
+    let rest: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    Some((pid, rest.get(19)?.parse().ok()?))
+}
+
 /// Running, not a zombie waiting to be reaped.
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
-        stat.rsplit(')')
-            .next()
-            .is_some_and(|rest| !rest.trim_start().starts_with('Z'))
+fn alive(p: ProcessId) -> bool {
+    std::fs::read_to_string(format!("/proc/{}/stat", p.0)).is_ok_and(|stat| {
+        stat.rsplit_once(')').is_some_and(|(_, rest)| {
+            let fields: Vec<&str> = rest.split_whitespace().collect();
+            fields.first() != Some(&"Z") && fields.get(19) == Some(&p.1.to_string().as_str())
+        })
     })
 }
 
@@ -442,9 +455,14 @@ fn an_interrupted_namespace_bench_leaves_nothing_behind() {
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     // Both gateways up, one in each namespace.
     let inside = loop {
-        let inside = [pids_in(&a), pids_in(&b)].concat();
-        if namespaces().contains(&b) && !pids_in(&a).is_empty() && !pids_in(&b).is_empty() {
-            break inside;
+        let (in_a, in_b) = (pids_in(&a), pids_in(&b));
+        if !in_a.is_empty() && !in_b.is_empty() {
+            let both: Vec<ProcessId> = [in_a, in_b]
+                .concat()
+                .into_iter()
+                .filter_map(started)
+                .collect();
+            break both;
         }
         assert!(
             std::time::Instant::now() < deadline,
@@ -453,6 +471,7 @@ fn an_interrupted_namespace_bench_leaves_nothing_behind() {
         );
         std::thread::sleep(std::time::Duration::from_millis(50));
     };
+    assert!(inside.len() >= 2, "{inside:?}");
     signal(pid, 2);
     let status = bench.take().wait().unwrap();
     assert_eq!(status.code(), Some(130), "{status}");
