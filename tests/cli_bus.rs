@@ -336,17 +336,8 @@ fn the_bus_bench_runs_every_path_beside_its_reference() {
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["cross_host"], "loopback", "{v}");
-    for path in [
-        "handful_ipc",
-        "raw_iceoryx2",
-        "through_gateways",
-        "raw_zenoh",
-        "through_gateways_sleeping",
-        "raw_zenoh_sleeping",
-    ] {
-        assert_eq!(v[path]["messages"], 50, "{path}: {v}");
-        assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0, "{path}");
-    }
+    assert_timed(&v, &["handful_ipc", "raw_iceoryx2"]);
+    assert_timed(&v, &CROSS_HOST_PATHS);
     for ratio in [
         "ipc_ratio_p50",
         "ipc_ratio_p99",
@@ -356,6 +347,22 @@ fn the_bus_bench_runs_every_path_beside_its_reference() {
         "zenoh_ratio_p99_sleeping",
     ] {
         assert!(v[ratio].as_f64().unwrap() > 0.0, "{ratio}: {v}");
+    }
+}
+
+/// The bus bench's paths across hosts, each read polling then sleeping.
+const CROSS_HOST_PATHS: [&str; 4] = [
+    "through_gateways",
+    "raw_zenoh",
+    "through_gateways_sleeping",
+    "raw_zenoh_sleeping",
+];
+
+/// Each of `paths` in the bus bench's JSON timed all 50 messages.
+fn assert_timed(v: &serde_json::Value, paths: &[&str]) {
+    for path in paths {
+        assert_eq!(v[path]["messages"], 50, "{path}: {v}");
+        assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0, "{path}");
     }
 }
 
@@ -379,15 +386,7 @@ fn the_bus_bench_runs_across_two_network_namespaces() {
     );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["cross_host"], "namespaces", "{v}");
-    for path in [
-        "through_gateways",
-        "raw_zenoh",
-        "through_gateways_sleeping",
-        "raw_zenoh_sleeping",
-    ] {
-        assert_eq!(v[path]["messages"], 50, "{path}: {v}");
-        assert!(v[path]["p50_us"].as_f64().unwrap() > 0.0, "{path}");
-    }
+    assert_timed(&v, &CROSS_HOST_PATHS);
     // Its namespaces are gone (named hfbb<pid>a/b).
     let list = namespaces();
     assert!(!list.contains(&format!("hfbb{pid}")), "left behind: {list}");
@@ -414,22 +413,21 @@ fn pids_in(ns: &str) -> Vec<u32> {
 /// that a pid taken again by another process is not mistaken for it.
 type ProcessId = (u32, u64);
 
-fn started(pid: u32) -> Option<ProcessId> {
+/// Its state (field 3) and start time, while /proc has it.
+fn state_and_start(pid: u32) -> Option<(String, u64)> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // After the name in parentheses: state, then fields 4 on; 22 is the
-    // 20th of them.
+    // After the name in parentheses: the state, then fields 4 on.
     let rest: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
-    Some((pid, rest.get(19)?.parse().ok()?))
+    Some((rest.first()?.to_string(), rest.get(19)?.parse().ok()?))
+}
+
+fn started(pid: u32) -> Option<ProcessId> {
+    state_and_start(pid).map(|(_, start)| (pid, start))
 }
 
 /// Running, not a zombie waiting to be reaped.
 fn alive(p: ProcessId) -> bool {
-    std::fs::read_to_string(format!("/proc/{}/stat", p.0)).is_ok_and(|stat| {
-        stat.rsplit_once(')').is_some_and(|(_, rest)| {
-            let fields: Vec<&str> = rest.split_whitespace().collect();
-            fields.first() != Some(&"Z") && fields.get(19) == Some(&p.1.to_string().as_str())
-        })
-    })
+    state_and_start(p.0).is_some_and(|(state, start)| state != "Z" && start == p.1)
 }
 
 /// Ctrl-C in the middle of the namespaces' part: the bench exits with 130
