@@ -257,10 +257,18 @@ fn ps_lists_live_processes_and_drops_a_killed_one() {
     let start = std::time::Instant::now();
     let live = loop {
         let live = ps();
-        let publishing = live
-            .iter()
-            .any(|p| p["role"] == "bridge-sim" && p["topics"]["hand/state"]["sent_hz"].is_number());
-        if (live.len() == 3 && publishing) || start.elapsed().as_secs() > 20 {
+        // Each process reports its topics once it has moved something: wait
+        // for the bridge's sending and the recorder's receiving alike.
+        let moving = |role: &str, dir: &str| {
+            live.iter().any(|p| {
+                p["role"] == role
+                    && p["topics"]["hand/state"][dir]
+                        .as_f64()
+                        .is_some_and(|hz| hz > 0.0)
+            })
+        };
+        let flowing = moving("bridge-sim", "sent_hz") && moving("recorder", "received_hz");
+        if (live.len() == 3 && flowing) || start.elapsed().as_secs() > 20 {
             break live;
         }
     };
