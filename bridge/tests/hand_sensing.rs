@@ -126,3 +126,75 @@ fn closing_on_a_ball_stalls_the_fingers_and_loads_the_outer_joints() {
         .sum();
     assert!(finger_force > 0.0);
 }
+
+/// A cube lying flat on F3's fingertip pad, the hand palm up with its
+/// fingers straight out: the cube's face covers the whole width of the
+/// link, so rapier's contact points are its corners on the link's edges,
+/// beyond every cell's reach. Its weight must still reach the cells under
+/// the face (before the contact patch was spread over the cells it read
+/// nothing).
+#[test]
+fn a_cube_lying_on_a_fingertip_presses_the_cells_under_its_face() {
+    let cfg = SimConfig::default();
+    let mut w = SimWorld::new(cfg.bin, PileSpec::new(ObjectKind::Cube, 0), cfg.physics);
+    let model = HandModel::default();
+    let joints = preshape(&model, 0.0, [0.0; 3]);
+    // Turn the hand so that F3's pad faces up.
+    let level = SimHand::link_frames(&model, &Isometry3::identity(), &joints)[6];
+    let pad_normal = level.rotation * nalgebra::Vector3::y();
+    let tilt = UnitQuaternion::rotation_between(&pad_normal, &nalgebra::Vector3::z())
+        .expect("not opposite");
+    let pose = Isometry3::from_parts(
+        Translation3::new(cfg.bin.origin[0], cfg.bin.origin[1], 0.3),
+        tilt,
+    );
+    let outer = SimHand::link_frames(&model, &pose, &joints)[6];
+    // The pad faces up: the cube can rest on it.
+    let up = outer.rotation * nalgebra::Vector3::y();
+    assert!(up.z > 0.99, "F3's pad faces {up}");
+    let mut hand = SimHand::new(&mut w, model, HandDriveSpec::default(), pose, joints);
+    let cube = ObjectSpec::cube();
+    let half = cube.size / 2.0;
+    let centre = outer * nalgebra::Point3::new(0.037, 0.0095 + half + 1e-4, 0.0);
+    let q = outer.rotation;
+    let body = RigidBodyBuilder::dynamic()
+        .translation(Vector::new(
+            centre.x as f32,
+            centre.y as f32,
+            centre.z as f32,
+        ))
+        .rotation(Vector::new(
+            (q.scaled_axis().x) as f32,
+            (q.scaled_axis().y) as f32,
+            (q.scaled_axis().z) as f32,
+        ))
+        .build();
+    let h = half as f32;
+    let col = ColliderBuilder::cuboid(h, h, h)
+        .mass(cube.mass as f32)
+        .friction(cube.friction as f32)
+        .user_data(Tag::Object(0).encode());
+    w.world.insert(body, col);
+    let mut r = hand.read(&w, &pose);
+    for _ in 0..300 {
+        hand.move_palm(&mut w, pose);
+        w.world.step();
+        hand.read_joints(&w);
+        r = hand.read(&w, &pose);
+    }
+    assert_eq!(r.touching, [0]);
+    let cells = hand.model.tactile.pad(Pad::F3);
+    let pressed = (0..24).filter(|&i| r.tactile.f3[i] > 0.0).count();
+    let force: f64 = (0..24).map(|i| r.tactile.f3[i] * cells[i].area_cm2()).sum();
+    let weight = cube.weight();
+    // Under the face: most of the pad's 8 x 3 cells; the face's outer
+    // millimetres on the link's edges land on uninstrumented surface.
+    assert!(pressed >= 12, "{pressed} cells pressed: {:?}", r.tactile.f3);
+    assert!(
+        force > 0.75 * weight && force < 1.05 * weight,
+        "cells carry {force} N of {weight} N"
+    );
+    for pad in [&r.tactile.palm, &r.tactile.f1, &r.tactile.f2] {
+        assert_eq!(pad_sum(pad), 0.0);
+    }
+}

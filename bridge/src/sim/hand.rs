@@ -444,6 +444,7 @@ impl SimHand {
                 let mut touched = false;
                 for m in pair.manifolds() {
                     let n = v3(m.data.normal);
+                    let mut patch = Vec::with_capacity(m.points.len());
                     for p in &m.points {
                         let impulse = p.data.impulse as f64;
                         if impulse <= 0.0 {
@@ -456,7 +457,11 @@ impl SimHand {
                         let on_1 = -n * impulse + v3(p.data.warmstart_tangent_world);
                         let f_on_link = if link_is_1 { on_1 } else { -on_1 } / dt;
                         let point = c1 * Point3::from(v3(p.local_p1));
-                        self.add_force(&mut r, k, pads[k], &frames, point, f_on_link);
+                        self.add_strain(&mut r, k, &frames, point, f_on_link);
+                        patch.push((point, f_on_link));
+                    }
+                    if let Some(pad) = pads[k] {
+                        self.add_pressure(&mut r, pad, &frames[k], &patch);
                     }
                 }
                 if let Some(obj) = obj.filter(|o| touched && !r.touching.contains(o)) {
@@ -470,18 +475,17 @@ impl SimHand {
         r
     }
 
-    fn add_force(
+    /// Strain: a finger closes by turning positively about its link
+    /// frames' z axes; a load about the outer joint opposing that is
+    /// positive.
+    fn add_strain(
         &self,
         r: &mut Readout,
         link: usize,
-        pad: Option<Pad>,
         frames: &[Isometry3<f64>],
         point: Point3<f64>,
         force: Vector3<f64>,
     ) {
-        // Strain: a finger closes by turning positively about its link
-        // frames' z axes; a load about the outer joint opposing that is
-        // positive.
         if link != PALM && link.is_multiple_of(2) {
             let f = (link - 1) / 2;
             let outer = &frames[link];
@@ -490,39 +494,62 @@ impl SimHand {
                 .cross(&force)
                 .dot(&axis);
         }
-        // Tactile: the compressive normal force on the nearest cell of the
-        // pad, when the contact is on the pad's face.
-        let Some(pad) = pad else { return };
-        let frame = &frames[link];
-        let local = frame.inverse() * point;
+    }
+
+    /// Tactile: the compressive normal force of one contact manifold on a
+    /// pad's face, spread over the patch its points span. A sphere touches
+    /// at one point, which presses on the nearest cell; a flat face (a
+    /// cube's) touches over a polygon whose corners rapier reports as the
+    /// points, often at the link's edges beyond every cell, while the
+    /// pressure acts on the cells inside it. So a patch's force is shared
+    /// equally by a 1 mm lattice over the polygon, each lattice point
+    /// pressing on its nearest cell as a single contact would.
+    fn add_pressure(
+        &self,
+        r: &mut Readout,
+        pad: Pad,
+        frame: &Isometry3<f64>,
+        patch: &[(Point3<f64>, Vector3<f64>)],
+    ) {
         let cells = self.model.tactile.pad(pad);
         let normal = Vector3::from(cells[0].normal);
         let face = Vector3::from(cells[0].centre).dot(&normal);
-        if (local.coords.dot(&normal) - face).abs() > 0.003 {
+        let world_normal = frame.rotation * normal;
+        let mut force = 0.0;
+        let mut points = Vec::with_capacity(patch.len());
+        for (point, f) in patch {
+            let local = frame.inverse() * point;
+            if (local.coords.dot(&normal) - face).abs() > PAD_FACE_TOLERANCE {
+                continue;
+            }
+            force += (-world_normal.dot(f)).max(0.0);
+            points.push(local.coords - normal * (local.coords.dot(&normal) - face));
+        }
+        if force <= 0.0 {
             return;
         }
-        let (best, dist) = cells
-            .iter()
-            .enumerate()
-            .map(|(i, c)| {
-                let d = local.coords - Vector3::from(c.centre);
-                (i, (d - normal * d.dot(&normal)).norm())
-            })
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .expect("24 cells");
-        // Beyond a cell's reach the force lands on uninstrumented surface.
-        if dist > 0.006 {
-            return;
-        }
-        let compressive = -(frame.rotation * normal).dot(&force);
-        if compressive > 0.0 {
-            let values = match pad {
-                Pad::Palm => &mut r.tactile.palm,
-                Pad::F1 => &mut r.tactile.f1,
-                Pad::F2 => &mut r.tactile.f2,
-                Pad::F3 => &mut r.tactile.f3,
-            };
-            values[best] += compressive / cells[best].area_cm2();
+        let samples = patch_lattice(&points, &normal);
+        let share = force / samples.len() as f64;
+        let values = match pad {
+            Pad::Palm => &mut r.tactile.palm,
+            Pad::F1 => &mut r.tactile.f1,
+            Pad::F2 => &mut r.tactile.f2,
+            Pad::F3 => &mut r.tactile.f3,
+        };
+        for s in samples {
+            let (best, dist) = cells
+                .iter()
+                .enumerate()
+                .map(|(i, c)| {
+                    let d = s - Vector3::from(c.centre);
+                    (i, (d - normal * d.dot(&normal)).norm())
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .expect("24 cells");
+            // Beyond a cell's reach the force lands on uninstrumented surface.
+            if dist <= CELL_REACH {
+                values[best] += share / cells[best].area_cm2();
+            }
         }
     }
 
@@ -582,4 +609,189 @@ pub fn preshape(model: &HandModel, spread: f64, fingers: [f64; 3]) -> [f64; HAND
 /// Sum of a pad's cells.
 pub fn pad_sum(values: &[f64; CELLS_PER_PAD]) -> f64 {
     values.iter().sum()
+}
+
+/// How far from a pad's plane a contact still presses on it, m.
+const PAD_FACE_TOLERANCE: f64 = 0.003;
+/// How far from a cell's centre (in the pad's plane) a contact still
+/// presses on that cell, m.
+const CELL_REACH: f64 = 0.006;
+/// Spacing of the lattice that spreads a contact patch over the cells, m.
+const PATCH_STEP: f64 = 0.001;
+
+/// Points spread evenly over the patch spanned by contact points lying in
+/// one plane (normal `normal`): the points themselves for a single point,
+/// steps along the segment for points on a line, a lattice over the convex
+/// polygon otherwise. Never empty when `points` is not.
+fn patch_lattice(points: &[Vector3<f64>], normal: &Vector3<f64>) -> Vec<Vector3<f64>> {
+    if points.len() <= 1 {
+        return points.to_vec();
+    }
+    // In-plane axes.
+    let u = if normal.x.abs() < 0.9 {
+        Vector3::x().cross(normal).normalize()
+    } else {
+        Vector3::y().cross(normal).normalize()
+    };
+    let v = normal.cross(&u);
+    let origin = points[0];
+    let flat: Vec<[f64; 2]> = points
+        .iter()
+        .map(|p| [(p - origin).dot(&u), (p - origin).dot(&v)])
+        .collect();
+    let to_3d = |q: [f64; 2]| origin + u * q[0] + v * q[1];
+    let hull = convex_hull_2d(&flat);
+    let area = polygon_area(&hull);
+    if hull.len() >= 3 && area >= PATCH_STEP * PATCH_STEP {
+        let (mut lo, mut hi) = ([f64::MAX; 2], [f64::MIN; 2]);
+        for q in &hull {
+            for k in 0..2 {
+                lo[k] = lo[k].min(q[k]);
+                hi[k] = hi[k].max(q[k]);
+            }
+        }
+        let nx = ((hi[0] - lo[0]) / PATCH_STEP).ceil().max(1.0) as usize;
+        let ny = ((hi[1] - lo[1]) / PATCH_STEP).ceil().max(1.0) as usize;
+        let mut out = Vec::new();
+        for i in 0..nx {
+            for j in 0..ny {
+                let q = [
+                    lo[0] + (hi[0] - lo[0]) * (i as f64 + 0.5) / nx as f64,
+                    lo[1] + (hi[1] - lo[1]) * (j as f64 + 0.5) / ny as f64,
+                ];
+                if inside_convex(&hull, q) {
+                    out.push(to_3d(q));
+                }
+            }
+        }
+        if !out.is_empty() {
+            return out;
+        }
+    }
+    // A line (or a sliver): steps between its two farthest points.
+    let (mut a, mut b, mut far) = (flat[0], flat[0], 0.0);
+    for p in &flat {
+        for q in &flat {
+            let d = (p[0] - q[0]).hypot(p[1] - q[1]);
+            if d > far {
+                (a, b, far) = (*p, *q, d);
+            }
+        }
+    }
+    let n = (far / PATCH_STEP).ceil().max(1.0) as usize;
+    (0..n)
+        .map(|i| {
+            let t = (i as f64 + 0.5) / n as f64;
+            to_3d([a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t])
+        })
+        .collect()
+}
+
+/// Counter-clockwise convex hull (Andrew's monotone chain), collinear
+/// points dropped.
+fn convex_hull_2d(points: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    let mut p = points.to_vec();
+    p.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+    p.dedup();
+    if p.len() < 3 {
+        return p;
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let mut hull: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
+    let push = |hull: &mut Vec<[f64; 2]>, floor: usize, q: [f64; 2]| {
+        while hull.len() >= floor + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], q) <= 0.0
+        {
+            hull.pop();
+        }
+        hull.push(q);
+    };
+    // The lower chain left to right, then the upper one back.
+    for q in &p {
+        push(&mut hull, 0, *q);
+    }
+    let lower = hull.len() - 1;
+    for q in p.iter().rev().skip(1) {
+        push(&mut hull, lower, *q);
+    }
+    hull.pop();
+    hull
+}
+
+fn polygon_area(poly: &[[f64; 2]]) -> f64 {
+    let n = poly.len();
+    (0..n)
+        .map(|i| {
+            let (a, b) = (poly[i], poly[(i + 1) % n]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum::<f64>()
+        .abs()
+        / 2.0
+}
+
+/// Whether `q` lies in a counter-clockwise convex polygon (edges included).
+fn inside_convex(poly: &[[f64; 2]], q: [f64; 2]) -> bool {
+    let n = poly.len();
+    (0..n).all(|i| {
+        let (a, b) = (poly[i], poly[(i + 1) % n]);
+        (b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0]) >= -1e-12
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_hull_keeps_the_corners_counter_clockwise() {
+        let pts = [
+            [0.0, 0.0],
+            [2.0, 0.0],
+            [1.0, 1.0],
+            [2.0, 2.0],
+            [0.0, 2.0],
+            [1.0, 0.0],
+        ];
+        let hull = convex_hull_2d(&pts);
+        assert_eq!(hull, vec![[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]]);
+        assert!((polygon_area(&hull) - 4.0).abs() < 1e-12);
+        assert!(inside_convex(&hull, [1.0, 1.0]) && inside_convex(&hull, [2.0, 1.0]));
+        assert!(!inside_convex(&hull, [2.1, 1.0]));
+    }
+
+    #[test]
+    fn a_patch_spreads_over_its_polygon_a_point_stays_a_point() {
+        let n = Vector3::y();
+        let one = [Vector3::new(0.01, 0.0, 0.002)];
+        assert_eq!(patch_lattice(&one, &n), one.to_vec());
+        // A 25 x 25 mm square face: its corners in, 625 lattice points out,
+        // centred on the square.
+        let square: Vec<Vector3<f64>> = [
+            (0.0, -0.0125),
+            (0.025, -0.0125),
+            (0.025, 0.0125),
+            (0.0, 0.0125),
+        ]
+        .iter()
+        .map(|&(x, z)| Vector3::new(x, 0.0, z))
+        .collect();
+        let lattice = patch_lattice(&square, &n);
+        assert_eq!(lattice.len(), 625);
+        let mean = lattice.iter().sum::<Vector3<f64>>() / lattice.len() as f64;
+        assert!(
+            (mean - Vector3::new(0.0125, 0.0, 0.0)).norm() < 1e-9,
+            "{mean}"
+        );
+        assert!(lattice.iter().all(|p| p.y.abs() < 1e-12));
+        // An edge: steps along it.
+        let edge = [
+            Vector3::new(0.0, 0.0, -0.005),
+            Vector3::new(0.0, 0.0, 0.005),
+        ];
+        let steps = patch_lattice(&edge, &n);
+        assert_eq!(steps.len(), 10);
+        assert!(steps.iter().all(|p| p.x.abs() < 1e-12 && p.z.abs() < 0.005));
+    }
 }
