@@ -37,6 +37,20 @@ fn hand_with_ball(fingers: f64) -> (SimWorld, SimHand, Isometry3<f64>) {
 }
 
 use handful_bridge::sim::config::ObjectSpec;
+use handful_bridge::sim::hand::Readout;
+
+/// Steps the world `steps` times with the palm held at `pose`; the
+/// sensors as of the last step.
+fn hold_still(w: &mut SimWorld, hand: &mut SimHand, pose: Isometry3<f64>, steps: usize) -> Readout {
+    let mut r = hand.read(w, &pose);
+    for _ in 0..steps {
+        hand.move_palm(w, pose);
+        w.world.step();
+        hand.read_joints(w);
+        r = hand.read(w, &pose);
+    }
+    r
+}
 
 #[test]
 fn a_ball_resting_on_the_palm_weighs_its_weight_on_the_cells_under_it() {
@@ -101,13 +115,7 @@ fn closing_on_a_ball_stalls_the_fingers_and_loads_the_outer_joints() {
         "fingers still closing after {steps} steps"
     );
     hand.hold(&mut w);
-    let mut r = hand.read(&w, &pose);
-    for _ in 0..50 {
-        hand.move_palm(&mut w, pose);
-        w.world.step();
-        hand.read_joints(&w);
-        r = hand.read(&w, &pose);
-    }
+    let r = hold_still(&mut w, &mut hand, pose, 50);
     assert_eq!(r.touching, [0]);
     // Every finger closed past its pre-shape.
     for i in [1, 3, 5] {
@@ -175,13 +183,7 @@ fn a_cube_lying_on_a_fingertip_presses_the_cells_under_its_face() {
         .friction(cube.friction as f32)
         .user_data(Tag::Object(0).encode());
     w.world.insert(body, col);
-    let mut r = hand.read(&w, &pose);
-    for _ in 0..300 {
-        hand.move_palm(&mut w, pose);
-        w.world.step();
-        hand.read_joints(&w);
-        r = hand.read(&w, &pose);
-    }
+    let r = hold_still(&mut w, &mut hand, pose, 300);
     assert_eq!(r.touching, [0]);
     let cells = hand.model.tactile.pad(Pad::F3);
     let pressed = (0..24).filter(|&i| r.tactile.f3[i] > 0.0).count();

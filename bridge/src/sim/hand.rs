@@ -515,10 +515,11 @@ impl SimHand {
         let normal = Vector3::from(cells[0].normal);
         let face = Vector3::from(cells[0].centre).dot(&normal);
         let world_normal = frame.rotation * normal;
+        let to_link = frame.inverse();
         let mut force = 0.0;
         let mut points = Vec::with_capacity(patch.len());
         for (point, f) in patch {
-            let local = frame.inverse() * point;
+            let local = to_link * point;
             if (local.coords.dot(&normal) - face).abs() > PAD_FACE_TOLERANCE {
                 continue;
             }
