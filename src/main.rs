@@ -867,7 +867,8 @@ struct InspectArgs {
 #[derive(Subcommand)]
 enum SimCommand {
     /// Run one trial of the paper's protocol on a freshly dropped (or
-    /// saved) pile and print its outcome.
+    /// saved) pile and print its outcome, with where objects pressed on
+    /// the hand before the lift.
     Trial(SimTrialArgs),
     /// Drop and settle a pile and save it for reuse with --pile.
     Pile(SimPileArgs),
@@ -875,7 +876,7 @@ enum SimCommand {
     /// falling out during the lift, wrist weighing, trials per second.
     Sweep(SimSweepArgs),
     /// Print the default simulator configuration (JSON), to edit and pass
-    /// back with --config.
+    /// back with --sim-config.
     Config,
 }
 

@@ -41,6 +41,24 @@ fn sim_trial_prints_the_outcome_as_json() {
     assert!(v["sim_seconds"].as_f64().unwrap() > 1.0);
     assert_eq!(v["pile_count"], 60);
     assert_eq!(v["profile"], "bh8-real");
+    // The contact census: each entry an object on a link face, and the
+    // held objects as many as the label.
+    let census = v["contacts_before_lift"].as_array().unwrap();
+    assert_eq!(census.is_empty(), v["in_contact_before_lift"] == 0, "{v}");
+    for c in census {
+        assert!(c["object"].as_u64().unwrap() < 60, "{c}");
+        assert!(c["link"].as_str().unwrap().starts_with(['p', 'f']), "{c}");
+        let face = c["face"].as_str().unwrap();
+        assert!(
+            ["front", "back", "side", "tip", "base"].contains(&face),
+            "{c}"
+        );
+        assert!(c["force"].as_f64().unwrap() > 0.0, "{c}");
+    }
+    assert_eq!(
+        v["held_after_lift"].as_array().unwrap().len() as u64,
+        v["label"].as_u64().unwrap()
+    );
     // The text form says the same.
     let text = handful(&args);
     let text = String::from_utf8_lossy(&text.stdout);

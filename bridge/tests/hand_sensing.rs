@@ -1,7 +1,7 @@
 //! Sensing checks on a hand held still, palm up, with one ball.
 
 use handful_bridge::sim::config::{HandDriveSpec, PileSpec};
-use handful_bridge::sim::hand::{pad_sum, preshape, SimHand};
+use handful_bridge::sim::hand::{pad_sum, preshape, LinkFace, SimHand};
 use handful_bridge::sim::world::Tag;
 use handful_bridge::sim::*;
 use handful_core::hand::{HandModel, Pad};
@@ -90,6 +90,14 @@ fn a_ball_resting_on_the_palm_weighs_its_weight_on_the_cells_under_it() {
         assert_eq!(pad_sum(pad), 0.0);
     }
     assert_eq!(r.strain, [0.0; 3]);
+    // The contact census puts it on the palm's front, with its weight.
+    let c = hand.contacts(&w);
+    assert_eq!(c.len(), 1, "{c:?}");
+    assert_eq!(
+        (c[0].object, c[0].link, c[0].face),
+        (0, "palm", LinkFace::Front)
+    );
+    assert!((c[0].force - weight).abs() < 0.05 * weight, "{c:?}");
 }
 
 #[test]
@@ -135,21 +143,17 @@ fn closing_on_a_ball_stalls_the_fingers_and_loads_the_outer_joints() {
     assert!(finger_force > 0.0);
 }
 
-/// A cube lying flat on F3's fingertip pad, the hand palm up with its
-/// fingers straight out: the cube's face covers the whole width of the
-/// link, so rapier's contact points are its corners on the link's edges,
-/// beyond every cell's reach. Its weight must still reach the cells under
-/// the face (before the contact patch was spread over the cells it read
-/// nothing).
-#[test]
-fn a_cube_lying_on_a_fingertip_presses_the_cells_under_its_face() {
+/// A cube resting on F3's outer link, on its pad (`up` = 1) or on its
+/// back (`up` = -1), the hand turned so that that face looks up and its
+/// fingers straight out.
+fn cube_on_f3_outer(up: f64) -> (SimWorld, SimHand, Isometry3<f64>) {
     let cfg = SimConfig::default();
     let mut w = SimWorld::new(cfg.bin, PileSpec::new(ObjectKind::Cube, 0), cfg.physics);
     let model = HandModel::default();
     let joints = preshape(&model, 0.0, [0.0; 3]);
-    // Turn the hand so that F3's pad faces up.
+    // Turn the hand so that F3's pad (or its back) faces up.
     let level = SimHand::link_frames(&model, &Isometry3::identity(), &joints)[6];
-    let pad_normal = level.rotation * nalgebra::Vector3::y();
+    let pad_normal = level.rotation * nalgebra::Vector3::y() * up;
     let tilt = UnitQuaternion::rotation_between(&pad_normal, &nalgebra::Vector3::z())
         .expect("not opposite");
     let pose = Isometry3::from_parts(
@@ -157,13 +161,13 @@ fn a_cube_lying_on_a_fingertip_presses_the_cells_under_its_face() {
         tilt,
     );
     let outer = SimHand::link_frames(&model, &pose, &joints)[6];
-    // The pad faces up: the cube can rest on it.
-    let up = outer.rotation * nalgebra::Vector3::y();
-    assert!(up.z > 0.99, "F3's pad faces {up}");
-    let mut hand = SimHand::new(&mut w, model, HandDriveSpec::default(), pose, joints);
+    // That face looks up: the cube can rest on it.
+    let facing = outer.rotation * nalgebra::Vector3::y() * up;
+    assert!(facing.z > 0.99, "F3's face looks {facing}");
+    let hand = SimHand::new(&mut w, model, HandDriveSpec::default(), pose, joints);
     let cube = ObjectSpec::cube();
     let half = cube.size / 2.0;
-    let centre = outer * nalgebra::Point3::new(0.037, 0.0095 + half + 1e-4, 0.0);
+    let centre = outer * nalgebra::Point3::new(0.037, (0.0095 + half + 1e-4) * up, 0.0);
     let q = outer.rotation;
     let body = RigidBodyBuilder::dynamic()
         .translation(Vector::new(
@@ -183,6 +187,19 @@ fn a_cube_lying_on_a_fingertip_presses_the_cells_under_its_face() {
         .friction(cube.friction as f32)
         .user_data(Tag::Object(0).encode());
     w.world.insert(body, col);
+    (w, hand, pose)
+}
+
+/// A cube lying flat on F3's fingertip pad, the hand palm up with its
+/// fingers straight out: the cube's face covers the whole width of the
+/// link, so rapier's contact points are its corners on the link's edges,
+/// beyond every cell's reach. Its weight must still reach the cells under
+/// the face (before the contact patch was spread over the cells it read
+/// nothing).
+#[test]
+fn a_cube_lying_on_a_fingertip_presses_the_cells_under_its_face() {
+    let (mut w, mut hand, pose) = cube_on_f3_outer(1.0);
+    let cube = ObjectSpec::cube();
     let r = hold_still(&mut w, &mut hand, pose, 300);
     assert_eq!(r.touching, [0]);
     let cells = hand.model.tactile.pad(Pad::F3);
@@ -199,4 +216,32 @@ fn a_cube_lying_on_a_fingertip_presses_the_cells_under_its_face() {
     for pad in [&r.tactile.palm, &r.tactile.f1, &r.tactile.f2] {
         assert_eq!(pad_sum(pad), 0.0);
     }
+    // The census: the whole weight on F3's outer front.
+    let c = hand.contacts(&w);
+    assert_eq!(c.len(), 1, "{c:?}");
+    assert_eq!(
+        (c[0].object, c[0].link, c[0].face),
+        (0, "f3_outer", LinkFace::Front)
+    );
+    assert!((c[0].force - weight).abs() < 0.05 * weight, "{c:?}");
+}
+
+/// On the outer link's back the same cube presses no cell at all: the
+/// census is where such an object shows.
+#[test]
+fn a_cube_on_a_fingers_back_reads_nothing_and_shows_in_the_census() {
+    let (mut w, mut hand, pose) = cube_on_f3_outer(-1.0);
+    let r = hold_still(&mut w, &mut hand, pose, 300);
+    assert_eq!(r.touching, [0]);
+    for pad in [&r.tactile.palm, &r.tactile.f1, &r.tactile.f2, &r.tactile.f3] {
+        assert_eq!(pad_sum(pad), 0.0);
+    }
+    let weight = ObjectSpec::cube().weight();
+    let c = hand.contacts(&w);
+    assert_eq!(c.len(), 1, "{c:?}");
+    assert_eq!(
+        (c[0].object, c[0].link, c[0].face),
+        (0, "f3_outer", LinkFace::Back)
+    );
+    assert!((c[0].force - weight).abs() < 0.05 * weight, "{c:?}");
 }

@@ -272,6 +272,15 @@ fn objects_touch_the_hand_and_some_stay_after_the_lift() {
             .unwrap();
         touched += out.in_contact_before_lift;
         held += out.label;
+        // The census names the same objects as the count of those
+        // touching, and the held ones are the label.
+        let mut census: Vec<u32> = out.contacts_before_lift.iter().map(|c| c.object).collect();
+        census.sort_unstable();
+        census.dedup();
+        assert_eq!(census.len() as u32, out.in_contact_before_lift);
+        assert!(out.contacts_before_lift.iter().all(|c| c.force > 0.0));
+        assert_eq!(out.held_after_lift.len() as u32, out.label);
+        assert!(out.held_after_lift.windows(2).all(|w| w[0] < w[1]));
     }
     assert!(touched > 0, "no trial touched anything");
     assert!(held > 0, "no trial held anything");

@@ -9,6 +9,7 @@
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use rapier3d::prelude::*;
+use serde::Serialize;
 
 use handful_core::hand::{joint, Clutch, Finger, HandModel, LinkBody, Pad};
 use handful_core::msg::{TactilePads, CELLS_PER_PAD, HAND_JOINTS};
@@ -50,6 +51,61 @@ pub struct Readout {
     pub touching: Vec<usize>,
     /// Vertical support the hand gives its contacts, N (= -wrench z).
     pub support: f64,
+}
+
+/// Link names by link index, as `sim trial --json` prints them.
+pub const LINK_NAMES: [&str; 7] = [
+    "palm", "f1_inner", "f1_outer", "f2_inner", "f2_outer", "f3_inner", "f3_outer",
+];
+
+/// Which face of a link a contact presses on. `front` is the side a
+/// finger closes with (where the outer links carry their pads) and the
+/// palm's surface; `back` the opposite side; `side` across a link's width
+/// and the palm's edges; `tip` and `base` a finger link's two ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LinkFace {
+    Front,
+    Back,
+    Side,
+    Tip,
+    Base,
+}
+
+impl LinkFace {
+    /// The face whose outward normal is nearest `normal` (link frame),
+    /// `front` being the link's pad normal: the palm's +z, a finger link's
+    /// +y. A finger link runs along x to its tip, its width across z.
+    pub fn of(link: usize, normal: &Vector3<f64>, front: &Vector3<f64>) -> LinkFace {
+        let n = normal.normalize();
+        let f = n.dot(front);
+        let (along, across) = if link == PALM { (n.x, n.y) } else { (n.x, n.z) };
+        if f.abs() >= along.abs().max(across.abs()) {
+            if f > 0.0 {
+                LinkFace::Front
+            } else {
+                LinkFace::Back
+            }
+        } else if link == PALM || across.abs() > along.abs() {
+            LinkFace::Side
+        } else if along > 0.0 {
+            LinkFace::Tip
+        } else {
+            LinkFace::Base
+        }
+    }
+}
+
+/// One object pressing on one face of one link (a contact census entry).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LinkContact {
+    /// The object's index in the pile (as in SceneState).
+    pub object: u32,
+    /// The link, one of [`LINK_NAMES`].
+    pub link: &'static str,
+    pub face: LinkFace,
+    /// Compressive normal force on the link, N: the contact's points summed.
+    pub force: f64,
 }
 
 pub struct SimHand {
@@ -475,6 +531,64 @@ impl SimHand {
         r
     }
 
+    /// Every object pressing on the hand in the last step, by link and
+    /// face, with its compressive force: what the sensors would have to
+    /// see. The objects are the same as [`Readout::touching`]'s.
+    pub fn contacts(&self, world: &SimWorld) -> Vec<LinkContact> {
+        let dt = world.physics.dt;
+        let colliders = &world.world.colliders;
+        let palm_front = Vector3::from(self.model.tactile.pad(Pad::Palm)[0].normal);
+        let finger_front = Vector3::from(self.model.tactile.pad(Pad::F1)[0].normal);
+        let mut out: Vec<LinkContact> = Vec::new();
+        for (k, ch) in self.colliders.iter().enumerate() {
+            let to_link = from_pose(world.world.bodies[self.bodies[k]].position())
+                .rotation
+                .inverse();
+            let front = if k == PALM { palm_front } else { finger_front };
+            for pair in world.world.narrow_phase.contact_pairs_with(*ch) {
+                let (link_is_1, other) = if pair.collider1 == *ch {
+                    (true, pair.collider2)
+                } else {
+                    (false, pair.collider1)
+                };
+                let Tag::Object(obj) = Tag::decode(colliders[other].user_data) else {
+                    continue;
+                };
+                for m in pair.manifolds() {
+                    let force: f64 = m
+                        .points
+                        .iter()
+                        .map(|p| p.data.impulse as f64)
+                        .filter(|i| *i > 0.0)
+                        .sum::<f64>()
+                        / dt;
+                    if force <= 0.0 {
+                        continue;
+                    }
+                    // The manifold normal points from collider 1 to 2: out
+                    // of the link when the link is collider 1.
+                    let n = v3(m.data.normal);
+                    let outward = to_link * if link_is_1 { n } else { -n };
+                    let face = LinkFace::of(k, &outward, &front);
+                    let (object, link) = (obj as u32, LINK_NAMES[k]);
+                    match out
+                        .iter_mut()
+                        .find(|c| c.object == object && c.link == link && c.face == face)
+                    {
+                        Some(c) => c.force += force,
+                        None => out.push(LinkContact {
+                            object,
+                            link,
+                            face,
+                            force,
+                        }),
+                    }
+                }
+            }
+        }
+        out
+    }
+
     /// Strain: a finger closes by turning positively about its link
     /// frames' z axes; a load about the outer joint opposing that is
     /// positive.
@@ -744,6 +858,24 @@ fn inside_convex(poly: &[[f64; 2]], q: [f64; 2]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_contact_normal_names_the_face_it_leaves() {
+        let palm = Vector3::z();
+        let finger = Vector3::y();
+        let f = |link, n: [f64; 3], front| LinkFace::of(link, &Vector3::from(n), front);
+        assert_eq!(f(PALM, [0.1, 0.0, 1.0], &palm), LinkFace::Front);
+        assert_eq!(f(PALM, [0.0, 0.2, -1.0], &palm), LinkFace::Back);
+        assert_eq!(f(PALM, [-1.0, 0.3, 0.5], &palm), LinkFace::Side);
+        assert_eq!(f(PALM, [0.0, 1.0, 0.2], &palm), LinkFace::Side);
+        for link in [1, 2, 6] {
+            assert_eq!(f(link, [0.2, 2.0, 0.0], &finger), LinkFace::Front);
+            assert_eq!(f(link, [0.0, -1.0, 0.4], &finger), LinkFace::Back);
+            assert_eq!(f(link, [0.1, 0.3, -1.0], &finger), LinkFace::Side);
+            assert_eq!(f(link, [1.0, 0.3, 0.2], &finger), LinkFace::Tip);
+            assert_eq!(f(link, [-1.0, -0.3, 0.2], &finger), LinkFace::Base);
+        }
+    }
 
     #[test]
     fn a_hull_keeps_the_corners_counter_clockwise() {

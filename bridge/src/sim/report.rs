@@ -7,7 +7,7 @@ use serde::Serialize;
 use handful_core::msg::ObjectKind;
 
 use super::config::SimConfig;
-use super::hand::pad_sum;
+use super::hand::{pad_sum, LinkContact, LinkFace};
 use super::trial::{GraspPlan, Simulator, TrialOutcome, TrialStart};
 use super::world::{PileSnapshot, SimWorld};
 use super::{SensorProfile, SimError};
@@ -79,8 +79,70 @@ pub struct TrialReport {
     pub wall_seconds: f64,
     pub pile_settle_sim_seconds: f64,
     pub live_objects: usize,
+    /// Each object pressing on each link face before the lift, N.
+    pub contacts_before_lift: Vec<LinkContact>,
+    /// The objects held after the lift (pile indices).
+    pub held_after_lift: Vec<u32>,
     #[serde(skip)]
     pub outcome: TrialOutcome,
+}
+
+/// One row of a contact census: the objects pressing on one face of one
+/// kind of link (palm, inner or outer) before the lift.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct CensusRow {
+    /// `palm`, `inner` or `outer`.
+    pub links: &'static str,
+    pub face: LinkFace,
+    /// Distinct objects pressing there, and how many of them stay held.
+    pub objects: usize,
+    pub held: usize,
+    /// Their force on those faces, N.
+    pub force: f64,
+}
+
+/// The census by kind of link and face (rows in that order, empty ones
+/// left out), and how many held objects touched nothing before the lift.
+pub fn census(contacts: &[LinkContact], held: &[u32]) -> (Vec<CensusRow>, usize) {
+    let kind = |link: &str| match link {
+        "palm" => "palm",
+        l if l.ends_with("inner") => "inner",
+        _ => "outer",
+    };
+    let faces = [
+        LinkFace::Front,
+        LinkFace::Back,
+        LinkFace::Side,
+        LinkFace::Tip,
+        LinkFace::Base,
+    ];
+    let mut rows = Vec::new();
+    for links in ["palm", "inner", "outer"] {
+        for face in faces {
+            let here: Vec<&LinkContact> = contacts
+                .iter()
+                .filter(|c| kind(c.link) == links && c.face == face)
+                .collect();
+            let mut objects: Vec<u32> = here.iter().map(|c| c.object).collect();
+            objects.sort_unstable();
+            objects.dedup();
+            if objects.is_empty() {
+                continue;
+            }
+            rows.push(CensusRow {
+                links,
+                face,
+                objects: objects.len(),
+                held: objects.iter().filter(|o| held.contains(o)).count(),
+                force: here.iter().map(|c| c.force).sum(),
+            });
+        }
+    }
+    let untouched = held
+        .iter()
+        .filter(|o| !contacts.iter().any(|c| c.object == **o))
+        .count();
+    (rows, untouched)
 }
 
 /// Drops (or reuses) the pile and runs the trial, publishing its messages
@@ -123,6 +185,8 @@ pub fn run_trial(req: &TrialRequest, sink: &mut dyn MessageSink) -> Result<Trial
         wall_seconds: out.wall_seconds,
         pile_settle_sim_seconds: snapshot.settle_seconds,
         live_objects: out.live_objects,
+        contacts_before_lift: out.contacts_before_lift.clone(),
+        held_after_lift: out.held_after_lift.clone(),
         outcome: out,
     })
 }
@@ -161,6 +225,24 @@ impl fmt::Display for TrialReport {
             "  in contact before lift    {}",
             self.in_contact_before_lift
         )?;
+        let (rows, untouched) = census(&self.contacts_before_lift, &self.held_after_lift);
+        for r in &rows {
+            writeln!(
+                f,
+                "    on {} {:<6} {} objects pressing {:.3} N, {} held after lift",
+                r.links,
+                format!("{:?}", r.face).to_lowercase(),
+                r.objects,
+                r.force,
+                r.held
+            )?;
+        }
+        if untouched > 0 {
+            writeln!(
+                f,
+                "    held after lift, touching nothing before: {untouched}"
+            )?;
+        }
         frame(f, "before lift", &self.before_lift)?;
         frame(f, "after lift", &self.after_lift)?;
         writeln!(

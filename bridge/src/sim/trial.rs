@@ -18,7 +18,7 @@ use handful_core::msg::{
 use handful_core::sink::MessageSink;
 
 use super::config::SimConfig;
-use super::hand::{preshape, Readout, SimHand};
+use super::hand::{preshape, LinkContact, Readout, SimHand};
 use super::sensors::{SensorModel, SensorProfile};
 use super::world::{PileSnapshot, SimWorld, Tag};
 use super::SimError;
@@ -84,6 +84,10 @@ pub struct TrialOutcome {
     pub regrasps: u32,
     /// Objects touching the hand in the before-lift frame.
     pub in_contact_before_lift: u32,
+    /// Where they press in that frame: each object on each link face.
+    pub contacts_before_lift: Vec<LinkContact>,
+    /// The objects held after the lift (pile indices, ascending).
+    pub held_after_lift: Vec<u32>,
     pub before_lift: Frame,
     pub after_lift: Frame,
     /// The hand's vertical support of its contacts after the lift (mean
@@ -330,7 +334,7 @@ impl Simulator {
         // stalls, and report the closed grasp.
         let dt = cfg.physics.dt;
         let mut z = start_z;
-        let (mut before, mut in_contact) = run.grasp(plan, &mut z, bottom_z)?;
+        let (mut before, mut in_contact, mut contacts) = run.grasp(plan, &mut z, bottom_z)?;
 
         // Re-grasps, while the policy asks for them.
         let mut regrasps = 0u32;
@@ -346,7 +350,7 @@ impl Simulator {
                 run.step_to(pose)?;
             }
             at_z = (bottom_z - dz).clamp(floor_z, start_z - REGRASP_RISE);
-            (before, in_contact) = run.grasp(plan, &mut z, at_z)?;
+            (before, in_contact, contacts) = run.grasp(plan, &mut z, at_z)?;
         }
         let lift_z = lift_z + (at_z - bottom_z);
 
@@ -394,6 +398,8 @@ impl Simulator {
             label,
             regrasps,
             in_contact_before_lift: in_contact,
+            contacts_before_lift: contacts,
+            held_after_lift: held.iter().map(|&i| i as u32).collect(),
             before_lift: before,
             after_lift: after,
             support_after_lift: support,
@@ -443,14 +449,14 @@ impl Run<'_> {
 
     /// An approach event, the hand straight down from `z` to `bottom_z`,
     /// closing until every finger stalls (or the close time is up), the
-    /// grasp held: its frame and how many objects touch, after a closed
-    /// event.
+    /// grasp held: its frame, how many objects touch and where, after a
+    /// closed event.
     fn grasp(
         &mut self,
         plan: &GraspPlan,
         z: &mut f64,
         bottom_z: f64,
-    ) -> Result<(Frame, u32), SimError> {
+    ) -> Result<(Frame, u32, Vec<LinkContact>), SimError> {
         let sim = self.sim;
         let dt = sim.config.physics.dt;
         self.event(TrialPhase::Approach, None);
@@ -471,8 +477,9 @@ impl Run<'_> {
         self.hand.hold(&mut self.world);
         let frame = self.publish();
         let in_contact = self.readout.touching.len() as u32;
+        let contacts = self.hand.contacts(&self.world);
         self.event(TrialPhase::Closed, None);
-        Ok((frame, in_contact))
+        Ok((frame, in_contact, contacts))
     }
 
     /// One physics step with the palm moving to `pose`.
