@@ -229,7 +229,7 @@ impl fmt::Display for TrialReport {
         for r in &rows {
             writeln!(
                 f,
-                "    on {} {:<6} {} objects pressing {:.3} N, {} held after lift",
+                "    on {:<5} {:<5} {:>3} objects pressing {:>7.3} N, {} held after lift",
                 r.links,
                 format!("{:?}", r.face).to_lowercase(),
                 r.objects,
