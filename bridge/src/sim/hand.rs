@@ -73,6 +73,17 @@ pub enum LinkFace {
 }
 
 impl LinkFace {
+    /// The name `--json` gives it.
+    pub fn name(self) -> &'static str {
+        match self {
+            LinkFace::Front => "front",
+            LinkFace::Back => "back",
+            LinkFace::Side => "side",
+            LinkFace::Tip => "tip",
+            LinkFace::Base => "base",
+        }
+    }
+
     /// The face whose outward normal is nearest `normal` (link frame),
     /// `front` being the link's pad normal: the palm's +z, a finger link's
     /// +y. A finger link runs along x to its tip, its width across z.

@@ -231,7 +231,7 @@ impl fmt::Display for TrialReport {
                 f,
                 "    on {:<5} {:<5} {:>3} objects pressing {:>7.3} N, {} held after lift",
                 r.links,
-                format!("{:?}", r.face).to_lowercase(),
+                r.face.name(),
                 r.objects,
                 r.force,
                 r.held
@@ -284,4 +284,47 @@ pub fn save_pile(
         snapshot.top_z(),
         path.display()
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn on(object: u32, link: &'static str, face: LinkFace, force: f64) -> LinkContact {
+        LinkContact {
+            object,
+            link,
+            face,
+            force,
+        }
+    }
+
+    #[test]
+    fn the_census_counts_objects_per_kind_of_link_and_face() {
+        let contacts = [
+            on(3, "f1_outer", LinkFace::Front, 0.5),
+            on(3, "f2_outer", LinkFace::Front, 0.25),
+            on(3, "f2_outer", LinkFace::Side, 1.0),
+            on(7, "f3_outer", LinkFace::Front, 2.0),
+            on(9, "f1_inner", LinkFace::Back, 0.125),
+            on(4, "palm", LinkFace::Front, 1.5),
+        ];
+        // Object 3 and 11 stay; 11 touched nothing.
+        let (rows, untouched) = census(&contacts, &[3, 11]);
+        let got: Vec<(&str, LinkFace, usize, usize, f64)> = rows
+            .iter()
+            .map(|r| (r.links, r.face, r.objects, r.held, r.force))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("palm", LinkFace::Front, 1, 0, 1.5),
+                ("inner", LinkFace::Back, 1, 0, 0.125),
+                ("outer", LinkFace::Front, 2, 1, 2.75),
+                ("outer", LinkFace::Side, 1, 1, 1.0),
+            ]
+        );
+        assert_eq!(untouched, 1);
+        assert_eq!(census(&[], &[]), (vec![], 0));
+    }
 }
