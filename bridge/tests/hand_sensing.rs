@@ -52,6 +52,15 @@ fn hold_still(w: &mut SimWorld, hand: &mut SimHand, pose: Isometry3<f64>, steps:
     r
 }
 
+/// The census holds one entry: object 0 on `link`'s `face`, pressing with
+/// `weight` (within 5 %).
+fn assert_only_contact(hand: &SimHand, w: &SimWorld, link: &str, face: LinkFace, weight: f64) {
+    let c = hand.contacts(w);
+    assert_eq!(c.len(), 1, "{c:?}");
+    assert_eq!((c[0].object, c[0].link, c[0].face), (0, link, face));
+    assert!((c[0].force - weight).abs() < 0.05 * weight, "{c:?}");
+}
+
 #[test]
 fn a_ball_resting_on_the_palm_weighs_its_weight_on_the_cells_under_it() {
     let (mut w, mut hand, pose) = hand_with_ball(0.0);
@@ -91,13 +100,7 @@ fn a_ball_resting_on_the_palm_weighs_its_weight_on_the_cells_under_it() {
     }
     assert_eq!(r.strain, [0.0; 3]);
     // The contact census puts it on the palm's front, with its weight.
-    let c = hand.contacts(&w);
-    assert_eq!(c.len(), 1, "{c:?}");
-    assert_eq!(
-        (c[0].object, c[0].link, c[0].face),
-        (0, "palm", LinkFace::Front)
-    );
-    assert!((c[0].force - weight).abs() < 0.05 * weight, "{c:?}");
+    assert_only_contact(&hand, &w, "palm", LinkFace::Front, weight);
 }
 
 #[test]
@@ -217,13 +220,7 @@ fn a_cube_lying_on_a_fingertip_presses_the_cells_under_its_face() {
         assert_eq!(pad_sum(pad), 0.0);
     }
     // The census: the whole weight on F3's outer front.
-    let c = hand.contacts(&w);
-    assert_eq!(c.len(), 1, "{c:?}");
-    assert_eq!(
-        (c[0].object, c[0].link, c[0].face),
-        (0, "f3_outer", LinkFace::Front)
-    );
-    assert!((c[0].force - weight).abs() < 0.05 * weight, "{c:?}");
+    assert_only_contact(&hand, &w, "f3_outer", LinkFace::Front, weight);
 }
 
 /// On the outer link's back the same cube presses no cell at all: the
@@ -237,11 +234,5 @@ fn a_cube_on_a_fingers_back_reads_nothing_and_shows_in_the_census() {
         assert_eq!(pad_sum(pad), 0.0);
     }
     let weight = ObjectSpec::cube().weight();
-    let c = hand.contacts(&w);
-    assert_eq!(c.len(), 1, "{c:?}");
-    assert_eq!(
-        (c[0].object, c[0].link, c[0].face),
-        (0, "f3_outer", LinkFace::Back)
-    );
-    assert!((c[0].force - weight).abs() < 0.05 * weight, "{c:?}");
+    assert_only_contact(&hand, &w, "f3_outer", LinkFace::Back, weight);
 }

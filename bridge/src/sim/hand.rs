@@ -493,47 +493,40 @@ impl SimHand {
             Some(Pad::F3),
         ];
         let colliders = &world.world.colliders;
-        for (k, ch) in self.colliders.iter().enumerate() {
-            for pair in world.world.narrow_phase.contact_pairs_with(*ch) {
-                let (link_is_1, other) = if pair.collider1 == *ch {
-                    (true, pair.collider2)
-                } else {
-                    (false, pair.collider1)
-                };
-                // Objects and the bin press on the sensors alike; only
-                // objects count as touching.
-                let obj = match Tag::decode(colliders[other].user_data) {
-                    Tag::Object(i) => Some(i),
-                    Tag::Static => None,
-                    Tag::HandLink(_) => continue,
-                };
-                let c1 = from_pose(colliders[pair.collider1].position());
-                let mut touched = false;
-                for m in pair.manifolds() {
-                    let n = v3(m.data.normal);
-                    let mut patch = Vec::with_capacity(m.points.len());
-                    for p in &m.points {
-                        let impulse = p.data.impulse as f64;
-                        if impulse <= 0.0 {
-                            continue;
-                        }
-                        touched = true;
-                        // The normal points from collider 1 to 2; collider 1
-                        // is pushed back along it, and takes the friction
-                        // impulse (kept as a world vector for warm starts).
-                        let on_1 = -n * impulse + v3(p.data.warmstart_tangent_world);
-                        let f_on_link = if link_is_1 { on_1 } else { -on_1 } / dt;
-                        let point = c1 * Point3::from(v3(p.local_p1));
-                        self.add_strain(&mut r, k, &frames, point, f_on_link);
-                        patch.push((point, f_on_link));
+        for (k, link_is_1, other, pair) in self.link_pairs(world) {
+            // Objects and the bin press on the sensors alike; only
+            // objects count as touching.
+            let obj = match other {
+                Tag::Object(i) => Some(i),
+                Tag::Static => None,
+                Tag::HandLink(_) => continue,
+            };
+            let c1 = from_pose(colliders[pair.collider1].position());
+            let mut touched = false;
+            for m in pair.manifolds() {
+                let n = v3(m.data.normal);
+                let mut patch = Vec::with_capacity(m.points.len());
+                for p in &m.points {
+                    let impulse = p.data.impulse as f64;
+                    if impulse <= 0.0 {
+                        continue;
                     }
-                    if let Some(pad) = pads[k] {
-                        self.add_pressure(&mut r, pad, &frames[k], &patch);
-                    }
+                    touched = true;
+                    // The normal points from collider 1 to 2; collider 1
+                    // is pushed back along it, and takes the friction
+                    // impulse (kept as a world vector for warm starts).
+                    let on_1 = -n * impulse + v3(p.data.warmstart_tangent_world);
+                    let f_on_link = if link_is_1 { on_1 } else { -on_1 } / dt;
+                    let point = c1 * Point3::from(v3(p.local_p1));
+                    self.add_strain(&mut r, k, &frames, point, f_on_link);
+                    patch.push((point, f_on_link));
                 }
-                if let Some(obj) = obj.filter(|o| touched && !r.touching.contains(o)) {
-                    r.touching.push(obj);
+                if let Some(pad) = pads[k] {
+                    self.add_pressure(&mut r, pad, &frames[k], &patch);
                 }
+            }
+            if let Some(obj) = obj.filter(|o| touched && !r.touching.contains(o)) {
+                r.touching.push(obj);
             }
         }
         r.touching.sort_unstable();
@@ -547,57 +540,73 @@ impl SimHand {
     /// see. The objects are the same as [`Readout::touching`]'s.
     pub fn contacts(&self, world: &SimWorld) -> Vec<LinkContact> {
         let dt = world.physics.dt;
-        let colliders = &world.world.colliders;
         let palm_front = Vector3::from(self.model.tactile.pad(Pad::Palm)[0].normal);
         let finger_front = Vector3::from(self.model.tactile.pad(Pad::F1)[0].normal);
         let mut out: Vec<LinkContact> = Vec::new();
-        for (k, ch) in self.colliders.iter().enumerate() {
+        for (k, link_is_1, other, pair) in self.link_pairs(world) {
+            let Tag::Object(obj) = other else {
+                continue;
+            };
             let to_link = from_pose(world.world.bodies[self.bodies[k]].position())
                 .rotation
                 .inverse();
             let front = if k == PALM { palm_front } else { finger_front };
-            for pair in world.world.narrow_phase.contact_pairs_with(*ch) {
-                let (link_is_1, other) = if pair.collider1 == *ch {
-                    (true, pair.collider2)
-                } else {
-                    (false, pair.collider1)
-                };
-                let Tag::Object(obj) = Tag::decode(colliders[other].user_data) else {
+            for m in pair.manifolds() {
+                let force: f64 = m
+                    .points
+                    .iter()
+                    .map(|p| p.data.impulse as f64)
+                    .filter(|i| *i > 0.0)
+                    .sum::<f64>()
+                    / dt;
+                if force <= 0.0 {
                     continue;
-                };
-                for m in pair.manifolds() {
-                    let force: f64 = m
-                        .points
-                        .iter()
-                        .map(|p| p.data.impulse as f64)
-                        .filter(|i| *i > 0.0)
-                        .sum::<f64>()
-                        / dt;
-                    if force <= 0.0 {
-                        continue;
-                    }
-                    // The manifold normal points from collider 1 to 2: out
-                    // of the link when the link is collider 1.
-                    let n = v3(m.data.normal);
-                    let outward = to_link * if link_is_1 { n } else { -n };
-                    let face = LinkFace::of(k, &outward, &front);
-                    let (object, link) = (obj as u32, LINK_NAMES[k]);
-                    match out
-                        .iter_mut()
-                        .find(|c| c.object == object && c.link == link && c.face == face)
-                    {
-                        Some(c) => c.force += force,
-                        None => out.push(LinkContact {
-                            object,
-                            link,
-                            face,
-                            force,
-                        }),
-                    }
+                }
+                // The manifold normal points from collider 1 to 2: out
+                // of the link when the link is collider 1.
+                let n = v3(m.data.normal);
+                let outward = to_link * if link_is_1 { n } else { -n };
+                let face = LinkFace::of(k, &outward, &front);
+                let (object, link) = (obj as u32, LINK_NAMES[k]);
+                match out
+                    .iter_mut()
+                    .find(|c| c.object == object && c.link == link && c.face == face)
+                {
+                    Some(c) => c.force += force,
+                    None => out.push(LinkContact {
+                        object,
+                        link,
+                        face,
+                        force,
+                    }),
                 }
             }
         }
         out
+    }
+
+    /// Each contact pair of a hand link in the last step: the link's
+    /// index, whether it is the pair's collider 1 (manifold normals point
+    /// from 1 to 2), and what it touches.
+    fn link_pairs<'w>(
+        &'w self,
+        world: &'w SimWorld,
+    ) -> impl Iterator<Item = (usize, bool, Tag, &'w ContactPair)> + 'w {
+        let colliders = &world.world.colliders;
+        self.colliders.iter().enumerate().flat_map(move |(k, ch)| {
+            world
+                .world
+                .narrow_phase
+                .contact_pairs_with(*ch)
+                .map(move |pair| {
+                    let (link_is_1, other) = if pair.collider1 == *ch {
+                        (true, pair.collider2)
+                    } else {
+                        (false, pair.collider1)
+                    };
+                    (k, link_is_1, Tag::decode(colliders[other].user_data), pair)
+                })
+        })
     }
 
     /// Strain: a finger closes by turning positively about its link
