@@ -548,6 +548,11 @@ struct TrainArgs {
     /// Epochs of each autoencoder (default: --epochs).
     #[arg(long)]
     autoencoder_epochs: Option<usize>,
+    /// Keep each network's weights from the epoch that scored best on the
+    /// validation split (classifiers: the RMSE of their class; regressor,
+    /// autoencoders: MSE), not the last epoch's (the paper's).
+    #[arg(long)]
+    keep_best: bool,
     /// Fine-tune this model (transfer learning; split 40/10/50).
     #[arg(long)]
     from: Option<PathBuf>,
@@ -1981,6 +1986,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let mut req = TrainRequest::new(a.objects, a.data, a.out);
             req.epochs = a.epochs;
             req.autoencoder_epochs = a.autoencoder_epochs.unwrap_or(a.epochs);
+            req.keep_best = a.keep_best;
             req.from = a.from;
             req.seed = a.seed;
             req.batch = a.batch;

@@ -82,6 +82,14 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
         + t["validation"].as_u64().unwrap()
         + t["test"].as_u64().unwrap();
     assert_eq!(total, 27);
+    // Every network of the ensemble was scored on the validation split;
+    // the weights are the last epoch's unless --keep-best.
+    assert_eq!(card["training"]["keep_best"], false);
+    let kept = card["training"]["best_epochs"].as_array().unwrap();
+    assert!(t["validation"].as_u64().unwrap() > 0);
+    assert_eq!(kept.len(), 6, "{kept:?}");
+    assert_eq!(kept[3][0], "naive");
+    assert!(kept.iter().all(|k| k[1].as_u64().unwrap() < 4), "{kept:?}");
     assert_eq!(
         card["metrics"], metrics,
         "the card holds the printed metrics"
@@ -171,15 +179,18 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
         "/nonexistent/python",
     );
 
-    // Transfer: fine-tune from the model, on the 40/10/50 split.
+    // Transfer: fine-tune from the model, on the 40/10/50 split (here
+    // keeping each network's best epoch on the validation split).
     let tuned = dir.join("tuned").display().to_string();
-    train(&data, &tuned, &["--from", &model]);
+    train(&data, &tuned, &["--from", &model, "--keep-best"]);
     let card: Value = serde_json::from_str(
         &std::fs::read_to_string(std::path::Path::new(&tuned).join("card.json")).unwrap(),
     )
     .unwrap();
     assert_eq!(card["training"]["split"], serde_json::json!([0.4, 0.1]));
     assert_eq!(card["training"]["from"], model.as_str());
+    assert_eq!(card["training"]["keep_best"], true);
+    assert_eq!(card["training"]["best_epochs"].as_array().unwrap().len(), 6);
 
     // Refusals, each naming what is wrong.
     refused(

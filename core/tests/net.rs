@@ -74,8 +74,10 @@ fn messages_cross_as_json_with_their_attachment_and_bad_ones_are_counted() {
     a.put(&key, text).wait().unwrap();
     // And a good one without an attachment: accepted, origin unknown.
     a.put(&key, serde_json::to_vec(&h).unwrap()).wait().unwrap();
+    // Bounded generously: on a loaded 2-core machine the rejected puts
+    // ahead of it (one of them oversized) once took longer than 2 s.
     let ok = sub
-        .recv_timeout(Duration::from_secs(2))
+        .recv_timeout(Duration::from_secs(15))
         .expect("the good one");
     assert_eq!(ok.host, None);
     let rj = &sub.rejects;

@@ -19,7 +19,7 @@ use candle_nn::{linear, Init, Linear, Module, Optimizer, VarBuilder, VarMap};
 
 use handful_core::msg::CELLS_PER_PAD;
 
-use crate::mlp::{adam, copy_vars, seed_vars, DropoutMasks};
+use crate::mlp::{adam, copy_vars, seed_vars, BestWeights, DropoutMasks};
 
 /// Which layout a pad's cells come in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -262,6 +262,11 @@ pub struct TrainedAutoencoder {
     pub varmap: VarMap,
     pub model: Autoencoder,
     pub losses: Vec<f32>,
+    /// The validation images' loss after each epoch (empty without them).
+    pub validation: Vec<f32>,
+    /// The epoch with the lowest validation loss (None without images);
+    /// its weights are the ones kept with `keep_best`.
+    pub best_epoch: Option<usize>,
 }
 
 /// Trains on pad images (each 24 values, normalised) with MSE.
@@ -271,17 +276,32 @@ pub fn train_autoencoder(
     batch: usize,
     seed: u64,
 ) -> candle_core::Result<TrainedAutoencoder> {
-    train_autoencoder_from(images, epochs, batch, seed, None, &mut |_, _| {})
+    train_autoencoder_from(
+        images,
+        epochs,
+        batch,
+        seed,
+        None,
+        &[],
+        false,
+        &mut |_, _| {},
+    )
 }
 
-/// [`train_autoencoder`] starting from `init`'s weights when given, calling
-/// `on_epoch(epoch, mean loss)` after each epoch.
+/// [`train_autoencoder`] starting from `init`'s weights when given, scoring
+/// each epoch by its reconstruction loss on `val` when it holds images
+/// (the best epoch's weights kept when `keep_best`:
+/// [`crate::mlp::BestWeights`]), calling `on_epoch(epoch, mean loss)`
+/// after each epoch.
+#[allow(clippy::too_many_arguments)]
 pub fn train_autoencoder_from(
     images: &[[f32; CELLS_PER_PAD]],
     epochs: usize,
     batch: usize,
     seed: u64,
     init: Option<&VarMap>,
+    val: &[[f32; CELLS_PER_PAD]],
+    keep_best: bool,
     on_epoch: &mut dyn FnMut(usize, f32),
 ) -> candle_core::Result<TrainedAutoencoder> {
     if images.is_empty() {
@@ -296,6 +316,13 @@ pub fn train_autoencoder_from(
     }
     let mut opt = adam(&varmap, 1e-3)?;
     let mut masks = DropoutMasks::new(seed);
+    let val = if val.is_empty() {
+        None
+    } else {
+        let flat: Vec<f32> = val.iter().flat_map(|i| i.iter().copied()).collect();
+        Some(Tensor::from_vec(flat, (val.len(), CELLS_PER_PAD), &dev)?)
+    };
+    let mut best = BestWeights::new(keep_best);
     let mut losses = Vec::with_capacity(epochs);
     for epoch in 0..epochs {
         let (mut sum, mut n) = (0.0, 0);
@@ -309,11 +336,18 @@ pub fn train_autoencoder_from(
             n += 1;
         }
         losses.push(sum / n as f32);
+        if let Some(v) = &val {
+            let loss = candle_nn::loss::mse(&model.decode(&model.encode(v, None)?)?, v)?;
+            best.offer(epoch, loss.to_scalar::<f32>()?, &varmap)?;
+        }
         on_epoch(epoch, sum / n as f32);
     }
+    let (validation, best_epoch) = best.restore(&varmap)?;
     Ok(TrainedAutoencoder {
         varmap,
         model,
         losses,
+        validation,
+        best_epoch,
     })
 }

@@ -93,7 +93,7 @@ fn candle_times(samples: &[Sample], epochs: usize) -> candle_core::Result<Traini
         .map(|s| pad_image(PadKind::Palm, &s.before.0.tactile.palm).map(|v| v / scale))
         .collect();
     let t = Instant::now();
-    train_autoencoder_from(&palm, epochs, 500, 1, None, &mut |_, _| {})?;
+    train_autoencoder_from(&palm, epochs, 500, 1, None, &[], false, &mut |_, _| {})?;
     let ae = t.elapsed().as_secs_f64() / epochs as f64;
     let (raw, labels) = raw_rows(samples);
     let cfg = TrainConfig {
@@ -101,7 +101,15 @@ fn candle_times(samples: &[Sample], epochs: usize) -> candle_core::Result<Traini
         ..TrainConfig::default()
     };
     let t = Instant::now();
-    train_classifier_from(&raw, &labels, COUNT_CLASSES, &cfg, None, &mut |_, _| {})?;
+    train_classifier_from(
+        &raw,
+        &labels,
+        COUNT_CLASSES,
+        &cfg,
+        None,
+        None,
+        &mut |_, _| {},
+    )?;
     Ok(TrainingTimes {
         autoencoder_s_per_epoch: ae,
         classifier_s_per_epoch: t.elapsed().as_secs_f64() / epochs as f64,

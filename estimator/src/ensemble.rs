@@ -20,7 +20,8 @@ use crate::autoencoder::{
     pad_image, train_autoencoder_from, Autoencoder, PadKind, TrainedAutoencoder,
 };
 use crate::mlp::{
-    adam, copy_vars, predict, seed_vars, train_classifier_from, DropoutMasks, Mlp, TrainConfig,
+    adam, copy_vars, predict, seed_vars, stack_rows, train_classifier_from, BestWeights,
+    DropoutMasks, Mlp, TrainConfig, Validation,
 };
 
 /// Per-input z-score normalisation, fitted on training rows.
@@ -109,8 +110,14 @@ pub struct Ensemble {
     pub coded_norm: Normaliser,
     /// Normalisation of the tactile images fed to the autoencoders.
     pub pad_scale: f32,
-    /// Training loss per epoch of each part (empty for a loaded model).
+    /// Training loss per epoch of each part, then each part's validation
+    /// score as "<part> (validation)" (the classifiers' class RMSE, the
+    /// others' MSE; empty for a loaded model).
     pub losses: Vec<(String, Vec<f32>)>,
+    /// The epoch each part scored best on the validation split (the one
+    /// kept with `keep_best`); empty when trained without a validation
+    /// split, and for a loaded model.
+    pub best_epochs: Vec<(String, usize)>,
 }
 
 /// The four pads of `h` as the autoencoders' images (palm, F1, F2, F3),
@@ -243,14 +250,21 @@ impl PartOutputs {
     }
 }
 
-/// Trains the regressor (34 inputs, one output) with MSE.
+/// What training a regressor gives: its weights, the training and the
+/// validation loss per epoch, the best epoch on validation.
+type TrainedRegressor = (VarMap, Mlp, Vec<f32>, Vec<f32>, Option<usize>);
+
+/// Trains the regressor (34 inputs, one output) with MSE, scoring each
+/// epoch by its MSE on `val` when given (the best kept with
+/// `cfg.keep_best`).
 fn train_regressor(
     x: &[Vec<f32>],
     y: &[u32],
     cfg: &TrainConfig,
     init: Option<&VarMap>,
+    val: Option<Validation<Vec<f32>>>,
     on_epoch: &mut dyn FnMut(usize, f32),
-) -> candle_core::Result<(VarMap, Mlp, Vec<f32>)> {
+) -> candle_core::Result<TrainedRegressor> {
     let dev = Device::Cpu;
     let varmap = VarMap::new();
     let model = Mlp::new(
@@ -266,6 +280,18 @@ fn train_regressor(
     let mut opt = adam(&varmap, cfg.learning_rate)?;
     let mut masks = DropoutMasks::new(cfg.seed ^ 0x5e_9e55);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5e_9e55);
+    let val = match val.and_then(Validation::nonempty) {
+        Some(v) => Some((
+            stack_rows(v.x)?,
+            Tensor::from_vec(
+                v.y.iter().map(|c| *c as f32).collect::<Vec<_>>(),
+                (v.y.len(), 1),
+                &dev,
+            )?,
+        )),
+        None => None,
+    };
+    let mut best = BestWeights::new(cfg.keep_best);
     let mut losses = Vec::with_capacity(cfg.epochs);
     for epoch in 0..cfg.epochs {
         let mut order: Vec<usize> = (0..x.len()).collect();
@@ -287,9 +313,14 @@ fn train_regressor(
             n += 1;
         }
         losses.push(sum / n as f32);
+        if let Some((vx, vy)) = &val {
+            let loss = candle_nn::loss::mse(&model.forward(vx, None)?, vy)?;
+            best.offer(epoch, loss.to_scalar::<f32>()?, &varmap)?;
+        }
         on_epoch(epoch, sum / n as f32);
     }
-    Ok((varmap, model, losses))
+    let (validation, best_epoch) = best.restore(&varmap)?;
+    Ok((varmap, model, losses, validation, best_epoch))
 }
 
 /// The largest tactile reading of any pad of any hand state (the pads'
@@ -316,7 +347,7 @@ pub fn train_ensemble(
     labels: &[u32],
     cfg: &EnsembleConfig,
 ) -> candle_core::Result<Ensemble> {
-    train_ensemble_from(hands, labels, cfg, None, &|_, _, _| {})
+    train_ensemble_from(hands, labels, cfg, None, None, &|_, _, _| {})
 }
 
 /// The parts of the ensemble in training order, as `on_epoch` names them.
@@ -330,13 +361,17 @@ pub const ENSEMBLE_PARTS: [&str; 6] = [
 ];
 
 /// [`train_ensemble`], fine-tuning `init` when given (its weights are the
-/// start; normalisation and pad scale are fitted anew), calling
-/// `on_epoch(part, epoch, loss)` after each epoch of each part.
+/// start; normalisation and pad scale are fitted anew), each part scored
+/// after each epoch on `val` when given (before-lift hand states and
+/// labels held out of training; the best epoch kept with
+/// `cfg.classifier.keep_best`), calling `on_epoch(part, epoch, loss)`
+/// after each epoch of each part.
 pub fn train_ensemble_from(
     hands: &[HandState],
     labels: &[u32],
     cfg: &EnsembleConfig,
     init: Option<&Ensemble>,
+    val: Option<Validation<HandState>>,
     on_epoch: &(dyn Fn(&str, usize, f32) + Sync),
 ) -> candle_core::Result<Ensemble> {
     if hands.is_empty() || hands.len() != labels.len() {
@@ -346,10 +381,11 @@ pub fn train_ensemble_from(
             labels.len()
         );
     }
-    let classes: Vec<u32> = labels
-        .iter()
-        .map(|l| (*l).min(COUNT_CLASSES as u32 - 1))
-        .collect();
+    let class_of = |l: &u32| (*l).min(COUNT_CLASSES as u32 - 1);
+    let classes: Vec<u32> = labels.iter().map(class_of).collect();
+    let val = val.and_then(Validation::nonempty);
+    let val_hands = val.map_or(&[][..], |v| v.x);
+    let val_classes: Vec<u32> = val.map_or(Vec::new(), |v| v.y.iter().map(class_of).collect());
     // One scale for all pads: their largest reading.
     // Normalisation is always fitted on the data trained on: a target
     // domain's sensors (offsets, noise, dead cells) differ from the
@@ -366,15 +402,28 @@ pub fn train_ensemble_from(
         .iter()
         .map(|h| scaled(PadKind::Finger, &h.tactile.f3))
         .collect();
-    let f12_imgs: Vec<[f32; 24]> = hands
+    let f12 = |hands: &[HandState]| -> Vec<[f32; 24]> {
+        hands
+            .iter()
+            .flat_map(|h| {
+                [
+                    scaled(PadKind::Finger, &h.tactile.f1),
+                    scaled(PadKind::Finger, &h.tactile.f2),
+                ]
+            })
+            .collect()
+    };
+    let f12_imgs = f12(hands);
+    // The validation split's images, on the training split's scale.
+    let val_palm: Vec<[f32; 24]> = val_hands
         .iter()
-        .flat_map(|h| {
-            [
-                scaled(PadKind::Finger, &h.tactile.f1),
-                scaled(PadKind::Finger, &h.tactile.f2),
-            ]
-        })
+        .map(|h| scaled(PadKind::Palm, &h.tactile.palm))
         .collect();
+    let val_f3: Vec<[f32; 24]> = val_hands
+        .iter()
+        .map(|h| scaled(PadKind::Finger, &h.tactile.f3))
+        .collect();
+    let val_f12 = f12(val_hands);
     let (e, b, s) = (
         cfg.autoencoder_epochs,
         cfg.classifier.batch,
@@ -384,29 +433,38 @@ pub fn train_ensemble_from(
     // benchmarks.md), so independent parts train side by side, two at a
     // time. Each has its own seeded streams: the result does not depend on
     // the order they finish in.
-    let ae = |k: usize, imgs: &[[f32; 24]], init: Option<&VarMap>| {
+    let ae = |k: usize, imgs: &[[f32; 24]], val: &[[f32; 24]], init: Option<&VarMap>| {
         let part = ENSEMBLE_PARTS[k];
-        train_autoencoder_from(imgs, e, b, s + k as u64, init, &mut |ep, l| {
+        let keep = cfg.classifier.keep_best;
+        train_autoencoder_from(imgs, e, b, s + k as u64, init, val, keep, &mut |ep, l| {
             on_epoch(part, ep, l)
         })
     };
     let raw: Vec<Vec<f32>> = hands.iter().map(raw_inputs).collect();
     let raw_norm = Normaliser::fit(&raw);
     let raw: Vec<Vec<f32>> = raw.iter().map(|r| raw_norm.apply(r)).collect();
+    let val_raw: Vec<Vec<f32>> = val_hands
+        .iter()
+        .map(|h| raw_norm.apply(&raw_inputs(h)))
+        .collect();
     let (first, second) = std::thread::scope(|scope| {
         let a = scope.spawn(|| {
-            let palm = ae(0, &palm_imgs, init.map(|i| &i.palm.varmap))?;
-            let f3 = ae(1, &f3_imgs, init.map(|i| &i.f3.varmap))?;
+            let palm = ae(0, &palm_imgs, &val_palm, init.map(|i| &i.palm.varmap))?;
+            let f3 = ae(1, &f3_imgs, &val_f3, init.map(|i| &i.f3.varmap))?;
             candle_core::Result::Ok((palm, f3))
         });
         let b = scope.spawn(|| {
-            let f12 = ae(2, &f12_imgs, init.map(|i| &i.f12.varmap))?;
+            let f12 = ae(2, &f12_imgs, &val_f12, init.map(|i| &i.f12.varmap))?;
             let naive = train_classifier_from(
                 &raw,
                 &classes,
                 COUNT_CLASSES,
                 &cfg.classifier,
                 init.map(|i| &i.naive.0),
+                Some(Validation {
+                    x: &val_raw,
+                    y: &val_classes,
+                }),
                 &mut |ep, l| on_epoch(ENSEMBLE_PARTS[3], ep, l),
             )?;
             candle_core::Result::Ok((f12, naive))
@@ -417,12 +475,17 @@ pub fn train_ensemble_from(
         )
     });
     let ((palm, f3), (f12, naive)) = (first?, second?);
-    let mut losses: Vec<(String, Vec<f32>)> =
-        [&palm.losses, &f3.losses, &f12.losses, &naive.losses]
-            .iter()
-            .zip(ENSEMBLE_PARTS)
-            .map(|(l, p)| (p.to_string(), l.to_vec()))
-            .collect();
+    // Per part: training losses, validation losses, the epoch kept.
+    let mut curves: Vec<(Vec<f32>, Vec<f32>, Option<usize>)> = vec![
+        (
+            palm.losses.clone(),
+            palm.validation.clone(),
+            palm.best_epoch,
+        ),
+        (f3.losses.clone(), f3.validation.clone(), f3.best_epoch),
+        (f12.losses.clone(), f12.validation.clone(), f12.best_epoch),
+        (naive.losses, naive.validation, naive.best_epoch),
+    ];
     let blank = |outputs| {
         Mlp::new(
             VarBuilder::from_varmap(&VarMap::new(), DType::F32, &Device::Cpu),
@@ -445,10 +508,23 @@ pub fn train_ensemble_from(
         },
         pad_scale,
         losses: Vec::new(),
+        best_epochs: Vec::new(),
     };
     let coded = ens.coded_inputs(hands)?;
     ens.coded_norm = Normaliser::fit(&coded);
     let coded: Vec<Vec<f32>> = coded.iter().map(|r| ens.coded_norm.apply(r)).collect();
+    let val_coded: Vec<Vec<f32>> = if val_hands.is_empty() {
+        Vec::new()
+    } else {
+        ens.coded_inputs(val_hands)?
+            .iter()
+            .map(|r| ens.coded_norm.apply(r))
+            .collect()
+    };
+    let val_coded = Validation {
+        x: &val_coded,
+        y: &val_classes,
+    };
     let enc_cfg = TrainConfig {
         seed: s + 3,
         ..cfg.classifier.clone()
@@ -465,6 +541,7 @@ pub fn train_ensemble_from(
                 COUNT_CLASSES,
                 &enc_cfg,
                 init.map(|i| &i.encoder.0),
+                Some(val_coded),
                 &mut |ep, l| on_epoch(ENSEMBLE_PARTS[4], ep, l),
             )
         });
@@ -474,6 +551,7 @@ pub fn train_ensemble_from(
                 &classes,
                 &reg_cfg,
                 init.map(|i| &i.regression.0),
+                Some(val_coded),
                 &mut |ep, l| on_epoch(ENSEMBLE_PARTS[5], ep, l),
             )
         });
@@ -482,12 +560,23 @@ pub fn train_ensemble_from(
             b.join().expect("classifier thread"),
         )
     });
-    let (encoder, (rv, rm, rl)) = (encoder?, regression?);
-    losses.push((ENSEMBLE_PARTS[4].to_string(), encoder.losses.clone()));
-    losses.push((ENSEMBLE_PARTS[5].to_string(), rl));
+    let (encoder, (rv, rm, rl, rval, rbest)) = (encoder?, regression?);
+    curves.push((encoder.losses, encoder.validation, encoder.best_epoch));
+    curves.push((rl, rval, rbest));
     ens.encoder = (encoder.varmap, encoder.model);
     ens.regression = (rv, rm);
-    ens.losses = losses;
+    for (part, (train, _, best)) in ENSEMBLE_PARTS.iter().zip(&curves) {
+        ens.losses.push((part.to_string(), train.clone()));
+        if let Some(epoch) = best {
+            ens.best_epochs.push((part.to_string(), *epoch));
+        }
+    }
+    for (part, (_, validation, _)) in ENSEMBLE_PARTS.iter().zip(curves) {
+        if !validation.is_empty() {
+            ens.losses
+                .push((format!("{part} (validation)"), validation));
+        }
+    }
     ens.freeze()?;
     Ok(ens)
 }
@@ -641,6 +730,8 @@ impl Ensemble {
             varmap,
             model,
             losses: Vec::new(),
+            validation: Vec::new(),
+            best_epoch: None,
         };
         let ens = Ensemble {
             palm: ae(next(), palm),
@@ -659,6 +750,7 @@ impl Ensemble {
             },
             pad_scale: card.pad_scale,
             losses: Vec::new(),
+            best_epochs: Vec::new(),
         };
         ens.freeze().map_err(|e| bad(dir, e.to_string()))?;
         Ok((ens, card))

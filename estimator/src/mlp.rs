@@ -3,6 +3,8 @@
 //! trained with Adam (lr 0.001, batch 500), cross-entropy and class-weight
 //! oversampling. Initialisation and dropout draw from a seeded stream, so
 //! training is reproducible (candle's own CPU generator cannot be seeded).
+//! Given a validation split, training scores every epoch on it and can
+//! keep the weights of the epoch that scored best ([`BestWeights`]).
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{linear, Linear, Module, Optimizer, ParamsAdamW, VarBuilder, VarMap};
@@ -167,6 +169,9 @@ pub struct TrainConfig {
     /// frequency (the paper's oversampling).
     pub oversample: bool,
     pub seed: u64,
+    /// Keep the weights of the epoch that scored best on the validation
+    /// split, not the last epoch's (the paper's).
+    pub keep_best: bool,
 }
 
 impl Default for TrainConfig {
@@ -178,6 +183,7 @@ impl Default for TrainConfig {
             dropout: 0.5,
             oversample: true,
             seed: 1,
+            keep_best: false,
         }
     }
 }
@@ -187,6 +193,123 @@ pub struct Trained {
     pub varmap: VarMap,
     pub model: Mlp,
     pub losses: Vec<f32>,
+    /// The validation split's score after each epoch (empty without one).
+    pub validation: Vec<f32>,
+    /// The epoch that scored best on the validation split (None without
+    /// one); its weights are the ones kept with `keep_best`.
+    pub best_epoch: Option<usize>,
+}
+
+/// Each epoch's validation score, and the weights of the best so far.
+///
+/// 3000 epochs of the paper's networks on a few thousand trials fit the
+/// training split far past what generalises: the classifiers' training
+/// loss keeps falling while their validation loss climbs from the first
+/// few dozen epochs (`losses.png` shows both). The paper holds out a
+/// validation split without saying what for; with `keep_best` the model
+/// kept is the one that scored best there (as a Keras checkpoint saving
+/// the best only), otherwise the last epoch's, and the best epoch is still
+/// reported.
+pub struct BestWeights {
+    keep: bool,
+    loss: f32,
+    epoch: Option<usize>,
+    vars: Vec<(String, Tensor)>,
+    losses: Vec<f32>,
+}
+
+impl BestWeights {
+    /// Tracks the scores; copies the best epoch's weights when `keep`.
+    pub fn new(keep: bool) -> Self {
+        BestWeights {
+            keep,
+            loss: f32::INFINITY,
+            epoch: None,
+            vars: Vec::new(),
+            losses: Vec::new(),
+        }
+    }
+
+    /// Records epoch `epoch`'s validation score (lower is better), copying
+    /// the weights when kept and it is the best so far (a score that is
+    /// not finite never is).
+    pub fn offer(&mut self, epoch: usize, loss: f32, varmap: &VarMap) -> candle_core::Result<()> {
+        self.losses.push(loss);
+        if !(loss.is_finite() && loss < self.loss) {
+            return Ok(());
+        }
+        if self.keep {
+            let data = varmap.data().lock().expect("var map lock");
+            // A deep copy: the optimiser updates the variables in place.
+            self.vars = data
+                .iter()
+                .map(|(n, v)| Ok((n.clone(), v.as_tensor().copy()?)))
+                .collect::<candle_core::Result<_>>()?;
+        }
+        self.loss = loss;
+        self.epoch = Some(epoch);
+        Ok(())
+    }
+
+    /// Puts the best epoch's weights back into `varmap` when kept; returns
+    /// the validation scores and the best epoch (None if no epoch was
+    /// offered or none scored a finite value: the weights are then left as
+    /// they are).
+    pub fn restore(self, varmap: &VarMap) -> candle_core::Result<(Vec<f32>, Option<usize>)> {
+        if self.keep && self.epoch.is_some() {
+            let data = varmap.data().lock().expect("var map lock");
+            for (name, t) in &self.vars {
+                data[name].set(t)?;
+            }
+        }
+        Ok((self.losses, self.epoch))
+    }
+}
+
+/// Rows and their targets held out of training to pick the epoch kept.
+pub struct Validation<'a, X> {
+    pub x: &'a [X],
+    pub y: &'a [u32],
+}
+
+// By hand: derived, they would ask for X: Copy.
+impl<X> Clone for Validation<'_, X> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<X> Copy for Validation<'_, X> {}
+
+impl<X> Validation<'_, X> {
+    /// None when there is nothing to validate on.
+    pub fn nonempty(self) -> Option<Self> {
+        (!self.x.is_empty() && self.x.len() == self.y.len()).then_some(self)
+    }
+}
+
+/// RMSE of each row's likeliest class (of `logits`, rows x classes)
+/// against its true class.
+///
+/// A classifier's epoch is picked by what it is judged by, the RMSE of its
+/// class: its cross-entropy on the validation split, at the classes' own
+/// frequencies, judges a classifier trained with oversampling by its
+/// prior, and is lowest within the first few dozen epochs, long before it
+/// has learnt the classes (seen on the cube data: the naive classifier
+/// kept at epoch 40 scored RMSE 0.97 against 0.66 at the end).
+pub fn class_rmse(logits: &Tensor, truth: &[f32]) -> candle_core::Result<f32> {
+    let picked = logits.argmax(1)?.to_vec1::<u32>()?;
+    let se: f32 = picked
+        .iter()
+        .zip(truth)
+        .map(|(p, t)| (*p as f32 - t).powi(2))
+        .sum();
+    Ok((se / truth.len().max(1) as f32).sqrt())
+}
+
+/// Stacks rows into one (rows, width) tensor.
+pub(crate) fn stack_rows(x: &[Vec<f32>]) -> candle_core::Result<Tensor> {
+    let flat: Vec<f32> = x.iter().flat_map(|r| r.iter().copied()).collect();
+    Tensor::from_vec(flat, (x.len(), x[0].len()), &Device::Cpu)
 }
 
 /// Trains a classifier over `classes` classes on rows `x` (each `inputs`
@@ -197,7 +320,7 @@ pub fn train_classifier(
     classes: usize,
     cfg: &TrainConfig,
 ) -> candle_core::Result<Trained> {
-    train_classifier_from(x, y, classes, cfg, None, &mut |_, _| {})
+    train_classifier_from(x, y, classes, cfg, None, None, &mut |_, _| {})
 }
 
 /// Copies every variable of `from` into the same-named one of `to`
@@ -222,14 +345,17 @@ pub fn copy_vars(from: &VarMap, to: &VarMap) -> candle_core::Result<()> {
     Ok(())
 }
 
-/// [`train_classifier`] starting from `init`'s weights when given, calling
-/// `on_epoch(epoch, mean loss)` after each epoch.
+/// [`train_classifier`] starting from `init`'s weights when given, scoring
+/// each epoch on `val` when given by the RMSE of its likeliest classes
+/// ([`class_rmse`]; the best epoch's weights kept with `cfg.keep_best`),
+/// calling `on_epoch(epoch, mean loss)` after each epoch.
 pub fn train_classifier_from(
     x: &[Vec<f32>],
     y: &[u32],
     classes: usize,
     cfg: &TrainConfig,
     init: Option<&VarMap>,
+    val: Option<Validation<Vec<f32>>>,
     on_epoch: &mut dyn FnMut(usize, f32),
 ) -> candle_core::Result<Trained> {
     if x.is_empty() || x.len() != y.len() {
@@ -273,6 +399,14 @@ pub fn train_classifier_from(
         acc += w / total;
         cumulative.push(acc);
     }
+    let val = match val.and_then(Validation::nonempty) {
+        Some(v) => Some((
+            stack_rows(v.x)?,
+            v.y.iter().map(|c| *c as f32).collect::<Vec<_>>(),
+        )),
+        None => None,
+    };
+    let mut best = BestWeights::new(cfg.keep_best);
     let mut losses = Vec::with_capacity(cfg.epochs);
     for epoch in 0..cfg.epochs {
         let order: Vec<usize> = (0..x.len())
@@ -298,12 +432,18 @@ pub fn train_classifier_from(
             batches += 1;
         }
         losses.push(epoch_loss / batches as f32);
+        if let Some((vx, vy)) = &val {
+            best.offer(epoch, class_rmse(&model.forward(vx, None)?, vy)?, &varmap)?;
+        }
         on_epoch(epoch, epoch_loss / batches as f32);
     }
+    let (validation, best_epoch) = best.restore(&varmap)?;
     Ok(Trained {
         varmap,
         model,
         losses,
+        validation,
+        best_epoch,
     })
 }
 

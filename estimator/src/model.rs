@@ -50,6 +50,15 @@ pub struct TrainingInfo {
     pub wall_seconds: f64,
     /// Wall time of each part, s.
     pub part_seconds: Vec<(String, f64)>,
+    /// Whether each network's weights are from its best epoch on the
+    /// validation split (`best_epochs`) rather than its last.
+    #[serde(default)]
+    pub keep_best: bool,
+    /// The epoch each network of the ensemble scored best on the
+    /// validation split: the RMSE of its class for the classifiers, MSE for
+    /// the regressor and the autoencoders (absent from older cards).
+    #[serde(default)]
+    pub best_epochs: Vec<(String, usize)>,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]

@@ -30,9 +30,10 @@ fn e2s<E: std::fmt::Display>(e: E) -> String {
     e.to_string()
 }
 
-/// Training loss per epoch of each part, on a log scale, one panel per
-/// loss kind (the autoencoders' MSE; the classifiers' cross-entropy and
-/// the regression's MSE).
+/// Loss per epoch of each part, and its validation score where the name
+/// says so, on a log scale, one panel per kind of part (the autoencoders'
+/// MSE; the classifiers' cross-entropy and validation class RMSE, the
+/// regression's MSE).
 pub fn loss_curves(path: &Path, losses: &[(String, Vec<f32>)]) -> Result<(), String> {
     ensure_font()?;
     let root = BitMapBackend::new(path, (1200, 500)).into_drawing_area();
@@ -71,7 +72,7 @@ pub fn loss_curves(path: &Path, losses: &[(String, Vec<f32>)]) -> Result<(), Str
         chart
             .configure_mesh()
             .x_desc("epoch")
-            .y_desc("training loss")
+            .y_desc("training loss; validation score where named")
             .draw()
             .map_err(e2s)?;
         for (k, (name, l)) in series.iter().enumerate() {

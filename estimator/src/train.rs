@@ -20,7 +20,7 @@ use crate::ensemble::{train_ensemble_from, EnsembleConfig, ModelError};
 use crate::evaluate::{evaluate, Evaluation};
 use crate::force::ForceRegression;
 use crate::gbdt::GbdtConfig;
-use crate::mlp::TrainConfig;
+use crate::mlp::{TrainConfig, Validation};
 use crate::model::{Model, ModelCard, SplitCounts, TrainingInfo, MODEL_FORMAT, MODEL_VERSION};
 use crate::plots;
 use crate::samples::{load_samples, DataError, Sample};
@@ -47,6 +47,9 @@ pub struct TrainRequest {
     pub command: String,
     /// Our estimator's boosting settings.
     pub trees: GbdtConfig,
+    /// Keep each network's weights from the epoch that scored best on the
+    /// validation split instead of the last epoch's (the paper's).
+    pub keep_best: bool,
 }
 
 impl TrainRequest {
@@ -65,6 +68,7 @@ impl TrainRequest {
             object_size: None,
             command: String::new(),
             trees: GbdtConfig::default(),
+            keep_best: false,
         }
     }
 
@@ -191,6 +195,7 @@ pub fn train(
         epochs: req.epochs,
         batch: req.batch,
         seed: req.seed,
+        keep_best: req.keep_best,
         ..TrainConfig::default()
     };
     let cfg = EnsembleConfig {
@@ -199,11 +204,17 @@ pub fn train(
     };
     let hands: Vec<_> = train_set.iter().map(|s| s.before.0).collect();
     let labels: Vec<u32> = train_set.iter().map(|s| s.label).collect();
+    let val_hands: Vec<_> = validation_set.iter().map(|s| s.before.0).collect();
+    let val_labels: Vec<u32> = validation_set.iter().map(|s| s.label).collect();
     let ensemble = train_ensemble_from(
         &hands,
         &labels,
         &cfg,
         source.as_ref().map(|m| &m.ensemble),
+        Some(Validation {
+            x: &val_hands,
+            y: &val_labels,
+        }),
         &|part, epoch, loss| {
             let epochs = if part.starts_with("autoencoder") {
                 cfg.autoencoder_epochs
@@ -288,6 +299,8 @@ pub fn train(
             label_histogram: histogram,
             wall_seconds: 0.0,
             part_seconds: Vec::new(),
+            keep_best: req.keep_best,
+            best_epochs: ensemble.best_epochs.clone(),
         },
         data: loaded.files.clone(),
         metrics: serde_json::Value::Null,

@@ -2,7 +2,7 @@
 
 use handful_core::msg::ObjectKind;
 use handful_estimator::ensemble::*;
-use handful_estimator::mlp::TrainConfig;
+use handful_estimator::mlp::{TrainConfig, Validation};
 use handful_recorder::collect::*;
 use handful_recorder::dataset::*;
 
@@ -79,6 +79,57 @@ fn the_ensemble_trains_on_trials_and_gives_distributions() {
         ens.predict(&hands[..3]).unwrap()
     );
     assert!(train_ensemble(&[], &[], &cfg).is_err());
+    // With a validation split every part is scored on it after each epoch:
+    // its best epoch told, its validation curve shown.
+    let val = Validation {
+        x: &hands[18..],
+        y: &labels[18..],
+    };
+    let held = train_ensemble_from(
+        &hands[..18],
+        &labels[..18],
+        &cfg,
+        None,
+        Some(val),
+        &|_, _, _| {},
+    )
+    .unwrap();
+    let keeping = EnsembleConfig {
+        classifier: TrainConfig {
+            keep_best: true,
+            ..cfg.classifier.clone()
+        },
+        ..cfg.clone()
+    };
+    let kept = train_ensemble_from(
+        &hands[..18],
+        &labels[..18],
+        &keeping,
+        None,
+        Some(val),
+        &|_, _, _| {},
+    )
+    .unwrap();
+    // The autoencoders and the naive classifier train the same way and
+    // keep their best epochs' weights: where an autoencoder's best was not
+    // its last, the codes (and what is trained on them) differ.
+    assert_eq!(kept.best_epochs[..4], held.best_epochs[..4]);
+    assert_eq!(kept.losses[..4], held.losses[..4]);
+    let ae_best_is_last = held.best_epochs[..3].iter().all(|(_, e)| *e == 4);
+    assert_eq!(
+        kept.coded_inputs(&hands[..3]).unwrap() == held.coded_inputs(&hands[..3]).unwrap(),
+        ae_best_is_last,
+        "{:?}",
+        held.best_epochs
+    );
+    let naive = |e: &Ensemble| -> Vec<[f32; 5]> {
+        let parts = e.predict_parts(&hands[..6]).unwrap();
+        parts.iter().map(|p| p.naive).collect()
+    };
+    let naive_best = held.best_epochs[3].1;
+    assert!(naive_best < 29, "the naive classifier's best is its last");
+    assert_ne!(naive(&kept), naive(&held));
+    assert!(ens.best_epochs.is_empty());
 
     // Saved and loaded, it predicts the same; bad model files are named.
     let dir = out.join("model");
