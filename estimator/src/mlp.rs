@@ -204,18 +204,19 @@ pub struct Trained {
 ///
 /// 3000 epochs of the paper's networks on a few thousand trials fit the
 /// training split far past what generalises: the classifiers' training
-/// loss keeps falling while their validation loss climbs from the first
-/// few dozen epochs (`losses.png` shows both). The paper holds out a
-/// validation split without saying what for; with `keep_best` the model
-/// kept is the one that scored best there (as a Keras checkpoint saving
-/// the best only), otherwise the last epoch's, and the best epoch is still
-/// reported.
+/// loss keeps falling long after the RMSE of their class on the
+/// validation split has flattened, and the regressor's validation MSE is
+/// lowest early (epoch 38 on the cubes, 271 on the balls; `losses.png`
+/// shows both). The paper holds out a validation split without saying
+/// what for; with `keep_best` the model kept is the one that scored best
+/// there (as a Keras checkpoint saving the best only), otherwise the last
+/// epoch's, and the best epoch is still reported.
 pub struct BestWeights {
     keep: bool,
-    loss: f32,
+    score: f32,
     epoch: Option<usize>,
     vars: Vec<(String, Tensor)>,
-    losses: Vec<f32>,
+    scores: Vec<f32>,
 }
 
 impl BestWeights {
@@ -223,19 +224,19 @@ impl BestWeights {
     pub fn new(keep: bool) -> Self {
         BestWeights {
             keep,
-            loss: f32::INFINITY,
+            score: f32::INFINITY,
             epoch: None,
             vars: Vec::new(),
-            losses: Vec::new(),
+            scores: Vec::new(),
         }
     }
 
     /// Records epoch `epoch`'s validation score (lower is better), copying
     /// the weights when kept and it is the best so far (a score that is
     /// not finite never is).
-    pub fn offer(&mut self, epoch: usize, loss: f32, varmap: &VarMap) -> candle_core::Result<()> {
-        self.losses.push(loss);
-        if !(loss.is_finite() && loss < self.loss) {
+    pub fn offer(&mut self, epoch: usize, score: f32, varmap: &VarMap) -> candle_core::Result<()> {
+        self.scores.push(score);
+        if !(score.is_finite() && score < self.score) {
             return Ok(());
         }
         if self.keep {
@@ -246,7 +247,7 @@ impl BestWeights {
                 .map(|(n, v)| Ok((n.clone(), v.as_tensor().copy()?)))
                 .collect::<candle_core::Result<_>>()?;
         }
-        self.loss = loss;
+        self.score = score;
         self.epoch = Some(epoch);
         Ok(())
     }
@@ -262,11 +263,11 @@ impl BestWeights {
                 data[name].set(t)?;
             }
         }
-        Ok((self.losses, self.epoch))
+        Ok((self.scores, self.epoch))
     }
 }
 
-/// Rows and their targets held out of training to pick the epoch kept.
+/// Rows and their targets held out of training, to score each epoch on.
 pub struct Validation<'a, X> {
     pub x: &'a [X],
     pub y: &'a [u32],
