@@ -2039,6 +2039,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 card.training.trials.test,
                 card.training.wall_seconds
             );
+            if let Some(line) = card.training.best_epochs_line() {
+                text += &format!("{line}\n");
+            }
             if let Some(ev) = &trained.test {
                 text += &format!("\ntest split:\n{}", ev.markdown());
             }

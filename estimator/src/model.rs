@@ -61,6 +61,58 @@ pub struct TrainingInfo {
     pub best_epochs: Vec<(String, usize)>,
 }
 
+impl TrainingInfo {
+    /// One line on the networks' best epochs on the validation split and
+    /// which weights were kept; None when none were scored.
+    pub fn best_epochs_line(&self) -> Option<String> {
+        if self.best_epochs.is_empty() {
+            return None;
+        }
+        let epochs: Vec<String> = self
+            .best_epochs
+            .iter()
+            .map(|(part, epoch)| format!("{part} {epoch}"))
+            .collect();
+        let kept = if self.keep_best {
+            "their weights kept"
+        } else {
+            "the last epoch's weights kept (--keep-best keeps these)"
+        };
+        Some(format!(
+            "best epochs on the validation split: {}; {kept}",
+            epochs.join(", ")
+        ))
+    }
+}
+
+#[cfg(test)]
+mod training_info_tests {
+    use super::*;
+
+    #[test]
+    fn the_best_epochs_line_names_each_part_and_what_was_kept() {
+        let mut t: TrainingInfo = serde_json::from_value(serde_json::json!({
+            "command": "", "epochs": 3, "autoencoder_epochs": 3, "batch": 500,
+            "learning_rate": 0.001, "dropout": 0.5, "seed": 1, "split": [0.6, 0.2],
+            "from": null, "trials": {"train": 1, "validation": 1, "test": 1},
+            "label_histogram": [1, 1, 1, 0, 0], "wall_seconds": 1.0, "part_seconds": []
+        }))
+        .expect("a card from before best epochs were kept still reads");
+        assert_eq!((t.keep_best, t.best_epochs_line()), (false, None));
+        t.best_epochs = vec![("naive".into(), 2), ("encoder".into(), 0)];
+        assert_eq!(
+            t.best_epochs_line().unwrap(),
+            "best epochs on the validation split: naive 2, encoder 0; \
+             the last epoch's weights kept (--keep-best keeps these)"
+        );
+        t.keep_best = true;
+        assert!(t
+            .best_epochs_line()
+            .unwrap()
+            .ends_with("; their weights kept"));
+    }
+}
+
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SplitCounts {
     pub train: usize,
