@@ -307,7 +307,7 @@ pub fn class_rmse(logits: &Tensor, truth: &[f32]) -> candle_core::Result<f32> {
     Ok((se / truth.len().max(1) as f32).sqrt())
 }
 
-/// Stacks rows into one (rows, width) tensor.
+/// Stacks rows (at least one) into one (rows, width) tensor.
 pub(crate) fn stack_rows(x: &[Vec<f32>]) -> candle_core::Result<Tensor> {
     let flat: Vec<f32> = x.iter().flat_map(|r| r.iter().copied()).collect();
     Tensor::from_vec(flat, (x.len(), x[0].len()), &Device::Cpu)
@@ -453,9 +453,7 @@ pub fn predict_logits(model: &Mlp, x: &[Vec<f32>]) -> candle_core::Result<Vec<Ve
     if x.is_empty() {
         return Ok(Vec::new());
     }
-    let flat: Vec<f32> = x.iter().flat_map(|r| r.iter().copied()).collect();
-    let xb = Tensor::from_vec(flat, (x.len(), x[0].len()), &Device::Cpu)?;
-    model.forward(&xb, None)?.to_vec2::<f32>()
+    model.forward(&stack_rows(x)?, None)?.to_vec2::<f32>()
 }
 
 /// Class probabilities for rows `x`.
@@ -463,10 +461,7 @@ pub fn predict(model: &Mlp, x: &[Vec<f32>]) -> candle_core::Result<Vec<Vec<f32>>
     if x.is_empty() {
         return Ok(Vec::new());
     }
-    let inputs = x[0].len();
-    let flat: Vec<f32> = x.iter().flat_map(|r| r.iter().copied()).collect();
-    let xb = Tensor::from_vec(flat, (x.len(), inputs), &Device::Cpu)?;
-    let probs = candle_nn::ops::softmax_last_dim(&model.forward(&xb, None)?)?;
+    let probs = candle_nn::ops::softmax_last_dim(&model.forward(&stack_rows(x)?, None)?)?;
     probs.to_vec2::<f32>()
 }
 

@@ -85,31 +85,25 @@ fn the_ensemble_trains_on_trials_and_gives_distributions() {
         x: &hands[18..],
         y: &labels[18..],
     };
-    let held = train_ensemble_from(
-        &hands[..18],
-        &labels[..18],
-        &cfg,
-        None,
-        Some(val),
-        &|_, _, _| {},
-    )
-    .unwrap();
-    let keeping = EnsembleConfig {
+    let train_held = |cfg: &EnsembleConfig| {
+        train_ensemble_from(
+            &hands[..18],
+            &labels[..18],
+            cfg,
+            None,
+            Some(val),
+            &|_, _, _| {},
+        )
+        .unwrap()
+    };
+    let held = train_held(&cfg);
+    let kept = train_held(&EnsembleConfig {
         classifier: TrainConfig {
             keep_best: true,
             ..cfg.classifier.clone()
         },
         ..cfg.clone()
-    };
-    let kept = train_ensemble_from(
-        &hands[..18],
-        &labels[..18],
-        &keeping,
-        None,
-        Some(val),
-        &|_, _, _| {},
-    )
-    .unwrap();
+    });
     // The autoencoders and the naive classifier train the same way and
     // keep their best epochs' weights: where an autoencoder's best was not
     // its last, the codes (and what is trained on them) differ.
