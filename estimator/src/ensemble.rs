@@ -350,6 +350,10 @@ pub fn train_ensemble(
     train_ensemble_from(hands, labels, cfg, None, None, &|_, _, _| {})
 }
 
+/// How a network's validation curve is named beside its training loss in
+/// `Ensemble::losses`.
+pub const VALIDATION_SUFFIX: &str = " (validation)";
+
 /// The parts of the ensemble in training order, as `on_epoch` names them.
 pub const ENSEMBLE_PARTS: [&str; 6] = [
     "autoencoder palm",
@@ -574,7 +578,7 @@ pub fn train_ensemble_from(
     for (part, (_, validation, _)) in ENSEMBLE_PARTS.iter().zip(curves) {
         if !validation.is_empty() {
             ens.losses
-                .push((format!("{part} (validation)"), validation));
+                .push((format!("{part}{VALIDATION_SUFFIX}"), validation));
         }
     }
     ens.freeze()?;
