@@ -27,6 +27,9 @@ pub fn ensure_font() -> Result<(), String> {
     .clone()
 }
 
+/// The ensemble's regression part, whose validation curve is an MSE.
+const REGRESSION_PART: &str = ENSEMBLE_PARTS[5];
+
 fn e2s<E: std::fmt::Display>(e: E) -> String {
     e.to_string()
 }
@@ -99,8 +102,6 @@ fn loss_panels(losses: &[(String, Vec<f32>)]) -> [LossPanel<'_>; 3] {
         },
     ]
 }
-
-const REGRESSION_PART: &str = ENSEMBLE_PARTS[5];
 
 fn draw_curves(
     panel: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
