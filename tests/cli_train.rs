@@ -7,7 +7,9 @@ use common::{handful, ok_json, refused, tmp};
 
 use serde_json::Value;
 
-/// A small collection: the quick grid, 3 fresh 60-ball piles each.
+/// A small collection: the quick grid, 3 fresh 60-ball piles each (seed 1:
+/// the training splits, 60 % and the transfer's 40 %, both hold grasps
+/// the pads feel before and after the lift, so both force lines fit).
 fn collection(dir: &std::path::Path, objects: &str) -> String {
     let out = dir.join(format!("data-{objects}"));
     ok_json(&[
@@ -20,6 +22,8 @@ fn collection(dir: &std::path::Path, objects: &str) -> String {
         "quick",
         "--repeats",
         "3",
+        "--seed",
+        "1",
         "--out",
         out.to_str().unwrap(),
         "--json",

@@ -390,3 +390,54 @@ fn no_two_hand_states_share_a_stamp() {
     assert_eq!(out.before_lift.hand.stamp_ns, closed.stamp_ns);
     assert!(sink.hands.contains(&out.before_lift.hand));
 }
+
+#[test]
+fn with_the_worm_drives_holding_the_pile_cannot_push_a_finger_past_its_stops() {
+    // A cube grasp whose closed frame, with back-drivable fingers (the
+    // default), reads an inner link pushed open past 0 and an outer link
+    // pushed closed past 48 deg. With the worm drives holding, every link
+    // reads within its range.
+    let closed_joints = |hold_torque: f64| {
+        let mut cfg = SimConfig::default().with_pile(ObjectKind::Cube, 250);
+        cfg.drive.hold_torque = hold_torque;
+        let (_, snap) = SimWorld::drop_pile(cfg.bin, cfg.pile, cfg.physics, 1).unwrap();
+        let plan = GraspPlan {
+            spread: 20f64.to_radians(),
+            fingers: [30f64, 60.0, 72.0].map(f64::to_radians),
+            x: cfg.bin.origin[0],
+            y: cfg.bin.origin[1],
+            yaw: 0.0,
+            depth: None,
+        };
+        let out = Simulator::new(cfg)
+            .run_trial(
+                &snap,
+                &plan,
+                &SensorProfile::ideal(),
+                TrialStart::new(0, 1, 0),
+                &mut NullSink,
+            )
+            .unwrap();
+        out.before_lift.hand.joints
+    };
+    let lim = handful_core::hand::HandModel::default().limits;
+    // Degrees each finger link lies beyond its range at the closed frame.
+    let beyond = |j: [f64; 7]| {
+        (1..7)
+            .map(|k| {
+                let r = if k % 2 == 1 { lim.inner } else { lim.outer };
+                (r.min - j[k]).max(j[k] - r.max).max(0.0).to_degrees()
+            })
+            .fold(0.0, f64::max)
+    };
+    let held = beyond(closed_joints(5.0));
+    assert!(
+        held < 1.0,
+        "a link {held:.1} deg past its stop with the worm drives holding"
+    );
+    let backdriven = beyond(closed_joints(0.0));
+    assert!(
+        backdriven > 10.0,
+        "back-drivable fingers stayed within their stops ({backdriven:.1} deg)"
+    );
+}

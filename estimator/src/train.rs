@@ -184,7 +184,12 @@ pub fn train(
             part: "force before lift".into(),
             why: e.to_string(),
         })?;
-    let force_after = ForceRegression::fit(&pairs(true), "after_lift").ok();
+    // Not every collection can fit it (no after-lift frames, or nothing
+    // felt after the lift in any training trial): the model goes without,
+    // said so.
+    let force_after = ForceRegression::fit(&pairs(true), "after_lift")
+        .inspect_err(|e| tracing::warn!("the force after lift is not fitted: {e}"))
+        .ok();
     let object_size = req.object_size.unwrap_or(req.objects.nominal_size());
     let volume = VolumeBound::new(req.objects, req.objects.volume_of(object_size));
     timed("force and volume", t);

@@ -178,6 +178,20 @@ pub struct HandDriveSpec {
     pub motor_damping: f64,
     /// Damping of the finger links' motion.
     pub link_damping: f64,
+    /// Torque a finger joint holds against while its motor is not driving
+    /// it (the approach, a stalled finger, the inner link once the clutch
+    /// has slipped, the lift and the hold), N m. The BH8's joints are
+    /// driven through single-start worms into 50-tooth worm gears, which
+    /// do not back-drive; 5 N m plays that. 0, the default (the shipped
+    /// datasets were collected so), leaves each joint at its motor's limit
+    /// (the breakaway or the stall torque) in every phase: a
+    /// back-drivable finger (docs/simulator.md, known gaps).
+    #[serde(default = "default_hold_torque")]
+    pub hold_torque: f64,
+}
+
+fn default_hold_torque() -> f64 {
+    HandDriveSpec::default().hold_torque
 }
 
 impl Default for HandDriveSpec {
@@ -193,6 +207,7 @@ impl Default for HandDriveSpec {
             motor_stiffness: 20.0,
             motor_damping: 0.2,
             link_damping: 1.0,
+            hold_torque: 0.0,
         }
     }
 }

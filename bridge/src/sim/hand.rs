@@ -134,6 +134,9 @@ pub struct SimHand {
     /// Joint readings as of the last step (spread set at placement).
     pub joints: [f64; HAND_JOINTS],
     pub motors: [FingerMotor; 3],
+    /// The motors are opening the fingers towards a pre-shape (a
+    /// re-grasp): driven, not holding.
+    pub opening: bool,
     /// The palm frame in the world (where the arm puts it).
     pub pose: Isometry3<f64>,
 }
@@ -270,6 +273,7 @@ impl SimHand {
                 stalled: false,
                 lagging: 0,
             }; 3],
+            opening: false,
             pose,
         };
         hand.reset_motors();
@@ -350,6 +354,26 @@ impl SimHand {
         }
     }
 
+    /// The most torque each joint of finger `f` exerts: its motor's limit
+    /// (the breakaway torque inner, the stall torque outer) while the motor
+    /// drives it, the worm drive's hold torque otherwise.
+    fn max_torques(&self, f: Finger, closing: bool) -> [f64; 2] {
+        let m = &self.motors[f.index()];
+        let limits = [self.model.drive.breakaway_torque, self.drive.stall_torque];
+        let closing = closing && !m.stalled;
+        let driven = [
+            self.opening || (closing && m.clutch == Clutch::Engaged),
+            self.opening || closing,
+        ];
+        [0, 1].map(|n| {
+            if driven[n] {
+                limits[n]
+            } else {
+                limits[n].max(self.drive.hold_torque)
+            }
+        })
+    }
+
     fn set_targets(&self, world: &mut SimWorld, closing: bool) {
         let (k, c) = (
             self.drive.motor_stiffness as f32,
@@ -358,6 +382,7 @@ impl SimHand {
         for f in Finger::ALL {
             let (ti, to) = self.targets(f);
             let (vi, vo) = self.target_speeds(f, closing);
+            let max = self.max_torques(f, closing);
             for (n, (t, v)) in [(ti, vi), (to, vo)].into_iter().enumerate() {
                 if let Some(j) = world
                     .world
@@ -365,6 +390,7 @@ impl SimHand {
                     .get_mut(self.joints_h[f.index()][n], true)
                 {
                     j.data.set_motor(JointAxis::AngX, t as f32, v as f32, k, c);
+                    j.data.set_motor_max_force(JointAxis::AngX, max[n] as f32);
                 }
             }
         }
@@ -701,6 +727,7 @@ impl SimHand {
     /// angle of `pre` (its joints as [`preshape`] gives them), the links
     /// then springing there over the next steps.
     pub fn open_to(&mut self, world: &mut SimWorld, pre: &[f64; HAND_JOINTS]) {
+        self.opening = true;
         for f in Finger::ALL {
             let (ii, _) = f.joint_indices();
             self.motors[f.index()] = FingerMotor {
@@ -715,6 +742,7 @@ impl SimHand {
 
     /// Motors engaged, at the current inner-link angles.
     pub fn reset_motors(&mut self) {
+        self.opening = false;
         for f in Finger::ALL {
             let (ii, _) = f.joint_indices();
             self.motors[f.index()] = FingerMotor {
