@@ -4,7 +4,9 @@
 //! both links' targets with the 1:3 coupling; the inner joint's motor can
 //! exert at most the breakaway torque (the TorqueSwitch clutch slips
 //! beyond it, the inner link holds and the outer link takes the travel);
-//! the outer joint's at most the stall torque, where the finger stops.
+//! the outer joint's at most the stall torque, where the finger stops. A
+//! joint its motor is not driving holds with `drive.hold_torque` where that
+//! is larger (the worm drives, which do not back-drive; 0 by default).
 //! Sensors are read off rapier's contact impulses. See docs/simulator.md.
 
 use nalgebra::{Isometry3, Point3, Vector3};
