@@ -459,6 +459,9 @@ impl Run<'_> {
     ) -> Result<(Frame, u32, Vec<LinkContact>), SimError> {
         let sim = self.sim;
         let dt = sim.config.physics.dt;
+        // Opened for a re-grasp, the fingers now hold their pre-shape.
+        self.hand.opening = false;
+        self.hand.hold(&mut self.world);
         self.event(TrialPhase::Approach, None);
         while *z > bottom_z {
             *z = (*z - sim.config.protocol.descend_speed * dt).max(bottom_z);
