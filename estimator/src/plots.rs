@@ -151,11 +151,8 @@ fn draw_curves(
                     parts.len() - 1
                 });
                 let color = Palette99::pick(k).to_rgba();
-                let width = if log && name.ends_with(VALIDATION_SUFFIX) {
-                    1
-                } else {
-                    2
-                };
+                let beside_training = *name != part && series.iter().any(|(n, _)| *n == part);
+                let width = if beside_training { 1 } else { 2 };
                 chart
                     .draw_series(LineSeries::new(
                         l.iter()

@@ -720,8 +720,10 @@ impl SimHand {
         self.motors.iter().all(|m| m.stalled)
     }
 
-    /// Holds every finger where its motor stands (after closing).
-    pub fn hold(&self, world: &mut SimWorld) {
+    /// Holds every finger where its motor stands: after closing, or opened
+    /// for a re-grasp (the opening is over).
+    pub fn hold(&mut self, world: &mut SimWorld) {
+        self.opening = false;
         self.set_targets(world, false);
     }
 

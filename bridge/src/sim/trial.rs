@@ -460,7 +460,6 @@ impl Run<'_> {
         let sim = self.sim;
         let dt = sim.config.physics.dt;
         // Opened for a re-grasp, the fingers now hold their pre-shape.
-        self.hand.opening = false;
         self.hand.hold(&mut self.world);
         self.event(TrialPhase::Approach, None);
         while *z > bottom_z {
