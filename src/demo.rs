@@ -12,9 +12,9 @@ use std::time::{Duration, Instant, SystemTime};
 
 use serde::Serialize;
 
-use handful_core::bus::ipc::IpcNode;
-use handful_core::bus::BusArgs;
-use handful_core::launch::{self, LaunchFile, ProcessSpec};
+use handful_bus::ipc::IpcNode;
+use handful_bus::launch::{self, LaunchFile, ProcessSpec};
+use handful_bus::BusArgs;
 use handful_core::msg::{CountEstimate, Method, ObjectKind, TrialEvent, TrialPhase};
 use handful_core::report::percentile;
 use handful_estimator::evaluate::{point, score_points};
@@ -185,7 +185,7 @@ pub fn launch_file(req: &DemoRequest, dir: &Path) -> LaunchFile {
 }
 
 /// A free TCP port on the loopback interface, as a Zenoh endpoint.
-fn loopback_endpoint() -> std::io::Result<handful_core::bus::Endpoint> {
+fn loopback_endpoint() -> std::io::Result<handful_bus::Endpoint> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
@@ -230,7 +230,7 @@ pub enum DemoError {
     #[error(transparent)]
     Launch(#[from] launch::LaunchError),
     #[error(transparent)]
-    Ipc(#[from] handful_core::bus::ipc::IpcError),
+    Ipc(#[from] handful_bus::ipc::IpcError),
     #[error(transparent)]
     Read(#[from] handful_recorder::ReadError),
     #[error("report: {0}")]
@@ -504,7 +504,7 @@ pub fn run_demo(
     }
 
     let mcap = dir.join("trials.mcap");
-    let recorded = handful_core::parts::parts(&mcap);
+    let recorded = handful_recorder::parts::parts(&mcap);
     let (trials, latencies) = summarise(&recorded)?;
     let methods = score(&trials);
     let mut summary = DemoSummary {
@@ -532,7 +532,7 @@ pub fn run_demo(
     summary.files = recorded
         .iter()
         .cloned()
-        .chain(handful_core::parts::parts(&dir.join("session.rrd")))
+        .chain(handful_recorder::parts::parts(&dir.join("session.rrd")))
         .chain(["launch.toml", "summary.json", "processes.log"].map(|f| dir.join(f)))
         .map(|f| f.display().to_string())
         .chain(report)

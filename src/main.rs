@@ -8,30 +8,30 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{ArgGroup, Args, Parser, Subcommand};
 
+use handful_bench::trial_log::bench_trial_log;
 use handful_bridge::sim::config::DEFAULT_PILE_COUNT;
 use handful_bridge::sim::live::{rates, run_live, LiveRequest, Rate};
 use handful_bridge::sim::report::{self as sim_report, TrialRequest};
 use handful_bridge::sim::sweep::{run_sweep, SweepRequest};
 use handful_bridge::sim::{PileSnapshot, SimConfig};
+use handful_bus::gateway::run_gateway;
+use handful_bus::ipc::{Delivery, IpcNode, IpcSink};
+use handful_bus::logging::LogArgs;
+use handful_bus::net::open_session;
+use handful_bus::presence::{join, status};
+use handful_bus::signals::stop_flag;
+use handful_bus::tools::{echo, hz, label, EchoFormat};
+use handful_bus::BusArgs;
+use handful_collect::{collect, select_pre_grasps, CollectRequest, Grid, Shard};
 use handful_core::arm::{ArmModel, UrPose};
-use handful_core::bus::gateway::run_gateway;
-use handful_core::bus::ipc::{Delivery, IpcNode, IpcSink};
-use handful_core::bus::net::open_session;
-use handful_core::bus::presence::{join, status};
-use handful_core::bus::tools::{echo, hz, label, EchoFormat};
-use handful_core::bus::BusArgs;
 use handful_core::config::load_json;
 use handful_core::hand::HandModel;
-use handful_core::logging::LogArgs;
 use handful_core::msg::{write_json_schemas, MessageInfo, ObjectKind};
-use handful_core::process::stop_flag;
 use handful_core::report::{self, parse_list, AngleUnit};
 use handful_core::sink::NullSink;
 use handful_core::topic::{RobotName, Topic};
 use handful_estimator::evaluate::EvalSplit;
 use handful_estimator::train::{train, Progress, TrainRequest};
-use handful_recorder::bench::bench_trial_log;
-use handful_recorder::collect::{collect, select_pre_grasps, CollectRequest, Grid, Shard};
 use handful_recorder::inspect::inspect_file;
 use handful_recorder::live::{record, RecordRequest, SplitFiles};
 use handful_recorder::recover::recover;
@@ -583,6 +583,10 @@ struct EvaluateArgs {
     /// Write report.md and confusion matrices (PNG) here.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Score trials from piles the model trained or validated on (refused
+    /// otherwise: such a score is not held out).
+    #[arg(long)]
+    allow_overlap: bool,
     /// Print exactly one JSON object.
     #[arg(long)]
     json: bool,
@@ -654,7 +658,7 @@ struct BenchBusPeerArgs {
     #[arg(long)]
     rate: f64,
     #[arg(long, value_enum)]
-    reading: handful_core::bus::bench::Reading,
+    reading: handful_bench::bus::Reading,
 }
 
 #[derive(Args)]
@@ -814,11 +818,15 @@ struct CollectArgs {
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
     /// paper (7,260 pre-grasps, docs/datasets.md) or quick (9).
-    #[arg(long, value_parser = grid, default_value = "quick")]
+    #[arg(long, value_parser = grid, default_value = "paper")]
     grid: Grid,
-    /// Fresh piles per pre-grasp (the paper: 10 for balls, 6 for cubes).
-    #[arg(long, default_value_t = 1)]
-    repeats: u32,
+    /// Trials of each pre-grasp, each in another pile [default: the
+    /// paper's, 10 for balls, 6 for cubes and foam cubes].
+    #[arg(long)]
+    repeats: Option<u32>,
+    /// Trials grasping in each pile (1: a fresh pile per trial).
+    #[arg(long, default_value_t = handful_collect::DEFAULT_TRIALS_PER_PILE)]
+    trials_per_pile: u32,
     /// Sensor profile: ideal or bh8-real.
     #[arg(long, default_value = "ideal")]
     profile: String,
@@ -901,10 +909,19 @@ struct PileArgs {
 }
 
 fn sim_config(path: &Option<PathBuf>) -> anyhow::Result<SimConfig> {
-    Ok(match path {
+    let cfg = match path {
         Some(p) => load_json::<SimConfig>(p, "simulator config")?,
         None => SimConfig::default(),
-    })
+    };
+    cfg.validate().with_context(|| {
+        format!(
+            "simulator config {}",
+            path.as_deref()
+                .unwrap_or(std::path::Path::new("(default)"))
+                .display()
+        )
+    })?;
+    Ok(cfg)
 }
 
 #[derive(Args)]
@@ -1176,7 +1193,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             match &a.record {
                 Some(path) => {
                     let session = SessionInfo::new("sim".parse()?, &req.profile, Some(req.seed));
+                    let robot = session.robot.clone();
                     let mut log = TrialLogWriter::create(path, session, a.compression)?;
+                    // The pile is the one its drop seed makes.
+                    let drop_seed = req.pile.as_ref().map_or(req.seed, |p| p.seed);
+                    log.name_pile(&robot, 0, &format!("seed{drop_seed}"));
                     let report = sim_report::run_trial(&req, &mut log)?;
                     log.finish()?;
                     print(&report, a.json)
@@ -1217,19 +1238,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             let exe = std::env::current_exe()?;
             let cross = if a.namespaces {
-                handful_core::bus::bench::CrossHost::Namespaces(&exe)
+                handful_bench::bus::CrossHost::Namespaces(&exe)
             } else {
-                handful_core::bus::bench::CrossHost::Loopback
+                handful_bench::bus::CrossHost::Loopback
             };
             print(
-                &handful_core::bus::bench::bench_bus(a.messages, a.rate, cross)?,
+                &handful_bench::bus::bench_bus(a.messages, a.rate, cross)?,
                 a.json,
             )
         }
         Command::Bench(BenchCommand::BusPeer(a)) => {
             let send = a.role == "send";
             let ready = if send { "listening" } else { "subscribed" };
-            let got = handful_core::bus::bench::bus_peer(
+            let got = handful_bench::bus::bus_peer(
                 send,
                 &a.endpoint,
                 &a.key,
@@ -1248,16 +1269,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 a.trials > 0 && a.live_seconds > 0.0 && a.live_seconds.is_finite(),
                 "--trials and --live-seconds must be positive"
             );
-            let req = handful_viewer::bench::BenchViewRequest {
+            let req = handful_bench::viewer::BenchViewRequest {
                 exe: std::env::current_exe()?,
                 dir: a.dir,
                 trials: a.trials,
                 live_seconds: a.live_seconds,
             };
-            print(&handful_viewer::bench::bench_view(&req)?, a.json)
+            print(&handful_bench::viewer::bench_view(&req)?, a.json)
         }
         Command::Bench(BenchCommand::Live(a)) => {
-            let req = handful_estimator::bench_live::LiveBenchRequest {
+            let req = handful_bench::live::LiveBenchRequest {
                 exe: std::env::current_exe()?,
                 model: a.model,
                 methods: a.methods,
@@ -1268,10 +1289,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 busy_poll_us: a.busy_poll,
                 namespaces: a.namespaces,
             };
-            print(&handful_estimator::bench_live::bench_live(&req)?, a.json)
+            print(&handful_bench::live::bench_live(&req)?, a.json)
         }
         Command::Bench(BenchCommand::LiveEcho(a)) => {
-            handful_core::bus::round_trip::echo(
+            handful_bench::round_trip::echo(
                 &a.service,
                 std::time::Duration::from_secs(30),
                 std::time::Duration::from_micros(a.busy_poll),
@@ -1280,7 +1301,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Bench(BenchCommand::Load(a)) => {
-            let req = handful_estimator::bench_load::LoadRequest {
+            let req = handful_bench::load::LoadRequest {
                 exe: std::env::current_exe()?,
                 model: a.model,
                 methods: a.methods,
@@ -1292,7 +1313,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 trial_seconds: a.trial_seconds,
                 out: a.out,
             };
-            print(&handful_estimator::bench_load::bench_load(&req)?, a.json)
+            print(&handful_bench::load::bench_load(&req)?, a.json)
         }
         Command::Bench(BenchCommand::Throughput(a)) => {
             anyhow::ensure!(
@@ -1306,8 +1327,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 a.ceiling_seconds
             );
             let exe = std::env::current_exe()?;
-            let run = |hz, s| handful_core::bus::throughput::bench_throughput(&exe, &a.out, hz, s);
-            let report = handful_core::bus::throughput::ThroughputBench {
+            let run = |hz, s| handful_bench::throughput::bench_throughput(&exe, &a.out, hz, s);
+            let report = handful_bench::throughput::ThroughputBench {
                 at_rate: run(a.rate, a.seconds)?,
                 ceiling: if a.ceiling_seconds > 0.0 {
                     Some(run(0.0, a.ceiling_seconds)?)
@@ -1318,20 +1339,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print(&report, a.json)
         }
         Command::Bench(BenchCommand::Estimator(a)) => {
-            let req = handful_estimator::bench::EstimatorBenchRequest {
+            let req = handful_bench::estimator::EstimatorBenchRequest {
                 model: a.model,
                 data: a.data,
                 epochs: a.epochs,
                 python: a.python,
                 frames: a.frames,
             };
-            print(&handful_estimator::bench::bench_estimator(&req)?, a.json)
+            print(&handful_bench::estimator::bench_estimator(&req)?, a.json)
         }
         Command::Collect(a) => {
             let defaults = CollectRequest::new(a.sim.objects, a.sim.count, a.out);
             let req = CollectRequest {
                 grid: a.grid,
-                repeats: a.repeats,
+                repeats: a.repeats.unwrap_or(defaults.repeats),
+                trials_per_pile: a.trials_per_pile,
                 profile: a.profile,
                 seed: a.seed,
                 jobs: a.jobs.unwrap_or(defaults.jobs),
@@ -1410,7 +1432,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 &mut sink,
                 &mut || tracing::info!(robot = %a.bus.robot, can = %a.can, "bridge barrett publishing"),
             )?;
-            std::thread::sleep(handful_core::bus::ipc::LINGER);
+            std::thread::sleep(handful_bus::ipc::LINGER);
             if a.json {
                 out(&(serde_json::to_string(&report)? + "\n"))
             } else {
@@ -1433,7 +1455,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 &stop,
                 &mut |c| tracing::info!(robot = %a.bus.robot, controller = c, "bridge ur publishing"),
             )?;
-            std::thread::sleep(handful_core::bus::ipc::LINGER);
+            std::thread::sleep(handful_bus::ipc::LINGER);
             if a.json {
                 out(&(serde_json::to_string(&report)? + "\n"))
             } else {
@@ -1454,17 +1476,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let bus = join(&a.bus, "bridge-sim")?;
             // The trials this bridge runs, for whoever restarts after a
             // crash (a recorder asks for the labels it missed).
-            let book = handful_core::bus::trials::TrialBook::default();
+            let book = handful_bus::trials::TrialBook::default();
             let _trials = book.serve(&bus.session, &a.bus.robot, "bridge")?;
             // Operators' labels too, given while no recorder may run.
             let labels_done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-            let labels = handful_core::bus::trials::watch_labels(
+            let labels = handful_bus::trials::watch_labels(
                 book.clone(),
                 a.bus.robot.clone(),
                 labels_done.clone(),
             );
             let first_trial = if a.resume {
-                let known = handful_core::bus::trials::ask(&bus.session, &a.bus.robot, RESUME_ASK)?;
+                let known = handful_bus::trials::ask(&bus.session, &a.bus.robot, RESUME_ASK)?;
                 let next = known.keys().next_back().map_or(0, |last| last + 1);
                 tracing::info!(known = known.len(), first_trial = next, "resuming");
                 next
@@ -1496,7 +1518,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 Some(vc) => Box::new(handful_bridge::ur::server::ControllerSink(vc)),
                 None => Box::new(NullSink),
             };
-            let mut noting = handful_core::bus::trials::Noting { book: &book };
+            let mut noting = handful_bus::trials::Noting { book: &book };
             let mut to_book = handful_core::sink::Tee {
                 a: &mut *to_controller,
                 b: &mut noting,
@@ -1599,7 +1621,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
             }
             // Let the subscribers take the last messages before we go.
-            std::thread::sleep(handful_core::bus::ipc::LINGER);
+            std::thread::sleep(handful_bus::ipc::LINGER);
             labels_done.store(true, std::sync::atomic::Ordering::Relaxed);
             let _ = labels.join();
             if let Some(e) = &sink.first_error {
@@ -1629,7 +1651,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let robots = req.robots();
             let books: Vec<_> = robots
                 .iter()
-                .map(|_| handful_core::bus::trials::TrialBook::default())
+                .map(|_| handful_bus::trials::TrialBook::default())
                 .collect();
             let _trials = robots
                 .iter()
@@ -1645,11 +1667,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     }
                 };
             let ask = || {
-                handful_core::bus::trials::ask(&bus.session, &a.bus.robot, RESUME_ASK)
-                    .unwrap_or_else(|e| {
+                handful_bus::trials::ask(&bus.session, &a.bus.robot, RESUME_ASK).unwrap_or_else(
+                    |e| {
                         tracing::warn!("asking the bus for the trial history: {e}");
                         Default::default()
-                    })
+                    },
+                )
             };
             let report = record(
                 &req,
@@ -1739,7 +1762,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             );
             let req = ViewRequest {
                 out: if a.resume {
-                    handful_core::parts::next_part(&a.out)
+                    handful_recorder::parts::next_part(&a.out)
                 } else {
                     a.out
                 },
@@ -1792,11 +1815,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Up(a) => {
             a.bus.validate()?;
-            let file = handful_core::launch::LaunchFile::load(&a.file)?;
+            let file = handful_bus::launch::LaunchFile::load(&a.file)?;
             let stop = stop_flag()?;
             let exe = std::env::current_exe()?;
             let report =
-                handful_core::launch::run(&exe, &file, &a.bus, &stop, &|line| eprintln!("{line}"))?;
+                handful_bus::launch::run(&exe, &file, &a.bus, &stop, &|line| eprintln!("{line}"))?;
             for (name, n) in &report.restarts {
                 tracing::warn!(process = %name, restarts = n, "restarted after it died");
             }
@@ -1883,7 +1906,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if a.json {
                 out(&(serde_json::to_string(&live)? + "\n"))
             } else {
-                out(&handful_core::bus::presence::table(&live))
+                out(&handful_bus::presence::table(&live))
             }
         }
         Command::Estimator(a) => {
@@ -1902,7 +1925,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 busy_poll: std::time::Duration::from_micros(a.busy_poll),
             };
             let stop = stop_flag()?;
-            let reload = handful_core::process::reload_flag()?;
+            let reload = handful_bus::signals::reload_flag()?;
             let _bus = join(&a.bus, "estimator")?;
             let report = handful_estimator::serve::serve(
                 &req,
@@ -2067,7 +2090,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             ))
         }
         Command::Evaluate(a) => {
-            let (ev, _) = handful_estimator::evaluate::evaluate_model(&a.model, &a.data, a.split)?;
+            let (ev, _) = handful_estimator::evaluate::evaluate_model(
+                &a.model,
+                &a.data,
+                a.split,
+                a.allow_overlap,
+            )?;
             if let Some(dir) = &a.report {
                 handful_estimator::evaluate::write_evaluation_report(&a.model, dir, &ev)?;
             }

@@ -52,44 +52,10 @@ fn at(dir: &Path, host: &str, args: &[&str]) -> Command {
 /// What peers of the Python eclipse-zenoh client manage: open a session
 /// with the lab client configuration plus overrides, and as the lab member
 /// put hand states on the robot's key and on a wildcard.
-const PEER: &str = r#"
-import json, sys, time, zenoh
-cfg_file, endpoint, robot, overrides = sys.argv[1], sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
-conf = zenoh.Config.from_file(cfg_file)
-conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-for k, v in overrides.items():
-    conf.insert_json5(k, json.dumps(v))
-try:
-    s = zenoh.open(conf)
-except Exception as e:
-    print(json.dumps({"opened": False, "error": str(e)}))
-    sys.exit(0)
-att = json.dumps({"schema": "handful.HandState/v1", "host": "intruder"}).encode()
-hand = {"stamp_ns": 1, "seq": 0, "joints": [0.0] * 7, "strain": [0.0] * 3,
-        "tactile": {"palm": [9.0] * 24, "f1": [9.0] * 24, "f2": [9.0] * 24, "f3": [9.0] * 24}}
-for i in range(20):
-    hand["seq"] = 900000 + i
-    for key in ["handful/%s/hand/state" % robot, "handful/%s/**" % robot, "handful/**"]:
-        s.put(key, json.dumps(hand), encoding=zenoh.Encoding.APPLICATION_JSON, attachment=att)
-    time.sleep(0.02)
-time.sleep(0.5)
-s.close()
-print(json.dumps({"opened": True}))
-"#;
+const PEER: &str = include_str!("py/access_control_peer.py");
 
 /// Hand-state seqs and the messages per topic of a recording.
-const READ: &str = r#"
-import json, sys, collections
-from mcap.reader import make_reader
-seqs, counts = [], collections.Counter()
-with open(sys.argv[1], "rb") as f:
-    for schema, channel, message in make_reader(f).iter_messages():
-        topic = channel.topic.split("/", 2)[2]
-        counts[topic] += 1
-        if topic == "hand/state":
-            seqs.append(json.loads(message.data)["seq"])
-print(json.dumps({"seqs": seqs, "counts": counts}))
-"#;
+const READ: &str = include_str!("py/access_control_read.py");
 
 fn peer(
     dir: &Path,

@@ -31,25 +31,7 @@ fn start_recorder(args: &[&str]) -> Guard {
     start_ready(cmd, Some("recording"))
 }
 
-const CHECK: &str = r#"
-import json, sys, collections
-from mcap.reader import make_reader
-counts = collections.Counter()
-last = {}
-gaps = 0
-with open(sys.argv[1], "rb") as f:
-    reader = make_reader(f)
-    for schema, channel, message in reader.iter_messages(log_time_order=False):
-        counts[channel.topic] += 1
-        if channel.topic.endswith("hand/state") or channel.topic.endswith("arm/state"):
-            seq = json.loads(message.data)["seq"]
-            # One bridge run: seq counts on across trials.
-            if seq != last.get(channel.topic, -1) + 1:
-                gaps += 1
-            last[channel.topic] = seq
-    summary = reader.get_summary()
-print(json.dumps({"counts": counts, "gaps": gaps, "indexed": summary is not None}))
-"#;
+const CHECK: &str = include_str!("py/cli_bus_check.py");
 
 #[test]
 fn bridge_to_recorder_over_iceoryx2_loses_nothing_and_sigint_finishes_the_file() {
@@ -378,6 +360,11 @@ fn assert_timed(v: &serde_json::Value, paths: &[&str]) {
 /// namespaces over a veth pair, and raw Zenoh between a process in each.
 #[test]
 fn the_bus_bench_runs_across_two_network_namespaces() {
+    if !handful_bench::process::namespaces_allowed(
+        "the_bus_bench_runs_across_two_network_namespaces",
+    ) {
+        return;
+    }
     let bench = Command::new(env!("CARGO_BIN_EXE_handful"))
         .args(["bench", "bus", "--messages", "50", "--rate", "500"])
         .args(["--namespaces", "--json"])
@@ -443,6 +430,11 @@ fn alive(p: ProcessId) -> bool {
 /// it.
 #[test]
 fn an_interrupted_namespace_bench_leaves_nothing_behind() {
+    if !handful_bench::process::namespaces_allowed(
+        "an_interrupted_namespace_bench_leaves_nothing_behind",
+    ) {
+        return;
+    }
     // 6 s per path: the on-host paths first, then the namespaces' four.
     let mut bench = spawn(
         &[

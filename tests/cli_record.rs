@@ -8,24 +8,7 @@ use std::process::Command;
 
 use serde_json::Value;
 
-const PY_READ: &str = r#"
-import json, sys, collections, jsonschema
-from mcap.reader import make_reader
-counts = collections.Counter()
-validators = {}
-with open(sys.argv[1], "rb") as f:
-    reader = make_reader(f)
-    for schema, channel, message in reader.iter_messages():
-        assert schema.encoding == "jsonschema", schema.encoding
-        assert channel.message_encoding == "json"
-        if schema.id not in validators:
-            validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
-        validators[schema.id].validate(json.loads(message.data))
-        counts[channel.topic] += 1
-    trials = [dict(m.metadata) for m in reader.iter_metadata() if m.name == "handful.trial"]
-    session = [dict(m.metadata) for m in reader.iter_metadata() if m.name == "handful.session"]
-print(json.dumps({"counts": counts, "trials": trials, "session": session}))
-"#;
+const PY_READ: &str = include_str!("py/cli_record_py_read.py");
 
 #[test]
 fn a_recorded_trial_reads_the_same_in_handful_and_in_python() {
@@ -153,25 +136,7 @@ fn inspect_names_bad_files_and_reads_truncated_ones() {
     std::fs::remove_dir_all(dir).unwrap();
 }
 
-const PY_COLLECTION: &str = r#"
-import json, sys, glob, jsonschema
-from mcap.reader import make_reader
-trials = {}
-messages = 0
-for path in sorted(glob.glob(sys.argv[1] + "/*.mcap")):
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        validators = {}
-        for schema, channel, message in reader.iter_messages():
-            if schema.id not in validators:
-                validators[schema.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
-            validators[schema.id].validate(json.loads(message.data))
-            messages += 1
-        for m in reader.iter_metadata():
-            if m.name == "handful.trial":
-                trials[m.metadata["trial_id"]] = int(m.metadata["label"])
-print(json.dumps({"trials": trials, "messages": messages}))
-"#;
+const PY_COLLECTION: &str = include_str!("py/cli_record_py_collection.py");
 
 #[test]
 fn a_collection_reads_the_same_in_python_as_in_inspect() {
@@ -183,6 +148,8 @@ fn a_collection_reads_the_same_in_python_as_in_inspect() {
         out.to_str().unwrap(),
         "--grid",
         "quick",
+        "--repeats",
+        "1",
         "--count",
         "60",
         "--per-file",
@@ -230,6 +197,8 @@ fn a_collection_reads_the_same_in_python_as_in_inspect() {
         out.to_str().unwrap(),
         "--grid",
         "quick",
+        "--repeats",
+        "1",
         "--count",
         "60",
         "--json",
@@ -249,6 +218,8 @@ fn a_collection_reads_the_same_in_python_as_in_inspect() {
         "2",
         "--from",
         out.to_str().unwrap(),
+        "--repeats",
+        "1",
         "--count",
         "60",
         "--json",

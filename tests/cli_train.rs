@@ -7,7 +7,8 @@ use common::{handful, ok_json, refused, tmp};
 
 use serde_json::Value;
 
-/// A small collection: the quick grid, 3 fresh 60-ball piles each (seed 1:
+/// A small collection: the quick grid, 3 repeats, each trial on a pile of
+/// its own (27 piles, so that splits by pile have some in each; seed 1:
 /// the training splits, 60 % and the transfer's 40 %, both hold grasps
 /// the pads feel before and after the lift, so both force lines fit).
 fn collection(dir: &std::path::Path, objects: &str) -> String {
@@ -22,6 +23,8 @@ fn collection(dir: &std::path::Path, objects: &str) -> String {
         "quick",
         "--repeats",
         "3",
+        "--trials-per-pile",
+        "1",
         "--seed",
         "1",
         "--out",
@@ -104,6 +107,28 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
     let again = dir.join("again").display().to_string();
     assert_eq!(train(&data, &again, &[]), metrics);
 
+    // The model's own training piles are refused: not a held-out score.
+    let overlap = handful(&["evaluate", "--model", &model, "--data", &data]);
+    let err = String::from_utf8_lossy(&overlap.stderr);
+    assert!(
+        !overlap.status.success() && err.contains("piles the model trained or validated on"),
+        "{err}"
+    );
+    assert!(
+        err.contains("--allow-overlap") && err.contains("s1-p"),
+        "{err}"
+    );
+    // Its test split shares no pile with training: scored as it is.
+    let test_split = ok_json(&[
+        "evaluate", "--model", &model, "--data", &data, "--split", "test", "--json",
+    ]);
+    assert_eq!(test_split["n"], t["test"]);
+    for (name, m) in metrics["methods"].as_object().unwrap() {
+        for k in ["rmse", "accuracy", "confusion"] {
+            assert_eq!(test_split["methods"][name][k], m[k], "{name} {k}");
+        }
+    }
+
     // evaluate --json: exactly one JSON object of the shape.
     let report = dir.join("report");
     let out = handful(&[
@@ -112,6 +137,7 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
         &model,
         "--data",
         &data,
+        "--allow-overlap",
         "--report",
         report.to_str().unwrap(),
         "--json",
@@ -135,7 +161,39 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
             assert!(r.get(k).is_some(), "{method} lacks rmse {k}");
         }
         assert!(r["overall"].as_f64().is_some(), "{method}");
+        // Each score with its 95 % interval over piles, around it.
+        let ci = &ev["methods"][method]["rmse_ci95"];
+        for k in ["0", "1", "2", "3", "4+", "overall"] {
+            assert!(ci.get(k).is_some(), "{method} lacks rmse_ci95 {k}");
+        }
+        let (lo, hi) = (
+            ci["overall"][0].as_f64().unwrap(),
+            ci["overall"][1].as_f64().unwrap(),
+        );
+        let overall = r["overall"].as_f64().unwrap();
+        assert!(
+            lo <= overall && overall <= hi,
+            "{method}: {overall} not in [{lo}, {hi}]"
+        );
+        assert_eq!(
+            ev["methods"][method]["accuracy_ci95"]
+                .as_array()
+                .unwrap()
+                .len(),
+            2
+        );
     }
+    for method in ["naive", "encoder", "ensemble", "closing"] {
+        let b = ev["methods"][method]["brier"].as_f64().unwrap();
+        assert!((0.0..=2.0).contains(&b), "{method} brier {b}");
+        assert!(ev["methods"][method]["ece"].as_f64().is_some(), "{method}");
+    }
+    // What was scored: the files, their hashes and seeds.
+    assert_eq!(ev["piles"], 27);
+    let files = ev["data"].as_array().unwrap();
+    assert!(!files.is_empty());
+    assert_eq!(files[0]["seeds"], serde_json::json!([1]));
+    assert_eq!(files[0]["sha256"].as_str().unwrap().len(), 64);
     assert!(ev["methods"]["ensemble"]["accuracy"].as_f64().is_some());
     let v = ev["methods"]["volume"]["upper_bound_violations"]
         .as_f64()
@@ -145,8 +203,18 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
     assert!(md.contains("| ensemble |") && md.contains("confusion-ensemble.png"));
     assert!(report.join("confusion-ensemble.png").exists());
     // The text form is the same table.
-    let text = String::from_utf8(handful(&["evaluate", "--model", &model, "--data", &data]).stdout)
-        .unwrap();
+    let text = String::from_utf8(
+        handful(&[
+            "evaluate",
+            "--model",
+            &model,
+            "--data",
+            &data,
+            "--allow-overlap",
+        ])
+        .stdout,
+    )
+    .unwrap();
     assert!(text.contains("| closing |"), "{text}");
 
     // The estimator benchmark runs on the model (PyTorch is optional).

@@ -47,20 +47,7 @@ fn pid_of(host: &str, sub: &str) -> Option<u32> {
 
 /// Trial records (id -> label) of every part, read as a stream so that a
 /// cut part gives what it holds.
-const LABELS: &str = r#"
-import json, sys
-from mcap.stream_reader import StreamReader
-from mcap.records import Metadata
-labels, cut = {}, []
-for path in sys.argv[1:]:
-    try:
-        for r in StreamReader(open(path, "rb")).records:
-            if isinstance(r, Metadata) and r.name == "handful.trial":
-                labels[r.metadata["trial_id"]] = r.metadata["label"]
-    except Exception as e:
-        cut.append(path)
-print(json.dumps({"labels": labels, "cut": cut}))
-"#;
+const LABELS: &str = include_str!("py/faults_labels.py");
 
 #[test]
 fn killing_each_process_of_a_demo_in_turn_loses_no_label() {

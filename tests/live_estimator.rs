@@ -79,24 +79,7 @@ fn bridge(host: &str, robot: &str, trials: &str, rate: &str) -> serde_json::Valu
 /// Estimates of a file by channel kind ("live" on estimate/count, "new"
 /// on estimate/count/<version>), keyed by trial, hand seq, method and
 /// decision, without the latency (a measurement, not an estimate).
-const ESTIMATES: &str = r#"
-import json, sys
-from mcap.reader import make_reader
-out = {"live": {}, "new": {}, "channels": []}
-with open(sys.argv[1], "rb") as f:
-    for schema, channel, message in make_reader(f).iter_messages():
-        if "/estimate/count" not in channel.topic:
-            continue
-        kind = "live" if channel.topic.endswith("/estimate/count") else "new"
-        if channel.topic not in out["channels"]:
-            out["channels"].append(channel.topic)
-        e = json.loads(message.data)
-        e.pop("latency_ns")
-        key = "%d/%d/%d/%s/%s" % (e["trial_id"], e["stamp_ns"], e["hand_seq"], e["method"], e["decision"])
-        assert key not in out[kind], key
-        out[kind][key] = e
-print(json.dumps(out))
-"#;
+const ESTIMATES: &str = include_str!("py/live_estimator_estimates.py");
 
 fn estimates(file: &std::path::Path) -> serde_json::Value {
     let py = Command::new("python3")
@@ -455,6 +438,11 @@ fn a_model_for_other_objects_or_bad_flags_are_refused() {
 
 #[test]
 fn the_live_bench_times_both_paths_and_reestimation() {
+    if !handful_bench::process::namespaces_allowed(
+        "the_live_bench_times_both_paths_and_reestimation",
+    ) {
+        return;
+    }
     let dir = tmp("bench-live");
     // A short recording to time re-estimation on.
     let rec_dir = dir.join("data");
@@ -605,21 +593,7 @@ fn the_goal_seeking_grasp_regrasps_on_the_decision_and_refuses_bad_goals() {
 
 /// Per robot and topic, the messages of a recording and whether each
 /// sensor topic's seq runs on without a break, by the Python mcap reader.
-const PER_ROBOT: &str = r#"
-import json, sys, collections
-from mcap.reader import make_reader
-counts = collections.Counter()
-last, breaks = {}, 0
-with open(sys.argv[1], "rb") as f:
-    for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
-        counts[channel.topic] += 1
-        if channel.topic.endswith("/state"):
-            seq = json.loads(message.data)["seq"]
-            if seq != last.get(channel.topic, -1) + 1:
-                breaks += 1
-            last[channel.topic] = seq
-print(json.dumps({"counts": counts, "breaks": breaks}))
-"#;
+const PER_ROBOT: &str = include_str!("py/live_estimator_per_robot.py");
 
 /// Three robots into one recorder and one estimator (`bench load`, short):
 /// every message each source sent is in the one file on its robot's

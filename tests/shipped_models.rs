@@ -79,7 +79,7 @@ fn every_shipped_model_reproduces_its_check() {
             data.to_str().unwrap(),
             "--json",
         ]);
-        let got = ok_json(&[
+        let mut got = ok_json(&[
             "evaluate",
             "--model",
             m.to_str().unwrap(),
@@ -87,6 +87,10 @@ fn every_shipped_model_reproduces_its_check() {
             data.to_str().unwrap(),
             "--json",
         ]);
+        // The data scored: this run's paths, and hashes of files that name
+        // this host; the trials in them are what the check pins.
+        let data = got.as_object_mut().unwrap().remove("data").unwrap();
+        assert_eq!(data.as_array().unwrap().len(), 1, "{data}");
         close(&got, &want, model);
         // Every method gave a valid estimate for every trial.
         for (name, s) in got["methods"].as_object().unwrap() {

@@ -9,7 +9,7 @@
 mod common;
 use common::{finish, free_port, handful, handful_on, python, signal, start_ready, tmp, Guard};
 
-use handful_core::process::NamespacePair;
+use handful_bench::process::NamespacePair;
 use std::io::{BufRead, BufReader, Read};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -57,24 +57,7 @@ fn in_ns(ns: &str, host: &str, args: &[&str]) -> std::process::Output {
 
 /// Per-topic counts of an MCAP file, and whether each sensor topic's seq
 /// runs without gaps or repeats, by the Python mcap reader.
-const COUNT: &str = r#"
-import json, sys, collections
-from mcap.reader import make_reader
-counts = collections.Counter()
-last = {}
-bad = 0
-with open(sys.argv[1], "rb") as f:
-    for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
-        topic = channel.topic.split("/", 2)[2]
-        counts[topic] += 1
-        if topic in ("hand/state", "arm/state"):
-            seq = json.loads(message.data)["seq"]
-            # One bridge run: seq counts on across trials.
-            if seq != last.get(topic, -1) + 1:
-                bad += 1
-            last[topic] = seq
-print(json.dumps({"counts": counts, "seq_breaks": bad}))
-"#;
+const COUNT: &str = include_str!("py/two_hosts_count.py");
 
 fn mcap_counts(file: &std::path::Path) -> serde_json::Value {
     python(COUNT, &[file.to_str().unwrap()])
@@ -169,6 +152,11 @@ fn wait_for_roles(ns: &str, host: &str, connect: &str, robot: &str, roles: &[&st
 
 #[test]
 fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
+    if !handful_bench::process::namespaces_allowed(
+        "bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways",
+    ) {
+        return;
+    }
     let hosts = hosts(0);
     let pid = std::process::id();
     let robot = format!("n{pid}");
@@ -354,57 +342,15 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
 /// A plain Python Zenoh client on our keys: subscribes to hand/state,
 /// validates every payload against our JSON Schema, then publishes an
 /// operator's label as plain JSON.
-const PY_CLIENT: &str = r#"
-import json, sys, time, zenoh, jsonschema
-endpoint, robot, schema_dir, want = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
-hand = jsonschema.Draft202012Validator(json.load(open(schema_dir + "/handful.HandState.schema.json")))
-event = jsonschema.Draft202012Validator(json.load(open(schema_dir + "/handful.TrialEvent.schema.json")))
-conf = zenoh.Config()
-conf.insert_json5("mode", '"client"')
-conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-conf.insert_json5("scouting/multicast/enabled", "false")
-got, encodings, attachments, errors = [], set(), set(), []
-with zenoh.open(conf) as session:
-    sub = session.declare_subscriber(f"handful/{robot}/hand/state")
-    print("subscribed", flush=True)
-    deadline = time.time() + 60
-    while len(got) < want and time.time() < deadline:
-        s = sub.try_recv()
-        if s is None:
-            time.sleep(0.001)
-            continue
-        msg = json.loads(s.payload.to_bytes())
-        errors += [e.message for e in hand.iter_errors(msg)]
-        got.append(msg["seq"])
-        encodings.add(str(s.encoding))
-        attachments.add(s.attachment.to_bytes().decode() if s.attachment else "")
-    # Bad input on our key: garbage, a wrong schema version, an oversized
-    # payload, a NaN. The gateway must count and drop each, and go on.
-    # Blocking congestion control: Zenoh's default for put drops what its
-    # send queue cannot take (a 1 MiB payload on a loaded machine), and
-    # the test counts every one at the gateway.
-    key = f"handful/{robot}/hand/state"
-    good = json.dumps(msg)
-    block = zenoh.CongestionControl.BLOCK
-    session.put(key, b"garbage", congestion_control=block)
-    session.put(key, good, attachment=json.dumps({"schema": "handful.HandState/v99", "host": "py"}),
-                congestion_control=block)
-    session.put(key, b" " * ((1 << 20) + 1), congestion_control=block)
-    session.put(key, good.replace(str(msg["seq"]), "NaN", 1), congestion_control=block)
-    label = {"stamp_ns": time.time_ns(), "trial_id": 0, "phase": "label", "label": 2,
-             "source": "operator", "object_kind": "ball", "pile_count": 0,
-             "pre_grasp": {"spread": 0.0, "fingers": [0.0] * 3, "wrist_pose": [0.0] * 6}}
-    errors += ["label: " + e.message for e in event.iter_errors(label)]
-    session.put(f"handful/{robot}/trial/event", json.dumps(label), encoding=zenoh.Encoding.APPLICATION_JSON,
-                congestion_control=block)
-    time.sleep(1.0)
-print(json.dumps({"received": len(got), "seq": got, "errors": errors[:5],
-                  "encodings": sorted(encodings), "attachments": sorted(attachments),
-                  "label": label}))
-"#;
+const PY_CLIENT: &str = include_str!("py/two_hosts_py_client.py");
 
 #[test]
 fn a_python_zenoh_client_reads_our_schema_and_labels_a_trial() {
+    if !handful_bench::process::namespaces_allowed(
+        "a_python_zenoh_client_reads_our_schema_and_labels_a_trial",
+    ) {
+        return;
+    }
     let pid = std::process::id();
     let robot = format!("py{pid}");
     let dir = tmp("python-client");
@@ -538,19 +484,7 @@ fn rss_kib(pid: u32) -> u64 {
 }
 
 /// Gap records and hand-state seqs of a recording.
-const GAPS: &str = r#"
-import json, sys
-from mcap.reader import make_reader
-gaps, seqs = [], []
-with open(sys.argv[1], "rb") as f:
-    r = make_reader(f)
-    for schema, channel, message in r.iter_messages(topics=["handful/" + sys.argv[2] + "/hand/state"]):
-        seqs.append(json.loads(message.data)["seq"])
-    for m in r.iter_metadata():
-        if m.name == "handful.gap":
-            gaps.append(m.metadata)
-print(json.dumps({"gaps": gaps, "seqs": seqs}))
-"#;
+const GAPS: &str = include_str!("py/two_hosts_gaps.py");
 
 /// The link between the hosts goes down for longer than Zenoh's lease and
 /// comes back: the gateways reconnect, data flows again, the far recorder
@@ -559,6 +493,11 @@ print(json.dumps({"gaps": gaps, "seqs": seqs}))
 /// qdisc, so delay and loss are not emulated: see docs/bus.md.)
 #[test]
 fn a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap() {
+    if !handful_bench::process::namespaces_allowed(
+        "a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap",
+    ) {
+        return;
+    }
     let hosts = hosts(1);
     let pid = std::process::id();
     let robot = format!("g{pid}");
@@ -750,51 +689,16 @@ fn a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap() {
 /// every `every` seconds, holds everything for `stall` seconds (a burst of
 /// loss as TCP sees it: retransmission, then a rush). Stands in for tc
 /// netem, which this kernel lacks.
-const SLOW_LINK: &str = r#"
-import asyncio, sys, time
-listen, host, port = int(sys.argv[1]), sys.argv[2], int(sys.argv[3])
-delay, every, stall = float(sys.argv[4]), float(sys.argv[5]), float(sys.argv[6])
-t0 = time.monotonic()
-def held_until(t):
-    k = int((t - t0) // every)
-    start = t0 + k * every
-    return start + stall if k >= 1 and t < start + stall else t
-async def pump(reader, writer):
-    q = asyncio.Queue()
-    async def out():
-        while True:
-            due, data = await q.get()
-            if not data:
-                writer.close()
-                return
-            wait = held_until(max(due, time.monotonic())) - time.monotonic()
-            if wait > 0:
-                await asyncio.sleep(wait)
-            writer.write(data)
-            await writer.drain()
-    task = asyncio.create_task(out())
-    while True:
-        data = await reader.read(65536)
-        q.put_nowait((time.monotonic() + delay, data))
-        if not data:
-            break
-    await task
-async def handle(cr, cw):
-    ur, uw = await asyncio.open_connection(host, port)
-    await asyncio.gather(pump(cr, uw), pump(ur, cw))
-async def main():
-    server = await asyncio.start_server(handle, "127.0.0.1", listen)
-    print("slow link up", file=sys.stderr, flush=True)
-    async with server:
-        await server.serve_forever()
-asyncio.run(main())
-"#;
+const SLOW_LINK: &str = include_str!("py/two_hosts_slow_link.py");
 
 /// Zenoh across a slow link (40 ms each way, and everything held for 1 s
 /// every 3 s) under a realtime bridge: nothing lost, nothing twice, no gap
 /// marked, and the label from the far side still comes back.
 #[test]
 fn a_slow_stalling_link_loses_nothing() {
+    if !handful_bench::process::namespaces_allowed("a_slow_stalling_link_loses_nothing") {
+        return;
+    }
     let hosts = hosts(2);
     let pid = std::process::id();
     let robot = format!("s{pid}");

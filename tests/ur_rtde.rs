@@ -10,38 +10,10 @@ use common::*;
 /// The last arm state of a recording, and what ur_rtde reads from the
 /// controller that stays on after the trials (port 30004: the client takes
 /// a host name only).
-const READ_BACK: &str = r#"
-import json, sys
-from mcap.reader import make_reader
-import rtde_receive
-last = None
-with open(sys.argv[1], "rb") as f:
-    for schema, channel, message in make_reader(f).iter_messages(topics=["handful/" + sys.argv[2] + "/arm/state"]):
-        last = json.loads(message.data)
-r = rtde_receive.RTDEReceiveInterface("127.0.0.1", 500.0, ["timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "actual_TCP_force"])
-print(json.dumps({
-    "last": last,
-    "connected": r.isConnected(),
-    "q": list(r.getActualQ()),
-    "qd": list(r.getActualQd()),
-    "tcp_pose": list(r.getActualTCPPose()),
-    "wrench": list(r.getActualTCPForce()),
-    "timestamp": r.getTimestamp(),
-}))
-r.disconnect()
-"#;
+const READ_BACK: &str = include_str!("py/ur_rtde_read_back.py");
 
 /// Arm states of one robot's channel.
-const ARMS: &str = r#"
-import json, sys
-from mcap.reader import make_reader
-out = []
-with open(sys.argv[1], "rb") as f:
-    for schema, channel, message in make_reader(f).iter_messages(topics=["handful/" + sys.argv[2] + "/arm/state"]):
-        m = json.loads(message.data)
-        out.append([m["q"], m["qd"], m["tcp_pose"], m["wrench"], m["seq"]])
-print(json.dumps(out))
-"#;
+const ARMS: &str = include_str!("py/ur_rtde_arms.py");
 
 #[test]
 fn ur_rtde_reads_the_simulated_arm_from_the_virtual_controller() {

@@ -13,43 +13,10 @@ use serde_json::Value;
 
 /// Rows and components per entity path of a .rrd's recording (its
 /// blueprint left out), from `rerun rrd print`.
-const RRD_SUMMARY: &str = r#"
-import json, re, subprocess, sys
-out = subprocess.run(["rerun", "rrd", "print", sys.argv[1]], capture_output=True, text=True)
-if out.returncode != 0:
-    sys.exit("rerun rrd print failed: " + out.stderr)
-entities, views = {}, set()
-for line in out.stdout.splitlines():
-    m = re.match(r"Chunk\(\S+\) with (\d+) rows .* - (/\S*) - data columns: \[(.*)\]", line)
-    if not m:
-        continue
-    path, columns = m.group(2), m.group(3).split()
-    # The blueprint's store: views and containers under random ids.
-    if path.startswith(("/view/", "/container/", "/viewport")):
-        if "ViewBlueprint:class_identifier" in columns:
-            views.add(path)
-        continue
-    e = entities.setdefault(path, {"rows": 0, "components": []})
-    e["rows"] += int(m.group(1))
-    for c in columns:
-        if c not in e["components"]:
-            e["components"].append(c)
-for e in entities.values():
-    e["components"].sort()
-entities["blueprint views"] = {"rows": len(views), "components": []}
-print(json.dumps(entities))
-"#;
+const RRD_SUMMARY: &str = include_str!("py/viewer_rrd_summary.py");
 
 /// Messages per topic of an MCAP file, by the Python mcap reader.
-const MCAP_COUNTS: &str = r#"
-import json, sys
-from mcap.reader import make_reader
-counts = {}
-with open(sys.argv[1], "rb") as f:
-    for schema, channel, message in make_reader(f).iter_messages():
-        counts[channel.topic] = counts.get(channel.topic, 0) + 1
-print(json.dumps(counts))
-"#;
+const MCAP_COUNTS: &str = include_str!("py/viewer_mcap_counts.py");
 
 fn verify(rrd: &Path) {
     let out = Command::new("rerun")

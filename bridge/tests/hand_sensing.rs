@@ -4,7 +4,7 @@ use handful_bridge::sim::config::{HandDriveSpec, PileSpec};
 use handful_bridge::sim::hand::{pad_sum, preshape, LinkFace, SimHand};
 use handful_bridge::sim::world::Tag;
 use handful_bridge::sim::*;
-use handful_core::hand::{HandModel, Pad};
+use handful_core::hand::{Clutch, Finger, HandModel, Pad};
 use handful_core::msg::ObjectKind;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rapier3d::prelude::*;
@@ -44,6 +44,7 @@ use handful_bridge::sim::hand::Readout;
 fn hold_still(w: &mut SimWorld, hand: &mut SimHand, pose: Isometry3<f64>, steps: usize) -> Readout {
     let mut r = hand.read(w, &pose);
     for _ in 0..steps {
+        hand.drive_step(w);
         hand.move_palm(w, pose);
         w.world.step();
         hand.read_joints(w);
@@ -103,47 +104,146 @@ fn a_ball_resting_on_the_palm_weighs_its_weight_on_the_cells_under_it() {
     assert_only_contact(&hand, &w, "palm", LinkFace::Front, weight);
 }
 
-#[test]
-fn closing_on_a_ball_stalls_the_fingers_and_loads_the_outer_joints() {
-    let (mut w, mut hand, pose) = hand_with_ball(0.6);
-    let open = hand.joints;
-    for _ in 0..100 {
-        hand.move_palm(&mut w, pose);
-        w.world.step();
-        hand.read_joints(&w);
-    }
+/// A palm-up hand pre-shaped at `fingers` rad with a 50 g ball of radius
+/// `radius` m on its palm.
+fn hand_with_large_ball(fingers: f64, radius: f64) -> (SimWorld, SimHand, Isometry3<f64>) {
+    let cfg = SimConfig::default();
+    let mut w = SimWorld::new(cfg.bin, PileSpec::new(ObjectKind::Ball, 0), cfg.physics);
+    let pose = Isometry3::from_parts(
+        Translation3::new(cfg.bin.origin[0], cfg.bin.origin[1], 0.3),
+        UnitQuaternion::identity(),
+    );
+    let model = HandModel::default();
+    let joints = preshape(&model, 0.0, [fingers; 3]);
+    let hand = SimHand::new(&mut w, model, HandDriveSpec::default(), pose, joints);
+    let body = RigidBodyBuilder::dynamic()
+        .translation(Vector::new(
+            cfg.bin.origin[0] as f32,
+            cfg.bin.origin[1] as f32,
+            (0.3 + 0.08 + radius + 1e-4) as f32,
+        ))
+        .build();
+    let col = ColliderBuilder::ball(radius as f32)
+        .mass(0.05)
+        .friction(0.8)
+        .user_data(Tag::Object(0).encode());
+    w.world.insert(body, col);
+    (w, hand, pose)
+}
+
+/// Closes until every finger stalls (at most 1000 steps), as a trial does.
+fn close(w: &mut SimWorld, hand: &mut SimHand, pose: Isometry3<f64>) -> usize {
     let mut steps = 0;
+    hand.close();
     while !hand.all_stalled() && steps < 1000 {
-        let dt = w.physics.dt;
-        hand.close_step(&mut w, dt);
-        hand.move_palm(&mut w, pose);
+        hand.drive_step(w);
+        hand.move_palm(w, pose);
         w.world.step();
-        hand.read_joints(&w);
+        hand.read_joints(w);
         steps += 1;
     }
     assert!(
         hand.all_stalled(),
         "fingers still closing after {steps} steps"
     );
-    hand.hold(&mut w);
-    let r = hold_still(&mut w, &mut hand, pose, 50);
-    assert_eq!(r.touching, [0]);
-    // Every finger closed past its pre-shape.
+    steps
+}
+
+#[test]
+fn fingers_stalled_on_an_object_keep_their_grip_and_hold_still() {
+    // A 100 mm ball on the palm: every fingertip meets it before the stops.
+    let (mut w, mut hand, pose) = hand_with_large_ball(0.6, 0.05);
+    hold_still(&mut w, &mut hand, pose, 100);
+    let open = hand.joints;
+    close(&mut w, &mut hand, pose);
+    let lim = hand.model.limits;
     for i in [1, 3, 5] {
         assert!(hand.joints[i] > open[i] + 0.3, "{:?}", hand.joints);
+        assert!(hand.joints[i] < lim.inner.max - 0.1, "{:?}", hand.joints);
     }
-    // The outer links that touch it are loaded against closing.
-    assert!(
-        r.strain.iter().filter(|s| **s > 0.01).count() >= 2,
-        "{:?}",
-        r.strain
-    );
-    assert!(r.strain.iter().all(|s| *s >= 0.0), "{:?}", r.strain);
+    hand.hold();
+    let stalled = hold_still(&mut w, &mut hand, pose, 2).strain;
+    let closed = hand.joints;
+    let r = hold_still(&mut w, &mut hand, pose, 150);
+    assert_eq!(r.touching, [0]);
+    // The worms hold: no link moves while held.
+    for i in 1..7 {
+        assert!(
+            (hand.joints[i] - closed[i]).abs() < 0.5f64.to_radians(),
+            "joint {i}: {:?} then {:?}",
+            closed,
+            hand.joints
+        );
+    }
+    // The drive trains' deflection keeps each finger pressing the ball
+    // about as hard as the motor could (the stall torque, 0.25 N m), where
+    // a rigid hold would let the squeeze go.
+    let stall = HandDriveSpec::default().stall_torque;
+    for (f, (s0, s)) in stalled.iter().zip(r.strain).enumerate() {
+        assert!(*s0 > 0.5 * stall, "F{}: {stalled:?}", f + 1);
+        assert!(
+            s > 0.4 * stall,
+            "F{} let go: {:?} after {stalled:?}",
+            f + 1,
+            r.strain
+        );
+    }
     let finger_force: f64 = [&r.tactile.f1, &r.tactile.f2, &r.tactile.f3]
         .iter()
         .map(|p| pad_sum(p))
         .sum();
     assert!(finger_force > 0.0);
+}
+
+#[test]
+fn an_inner_link_blocked_early_slips_its_clutch_and_the_outer_link_closes_on() {
+    // A fixed post in F3's path, against the middle of its inner link at
+    // 45 deg: the inner link stops there, the outer link wraps on.
+    let (mut w, mut hand, pose) = hand_with_large_ball(0.0, 0.01);
+    let model = hand.model.clone();
+    let at = model
+        .finger_pose(Finger::F3, 0.0, 45f64.to_radians(), 0.0)
+        .inner;
+    let radius = 0.008;
+    let centre = pose
+        * at
+        * nalgebra::Point3::new(
+            model.geometry.a2 / 2.0,
+            model.geometry.link_half_thickness + radius + 2e-3,
+            0.0,
+        );
+    w.world.insert_collider(
+        ColliderBuilder::ball(radius as f32)
+            .translation(Vector::new(
+                centre.x as f32,
+                centre.y as f32,
+                centre.z as f32,
+            ))
+            .user_data(Tag::Static.encode()),
+        None,
+    );
+    close(&mut w, &mut hand, pose);
+    let (ii, oi) = Finger::F3.joint_indices();
+    let inner = hand.joints[ii].to_degrees();
+    assert!(
+        matches!(hand.motors[2].clutch, Clutch::BrokenAway { .. }),
+        "{:?}",
+        hand.motors[2]
+    );
+    assert!((40.0..50.0).contains(&inner), "F3 inner {inner:.1} deg");
+    // Engaged, the outer link would be at a third of the inner's 45 deg;
+    // after the slip it closed on alone.
+    let outer = hand.joints[oi].to_degrees();
+    assert!(outer > inner / 3.0 + 10.0, "F3 outer {outer:.1} deg");
+    // The other fingers, unblocked, closed to their stops.
+    for f in [Finger::F1, Finger::F2] {
+        let (i, o) = f.joint_indices();
+        assert!(
+            hand.joints[i] > 139f64.to_radians() || hand.joints[o] > 47f64.to_radians(),
+            "{f:?}: {:?}",
+            hand.joints
+        );
+    }
 }
 
 /// A cube resting on F3's outer link, on its pad (`up` = 1) or on its

@@ -391,53 +391,96 @@ fn no_two_hand_states_share_a_stamp() {
     assert!(sink.hands.contains(&out.before_lift.hand));
 }
 
+/// Degrees the furthest joint of `joints` lies outside its range.
+fn beyond_range(joints: &[f64; 7]) -> f64 {
+    handful_core::hand::JointLimits::default()
+        .beyond(joints)
+        .to_degrees()
+}
+
 #[test]
-fn with_the_worm_drives_holding_the_pile_cannot_push_a_finger_past_its_stops() {
-    // A cube grasp whose closed frame, with back-drivable fingers (the
-    // default), reads an inner link pushed open past 0 and an outer link
-    // pushed closed past 48 deg. With the worm drives holding, every link
-    // reads within its range.
-    let closed_joints = |hold_torque: f64| {
-        let mut cfg = SimConfig::default().with_pile(ObjectKind::Cube, 250);
-        cfg.drive.hold_torque = hold_torque;
-        let (_, snap) = SimWorld::drop_pile(cfg.bin, cfg.pile, cfg.physics, 1).unwrap();
-        let plan = GraspPlan {
-            spread: 20f64.to_radians(),
-            fingers: [30f64, 60.0, 72.0].map(f64::to_radians),
-            x: cfg.bin.origin[0],
-            y: cfg.bin.origin[1],
-            yaw: 0.0,
-            depth: None,
-        };
-        let out = Simulator::new(cfg)
+fn on_many_piles_no_link_leaves_its_range_under_the_piles_load() {
+    // Balls and cubes, six fresh piles each, five pre-grasps of the paper's
+    // grid on each pile. The readings are the links' true angles and the
+    // sensed ones (whole encoder counts), nothing clamped: the
+    // articulation's limits and the worm drives keep every link within its
+    // range at the closed frame,
+    // where the pile presses hardest, and after the lift.
+    let shapes = handful_bridge::sim::grid::Grid::Paper.pre_shapes();
+    let mut trials = 0;
+    let mut worst: f64 = 0.0;
+    for (kind, count) in [(ObjectKind::Ball, 150), (ObjectKind::Cube, 250)] {
+        let cfg = SimConfig::default().with_pile(kind, count);
+        let sim = Simulator::new(cfg.clone());
+        for pile_seed in 1..=6u64 {
+            let (_, snap) = SimWorld::drop_pile(cfg.bin, cfg.pile, cfg.physics, pile_seed).unwrap();
+            for k in 0..5 {
+                let shape = shapes[(pile_seed as usize * 977 + k * 1451) % shapes.len()];
+                let plan = GraspPlan {
+                    spread: shape[0].to_radians(),
+                    fingers: [shape[1], shape[2], shape[3]].map(f64::to_radians),
+                    ..plan(&cfg)
+                };
+                let Ok(out) = sim.run_trial(
+                    &snap,
+                    &plan,
+                    &SensorProfile::ideal(),
+                    TrialStart::new(k as u64, pile_seed, 0),
+                    &mut NullSink,
+                ) else {
+                    continue;
+                };
+                for joints in [
+                    &out.joints_before_lift,
+                    &out.joints_after_lift,
+                    &out.before_lift.hand.joints,
+                    &out.after_lift.hand.joints,
+                ] {
+                    let b = beyond_range(joints);
+                    assert!(
+                        b < 1.0,
+                        "{kind:?} pile {pile_seed} pre-grasp {shape:?}: a link {b:.2} deg out of range: {joints:?}"
+                    );
+                    worst = worst.max(b);
+                }
+                trials += 1;
+            }
+        }
+    }
+    assert!(trials >= 50, "only {trials} trials ran");
+    assert!(worst < 1.0, "{worst}");
+}
+
+#[test]
+fn a_configuration_the_hand_cannot_obey_is_refused_naming_the_field() {
+    let refused = |edit: &dyn Fn(&mut SimConfig), field: &str| {
+        let mut cfg = SimConfig::default();
+        edit(&mut cfg);
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(e.contains(field), "{field}: {e}");
+        // A trial refuses it too, before simulating anything.
+        let (_, snap) = small_pile(10, 1);
+        let err = Simulator::new(cfg.clone())
             .run_trial(
                 &snap,
-                &plan,
+                &plan(&cfg),
                 &SensorProfile::ideal(),
                 TrialStart::new(0, 1, 0),
                 &mut NullSink,
             )
-            .unwrap();
-        out.before_lift.hand.joints
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(field), "{field}: {err}");
     };
-    let lim = handful_core::hand::HandModel::default().limits;
-    // Degrees each finger link lies beyond its range at the closed frame.
-    let beyond = |j: [f64; 7]| {
-        (1..7)
-            .map(|k| {
-                let r = if k % 2 == 1 { lim.inner } else { lim.outer };
-                (r.min - j[k]).max(j[k] - r.max).max(0.0).to_degrees()
-            })
-            .fold(0.0, f64::max)
-    };
-    let held = beyond(closed_joints(5.0));
-    assert!(
-        held < 1.0,
-        "a link {held:.1} deg past its stop with the worm drives holding"
+    refused(&|c| c.drive.stall_torque = -0.25, "drive.stall_torque");
+    refused(&|c| c.drive.hold_torque = 0.1, "drive.hold_torque");
+    refused(&|c| c.drive.close_speed = f64::NAN, "drive.close_speed");
+    refused(&|c| c.drive.motor_stiffness = 0.0, "drive.motor_stiffness");
+    refused(&|c| c.drive.link_damping = -1.0, "drive.link_damping");
+    refused(
+        &|c| c.physics.solver_iterations = 0,
+        "physics.solver_iterations",
     );
-    let backdriven = beyond(closed_joints(0.0));
-    assert!(
-        backdriven > 10.0,
-        "back-drivable fingers stayed within their stops ({backdriven:.1} deg)"
-    );
+    refused(&|c| c.protocol.lift_speed = 0.0, "protocol.lift_speed");
+    assert!(SimConfig::default().validate().is_ok());
 }

@@ -15,6 +15,7 @@
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{FRAC_PI_2, PI};
+use std::fmt;
 
 use crate::msg::{CELLS_PER_PAD, HAND_JOINTS};
 
@@ -205,6 +206,76 @@ impl JointLimits {
             i if i % 2 == 1 => self.inner,
             _ => self.outer,
         }
+    }
+
+    /// How far the reading furthest outside its range lies outside it, rad
+    /// (0 when every reading is within its range, infinite for NaN).
+    pub fn beyond(&self, joints: &[f64; HAND_JOINTS]) -> f64 {
+        joints
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                let r = self.of(i);
+                if v.is_nan() {
+                    f64::INFINITY
+                } else {
+                    (r.min - v).max(v - r.max).max(0.0)
+                }
+            })
+            .fold(0.0, f64::max)
+    }
+}
+
+/// Frames of joint readings counted by how far their furthest reading lies
+/// outside its range: how well a hand (simulated or real) keeps its stops.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RangeTally {
+    pub frames: u64,
+    /// Frames with a reading more than 1 deg outside its range.
+    pub beyond_1deg: u64,
+    /// Frames with a reading more than 3 deg outside its range.
+    pub beyond_3deg: u64,
+    /// The furthest any reading lay outside its range, deg.
+    pub worst_deg: f64,
+}
+
+impl RangeTally {
+    pub fn add(&mut self, limits: &JointLimits, joints: &[f64; HAND_JOINTS]) {
+        let deg = limits.beyond(joints).to_degrees();
+        self.frames += 1;
+        self.beyond_1deg += (deg > 1.0) as u64;
+        self.beyond_3deg += (deg > 3.0) as u64;
+        self.worst_deg = self.worst_deg.max(deg);
+    }
+
+    pub fn merge(&mut self, other: &RangeTally) {
+        self.frames += other.frames;
+        self.beyond_1deg += other.beyond_1deg;
+        self.beyond_3deg += other.beyond_3deg;
+        self.worst_deg = self.worst_deg.max(other.worst_deg);
+    }
+
+    /// The share of frames with every reading within 1 deg of its range
+    /// (1 when there are no frames).
+    pub fn within_1deg(&self) -> f64 {
+        if self.frames == 0 {
+            1.0
+        } else {
+            1.0 - self.beyond_1deg as f64 / self.frames as f64
+        }
+    }
+}
+
+impl fmt::Display for RangeTally {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} frames, every joint within 1 deg of its range in {:.2} %, {} more than 3 deg out, worst {:.2} deg",
+            self.frames,
+            100.0 * self.within_1deg(),
+            self.beyond_3deg,
+            self.worst_deg
+        )
     }
 }
 

@@ -373,6 +373,44 @@ pub fn write_json_schemas(dir: &std::path::Path) -> std::io::Result<Vec<std::pat
 #[cfg(test)]
 mod tests;
 
+impl Method {
+    pub const ALL: [Method; 7] = [
+        Method::Force,
+        Method::Volume,
+        Method::Naive,
+        Method::Encoder,
+        Method::EncoderRegression,
+        Method::Ensemble,
+        Method::Closing,
+    ];
+
+    /// The name in JSON, on the command line (`--methods`) and in reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Force => "force",
+            Method::Volume => "volume",
+            Method::Naive => "naive",
+            Method::Encoder => "encoder",
+            Method::EncoderRegression => "encoder_regression",
+            Method::Ensemble => "ensemble",
+            Method::Closing => "closing",
+        }
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| {
+                let known: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+                format!("unknown method {s:?} (known: {})", known.join(", "))
+            })
+    }
+}
+
 impl ObjectKind {
     pub const ALL: [ObjectKind; 3] = [ObjectKind::Ball, ObjectKind::Cube, ObjectKind::FoamCube];
 

@@ -71,11 +71,28 @@ pub struct HandReport {
     pub joints: [f64; HAND_JOINTS],
     pub joint_names: [&'static str; HAND_JOINTS],
     pub fingers: Vec<FingerPoints>,
+    /// The seven bodies (palm, then inner and outer link of F1, F2, F3):
+    /// each link's frame in the hand frame (its joint turns about the
+    /// frame's z axis at its origin) and its box in that frame.
+    pub links: Vec<PlacedLink>,
     /// All 96 tactile cells in the hand frame, pad by pad.
     pub cells: Vec<PlacedCell>,
     /// Whether the text form lists every cell.
     #[serde(skip)]
     pub list_cells: bool,
+}
+
+/// A body of the hand model where a reading puts it.
+#[derive(Clone, Debug, Serialize)]
+pub struct PlacedLink {
+    pub name: &'static str,
+    /// The link frame's origin in the hand frame, m.
+    pub position: [f64; 3],
+    /// The link frame's orientation, quaternion x, y, z, w.
+    pub orientation: [f64; 4],
+    /// The body's box in the link frame: centre and half extents, m.
+    pub box_centre: [f64; 3],
+    pub box_half_extents: [f64; 3],
 }
 
 pub fn hand_report(
@@ -99,9 +116,37 @@ pub fn hand_report(
         joints,
         joint_names: joint::NAMES,
         fingers,
+        links: placed_links(model, &pose),
         cells: model.tactile_cells(&pose),
         list_cells,
     })
+}
+
+fn placed_links(model: &HandModel, pose: &crate::hand::HandPose) -> Vec<PlacedLink> {
+    let (palm, inner, outer) = (model.palm_body(), model.inner_body(), model.outer_body());
+    let mut frames = vec![(pose.palm, palm)];
+    for f in &pose.fingers {
+        frames.push((f.inner, inner));
+        frames.push((f.outer, outer));
+    }
+    frames
+        .into_iter()
+        .zip(
+            joint::NAMES
+                .iter()
+                .map(|n| if *n == "spread" { "palm" } else { n }),
+        )
+        .map(|((frame, body), name)| {
+            let q = frame.rotation.quaternion();
+            PlacedLink {
+                name,
+                position: frame.translation.vector.into(),
+                orientation: [q.i, q.j, q.k, q.w],
+                box_centre: body.centre,
+                box_half_extents: body.half_extents,
+            }
+        })
+        .collect()
 }
 
 fn v3(v: &[f64; 3]) -> String {

@@ -1,6 +1,8 @@
 //! `handful evaluate`: every method of a model over labelled trials, the
 //! paper's tables (RMSE per true class and overall, accuracy, the volume
-//! bound's violations), confusion matrices, a Markdown report.
+//! bound's violations), each with a 95 % interval by the bootstrap over
+//! piles, calibration scores of the methods that publish probabilities,
+//! confusion matrices, a Markdown report.
 //!
 //! The point each method is scored by: the class for the classifiers
 //! (naive, encoder, ensemble: the paper's "prediction"), the real-valued
@@ -8,14 +10,21 @@
 //! number that fits for the volume bound, and the calibrated expectation
 //! for ours (closing) and for `ensemble_mean` (the ensemble's P, averaged:
 //! shown so the gain of ours over the paper's ensemble is not only the
-//! choice of point). Invalid estimates are counted, not scored.
+//! choice of point). Accuracy is of the class each method publishes (its
+//! `count`: the likeliest class of a distribution, the rounded value of a
+//! regression). Invalid estimates are counted, not scored.
+//!
+//! Intervals: trials of one pile share its arrangement of objects, so they
+//! are not independent draws; the bootstrap resamples whole piles
+//! ([`BOOTSTRAP_RESAMPLES`] times, percentile intervals, a fixed seed so
+//! that the same data give the same intervals).
 
 use std::collections::BTreeMap;
 
 use serde::Serialize;
 use serde_json::{json, Value};
 
-use handful_core::msg::{CountEstimate, COUNT_CLASSES};
+use handful_core::msg::{CountEstimate, Method, COUNT_CLASSES};
 
 use crate::class_of;
 
@@ -32,10 +41,35 @@ pub const METHODS: [&str; 9] = [
     "closing",
 ];
 
+/// The [`METHODS`] rows a published method's estimate is scored under
+/// (the force regression publishes its before-lift line; the ensemble is
+/// scored by its class and by its expectation).
+pub fn scored_as(m: Method) -> &'static [&'static str] {
+    match m {
+        Method::Force => &["force_before"],
+        Method::Volume => &["volume"],
+        Method::Naive => &["naive"],
+        Method::Encoder => &["encoder"],
+        Method::EncoderRegression => &["encoder_regression"],
+        Method::Ensemble => &["ensemble", "ensemble_mean"],
+        Method::Closing => &["closing"],
+    }
+}
+
+/// Methods that publish a distribution over the classes, scored for
+/// calibration (the Brier score and the expected calibration error).
+pub const PROBABILISTIC: [&str; 4] = ["naive", "encoder", "ensemble", "closing"];
+
+/// Resamples of the bootstrap over piles.
+pub const BOOTSTRAP_RESAMPLES: usize = 2000;
+
 /// Each method's estimate of one trial, and its label.
 #[derive(Clone, Debug)]
 pub struct TrialEstimates {
     pub trial_id: u64,
+    /// What the bootstrap resamples by: the trial's pile where its log
+    /// names one, else the trial itself (robot and id).
+    pub group: String,
     pub label: u32,
     /// By method name (METHODS); a method that could not run is absent.
     pub estimates: BTreeMap<&'static str, CountEstimate>,
@@ -63,35 +97,206 @@ pub struct MethodScores {
     pub exceeded: Option<f64>,
     /// confusion[true class][estimated class].
     pub confusion: [[u32; COUNT_CLASSES]; COUNT_CLASSES],
+    /// Mean squared distance of the probabilities from the true class's
+    /// indicator (0 best, 2 worst), for [`PROBABILISTIC`] methods.
+    pub brier: Option<f64>,
+    /// Expected calibration error of the likeliest class's probability
+    /// (10 equal bins), for [`PROBABILISTIC`] methods.
+    pub ece: Option<f64>,
+    /// 95 % intervals by the bootstrap over piles.
+    pub ci95: Intervals,
 }
 
-/// Scores `(true count, point, estimated class)` triples; errors use the
-/// counts as they are (a true 6 against an estimate of 4 is an error of 2).
-pub fn score_points(rows: &[(u32, f64, usize)], invalid: usize) -> MethodScores {
-    let mut sums = [(0.0, 0usize); COUNT_CLASSES];
-    let (mut total, mut right, mut over) = (0.0, 0usize, 0usize);
+/// 95 % intervals of one method's scores; None where a score is.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Intervals {
+    pub rmse_by_class: [Option<[f64; 2]>; COUNT_CLASSES],
+    pub rmse: Option<[f64; 2]>,
+    pub accuracy: Option<[f64; 2]>,
+    pub brier: Option<[f64; 2]>,
+    pub ece: Option<[f64; 2]>,
+}
+
+/// One scored trial: the true count, the point scored, the class
+/// published, the probabilities (for calibration), and its pile.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Scored {
+    pub truth: u32,
+    pub point: f64,
+    pub class: usize,
+    pub probs: Option<[f64; COUNT_CLASSES]>,
+}
+
+/// The scores of a set of trials, without intervals.
+#[derive(Clone, Copy, Debug, Default)]
+struct Sums {
+    class: [(f64, usize); COUNT_CLASSES],
+    total: f64,
+    right: usize,
+    over: usize,
+    brier: f64,
+    n: usize,
+    /// Per confidence bin: trials, right ones, summed confidence.
+    bins: [(usize, usize, f64); ECE_BINS],
+}
+
+const ECE_BINS: usize = 10;
+
+impl Sums {
+    fn add(&mut self, r: &Scored) {
+        let e2 = (r.point - r.truth as f64).powi(2);
+        let c = class_of(r.truth as f64);
+        self.class[c].0 += e2;
+        self.class[c].1 += 1;
+        self.total += e2;
+        self.right += (r.class == c) as usize;
+        self.over += (r.truth as f64 > r.point + 1e-9) as usize;
+        self.n += 1;
+        if let Some(p) = r.probs {
+            self.brier += (0..COUNT_CLASSES)
+                .map(|k| (p[k] - (k == c) as u8 as f64).powi(2))
+                .sum::<f64>();
+            let conf = p[r.class.min(COUNT_CLASSES - 1)];
+            let b = ((conf * ECE_BINS as f64) as usize).min(ECE_BINS - 1);
+            self.bins[b].0 += 1;
+            self.bins[b].1 += (r.class == c) as usize;
+            self.bins[b].2 += conf;
+        }
+    }
+
+    fn merge(&mut self, o: &Sums) {
+        for k in 0..COUNT_CLASSES {
+            self.class[k].0 += o.class[k].0;
+            self.class[k].1 += o.class[k].1;
+        }
+        self.total += o.total;
+        self.right += o.right;
+        self.over += o.over;
+        self.brier += o.brier;
+        self.n += o.n;
+        for b in 0..ECE_BINS {
+            self.bins[b].0 += o.bins[b].0;
+            self.bins[b].1 += o.bins[b].1;
+            self.bins[b].2 += o.bins[b].2;
+        }
+    }
+
+    fn rmse_by_class(&self) -> [Option<f64>; COUNT_CLASSES] {
+        self.class
+            .map(|(s, k)| (k > 0).then(|| (s / k as f64).sqrt()))
+    }
+
+    fn share(&self, k: usize) -> Option<f64> {
+        (self.n > 0).then(|| k as f64 / self.n as f64)
+    }
+
+    fn rmse(&self) -> Option<f64> {
+        (self.n > 0).then(|| (self.total / self.n as f64).sqrt())
+    }
+
+    fn brier(&self, probabilistic: bool) -> Option<f64> {
+        (probabilistic && self.n > 0).then(|| self.brier / self.n as f64)
+    }
+
+    fn ece(&self, probabilistic: bool) -> Option<f64> {
+        (probabilistic && self.n > 0).then(|| {
+            self.bins
+                .iter()
+                .filter(|b| b.0 > 0)
+                .map(|&(_, right, conf)| (right as f64 - conf).abs())
+                .sum::<f64>()
+                / self.n as f64
+        })
+    }
+}
+
+/// The 2.5th and 97.5th percentiles of `v` (None when empty).
+fn percentile_interval(mut v: Vec<f64>) -> Option<[f64; 2]> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    Some([at(0.025), at(0.975)])
+}
+
+/// Scores trials grouped by pile (`groups[g]` the trials of pile `g`);
+/// `invalid` estimates were not scored. The intervals come from
+/// [`BOOTSTRAP_RESAMPLES`] resamples of the piles with replacement (seeded:
+/// the same groups give the same intervals). Errors use the counts as they
+/// are (a true 6 against an estimate of 4 is an error of 2).
+pub fn score_groups(groups: &[Vec<Scored>], invalid: usize) -> MethodScores {
+    use rand::{Rng, SeedableRng};
+    let per: Vec<Sums> = groups
+        .iter()
+        .map(|g| {
+            let mut s = Sums::default();
+            g.iter().for_each(|r| s.add(r));
+            s
+        })
+        .collect();
+    let mut all = Sums::default();
+    per.iter().for_each(|s| all.merge(s));
+    let probabilistic = groups.iter().flatten().any(|r| r.probs.is_some());
     let mut confusion = [[0u32; COUNT_CLASSES]; COUNT_CLASSES];
-    for &(truth, est, class) in rows {
-        let e2 = (est - truth as f64).powi(2);
-        let c = class_of(truth as f64);
-        sums[c].0 += e2;
-        sums[c].1 += 1;
-        total += e2;
-        right += (class == c) as usize;
-        over += (truth as f64 > est + 1e-9) as usize;
-        confusion[c][class.min(COUNT_CLASSES - 1)] += 1;
+    for r in groups.iter().flatten() {
+        confusion[class_of(r.truth as f64)][r.class.min(COUNT_CLASSES - 1)] += 1;
     }
-    let n = rows.len();
-    let share = |k: usize| (n > 0).then(|| k as f64 / n as f64);
+    // The bootstrap over piles.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x6861_6e64_6675_6c21);
+    let mut class_v: [Vec<f64>; COUNT_CLASSES] = Default::default();
+    let (mut rmse_v, mut acc_v, mut brier_v, mut ece_v) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    if !per.is_empty() && all.n > 0 {
+        for _ in 0..BOOTSTRAP_RESAMPLES {
+            let mut s = Sums::default();
+            for _ in 0..per.len() {
+                s.merge(&per[rng.random_range(0..per.len())]);
+            }
+            for (k, v) in s.rmse_by_class().into_iter().enumerate() {
+                class_v[k].extend(v);
+            }
+            rmse_v.extend(s.rmse());
+            acc_v.extend(s.share(s.right));
+            brier_v.extend(s.brier(probabilistic));
+            ece_v.extend(s.ece(probabilistic));
+        }
+    }
     MethodScores {
-        n,
+        n: all.n,
         invalid,
-        rmse_by_class: sums.map(|(s, k)| (k > 0).then(|| (s / k as f64).sqrt())),
-        rmse: (n > 0).then(|| (total / n as f64).sqrt()),
-        accuracy: share(right),
-        exceeded: share(over),
+        rmse_by_class: all.rmse_by_class(),
+        rmse: all.rmse(),
+        accuracy: all.share(all.right),
+        exceeded: all.share(all.over),
         confusion,
+        brier: all.brier(probabilistic),
+        ece: all.ece(probabilistic),
+        ci95: Intervals {
+            rmse_by_class: class_v.map(percentile_interval),
+            rmse: percentile_interval(rmse_v),
+            accuracy: percentile_interval(acc_v),
+            brier: percentile_interval(brier_v),
+            ece: percentile_interval(ece_v),
+        },
     }
+}
+
+/// Scores `(true count, point, estimated class)` triples, each its own
+/// pile.
+pub fn score_points(rows: &[(u32, f64, usize)], invalid: usize) -> MethodScores {
+    let groups: Vec<Vec<Scored>> = rows
+        .iter()
+        .map(|&(truth, point, class)| {
+            vec![Scored {
+                truth,
+                point,
+                class,
+                probs: None,
+            }]
+        })
+        .collect();
+    score_groups(&groups, invalid)
 }
 
 /// Scores `(true count, point)` pairs, each point's class by rounding.
@@ -104,7 +309,12 @@ pub fn score(pairs: &[(u32, f64)]) -> MethodScores {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Evaluation {
     pub n: usize,
+    /// Piles the trials came from (the bootstrap's groups).
+    pub piles: usize,
     pub methods: BTreeMap<String, MethodScores>,
+    /// The data scored: every file with its size, SHA-256, trials and
+    /// seeds (empty when the trials came from elsewhere).
+    pub data: Vec<crate::samples::DataFile>,
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -117,81 +327,123 @@ pub fn evaluate(trials: &[TrialEstimates]) -> Result<Evaluation, EvalError> {
     if trials.is_empty() {
         return Err(EvalError::NoTrials);
     }
+    // Piles in the order they first appear.
+    let mut pile_index: BTreeMap<&str, usize> = BTreeMap::new();
+    for t in trials {
+        let next = pile_index.len();
+        pile_index.entry(t.group.as_str()).or_insert(next);
+    }
     let mut methods = BTreeMap::new();
     for m in METHODS {
-        let mut rows = Vec::new();
+        let mut groups: Vec<Vec<Scored>> = vec![Vec::new(); pile_index.len()];
         let mut invalid = 0;
         let mut seen = false;
+        let probabilistic = PROBABILISTIC.contains(&m);
         for t in trials {
             let Some(e) = t.estimates.get(m) else {
                 continue;
             };
             seen = true;
             if e.valid {
-                let p = point(m, e);
-                rows.push((t.label, p, class_of(p)));
+                groups[pile_index[t.group.as_str()]].push(Scored {
+                    truth: t.label,
+                    point: point(m, e),
+                    class: e.count as usize,
+                    probs: probabilistic.then_some(e.probs),
+                });
             } else {
                 invalid += 1;
             }
         }
         if seen {
-            methods.insert(m.to_string(), score_points(&rows, invalid));
+            groups.retain(|g| !g.is_empty());
+            methods.insert(m.to_string(), score_groups(&groups, invalid));
         }
     }
     Ok(Evaluation {
         n: trials.len(),
+        piles: pile_index.len(),
         methods,
+        data: Vec::new(),
     })
 }
 
 const CLASS_KEYS: [&str; COUNT_CLASSES] = ["0", "1", "2", "3", "4+"];
 
+fn interval_json(v: Option<[f64; 2]>) -> Value {
+    json!(v)
+}
+
 impl Evaluation {
-    /// The issue's JSON shape: {"n", "methods": {name: {"rmse": {"0", ..,
-    /// "4+", "overall"}, "accuracy"}}}, the volume with
-    /// "upper_bound_violations"; null where a class did not occur.
+    /// The JSON form: {"n", "piles", "data", "methods": {name: {"rmse":
+    /// {"0", .., "4+", "overall"}, "rmse_ci95": {the same keys: [lo, hi]},
+    /// "accuracy", "accuracy_ci95", "n", "invalid", "confusion"}}}, the
+    /// probabilistic methods with "brier", "brier_ci95", "ece",
+    /// "ece_ci95", the volume with "upper_bound_violations"; null where a
+    /// class did not occur.
     pub fn to_json(&self) -> Value {
         let mut methods = serde_json::Map::new();
         for (name, s) in &self.methods {
-            let mut rmse = serde_json::Map::new();
-            for (k, v) in CLASS_KEYS.iter().zip(s.rmse_by_class) {
-                rmse.insert(k.to_string(), json!(v));
+            let (mut rmse, mut rmse_ci) = (serde_json::Map::new(), serde_json::Map::new());
+            for (k, key) in CLASS_KEYS.iter().enumerate() {
+                rmse.insert(key.to_string(), json!(s.rmse_by_class[k]));
+                rmse_ci.insert(key.to_string(), interval_json(s.ci95.rmse_by_class[k]));
             }
             rmse.insert("overall".into(), json!(s.rmse));
+            rmse_ci.insert("overall".into(), interval_json(s.ci95.rmse));
             let mut m = json!({
                 "rmse": rmse,
+                "rmse_ci95": rmse_ci,
                 "accuracy": s.accuracy,
+                "accuracy_ci95": interval_json(s.ci95.accuracy),
                 "n": s.n,
                 "invalid": s.invalid,
                 "confusion": s.confusion,
             });
+            if PROBABILISTIC.contains(&name.as_str()) {
+                m["brier"] = json!(s.brier);
+                m["brier_ci95"] = interval_json(s.ci95.brier);
+                m["ece"] = json!(s.ece);
+                m["ece_ci95"] = interval_json(s.ci95.ece);
+            }
             if name == "volume" {
                 m["upper_bound_violations"] = json!(s.exceeded);
             }
             methods.insert(name.clone(), m);
         }
-        json!({"n": self.n, "methods": methods})
+        json!({"n": self.n, "piles": self.piles, "data": self.data, "methods": methods})
     }
 
-    /// The paper's tables as Markdown.
+    /// The paper's tables as Markdown, with the intervals, the
+    /// calibration of the probabilistic methods and the data scored.
     pub fn markdown(&self) -> String {
         let f = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2}"));
         let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.1} %", v * 100.0));
+        let ci =
+            |v: Option<[f64; 2]>| v.map_or(String::new(), |[a, b]| format!(" [{a:.2}, {b:.2}]"));
+        let ci_pct = |v: Option<[f64; 2]>| {
+            v.map_or(String::new(), |[a, b]| {
+                format!(" [{:.1}, {:.1}]", a * 100.0, b * 100.0)
+            })
+        };
         let mut out = format!(
-            "{} trials.\n\n| method | RMSE 0 | 1 | 2 | 3 | >= 4 | overall | accuracy | invalid |\n|---|---|---|---|---|---|---|---|---|\n",
-            self.n
+            "{} trials from {} piles; 95 % intervals in brackets (bootstrap over piles).\n\n\
+             | method | RMSE 0 | 1 | 2 | 3 | >= 4 | overall | accuracy | invalid |\n|---|---|---|---|---|---|---|---|---|\n",
+            self.n, self.piles
         );
         for m in METHODS {
             if let Some(s) = self.methods.get(m) {
                 out += &format!(
-                    "| {m} | {} | {} | {} | {} | {} | **{}** | {} | {} |\n",
+                    "| {m} | {} | {} | {} | {} | {} | **{}**{} | {}{} | {} |\n",
                     f(s.rmse_by_class[0]),
                     f(s.rmse_by_class[1]),
                     f(s.rmse_by_class[2]),
                     f(s.rmse_by_class[3]),
                     f(s.rmse_by_class[4]),
                     f(s.rmse),
+                    ci(s.ci95.rmse),
                     pct(s.accuracy),
+                    ci_pct(s.ci95.accuracy),
                     s.invalid
                 );
             }
@@ -201,6 +453,36 @@ impl Evaluation {
                 "\nVolume bound: the true count exceeds it in {} of trials (the paper: 0.29 %).\n",
                 pct(v.exceeded)
             );
+        }
+        let calibrated: Vec<&str> = PROBABILISTIC
+            .into_iter()
+            .filter(|m| self.methods.contains_key(*m))
+            .collect();
+        if !calibrated.is_empty() {
+            out += "\n| calibration | Brier score | expected calibration error |\n|---|---|---|\n";
+            for m in calibrated {
+                let s = &self.methods[m];
+                out += &format!(
+                    "| {m} | {}{} | {}{} |\n",
+                    f(s.brier),
+                    ci(s.ci95.brier),
+                    f(s.ece),
+                    ci(s.ci95.ece)
+                );
+            }
+        }
+        if !self.data.is_empty() {
+            out += "\nData scored:\n\n| file | trials | seeds | SHA-256 |\n|---|---|---|---|\n";
+            for d in &self.data {
+                let seeds: Vec<String> = d.seeds.iter().map(u64::to_string).collect();
+                out += &format!(
+                    "| {} | {} | {} | `{}` |\n",
+                    d.path,
+                    d.trials,
+                    seeds.join(", "),
+                    d.sha256
+                );
+            }
         }
         out
     }
@@ -216,11 +498,15 @@ pub enum EvalSplit {
 }
 
 /// Loads the model in `model_dir` and scores it on the labelled trials of
-/// `data` (those of `split`, by the model's own split fractions).
+/// `data` (those of `split`, by the model's own split fractions). Refused
+/// when the trials scored share piles with the model's train or
+/// validation split, unless `allow_overlap`: such a score is not held
+/// out.
 pub fn evaluate_model(
     model_dir: &std::path::Path,
     data: &[std::path::PathBuf],
     split: EvalSplit,
+    allow_overlap: bool,
 ) -> anyhow::Result<(Evaluation, crate::model::Model)> {
     use handful_recorder::dataset::{Split, SplitFractions};
     let model = crate::model::Model::open(model_dir)?;
@@ -234,8 +520,42 @@ pub fn evaluate_model(
         EvalSplit::Test => s.split(f) == Split::Test,
     };
     let samples: Vec<_> = loaded.samples.into_iter().filter(keep).collect();
+    if !allow_overlap {
+        check_no_overlap(&model.card.training.piles, &samples)?;
+    }
     let estimates = model.estimate_samples(&samples)?;
-    Ok((evaluate(&estimates)?, model))
+    let mut ev = evaluate(&estimates)?;
+    ev.data = loaded.files;
+    Ok((ev, model))
+}
+
+/// Refuses samples from piles the model trained or validated on.
+pub fn check_no_overlap(
+    trained: &[String],
+    samples: &[crate::samples::Sample],
+) -> anyhow::Result<()> {
+    let shared: std::collections::BTreeSet<&str> = samples
+        .iter()
+        .filter_map(|s| s.pile.as_deref())
+        .filter(|p| trained.binary_search_by(|t| t.as_str().cmp(p)).is_ok())
+        .collect();
+    if shared.is_empty() {
+        return Ok(());
+    }
+    let some: Vec<&str> = shared.iter().take(3).copied().collect();
+    let overlapping = samples
+        .iter()
+        .filter(|s| s.pile.as_deref().is_some_and(|p| shared.contains(p)))
+        .count();
+    anyhow::bail!(
+        "{overlapping} of the {} trials to score come from {} piles the model trained or \
+         validated on (e.g. {}): that score would not be held out. Score other piles (a \
+         collection with another seed), --split test of the model's own data, or pass \
+         --allow-overlap to score them anyway",
+        samples.len(),
+        shared.len(),
+        some.join(", ")
+    )
 }
 
 /// The report of an evaluation of the model in `model_dir`, into `dir`.

@@ -10,12 +10,10 @@
 //! averaged); and ours, [`closing`] (boosted trees, [`gbdt`], on the
 //! closing phase). [`samples`] reads labelled trials, [`train`] fits a
 //! [`model`] directory, [`evaluate`] computes the paper's tables, [`plots`]
-//! draws them, [`mod@bench`] times all of it against PyTorch.
+//! draws them; [`live`] and [`serve`] estimate from the bus,
+//! [`reestimate`] replays recordings.
 
 pub mod autoencoder;
-pub mod bench;
-pub mod bench_live;
-pub mod bench_load;
 pub mod closing;
 pub mod ensemble;
 pub mod evaluate;

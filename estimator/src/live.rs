@@ -20,41 +20,26 @@
 
 use std::collections::VecDeque;
 
-use handful_core::msg::{ArmState, CountEstimate, HandState, ObjectKind, TrialEvent, TrialPhase};
+use handful_core::msg::{
+    ArmState, CountEstimate, HandState, Method, ObjectKind, TrialEvent, TrialPhase,
+};
 
 use crate::closing::{ClosingTrace, CLOSING_FEATURES};
 use crate::model::Model;
 use crate::samples::Sample;
 
-/// The methods the live estimator can publish: the name `--methods` takes
-/// and the name [`Model::estimate_samples`] gives it under.
-pub const LIVE_METHODS: [(&str, &str); 7] = [
-    ("force", "force_before"),
-    ("volume", "volume"),
-    ("naive", "naive"),
-    ("encoder", "encoder"),
-    ("encoder_regression", "encoder_regression"),
-    ("ensemble", "ensemble"),
-    ("closing", "closing"),
-];
-
 /// The default `--methods`.
 pub const DEFAULT_METHODS: &str = "ensemble,closing,force,volume";
 
-/// Parses a comma-separated method list into [`Model::estimate_samples`]'s
-/// names, in the order given, each once.
+/// Parses a comma-separated method list (the published [`Method`] names)
+/// into the names [`Model::estimate_samples`] gives their estimates under
+/// ([`crate::evaluate::scored_as`]), in the order given, each once.
 pub fn parse_methods(list: &str) -> Result<Vec<&'static str>, String> {
     let mut out = Vec::new();
     for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        let Some((_, internal)) = LIVE_METHODS.iter().find(|(n, _)| *n == name) else {
-            let known: Vec<&str> = LIVE_METHODS.iter().map(|(n, _)| *n).collect();
-            return Err(format!(
-                "unknown method {name:?} (known: {})",
-                known.join(", ")
-            ));
-        };
-        if !out.contains(internal) {
-            out.push(*internal);
+        let internal = crate::evaluate::scored_as(name.parse::<Method>()?)[0];
+        if !out.contains(&internal) {
+            out.push(internal);
         }
     }
     if out.is_empty() {
@@ -155,6 +140,7 @@ impl Tracker {
             robot: self.robot.clone(),
             trial_id,
             object_kind: kind,
+            pile: None,
             label: 0,
             before: (hand, arm),
             after: None,

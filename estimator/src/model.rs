@@ -59,6 +59,11 @@ pub struct TrainingInfo {
     /// the regressor and the autoencoders (absent from older cards).
     #[serde(default)]
     pub best_epochs: Vec<(String, usize)>,
+    /// The piles of the train and validation splits (what a held-out
+    /// evaluation must not share; absent from older cards, whose data
+    /// named no piles).
+    #[serde(default)]
+    pub piles: Vec<String>,
 }
 
 impl TrainingInfo {
@@ -403,6 +408,7 @@ impl Model {
                 }
                 TrialEstimates {
                     trial_id: s.trial_id,
+                    group: s.group(),
                     label: s.label,
                     estimates: est,
                 }

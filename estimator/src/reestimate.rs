@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
-use handful_core::msg::{ArmState, CountEstimate, HandState, Method, TrialEvent};
+use handful_core::msg::{ArmState, CountEstimate, HandState, TrialEvent};
 use handful_core::topic::{RobotName, Topic};
 use handful_recorder::format::{Compression, SessionInfo};
 use handful_recorder::reader::{read_session, scan_file_raw};
@@ -57,19 +57,6 @@ pub struct ReestimateReport {
     pub labels: [u64; 5],
 }
 
-/// The evaluate names a method's estimate is scored under.
-fn eval_names(m: Method) -> &'static [&'static str] {
-    match m {
-        Method::Force => &["force_before"],
-        Method::Volume => &["volume"],
-        Method::Naive => &["naive"],
-        Method::Encoder => &["encoder"],
-        Method::EncoderRegression => &["encoder_regression"],
-        Method::Ensemble => &["ensemble", "ensemble_mean"],
-        Method::Closing => &["closing"],
-    }
-}
-
 /// Decisions by (robot, trial) into evaluate's rows, labelled.
 fn decisions_table(
     decisions: &BTreeMap<(String, u64), Vec<CountEstimate>>,
@@ -81,12 +68,13 @@ fn decisions_table(
             let label = *labels.get(key)?;
             let mut estimates = BTreeMap::new();
             for e in ests {
-                for n in eval_names(e.method) {
+                for n in crate::evaluate::scored_as(e.method) {
                     estimates.insert(*n, *e);
                 }
             }
             Some(TrialEstimates {
                 trial_id: key.1,
+                group: format!("{}/{}", key.0, key.1),
                 label,
                 estimates,
             })

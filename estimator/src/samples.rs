@@ -20,6 +20,8 @@ pub struct Sample {
     pub robot: String,
     pub trial_id: u64,
     pub object_kind: ObjectKind,
+    /// The pile it grasped in, where its trial log names one.
+    pub pile: Option<String>,
     pub label: u32,
     pub before: (HandState, ArmState),
     pub after: Option<(HandState, ArmState)>,
@@ -45,8 +47,17 @@ impl Sample {
         })
     }
 
+    /// What the bootstrap and the overlap checks group the trial by: its
+    /// pile where named, else the trial itself.
+    pub fn group(&self) -> String {
+        match &self.pile {
+            Some(p) => p.clone(),
+            None => format!("{}/{}", self.robot, self.trial_id),
+        }
+    }
+
     pub fn split(&self, f: SplitFractions) -> Split {
-        Split::of(&self.robot, self.trial_id, f)
+        Split::of_trial(&self.robot, self.trial_id, self.pile.as_deref(), f)
     }
 }
 
@@ -57,6 +68,10 @@ pub struct DataFile {
     pub bytes: u64,
     pub sha256: String,
     pub trials: u64,
+    /// The seeds of the sessions that wrote it (a simulated collection's
+    /// seed; empty for a file that names none).
+    #[serde(default)]
+    pub seeds: Vec<u64>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -168,6 +183,7 @@ pub fn load_samples(
                     robot: row.robot,
                     trial_id: row.trial_id,
                     object_kind: row.object_kind,
+                    pile: row.pile,
                     label: row.label,
                     before: (row.before_lift.hand, row.before_lift.arm),
                     after: row.after_lift.map(|f| (f.hand, f.arm)),
@@ -191,6 +207,7 @@ pub fn load_samples(
             bytes,
             sha256,
             trials: (samples.len() - before) as u64,
+            seeds: stats.seeds.clone(),
         });
     }
     Ok(Loaded {

@@ -28,9 +28,9 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use handful_core::bus::ipc::{Delivery, IpcError, IpcNode, IpcPublisher};
+use handful_bus::ipc::{Delivery, IpcError, IpcNode, IpcPublisher};
+use handful_bus::order::StampOrder;
 use handful_core::msg::{ArmState, CountEstimate, HandState, TrialEvent};
-use handful_core::order::StampOrder;
 use handful_core::report::percentile;
 use handful_core::topic::{RobotName, Topic};
 
@@ -106,7 +106,7 @@ impl Queue {
                 items.remove(i);
                 self.dropped.fetch_add(1, Ordering::Relaxed);
                 // Shown by `handful ps` beside the hand/state rates.
-                handful_core::bus::stats::topic(Topic::HandState.path()).add_dropped(1);
+                handful_bus::stats::topic(Topic::HandState.path()).add_dropped(1);
             }
         }
         if w.decision {
@@ -308,7 +308,7 @@ fn receive(
             return Err(e.into());
         }
     };
-    // The order the recorder writes (handful_core::order): a replay of its
+    // The order the recorder writes (handful_bus::order): a replay of its
     // file gives the tracker the same sequence.
     let mut order: StampOrder<Input> = StampOrder::new();
     let feed = |m: Input, tracker: &mut Tracker, now: Instant| -> Result<(), ServeError> {
@@ -336,7 +336,7 @@ fn receive(
     loop {
         let stopping = stop.load(Ordering::Relaxed);
         let mut drained = 0usize;
-        // Events, the readings, events again (see handful_core::order).
+        // Events, the readings, events again (see handful_bus::order).
         while let Some(e) = events.receive()? {
             order.push(Topic::TrialEvent, e.stamp_ns, Input::Event(e));
             drained += 1;
@@ -403,7 +403,7 @@ fn receive(
         while let Some((work, at)) = queue.try_pop() {
             i.estimating.estimate(publisher, &work, at)?;
         }
-        std::thread::sleep(handful_core::bus::ipc::LINGER);
+        std::thread::sleep(handful_bus::ipc::LINGER);
     }
     Ok(())
 }
@@ -552,7 +552,7 @@ fn serve_threads(
                     .expect("work comes from the robots' own receivers");
                 estimating.estimate(publisher, &work, at)?;
             }
-            std::thread::sleep(handful_core::bus::ipc::LINGER);
+            std::thread::sleep(handful_bus::ipc::LINGER);
             Ok(())
         });
         // On an error here, the receivers must still end.

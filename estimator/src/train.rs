@@ -306,6 +306,13 @@ pub fn train(
             part_seconds: Vec::new(),
             keep_best: req.keep_best,
             best_epochs: ensemble.best_epochs.clone(),
+            piles: train_set
+                .iter()
+                .chain(validation_set.iter())
+                .filter_map(|s| s.pile.clone())
+                .collect::<std::collections::BTreeSet<_>>()
+                .into_iter()
+                .collect(),
         },
         data: loaded.files.clone(),
         metrics: serde_json::Value::Null,

@@ -1,9 +1,9 @@
 //! The ensemble end to end on simulated trials.
 
+use handful_collect::*;
 use handful_core::msg::ObjectKind;
 use handful_estimator::ensemble::*;
 use handful_estimator::mlp::{TrainConfig, Validation};
-use handful_recorder::collect::*;
 use handful_recorder::dataset::*;
 
 #[test]
@@ -30,6 +30,8 @@ fn the_ensemble_trains_on_trials_and_gives_distributions() {
     let out = std::env::temp_dir().join(format!("handful-ensemble-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let req = CollectRequest {
+        grid: Grid::Quick,
+        trials_per_pile: 1,
         repeats: 3,
         profile: "bh8-real".into(),
         seed: 21,

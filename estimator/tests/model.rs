@@ -1,11 +1,11 @@
 //! A whole model through the library: trained by `train`, loaded by
 //! `Model::load`, every method flagged invalid on NaN input.
 
+use handful_collect::{collect, CollectRequest, Grid};
 use handful_core::msg::ObjectKind;
 use handful_estimator::model::Model;
 use handful_estimator::samples::load_samples;
 use handful_estimator::train::{train, TrainRequest};
-use handful_recorder::collect::{collect, CollectRequest};
 
 #[test]
 fn a_trained_model_loads_predicts_alike_and_flags_nan_inputs() {
@@ -13,6 +13,8 @@ fn a_trained_model_loads_predicts_alike_and_flags_nan_inputs() {
     let _ = std::fs::remove_dir_all(&root);
     let data = root.join("data");
     let req = CollectRequest {
+        grid: Grid::Quick,
+        trials_per_pile: 1,
         repeats: 2,
         seed: 3,
         jobs: 2,

@@ -31,6 +31,8 @@ pub struct TrialRow {
     pub pre_grasp: PreGrasp,
     pub object_kind: ObjectKind,
     pub pile_count: u32,
+    /// The pile the trial grasped in, where its record names one.
+    pub pile: Option<String>,
     /// Objects that stayed in the hand.
     pub label: u32,
     /// The last hand and arm states at or before the `closed` event.
@@ -70,7 +72,7 @@ impl TrialRow {
     }
 
     pub fn split(&self, fractions: SplitFractions) -> Split {
-        Split::of(&self.robot, self.trial_id, fractions)
+        Split::of_trial(&self.robot, self.trial_id, self.pile.as_deref(), fractions)
     }
 }
 
@@ -88,10 +90,12 @@ pub struct DatasetStats {
     /// Trials without a label or without a before-lift frame.
     pub skipped: u64,
     pub problems: Vec<String>,
+    /// The seeds of the files' sessions, sorted, each once.
+    pub seeds: Vec<u64>,
 }
 
 /// Which part of the data a trial belongs to.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Split {
     Train,
@@ -120,15 +124,34 @@ impl SplitFractions {
 }
 
 impl Split {
-    /// By a hash of robot and trial id: the same trial always lands in the
-    /// same split, whatever files it is read from and in what order.
-    pub fn of(robot: &str, trial_id: u64, f: SplitFractions) -> Split {
-        // FNV-1a: fixed, unlike std's randomised hasher.
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for b in robot.bytes().chain([b'/']).chain(trial_id.to_le_bytes()) {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    /// A trial's split: by its pile where it names one (every trial of a
+    /// pile in the same split, so that no pile is in two), else by its
+    /// robot and trial id. The same trial always lands in the same split,
+    /// whatever files it is read from and in what order.
+    pub fn of_trial(robot: &str, trial_id: u64, pile: Option<&str>, f: SplitFractions) -> Split {
+        match pile {
+            Some(p) => Split::of_pile(p, f),
+            None => Split::of(robot, trial_id, f),
         }
+    }
+
+    /// By a hash of the pile's name: FNV-1a, then a 64-bit finaliser
+    /// (SplitMix64's), as names that differ only in their last characters
+    /// differ only in FNV-1a's low bits.
+    pub fn of_pile(pile: &str, f: SplitFractions) -> Split {
+        let mut z = fnv1a(b"pile/".iter().copied().chain(pile.bytes()));
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        Split::from_hash(z ^ (z >> 31), f)
+    }
+
+    /// By a hash of robot and trial id.
+    pub fn of(robot: &str, trial_id: u64, f: SplitFractions) -> Split {
+        let bytes = robot.bytes().chain([b'/']).chain(trial_id.to_le_bytes());
+        Split::from_hash(fnv1a(bytes), f)
+    }
+
+    fn from_hash(h: u64, f: SplitFractions) -> Split {
         let u = (h >> 11) as f64 / (1u64 << 53) as f64;
         if u < f.train {
             Split::Train
@@ -138,6 +161,16 @@ impl Split {
             Split::Test
         }
     }
+}
+
+/// FNV-1a: fixed, unlike std's randomised hasher.
+fn fnv1a(bytes: impl Iterator<Item = u8>) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytes {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
 }
 
 /// A robot's latest hand and arm states, still as JSON (most are never
@@ -166,6 +199,7 @@ struct Partial {
     pre_grasp: Option<PreGrasp>,
     object_kind: ObjectKind,
     pile_count: u32,
+    pile: Option<String>,
     label: Option<u32>,
     before: Option<Frame>,
     after: Option<Frame>,
@@ -252,15 +286,22 @@ pub fn read_trials(
             }
         })?;
         stats.files += 1;
+        if let Some(seed) = scan.session.as_ref().and_then(|s| s.seed) {
+            if let Err(at) = stats.seeds.binary_search(&seed) {
+                stats.seeds.insert(at, seed);
+            }
+        }
         stats
             .problems
             .extend(scan.problems.iter().map(|p| format!("{name}: {p}")));
-        // Labels from the trial records win over the events'.
+        // Labels from the trial records win over the events'; piles come
+        // from the records alone.
         for ((robot, id), t) in &scan.trials {
             if let Some(p) = trials.get_mut(&(robot.clone(), *id)) {
                 if t.label.is_some() {
                     p.label = t.label;
                 }
+                p.pile = t.pile.clone();
             }
         }
         let mut rows: Vec<(usize, TrialRow)> = Vec::new();
@@ -275,6 +316,7 @@ pub fn read_trials(
                         pre_grasp,
                         object_kind: p.object_kind,
                         pile_count: p.pile_count,
+                        pile: p.pile,
                         label,
                         before_lift,
                         after_lift: p.after,
@@ -291,4 +333,39 @@ pub fn read_trials(
         }
     }
     Ok(stats)
+}
+
+#[cfg(test)]
+mod pile_split_tests {
+    use super::*;
+
+    #[test]
+    fn piles_split_in_the_fractions_asked_for_and_always_the_same_way() {
+        let names: Vec<String> = (0..20_000).map(|p| format!("s7-p{p}")).collect();
+        let share = |which: Split| {
+            names
+                .iter()
+                .filter(|n| Split::of_pile(n, SplitFractions::SIM) == which)
+                .count() as f64
+                / names.len() as f64
+        };
+        for (which, want) in [
+            (Split::Train, 0.6),
+            (Split::Validation, 0.2),
+            (Split::Test, 0.2),
+        ] {
+            assert!(
+                (share(which) - want).abs() < 0.015,
+                "{which:?}: {}",
+                share(which)
+            );
+        }
+        // Pinned: a pile's split never changes between versions.
+        let pinned: Vec<Split> = ["s7-p0", "s7-p1", "s7-p2", "s8-p0", "seed3"]
+            .iter()
+            .map(|n| Split::of_pile(n, SplitFractions::SIM))
+            .collect();
+        use Split::*;
+        assert_eq!(pinned, [Test, Train, Validation, Test, Validation]);
+    }
 }

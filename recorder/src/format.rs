@@ -175,6 +175,11 @@ pub struct TrialRecord {
     pub label_source: LabelSource,
     pub start_ns: u64,
     pub end_ns: u64,
+    /// The pile the trial grasped in, where the source names it (a
+    /// simulated collection: unique within it and across seeds); None for
+    /// a source that does not (a real bin) and in files written before the
+    /// key existed.
+    pub pile: Option<String>,
 }
 
 impl TrialRecord {
@@ -190,6 +195,7 @@ impl TrialRecord {
             label_source: e.source,
             start_ns: e.stamp_ns,
             end_ns: e.stamp_ns,
+            pile: None,
         }
     }
 
@@ -217,6 +223,9 @@ impl TrialRecord {
         );
         m.insert("start_ns".into(), self.start_ns.to_string());
         m.insert("end_ns".into(), self.end_ns.to_string());
+        if let Some(p) = &self.pile {
+            m.insert("pile".into(), p.clone());
+        }
         m
     }
 
@@ -243,6 +252,7 @@ impl TrialRecord {
                 })?,
             start_ns: parse(m, R, "start_ns")?,
             end_ns: parse(m, R, "end_ns")?,
+            pile: m.get("pile").filter(|p| !p.is_empty()).cloned(),
         })
     }
 }

@@ -1,15 +1,15 @@
 //! handful-recorder: the MCAP trial-log format (docs/format.md), as a
 //! library: [`writer::TrialLogWriter`] writes it, [`reader::scan`] reads it
-//! (tolerating truncation and damage), [`inspect`] summarises it,
-//! [`recover`] repairs it, and [`collect`] runs the paper's data collection
-//! with the simulator in-process into it.
+//! (tolerating truncation and damage), [`dataset`] reads labelled trials
+//! back as rows, [`inspect`] summarises it, [`recover`] repairs it, and
+//! [`live`] records the bus into it (`handful record`), in [`parts`] after
+//! a restart. It reads the bus and writes files; it runs no simulation.
 
-pub mod bench;
-pub mod collect;
 pub mod dataset;
 pub mod format;
 pub mod inspect;
 pub mod live;
+pub mod parts;
 pub mod reader;
 pub mod recover;
 pub mod writer;

@@ -13,16 +13,16 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-pub use handful_core::parts::{next_part, parts};
+pub use crate::parts::{next_part, parts};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use handful_core::bus::ipc::{IpcError, IpcNode, IpcSubscriber, IpcWake};
-use handful_core::bus::trials::{TrialBook, TrialEntry};
+use handful_bus::ipc::{IpcError, IpcNode, IpcSubscriber, IpcWake};
+use handful_bus::order::StampOrder;
+use handful_bus::trials::{TrialBook, TrialEntry};
 use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent, TrialPhase};
-use handful_core::order::StampOrder;
 use handful_core::topic::{RobotName, Topic};
 
 use crate::format::{Compression, Gap, SessionInfo};
@@ -362,7 +362,7 @@ pub fn record(
     ready();
     let mut current_trial = 0u64;
     // Per robot: hand, arm and trial messages in the one order the live
-    // estimator also acts on (handful_core::order); estimates and scenes
+    // estimator also acts on (handful_bus::order); estimates and scenes
     // as they come.
     let mut orders: Vec<StampOrder<Item>> = all_subs.iter().map(|_| StampOrder::new()).collect();
     let mut gaps = GapWatch::default();
@@ -387,7 +387,7 @@ pub fn record(
                         }
                     };
                 }
-                // Events, the readings, events again: see handful_core::order.
+                // Events, the readings, events again: see handful_bus::order.
                 drain!(subs.event, Event, Topic::TrialEvent);
                 drain!(subs.hand, Hand, Topic::HandState);
                 drain!(subs.arm, Arm, Topic::ArmState);
@@ -439,7 +439,7 @@ pub fn record(
                             "gap: messages lost on the way (marked in the file)"
                         );
                         w.write_gap(&g)?;
-                        handful_core::bus::stats::topic(&g.topic).add_lost(g.missing());
+                        handful_bus::stats::topic(&g.topic).add_lost(g.missing());
                         files_gaps.0 += 1;
                         files_gaps.1 += g.missing();
                     }

@@ -65,6 +65,8 @@ pub struct TrialLogWriter<W: Write + Seek> {
     channels: HashMap<Topic, Vec<(RobotName, Option<String>, u16)>>,
     sequence: HashMap<u16, u32>,
     open: HashMap<(RobotName, u64), TrialRecord>,
+    /// Piles named for trials ([`TrialLogWriter::name_pile`]).
+    piles: HashMap<(RobotName, u64), String>,
     stats: WriteStats,
     /// The first error met through the `MessageSink` interface, which
     /// cannot return one; `finish` reports it.
@@ -147,6 +149,7 @@ impl<W: Write + Seek> TrialLogWriter<W> {
             channels: HashMap::new(),
             sequence: HashMap::new(),
             open: HashMap::new(),
+            piles: HashMap::new(),
             stats: WriteStats::default(),
             deferred: None,
         })
@@ -263,10 +266,14 @@ impl<W: Write + Seek> TrialLogWriter<W> {
     pub fn write_event(&mut self, robot: &RobotName, e: &TrialEvent) -> Result<(), WriteError> {
         self.write(robot, e)?;
         let key = (robot.clone(), e.trial_id);
+        let pile = self.piles.get(&key).cloned();
         let rec = self
             .open
             .entry(key)
             .or_insert_with(|| TrialRecord::started(robot.clone(), e));
+        if rec.pile.is_none() {
+            rec.pile = pile;
+        }
         rec.end_ns = rec.end_ns.max(e.stamp_ns);
         // An operator's label wins over the simulator's, whichever comes
         // first (an operator may label while the trial still runs).
@@ -281,6 +288,13 @@ impl<W: Write + Seek> TrialLogWriter<W> {
             self.write_trial(&rec)?;
         }
         Ok(())
+    }
+
+    /// Names the pile a trial grasps in: its `handful.trial` record
+    /// carries it (key `pile`). Call before the trial's events.
+    pub fn name_pile(&mut self, robot: &RobotName, trial_id: u64, pile: &str) {
+        self.piles
+            .insert((robot.clone(), trial_id), pile.to_string());
     }
 
     /// Writes a trial's ground-truth record now.

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
-use handful_core::bus::ipc::{IpcError, IpcNode, LINGER};
+use handful_bus::ipc::{IpcError, IpcNode, LINGER};
 use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent};
 use handful_core::report::percentile;
 use handful_core::topic::RobotName;

@@ -603,7 +603,7 @@ mod tests {
         run_trial(
             &TrialRequest {
                 kind: handful_core::msg::ObjectKind::Ball,
-                count: 30,
+                count: 150,
                 seed: 3,
                 spread_deg: 40.0,
                 fingers_deg: [60.0; 3],

@@ -5,6 +5,8 @@ use serde::{Deserialize, Serialize};
 
 use handful_core::msg::ObjectKind;
 
+use super::SimError;
+
 /// Physical properties of one object kind.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -155,14 +157,21 @@ impl Default for PhysicsSpec {
     }
 }
 
-/// The finger motors and the hand's contact material.
+/// The finger drives and the hand's contact material.
+///
+/// Each finger link is driven through a single-start worm into a worm
+/// gear, which the load cannot turn back: a link's worm moves only while
+/// its motor drives it, at the motor's speed, and stops when the drive
+/// carries the motor's torque (the breakaway torque on an engaged inner
+/// link, the stall torque otherwise); a worm the motor does not drive
+/// stands still. The link is sprung to its worm through the drive train's
+/// stiffness (docs/simulator.md, The hand).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HandDriveSpec {
     /// Inner-link speed while closing with the clutch engaged, rad/s.
     pub close_speed: f64,
-    /// Load torque on the outer joint at which a broken-away finger
-    /// stalls, N m.
+    /// Drive torque on the outer joint at which the motor stalls, N m.
     pub stall_torque: f64,
     /// Friction of the link surfaces (rubber-covered pads).
     pub friction: f64,
@@ -172,26 +181,20 @@ pub struct HandDriveSpec {
     pub inner_mass: f64,
     pub outer_mass: f64,
     pub palm_mass: f64,
-    /// Position gain of the joint motors, N m/rad, and their damping,
-    /// N m s/rad: stiff, like the hand's worm gears.
+    /// Stiffness of the drive train between a worm and its link (gears and
+    /// the outer link's cable), N m/rad, and its damping, N m s/rad. A
+    /// stalled finger keeps its grip through this spring's deflection
+    /// (stall torque / stiffness), and a load deflects a held link by load
+    /// / stiffness and no further.
     pub motor_stiffness: f64,
     pub motor_damping: f64,
-    /// Damping of the finger links' motion.
+    /// Viscous damping of each finger joint, N m s/rad.
     pub link_damping: f64,
-    /// Torque a finger joint holds against while its motor is not driving
-    /// it (the approach, a stalled finger, the inner link once the clutch
-    /// has slipped, the lift and the hold), N m. The BH8's joints are
-    /// driven through single-start worms into 50-tooth worm gears, which
-    /// do not back-drive; 5 N m plays that. 0, the default (the shipped
-    /// datasets were collected so), leaves each joint at its motor's limit
-    /// (the breakaway or the stall torque) in every phase: a
-    /// back-drivable finger (docs/simulator.md, known gaps).
-    #[serde(default = "default_hold_torque")]
+    /// Most torque a worm gear holds before it gives, N m. A worm drive
+    /// does not back-drive: this only has to stand above any load the
+    /// pile can put on a link (a few N m at most), so that the gear, not
+    /// the solver, decides.
     pub hold_torque: f64,
-}
-
-fn default_hold_torque() -> f64 {
-    HandDriveSpec::default().hold_torque
 }
 
 impl Default for HandDriveSpec {
@@ -204,10 +207,10 @@ impl Default for HandDriveSpec {
             inner_mass: 0.06,
             outer_mass: 0.04,
             palm_mass: 0.8,
-            motor_stiffness: 20.0,
+            motor_stiffness: 100.0,
             motor_damping: 0.2,
-            link_damping: 1.0,
-            hold_torque: 0.0,
+            link_damping: 0.1,
+            hold_torque: 20.0,
         }
     }
 }
@@ -284,6 +287,86 @@ pub struct SimConfig {
 }
 
 impl SimConfig {
+    /// Refuses a configuration the simulated hand could not obey: one
+    /// that would let a joint be driven or pushed out of its range, or
+    /// that makes no physical sense. The error names the field.
+    pub fn validate(&self) -> Result<(), SimError> {
+        let bad = |field: &str, value: f64, must: &str| {
+            Err(SimError::BadConfig(format!("{field} = {value}: {must}")))
+        };
+        let positive = |field: &str, value: f64, unit: &str| {
+            if value.is_finite() && value > 0.0 {
+                Ok(())
+            } else {
+                bad(field, value, &format!("must be a positive {unit}"))
+            }
+        };
+        let d = &self.drive;
+        positive("drive.close_speed", d.close_speed, "speed (rad/s)")?;
+        positive("drive.stall_torque", d.stall_torque, "torque (N m)")?;
+        positive("drive.hold_torque", d.hold_torque, "torque (N m)")?;
+        positive("drive.max_close_time", d.max_close_time, "time (s)")?;
+        positive("drive.inner_mass", d.inner_mass, "mass (kg)")?;
+        positive("drive.outer_mass", d.outer_mass, "mass (kg)")?;
+        positive("drive.palm_mass", d.palm_mass, "mass (kg)")?;
+        positive(
+            "drive.motor_stiffness",
+            d.motor_stiffness,
+            "stiffness (N m/rad)",
+        )?;
+        for (field, v) in [
+            ("drive.motor_damping", d.motor_damping),
+            ("drive.link_damping", d.link_damping),
+            ("drive.friction", d.friction),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, v, "must be zero or positive");
+            }
+        }
+        if d.hold_torque < d.stall_torque {
+            return bad(
+                "drive.hold_torque",
+                d.hold_torque,
+                &format!(
+                    "a worm gear that holds less than the stall torque ({} N m) would let \
+                     the load turn a stalled link back",
+                    d.stall_torque
+                ),
+            );
+        }
+        let p = &self.physics;
+        positive("physics.dt", p.dt, "time step (s)")?;
+        positive(
+            "physics.contact_frequency",
+            p.contact_frequency,
+            "frequency (Hz)",
+        )?;
+        positive("physics.freeze_radius", p.freeze_radius, "distance (m)")?;
+        for (field, v) in [
+            ("physics.solver_iterations", p.solver_iterations as u32),
+            ("physics.pgs_iterations", p.pgs_iterations as u32),
+            ("physics.arm_per_step", p.arm_per_step),
+            ("physics.hand_every", p.hand_every),
+            ("physics.scene_every", p.scene_every),
+        ] {
+            if v == 0 {
+                return bad(field, 0.0, "must be at least 1");
+            }
+        }
+        let pr = &self.protocol;
+        positive("protocol.descend_speed", pr.descend_speed, "speed (m/s)")?;
+        positive("protocol.lift_speed", pr.lift_speed, "speed (m/s)")?;
+        positive("protocol.lift_height", pr.lift_height, "height (m)")?;
+        if !(pr.hold_time.is_finite() && pr.hold_time >= 0.0) {
+            return bad(
+                "protocol.hold_time",
+                pr.hold_time,
+                "must be zero or positive",
+            );
+        }
+        Ok(())
+    }
+
     /// This configuration with a pile of `count` objects of `kind`: the
     /// configured object's properties if it is of that kind, the kind's
     /// defaults otherwise.

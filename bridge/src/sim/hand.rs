@@ -1,12 +1,18 @@
-//! The simulated Barrett hand: a kinematic palm that follows the arm's
-//! wrist path, and six dynamic finger links on revolute joints whose
-//! position motors play the finger drive: one motor angle per finger sets
-//! both links' targets with the 1:3 coupling; the inner joint's motor can
-//! exert at most the breakaway torque (the TorqueSwitch clutch slips
-//! beyond it, the inner link holds and the outer link takes the travel);
-//! the outer joint's at most the stall torque, where the finger stops. A
-//! joint its motor is not driving holds with `drive.hold_torque` where that
-//! is larger (the worm drives, which do not back-drive; 0 by default).
+//! The simulated Barrett hand: a palm that hangs on the arm's flange and
+//! six finger links on revolute joints of one multibody articulation
+//! rooted at the palm (reduced coordinates: a link cannot leave its axis,
+//! and each joint's range is a limit of the articulation).
+//!
+//! The finger drive is the BH8's: each link is driven through a worm into
+//! a worm gear, which a load cannot turn back. A link moves only while its
+//! motor drives it, at the motor's speed, and stops where the load needs
+//! more than the motor's torque; a link the motor does not drive holds
+//! where it is. One motor per finger turns both worms: with the
+//! TorqueSwitch clutch engaged the inner link turns at the motor's speed
+//! and the outer at a third of it; when the inner link meets more than the
+//! breakaway torque the clutch slips, the inner link stays and the outer
+//! link alone closes on (at 4/3 of the inner speed); when the outer link
+//! meets more than the stall torque the motor stalls and the finger stops.
 //! Sensors are read off rapier's contact impulses. See docs/simulator.md.
 
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -26,16 +32,43 @@ pub const PALM: usize = 0;
 /// never each other.
 const HAND_GROUP: Group = Group::GROUP_2;
 
+/// Consecutive steps a drive carries its torque limit that make a stall
+/// (or a breakaway).
+const BLOCKED_STEPS: u32 = 2;
+/// How near its target an opening link counts as there, rad.
+const OPEN_TOLERANCE: f64 = 1e-3;
+
 /// One finger's motor and clutch.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FingerMotor {
-    /// Motor angle in inner-link units (motor / inner ratio).
-    pub angle: f64,
     pub clutch: Clutch,
-    /// The finger stopped: its outer link met the stall torque or a limit.
+    /// The finger stopped: its motor met the stall torque or a link its
+    /// stop.
     pub stalled: bool,
-    /// Consecutive steps the driven link has lagged beyond its torque limit.
-    pub lagging: u32,
+    /// Consecutive steps each link's drive (inner, outer) has carried its
+    /// torque limit.
+    pub blocked: [u32; 2],
+}
+
+impl FingerMotor {
+    fn engaged() -> Self {
+        FingerMotor {
+            clutch: Clutch::Engaged,
+            stalled: false,
+            blocked: [0; 2],
+        }
+    }
+}
+
+/// What the finger motors are doing.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum DriveMode {
+    /// Every link held where its worm stands.
+    Hold,
+    /// Closing until every finger stalls.
+    Close,
+    /// Opening towards these joints (a re-grasp's pre-shape).
+    Open([f64; HAND_JOINTS]),
 }
 
 /// What the sensors see this step, before any sensor profile.
@@ -131,14 +164,16 @@ pub struct SimHand {
     pub wrist: ImpulseJointHandle,
     pub bodies: [RigidBodyHandle; 7],
     pub colliders: [ColliderHandle; 7],
-    /// Inner and outer joint of each finger.
-    pub joints_h: [[ImpulseJointHandle; 2]; 3],
+    /// Inner and outer joint of each finger, in the palm's multibody.
+    pub joints_h: [[MultibodyJointHandle; 2]; 3],
     /// Joint readings as of the last step (spread set at placement).
     pub joints: [f64; HAND_JOINTS],
     pub motors: [FingerMotor; 3],
-    /// The motors are opening the fingers towards a pre-shape (a
-    /// re-grasp): driven, not holding.
-    pub opening: bool,
+    /// Where each link's worm stands (inner, outer of F1, F2, F3), in
+    /// link angle, rad: the link is sprung to it through the drive's
+    /// stiffness.
+    worms: [[f64; 2]; 3],
+    mode: DriveMode,
     /// The palm frame in the world (where the arm puts it).
     pub pose: Isometry3<f64>,
 }
@@ -162,7 +197,7 @@ fn angle_about_z(iso: &Isometry3<f64>) -> f64 {
 
 impl SimHand {
     /// Builds the hand with the spread and link angles of `joints`, the
-    /// palm at `pose`.
+    /// palm at `pose`, every link held there.
     pub fn new(
         world: &mut SimWorld,
         model: HandModel,
@@ -177,7 +212,8 @@ impl SimHand {
         // The arm's flange: kinematic, no collider. The palm hangs on it by
         // a stiff fixed joint, so that every contact of the hand is between
         // dynamic bodies (rapier's impulses against kinematic bodies in a
-        // pinch do not balance).
+        // pinch do not balance), and the joint's reaction is the wrist's
+        // force/torque reading.
         let mount = world.world.insert_body(
             RigidBodyBuilder::kinematic_position_based()
                 .pose(to_pose(&frames[PALM]))
@@ -186,8 +222,6 @@ impl SimHand {
         for (k, b) in link_bodies(&model).iter().enumerate() {
             let body = RigidBodyBuilder::dynamic()
                 .gravity_scale(0.0)
-                .angular_damping(drive.link_damping as f32)
-                .linear_damping(drive.link_damping as f32)
                 .can_sleep(false)
                 .pose(to_pose(&frames[k]))
                 .build();
@@ -217,7 +251,8 @@ impl SimHand {
             .world
             .impulse_joints
             .insert(mount, bodies[PALM], fixed, true);
-        let mut joints_h = [[ImpulseJointHandle::invalid(); 2]; 3];
+        let mut joints_h = [[MultibodyJointHandle::invalid(); 2]; 3];
+        let lim = model.limits;
         for f in Finger::ALL {
             let fi = f.index();
             let zero = model.finger_pose(f, joints[joint::SPREAD], 0.0, 0.0);
@@ -225,24 +260,16 @@ impl SimHand {
             let inner_on_palm = zero.inner * x_to_z();
             // Outer joint: on the inner link at D.
             let outer_on_inner = zero.inner.inverse() * zero.outer * x_to_z();
-            let lim = model.limits;
             let specs = [
-                (
-                    bodies[PALM],
-                    bodies[1 + 2 * fi],
-                    inner_on_palm,
-                    lim.inner,
-                    model.drive.breakaway_torque,
-                ),
+                (bodies[PALM], bodies[1 + 2 * fi], inner_on_palm, lim.inner),
                 (
                     bodies[1 + 2 * fi],
                     bodies[2 + 2 * fi],
                     outer_on_inner,
                     lim.outer,
-                    drive.stall_torque,
                 ),
             ];
-            for (n, (b1, b2, frame1, range, max_torque)) in specs.into_iter().enumerate() {
+            for (n, (b1, b2, frame1, range)) in specs.into_iter().enumerate() {
                 let mut j = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
                     .local_frame1(to_pose(&frame1))
                     .local_frame2(to_pose(&x_to_z()))
@@ -250,16 +277,52 @@ impl SimHand {
                     .build();
                 j.set_limits(JointAxis::AngX, [range.min as f32, range.max as f32]);
                 j.set_motor_model(JointAxis::AngX, MotorModel::ForceBased);
-                j.set_motor_max_force(JointAxis::AngX, max_torque as f32);
-                j.set_motor_position(
-                    JointAxis::AngX,
-                    0.0,
-                    drive.motor_stiffness as f32,
-                    drive.motor_damping as f32,
-                );
-                joints_h[fi][n] = world.world.impulse_joints.insert(b1, b2, j, true);
+                joints_h[fi][n] = world
+                    .world
+                    .multibody_joints
+                    .insert(b1, b2, j, true)
+                    .expect("a finger link joins the palm's tree once");
             }
         }
+        // The articulation starts at zero angles: put its joints at the
+        // pre-shape and the link bodies where that places them.
+        let w = &mut world.world;
+        let link_of = |body: RigidBodyHandle| {
+            *w.multibody_joints
+                .rigid_body_link(body)
+                .expect("a link of the hand's multibody")
+        };
+        let root = link_of(bodies[PALM]);
+        let ids = Finger::ALL.map(|f| {
+            let (ii, oi) = f.joint_indices();
+            [ii, oi].map(|k| (k, link_of(bodies[k]).id))
+        });
+        let mb = w
+            .multibody_joints
+            .get_multibody_mut(root.multibody)
+            .expect("the hand's multibody");
+        mb.forward_kinematics(&w.bodies, true);
+        let mut disp = vec![0.0f32; mb.ndofs()];
+        let mut dofs = [[0usize; 2]; 3];
+        for f in Finger::ALL {
+            for (n, (reading, id)) in ids[f.index()].into_iter().enumerate() {
+                let l = mb.link(id).expect("a finger link");
+                dofs[f.index()][n] = l.assembly_id();
+                disp[l.assembly_id()] = joints[reading] as f32;
+            }
+        }
+        mb.apply_displacements(&disp);
+        for (i, d) in mb.damping_mut().iter_mut().enumerate() {
+            if dofs.iter().flatten().any(|&k| k == i) {
+                *d = drive.link_damping as f32;
+            }
+        }
+        mb.forward_kinematics(&w.bodies, false);
+        mb.update_rigid_bodies(&mut w.bodies, true);
+        let worms = Finger::ALL.map(|f| {
+            let (ii, oi) = f.joint_indices();
+            [joints[ii], joints[oi]]
+        });
         let mut hand = SimHand {
             model,
             drive,
@@ -269,17 +332,12 @@ impl SimHand {
             colliders,
             joints_h,
             joints,
-            motors: [FingerMotor {
-                angle: 0.0,
-                clutch: Clutch::Engaged,
-                stalled: false,
-                lagging: 0,
-            }; 3],
-            opening: false,
+            motors: [FingerMotor::engaged(); 3],
+            worms,
+            mode: DriveMode::Hold,
             pose,
         };
-        hand.reset_motors();
-        hand.set_targets(world, false);
+        hand.advance(world);
         hand
     }
 
@@ -308,7 +366,8 @@ impl SimHand {
         self.pose = pose;
     }
 
-    /// Reads the link angles off the bodies (what the encoders report).
+    /// Reads the link angles off the bodies (what the encoders report):
+    /// the links' true angles, nothing clamped.
     pub fn read_joints(&mut self, world: &SimWorld) {
         let pos = |k: usize| from_pose(world.world.bodies[self.bodies[k]].position());
         let palm = pos(PALM);
@@ -328,115 +387,175 @@ impl SimHand {
         }
     }
 
-    /// The link targets the motor angles give.
-    fn targets(&self, f: Finger) -> (f64, f64) {
+    /// The speed each link of finger `f` is driven at now (inner, outer),
+    /// rad/s, positive closing.
+    fn speeds(&self, f: Finger) -> [f64; 2] {
         let m = &self.motors[f.index()];
-        let lim = self.model.limits;
-        let d = self.model.drive;
-        let ratio = d.inner_ratio / d.outer_ratio;
-        let (inner, outer) = match m.clutch {
-            Clutch::Engaged => (m.angle, m.angle * ratio),
-            Clutch::BrokenAway { inner } => (inner, m.angle * (1.0 + ratio) - inner),
-        };
-        (lim.inner.clamp(inner), lim.outer.clamp(outer))
-    }
-
-    /// Link target speeds of a moving finger motor.
-    fn target_speeds(&self, f: Finger, closing: bool) -> (f64, f64) {
-        let m = &self.motors[f.index()];
-        if !closing || m.stalled {
-            return (0.0, 0.0);
-        }
         let d = self.model.drive;
         let ratio = d.inner_ratio / d.outer_ratio;
         let w = self.drive.close_speed;
-        match m.clutch {
-            Clutch::Engaged => (w, w * ratio),
-            Clutch::BrokenAway { .. } => (0.0, w * (1.0 + ratio)),
-        }
-    }
-
-    /// The most torque each joint of finger `f` exerts: its motor's limit
-    /// (the breakaway torque inner, the stall torque outer) while the motor
-    /// drives it, the worm drive's hold torque otherwise.
-    fn max_torques(&self, f: Finger, closing: bool) -> [f64; 2] {
-        let m = &self.motors[f.index()];
-        let limits = [self.model.drive.breakaway_torque, self.drive.stall_torque];
-        let closing = closing && !m.stalled;
-        let driven = [
-            self.opening || (closing && m.clutch == Clutch::Engaged),
-            self.opening || closing,
-        ];
-        [0, 1].map(|n| {
-            if driven[n] {
-                limits[n]
-            } else {
-                limits[n].max(self.drive.hold_torque)
-            }
-        })
-    }
-
-    fn set_targets(&self, world: &mut SimWorld, closing: bool) {
-        let (k, c) = (
-            self.drive.motor_stiffness as f32,
-            self.drive.motor_damping as f32,
-        );
-        for f in Finger::ALL {
-            let (ti, to) = self.targets(f);
-            let (vi, vo) = self.target_speeds(f, closing);
-            let max = self.max_torques(f, closing);
-            for (n, (t, v)) in [(ti, vi), (to, vo)].into_iter().enumerate() {
-                if let Some(j) = world
-                    .world
-                    .impulse_joints
-                    .get_mut(self.joints_h[f.index()][n], true)
-                {
-                    j.data.set_motor(JointAxis::AngX, t as f32, v as f32, k, c);
-                    j.data.set_motor_max_force(JointAxis::AngX, max[n] as f32);
-                }
+        match self.mode {
+            DriveMode::Hold => [0.0, 0.0],
+            DriveMode::Close if m.stalled => [0.0, 0.0],
+            DriveMode::Close => match m.clutch {
+                Clutch::Engaged => [w, w * ratio],
+                Clutch::BrokenAway { .. } => [0.0, w * (1.0 + ratio)],
+            },
+            // Opening, each link runs back at its closing speed.
+            DriveMode::Open(to) => {
+                let (ii, oi) = f.joint_indices();
+                let fi = f.index();
+                [(ii, w), (oi, w * (1.0 + ratio))].map(|(k, speed)| {
+                    let n = usize::from(k == oi);
+                    if self.worms[fi][n] > to[k] + OPEN_TOLERANCE {
+                        -speed
+                    } else {
+                        0.0
+                    }
+                })
             }
         }
     }
 
-    /// One motor step while closing: advances every finger that is not
-    /// stalled, slipping the clutch or stalling where the links lag their
-    /// targets by more than the torque limits allow.
-    pub fn close_step(&mut self, world: &mut SimWorld, dt: f64) {
+    /// The torque each link of finger `f` may take from its drive before
+    /// the motor stops (inner, outer), N m: the breakaway torque on an
+    /// engaged inner link, the stall torque otherwise.
+    fn torque_limits(&self, f: Finger) -> [f64; 2] {
+        let inner = match self.motors[f.index()].clutch {
+            Clutch::Engaged => self.model.drive.breakaway_torque,
+            Clutch::BrokenAway { .. } => self.drive.stall_torque,
+        };
+        [inner, self.drive.stall_torque]
+    }
+
+    /// Moves each driven worm on by a step at its speed, unless the drive
+    /// already carries its torque limit (the motor cannot turn against
+    /// it), and sets every joint's servo: the link sprung to its worm
+    /// through the drive's stiffness, up to the gear's hold torque. A worm
+    /// never turns back under load; the spring's deflection is what keeps
+    /// a stalled finger's grip.
+    fn advance(&mut self, world: &mut SimWorld) {
+        let dt = world.physics.dt;
         let k = self.drive.motor_stiffness;
         let lim = self.model.limits;
         for f in Finger::ALL {
+            let fi = f.index();
             let (ii, oi) = f.joint_indices();
-            let (ti, to) = self.targets(f);
-            let lag_inner = ti - self.joints[ii];
-            let lag_outer = to - self.joints[oi];
-            let breakaway = self.model.drive.breakaway_torque;
-            let stall = self.drive.stall_torque;
-            let m = &mut self.motors[f.index()];
-            if m.stalled {
-                continue;
-            }
-            // The motor's spring torque is what the load takes; a lag
-            // beyond the limit for a few steps means the limit is reached.
-            let (over, at_limit) = match m.clutch {
-                Clutch::Engaged => (lag_inner * k >= 0.9 * breakaway, ti >= lim.inner.max),
-                Clutch::BrokenAway { .. } => (lag_outer * k >= 0.9 * stall, to >= lim.outer.max),
-            };
-            m.lagging = if over { m.lagging + 1 } else { 0 };
-            if m.lagging >= 3 || at_limit {
-                m.lagging = 0;
-                match m.clutch {
-                    Clutch::Engaged => {
-                        m.clutch = Clutch::BrokenAway {
-                            inner: self.joints[ii].min(ti),
-                        }
+            let speeds = self.speeds(f);
+            let limits = self.torque_limits(f);
+            for (n, j) in [ii, oi].into_iter().enumerate() {
+                let v = speeds[n];
+                let worm = self.worms[fi][n];
+                let m = &mut self.motors[fi];
+                if v != 0.0 {
+                    // The drive's torque on the link, in the sense of
+                    // the motion.
+                    let torque = k * (worm - self.joints[j]) * v.signum();
+                    let mut target = lim.of(j).clamp(worm + v * dt);
+                    if let DriveMode::Open(to) = self.mode {
+                        target = target.max(to[j]);
                     }
-                    Clutch::BrokenAway { .. } => m.stalled = true,
+                    let at_stop = v > 0.0 && worm >= lim.of(j).max - 1e-9;
+                    if at_stop {
+                        m.blocked[n] = BLOCKED_STEPS;
+                    } else if torque >= limits[n] {
+                        m.blocked[n] += 1;
+                    } else {
+                        m.blocked[n] = 0;
+                        self.worms[fi][n] = target;
+                    }
+                } else {
+                    m.blocked[n] = 0;
                 }
-            } else {
-                m.angle += self.drive.close_speed * dt;
+                let moving = self.worms[fi][n] - worm;
+                let handle = self.joints_h[fi][n];
+                if let Some((mb, id)) = world.world.multibody_joints.get_mut(handle) {
+                    let data = &mut mb.link_mut(id).expect("a finger link").joint.data;
+                    data.set_motor(
+                        JointAxis::AngX,
+                        self.worms[fi][n] as f32,
+                        (moving / dt) as f32,
+                        k as f32,
+                        self.drive.motor_damping as f32,
+                    );
+                    data.set_motor_max_force(JointAxis::AngX, self.drive.hold_torque as f32);
+                }
             }
         }
-        self.set_targets(world, true);
+    }
+
+    /// Before each physics step: a driven link whose drive has carried
+    /// its torque limit for [`BLOCKED_STEPS`] steps, or that reached its
+    /// stop, is blocked: an engaged inner link slips its clutch, an outer
+    /// link stalls the motor (with the clutch engaged too: its worm turns
+    /// with the motor), an opening link is as open as it gets. Then the
+    /// worms move on and the servos are set for the coming step.
+    pub fn drive_step(&mut self, world: &mut SimWorld) {
+        match self.mode {
+            DriveMode::Close => {
+                for fi in 0..3 {
+                    let m = &mut self.motors[fi];
+                    if m.stalled {
+                        continue;
+                    }
+                    if m.blocked[1] >= BLOCKED_STEPS {
+                        m.stalled = true;
+                    } else if m.clutch == Clutch::Engaged && m.blocked[0] >= BLOCKED_STEPS {
+                        m.clutch = Clutch::BrokenAway {
+                            inner: self.worms[fi][0],
+                        };
+                        m.blocked = [0; 2];
+                    }
+                }
+            }
+            DriveMode::Open(mut to) => {
+                for f in Finger::ALL {
+                    let fi = f.index();
+                    let (ii, oi) = f.joint_indices();
+                    for (n, k) in [ii, oi].into_iter().enumerate() {
+                        if self.motors[fi].blocked[n] >= BLOCKED_STEPS {
+                            to[k] = self.worms[fi][n];
+                        }
+                    }
+                }
+                self.mode = DriveMode::Open(to);
+            }
+            DriveMode::Hold => {}
+        }
+        self.advance(world);
+    }
+
+    /// Starts closing (from the next step): every motor engaged, none
+    /// stalled.
+    pub fn close(&mut self) {
+        self.motors = [FingerMotor::engaged(); 3];
+        self.mode = DriveMode::Close;
+    }
+
+    pub fn all_stalled(&self) -> bool {
+        self.motors.iter().all(|m| m.stalled)
+    }
+
+    /// Holds every link on its worm (from the next step).
+    pub fn hold(&mut self) {
+        self.mode = DriveMode::Hold;
+    }
+
+    /// Opens toward the pre-shape `pre` (its joints as [`preshape`] gives
+    /// them) at the motors' speed from the next step, the clutches
+    /// engaged again; see [`SimHand::opened`].
+    pub fn open_to(&mut self, pre: &[f64; HAND_JOINTS]) {
+        self.motors = [FingerMotor::engaged(); 3];
+        self.mode = DriveMode::Open(*pre);
+    }
+
+    /// Whether an opening has reached its pre-shape (or every link that
+    /// still lags it is blocked).
+    pub fn opened(&self) -> bool {
+        match self.mode {
+            DriveMode::Open(_) => Finger::ALL.iter().all(|f| self.speeds(*f) == [0.0, 0.0]),
+            _ => true,
+        }
     }
 
     /// The lowest point of every link body, world z, and whether any body
@@ -713,48 +832,6 @@ impl SimHand {
             if dist <= CELL_REACH {
                 values[best] += share / cells[best].area_cm2();
             }
-        }
-    }
-
-    pub fn all_stalled(&self) -> bool {
-        self.motors.iter().all(|m| m.stalled)
-    }
-
-    /// Holds every finger where its motor stands: after closing, or opened
-    /// for a re-grasp (the opening is over).
-    pub fn hold(&mut self, world: &mut SimWorld) {
-        self.opening = false;
-        self.set_targets(world, false);
-    }
-
-    /// Opens toward the pre-shape: every motor engaged at the inner-link
-    /// angle of `pre` (its joints as [`preshape`] gives them), the links
-    /// then springing there over the next steps.
-    pub fn open_to(&mut self, world: &mut SimWorld, pre: &[f64; HAND_JOINTS]) {
-        self.opening = true;
-        for f in Finger::ALL {
-            let (ii, _) = f.joint_indices();
-            self.motors[f.index()] = FingerMotor {
-                angle: pre[ii],
-                clutch: Clutch::Engaged,
-                stalled: false,
-                lagging: 0,
-            };
-        }
-        self.set_targets(world, false);
-    }
-
-    /// Motors engaged, at the current inner-link angles.
-    pub fn reset_motors(&mut self) {
-        self.opening = false;
-        for f in Finger::ALL {
-            let (ii, _) = f.joint_indices();
-            self.motors[f.index()] = FingerMotor {
-                angle: self.joints[ii],
-                clutch: Clutch::Engaged,
-                stalled: false,
-                lagging: 0,
-            };
         }
     }
 }

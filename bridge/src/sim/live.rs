@@ -187,6 +187,7 @@ pub fn run_live_with(
 ) -> Result<LiveReport, SimError> {
     let profile = SensorProfile::by_name(&req.profile)?;
     let config = req.config.with_pile(req.objects, req.count);
+    config.validate()?;
     SimWorld::check_fits(&config.bin, &config.pile)?;
     let sim = Simulator::new(config.clone());
     let shapes = Grid::Quick.pre_shapes();

@@ -163,6 +163,7 @@ pub fn run_trial(req: &TrialRequest, sink: &mut dyn MessageSink) -> Result<Trial
         yaw: req.yaw_deg.to_radians(),
         depth: req.depth,
     };
+    config.validate()?;
     SimWorld::check_fits(&config.bin, &config.pile)?;
     let snapshot = match &req.pile {
         Some(p) => p.clone(),

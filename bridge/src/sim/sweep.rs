@@ -88,6 +88,11 @@ pub struct SweepReport {
     /// Share of the trials' time spent inside rapier's step (the rest: pile
     /// restore, inverse kinematics, sensing, messages).
     pub physics_share: f64,
+    /// Where the physics time goes, per phase of the trials
+    /// ([`super::trial::PHASE_NAMES`]): its share of the physics time and
+    /// the mean time of one of its steps, ms.
+    pub phase_share: [f64; 4],
+    pub phase_ms_per_step: [f64; 4],
 }
 
 /// Runs the sweep; `progress` is told each finished trial.
@@ -106,6 +111,7 @@ pub fn run_sweep(
         ));
     }
     let cfg = req.config.with_pile(req.kind, req.count);
+    cfg.validate()?;
     SimWorld::check_fits(&cfg.bin, &cfg.pile)?;
     let wall = Instant::now();
     let snaps: Vec<PileSnapshot> = (0..req.piles)
@@ -166,7 +172,12 @@ pub fn run_sweep(
     let mut errors = Vec::new();
     let mut sim_seconds = 0.0;
     let (mut physics, mut trial_wall) = (0.0, 0.0);
+    let mut phases = [(0.0, 0u64); 4];
     for r in &ok {
+        for (p, t) in phases.iter_mut().zip(r.phases) {
+            p.0 += t.physics_seconds;
+            p.1 += t.steps;
+        }
         histogram[(r.label as usize).min(4)] += 1;
         sim_seconds += r.sim_seconds;
         physics += r.physics_seconds;
@@ -200,6 +211,8 @@ pub fn run_sweep(
         pile_drop_seconds,
         wall_seconds: wall.elapsed().as_secs_f64(),
         physics_share: physics / trial_wall.max(1e-12),
+        phase_share: phases.map(|(t, _)| t / physics.max(1e-12)),
+        phase_ms_per_step: phases.map(|(t, n)| 1e3 * t / n.max(1) as f64),
     })
 }
 
@@ -238,6 +251,16 @@ impl fmt::Display for SweepReport {
             "  time inside rapier's step: {:.0}% of the trials' wall time",
             100.0 * self.physics_share
         )?;
+        write!(f, "  where it goes:")?;
+        for (k, name) in super::trial::PHASE_NAMES.iter().enumerate() {
+            write!(
+                f,
+                " {name} {:.0}% ({:.2} ms/step)",
+                100.0 * self.phase_share[k],
+                self.phase_ms_per_step[k]
+            )?;
+        }
+        writeln!(f)?;
         writeln!(
             f,
             "  speed: {:.2} trials/s on {} threads, {:.2} s simulated per trial, {:.1}x real time; pile drop {:.2} s",

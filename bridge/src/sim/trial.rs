@@ -90,6 +90,10 @@ pub struct TrialOutcome {
     pub held_after_lift: Vec<u32>,
     pub before_lift: Frame,
     pub after_lift: Frame,
+    /// The simulated joints' true angles (before any sensor profile) in
+    /// those two frames, rad.
+    pub joints_before_lift: [f64; HAND_JOINTS],
+    pub joints_after_lift: [f64; HAND_JOINTS],
     /// The hand's vertical support of its contacts after the lift (mean
     /// over the second half of the hold), N, and the weight of the held
     /// objects.
@@ -99,10 +103,24 @@ pub struct TrialOutcome {
     pub wall_seconds: f64,
     /// Of `wall_seconds`, the time inside rapier's physics step.
     pub physics_seconds: f64,
+    /// Of that, per phase, and the steps each phase took.
+    pub phases: [PhaseTime; 4],
     pub steps: u64,
     /// Objects simulated (not frozen) during the trial.
     pub live_objects: usize,
     pub pile_count: u32,
+}
+
+/// The parts of a trial the time is counted by.
+pub const PHASE_NAMES: [&str; 4] = ["approach", "close", "lift", "hold"];
+
+/// Time inside rapier's step during one phase of a trial
+/// ([`PHASE_NAMES`]: the descents, re-grasps' rises included; the closes;
+/// the lift; the hold).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct PhaseTime {
+    pub physics_seconds: f64,
+    pub steps: u64,
 }
 
 /// What runs trials: the configuration and the two models.
@@ -133,6 +151,9 @@ struct Run<'a> {
     pre_grasp: PreGrasp,
     /// Wall time inside rapier's step.
     physics_seconds: f64,
+    /// The phase under way ([`PHASE_NAMES`]) and each phase's time.
+    phase: usize,
+    phases: [PhaseTime; 4],
 }
 
 impl Simulator {
@@ -161,6 +182,7 @@ impl Simulator {
     /// arm's reach; returns the heights of the hand frame at the start, the
     /// bottom and the top of the lift.
     pub fn check_plan(&self, plan: &GraspPlan, pile: &PileSnapshot) -> Result<[f64; 3], SimError> {
+        self.config.validate()?;
         let lim = &self.hand.limits;
         if !lim.spread.contains(plan.spread) {
             return Err(SimError::OutOfRange(format!(
@@ -326,6 +348,8 @@ impl Simulator {
             areas,
             pre_grasp,
             physics_seconds: 0.0,
+            phase: 0,
+            phases: [PhaseTime::default(); 4],
         };
         run.event(TrialPhase::Start, None);
         run.publish();
@@ -342,9 +366,12 @@ impl Simulator {
         let mut at_z = bottom_z;
         while let Some(dz) = policy.as_mut().and_then(|p| p(trial_id, regrasps)) {
             regrasps += 1;
-            run.hand.open_to(&mut run.world, &joints);
+            run.hand.open_to(&joints);
+            run.phase = 0;
+            // Rise while the fingers open at their motors' speed; the
+            // descent starts once both are done.
             let rise_to = at_z + REGRASP_RISE;
-            while z < rise_to {
+            while z < rise_to || !run.hand.opened() {
                 z = (z + cfg.protocol.lift_speed * dt).min(rise_to);
                 let pose = self.hand_pose(plan.x, plan.y, z, plan.yaw);
                 run.step_to(pose)?;
@@ -353,6 +380,7 @@ impl Simulator {
             (before, in_contact, contacts) = run.grasp(plan, &mut z, at_z)?;
         }
         let lift_z = lift_z + (at_z - bottom_z);
+        let joints_before_lift = run.hand.joints;
 
         // Lift and hold. Once the hand's lowest point is clear of the pile
         // by one object, what stays in the pile can no longer support what
@@ -360,6 +388,7 @@ impl Simulator {
         // (or drops) moves on. (Labels over the default sweep are the same
         // with and without.)
         run.event(TrialPhase::Lift, None);
+        run.phase = 2;
         let object = pile.pile.object;
         let clear_z = pile.top_z() + object.size - probe_below(self, &run.hand.joints, plan);
         let mut pile_frozen = !cfg.physics.freeze_cleared_pile;
@@ -373,6 +402,7 @@ impl Simulator {
             }
         }
         let hold_steps = (cfg.protocol.hold_time / dt).ceil() as u64;
+        run.phase = 3;
         let top = run.hand.pose;
         // The support is averaged over the second half of the hold: a
         // pinched object chatters from step to step, its mean is its weight.
@@ -389,6 +419,7 @@ impl Simulator {
         let held = run.held();
         let label = held.len() as u32;
         let after = run.publish();
+        let joints_after_lift = run.hand.joints;
         run.event(TrialPhase::Settled, None);
         run.event(TrialPhase::End, Some(label));
         run.scene();
@@ -402,11 +433,14 @@ impl Simulator {
             held_after_lift: held.iter().map(|&i| i as u32).collect(),
             before_lift: before,
             after_lift: after,
+            joints_before_lift,
+            joints_after_lift,
             support_after_lift: support,
             held_weight,
             sim_seconds: run.step as f64 * dt,
             wall_seconds: wall.elapsed().as_secs_f64(),
             physics_seconds: run.physics_seconds,
+            phases: run.phases,
             steps: run.step,
             live_objects: live,
             pile_count: pile.objects.len() as u32,
@@ -460,23 +494,24 @@ impl Run<'_> {
         let sim = self.sim;
         let dt = sim.config.physics.dt;
         // Opened for a re-grasp, the fingers now hold their pre-shape.
-        self.hand.hold(&mut self.world);
+        self.hand.hold();
         self.event(TrialPhase::Approach, None);
+        self.phase = 0;
         while *z > bottom_z {
             *z = (*z - sim.config.protocol.descend_speed * dt).max(bottom_z);
             self.step_to(sim.hand_pose(plan.x, plan.y, *z, plan.yaw))?;
         }
-        self.hand.reset_motors();
+        self.hand.close();
+        self.phase = 1;
         let bottom = self.hand.pose;
         let max_steps = (sim.config.drive.max_close_time / dt).ceil() as u64;
         for _ in 0..max_steps {
             if self.hand.all_stalled() {
                 break;
             }
-            self.hand.close_step(&mut self.world, dt);
             self.step_to(bottom)?;
         }
-        self.hand.hold(&mut self.world);
+        self.hand.hold();
         let frame = self.publish();
         let in_contact = self.readout.touching.len() as u32;
         let contacts = self.hand.contacts(&self.world);
@@ -487,10 +522,14 @@ impl Run<'_> {
     /// One physics step with the palm moving to `pose`.
     fn step_to(&mut self, pose: Isometry3<f64>) -> Result<(), SimError> {
         let from = self.hand.pose;
+        self.hand.drive_step(&mut self.world);
         self.hand.move_palm(&mut self.world, pose);
         let t = Instant::now();
         self.world.world.step();
-        self.physics_seconds += t.elapsed().as_secs_f64();
+        let took = t.elapsed().as_secs_f64();
+        self.physics_seconds += took;
+        self.phases[self.phase].physics_seconds += took;
+        self.phases[self.phase].steps += 1;
         self.step += 1;
         self.hand.read_joints(&self.world);
         let tcp = self.sim.tcp_for_hand(&pose);

@@ -237,3 +237,30 @@ fn the_model_round_trips_as_config() {
     let back: HandModel = serde_json::from_str(&text).unwrap();
     assert_eq!(back, h);
 }
+
+#[test]
+fn a_tally_counts_frames_by_their_furthest_joint_outside_its_range() {
+    let lim = JointLimits::default();
+    let mut t = RangeTally::default();
+    assert_eq!(t.within_1deg(), 1.0);
+    let mut j = [0.0; 7];
+    j[joint::F1_INNER] = 1.0;
+    t.add(&lim, &j);
+    assert_eq!(lim.beyond(&j), 0.0);
+    // An outer link 2 deg past its 48 deg stop, an inner 0.5 deg below 0.
+    j[joint::F2_OUTER] = 50f64.to_radians();
+    j[joint::F3_INNER] = -0.5f64.to_radians();
+    assert!((lim.beyond(&j).to_degrees() - 2.0).abs() < 1e-9);
+    t.add(&lim, &j);
+    j[joint::SPREAD] = -4f64.to_radians();
+    t.add(&lim, &j);
+    assert_eq!((t.frames, t.beyond_1deg, t.beyond_3deg), (3, 2, 1));
+    assert!((t.worst_deg - 4.0).abs() < 1e-9);
+    assert!((t.within_1deg() - 1.0 / 3.0).abs() < 1e-12);
+    let mut both = t;
+    both.merge(&t);
+    assert_eq!((both.frames, both.beyond_1deg), (6, 4));
+    j[joint::F1_OUTER] = f64::NAN;
+    t.add(&lim, &j);
+    assert_eq!(t.worst_deg, f64::INFINITY);
+}

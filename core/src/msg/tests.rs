@@ -410,3 +410,16 @@ fn schemas_are_written_one_file_per_message() {
     assert_eq!(hand["$id"], "urn:handful:HandState:v1");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn method_names_are_their_json_names_and_parse_back() {
+    for m in Method::ALL {
+        assert_eq!(serde_json::to_value(m).unwrap(), m.name());
+        assert_eq!(m.name().parse::<Method>().unwrap(), m);
+    }
+    let e = "forces".parse::<Method>().unwrap_err();
+    assert!(
+        e.contains("forces") && e.contains("encoder_regression"),
+        "{e}"
+    );
+}

@@ -1,0 +1,96 @@
+//! The on-host transport with real iceoryx2 services: messages arrive
+//! whole and in order, robots do not hear each other, and the two delivery
+//! modes do what they say when a subscriber falls behind.
+
+use handful_bus::ipc::{Delivery, IpcNode};
+use handful_core::msg::{ArmState, HandState};
+use handful_core::topic::RobotName;
+
+fn robot(test: &str) -> RobotName {
+    format!("t{}-{test}", std::process::id()).parse().unwrap()
+}
+
+fn hand(seq: u64) -> HandState {
+    let mut h = HandState {
+        seq,
+        stamp_ns: 1_000 * seq,
+        ..Default::default()
+    };
+    h.tactile.f2[7] = seq as f64 * 0.5;
+    h.joints[3] = -(seq as f64);
+    h
+}
+
+#[test]
+fn messages_arrive_whole_and_in_order_on_their_robots_service() {
+    let r = robot("order");
+    let a = IpcNode::new(&r, "bridge").unwrap();
+    let b = IpcNode::new(&r, "recorder").unwrap();
+    let other = IpcNode::new(&robot("other"), "recorder").unwrap();
+    let sub = b.subscriber::<HandState>().unwrap();
+    let arm_sub = b.subscriber::<ArmState>().unwrap();
+    let deaf = other.subscriber::<HandState>().unwrap();
+    let publisher = a.publisher::<HandState>(Delivery::Reliable).unwrap();
+    assert_eq!(publisher.service(), format!("handful/{r}/hand/state"));
+    for seq in 0..500 {
+        assert_eq!(publisher.send(&hand(seq)).unwrap(), 1);
+    }
+    for seq in 0..500 {
+        assert_eq!(sub.receive().unwrap(), Some(hand(seq)));
+    }
+    assert_eq!(sub.receive().unwrap(), None);
+    assert_eq!(
+        arm_sub.receive().unwrap(),
+        None,
+        "another topic hears nothing"
+    );
+    assert_eq!(deaf.receive().unwrap(), None, "another robot hears nothing");
+}
+
+#[test]
+fn latest_drops_for_a_full_subscriber_and_reliable_waits_for_it() {
+    let r = robot("full");
+    let a = IpcNode::new(&r, "bridge").unwrap();
+    let b = IpcNode::new(&r, "slow").unwrap();
+    let r = r.clone();
+    let sub = b.subscriber::<HandState>().unwrap();
+    let latest = a.publisher::<HandState>(Delivery::Latest).unwrap();
+    // Three buffers' worth into a subscriber that reads nothing: no wait.
+    for seq in 0..3 * 1024 {
+        latest.send(&hand(seq)).unwrap();
+    }
+    let mut got = 0;
+    while sub.receive().unwrap().is_some() {
+        got += 1;
+    }
+    assert_eq!(got, 1024, "a full queue keeps what it holds");
+
+    drop(sub);
+    // Reliable: the publisher waits while a slow reader (its own node, on
+    // its own thread: iceoryx2 ports stay on the thread that made them)
+    // drains.
+    let reliable = a.publisher::<HandState>(Delivery::Reliable).unwrap();
+    let total = 3 * 1024u64;
+    let (ready_tx, ready) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let node = IpcNode::new(&r, "slow-reader").unwrap();
+        let sub = node.subscriber::<HandState>().unwrap();
+        ready_tx.send(()).unwrap();
+        let mut next = 0;
+        while next < total {
+            match sub.receive().unwrap() {
+                Some(h) => {
+                    assert_eq!(h.seq, next, "nothing lost, nothing reordered");
+                    next += 1;
+                }
+                None => std::thread::sleep(std::time::Duration::from_micros(50)),
+            }
+        }
+        next
+    });
+    ready.recv().unwrap();
+    for seq in 0..total {
+        reliable.send(&hand(seq)).unwrap();
+    }
+    assert_eq!(reader.join().unwrap(), total);
+}

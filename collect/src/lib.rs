@@ -1,0 +1,623 @@
+//! `handful collect`: the paper's data collection with the simulator
+//! in-process, on all cores, into rolling MCAP trial logs and a manifest.
+//!
+//! Trials are numbered over the whole run (pre-grasp by pre-grasp, repeat
+//! by repeat); a shard takes every N-th; workers simulate in parallel and the
+//! writer stores trials in number order, so the same seed gives the same
+//! content whatever the number of jobs. An interrupted run resumes: complete
+//! files keep their trials, an incomplete one is set aside as `.partial`
+//! and its trials run again.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use handful_bridge::sim::{
+    GraspPlan, PileSnapshot, SensorProfile, SimConfig, SimWorld, Simulator, TrialStart,
+};
+use handful_core::hand::{JointLimits, RangeTally};
+use handful_core::msg::{
+    ArmState, CountEstimate, HandState, ObjectKind, SceneState, TrialEvent, HAND_JOINTS,
+};
+use handful_core::sink::MessageSink;
+
+use handful_recorder::format::{Compression, SessionInfo};
+use handful_recorder::reader::scan_file;
+use handful_recorder::writer::TrialLogWriter;
+
+pub use handful_bridge::sim::grid::{Grid, PreShape};
+
+/// One shard of N, numbered from 1.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: u32,
+    pub count: u32,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("shard {s:?}: write I/N with 1 <= I <= N, e.g. 2/4");
+        let (i, n) = s.split_once('/').ok_or_else(bad)?;
+        let (index, count): (u32, u32) =
+            (i.parse().map_err(|_| bad())?, n.parse().map_err(|_| bad())?);
+        if index == 0 || count == 0 || index > count {
+            return Err(bad());
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+impl Default for Shard {
+    fn default() -> Self {
+        Shard { index: 1, count: 1 }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct CollectRequest {
+    pub kind: ObjectKind,
+    pub count: usize,
+    pub out: PathBuf,
+    pub grid: Grid,
+    pub repeats: u32,
+    /// Trials grasping in each pile: a pile is dropped for every this many
+    /// trials of the run (1: a fresh pile per trial).
+    pub trials_per_pile: u32,
+    pub profile: String,
+    pub seed: u64,
+    pub jobs: usize,
+    pub shard: Shard,
+    /// Trials per file before the next one starts.
+    pub per_file: usize,
+    pub compression: Compression,
+    pub config: SimConfig,
+    /// Pre-grasps to run instead of the grid's (the paper's second pass,
+    /// from [`select_pre_grasps`]).
+    pub selected: Option<Vec<SelectedPreGrasp>>,
+}
+
+impl CollectRequest {
+    /// The command line's defaults: the paper's first pass (its grid, with
+    /// [`paper_repeats`] for the kind), a pile per
+    /// [`DEFAULT_TRIALS_PER_PILE`] trials, `ideal` sensors, seed 7, every
+    /// core, 500 trials per file, zstd, the default simulator, no
+    /// selection.
+    pub fn new(kind: ObjectKind, count: usize, out: PathBuf) -> Self {
+        CollectRequest {
+            kind,
+            count,
+            out,
+            grid: Grid::Paper,
+            repeats: paper_repeats(kind),
+            trials_per_pile: DEFAULT_TRIALS_PER_PILE,
+            profile: "ideal".into(),
+            seed: 7,
+            jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            shard: Shard::default(),
+            per_file: 500,
+            compression: Compression::Zstd,
+            config: SimConfig::default(),
+            selected: None,
+        }
+    }
+}
+
+/// The paper's repeats of each pre-grasp in its first pass: 10 for
+/// balls, 6 for cubes (foam cubes, the cubes' stand-in, as cubes).
+pub fn paper_repeats(kind: ObjectKind) -> u32 {
+    match kind {
+        ObjectKind::Ball => 10,
+        ObjectKind::Cube | ObjectKind::FoamCube => 6,
+    }
+}
+
+/// Trials per pile by default: every pile serves at most 10 trials, each of
+/// another pre-grasp (docs/datasets.md).
+pub const DEFAULT_TRIALS_PER_PILE: u32 = 10;
+
+/// How a run's trials share piles: trial `i` of `trials` grasps in pile
+/// `i % piles`, so consecutive trials (the repeats of one pre-grasp) are
+/// in different piles and a pile's trials are of different pre-grasps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PilePlan {
+    pub seed: u64,
+    pub piles: u64,
+}
+
+impl PilePlan {
+    pub fn new(seed: u64, trials: u64, trials_per_pile: u32) -> Self {
+        PilePlan {
+            seed,
+            piles: trials.div_ceil(trials_per_pile.max(1) as u64).max(1),
+        }
+    }
+
+    /// The pile trial `i` grasps in.
+    pub fn pile_of(&self, trial: u64) -> u64 {
+        trial % self.piles
+    }
+
+    /// The seed pile `p` is dropped from: a hash of the run's seed and
+    /// `p` (SplitMix64), so that no two (seed, pile) pairs share a pile.
+    pub fn drop_seed(&self, p: u64) -> u64 {
+        splitmix64(splitmix64(self.seed) ^ p)
+    }
+
+    /// Pile `p`'s name in the trial records (`handful.trial` key `pile`):
+    /// unique within a run and across seeds.
+    pub fn name(&self, p: u64) -> String {
+        format!("s{}-p{p}", self.seed)
+    }
+}
+
+/// SplitMix64's finaliser: a fixed 64-bit mix.
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// A pre-grasp chosen for its success rate in an earlier collection.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SelectedPreGrasp {
+    /// Spread, F1, F2, F3, degrees.
+    pub shape: PreShape,
+    pub trials: u64,
+    /// Trials that held one or more objects.
+    pub successes: u64,
+    pub success_rate: f64,
+}
+
+/// The paper's second pass: the `k` pre-grasps of an earlier collection
+/// (every trial log in `from`) that most often held one or more objects;
+/// ties go to the one with more trials, then to the smaller angles.
+pub fn select_pre_grasps(from: &Path, k: usize) -> Result<Vec<SelectedPreGrasp>, CollectError> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(from)
+        .map_err(io_err(from))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(CollectError::Bad(format!(
+            "{} holds no trial logs to select from",
+            from.display()
+        )));
+    }
+    // Keyed by hundredths of a degree: the angles went through radians.
+    let mut by_shape: BTreeMap<[i64; 4], (u64, u64)> = BTreeMap::new();
+    handful_recorder::dataset::read_trials(&files, Default::default(), &mut |row| {
+        let g = row.pre_grasp;
+        let key = [g.spread, g.fingers[0], g.fingers[1], g.fingers[2]]
+            .map(|a| (a.to_degrees() * 100.0).round() as i64);
+        let e = by_shape.entry(key).or_default();
+        e.0 += 1;
+        e.1 += (row.label > 0) as u64;
+    })
+    .map_err(|e| CollectError::Bad(e.to_string()))?;
+    let mut all: Vec<SelectedPreGrasp> = by_shape
+        .into_iter()
+        .map(|(key, (trials, successes))| SelectedPreGrasp {
+            shape: key.map(|v| v as f64 / 100.0),
+            trials,
+            successes,
+            success_rate: successes as f64 / trials as f64,
+        })
+        .collect();
+    all.sort_by(|a, b| {
+        b.success_rate
+            .total_cmp(&a.success_rate)
+            .then(b.trials.cmp(&a.trials))
+            .then(a.shape.partial_cmp(&b.shape).expect("finite"))
+    });
+    all.truncate(k);
+    Ok(all)
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FileEntry {
+    pub name: String,
+    pub trials: u64,
+}
+
+/// What a collection holds; `manifest.json` in the output directory.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub objects: ObjectKind,
+    pub pile_count: usize,
+    pub grid: Grid,
+    pub pre_grasps: usize,
+    pub repeats: u32,
+    /// Trials per pile and the piles the whole run (every shard) drops.
+    pub trials_per_pile: u32,
+    pub piles: u64,
+    pub profile: String,
+    pub seed: u64,
+    pub shard: Shard,
+    pub files: Vec<FileEntry>,
+    pub trials: u64,
+    /// Pre-grasps the simulator refused (the hand does not fit the bin),
+    /// counted once per repeat.
+    pub refused: u64,
+    /// Trials that held 0, 1, 2, 3 and >= 4 objects.
+    pub label_histogram: [u64; 5],
+    /// The simulated joints' true angles at each closed frame (before any
+    /// sensor profile) against the BH8-282's ranges, over the trials this
+    /// run simulated (not the resumed ones).
+    #[serde(default)]
+    pub closed_range: RangeTally,
+    /// Trials found already written (a resumed run).
+    pub resumed: u64,
+    /// The pre-grasps of a second pass, with their first-pass success.
+    pub selected: Option<Vec<SelectedPreGrasp>>,
+    pub wall_seconds: f64,
+    pub trials_per_second: f64,
+}
+
+impl fmt::Display for Manifest {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "collected {} trials of {} {}s ({} grid, {} pre-grasps x {} repeats on {} piles, shard {}/{}), {} refused, {} resumed",
+            self.trials,
+            self.pile_count,
+            self.objects.name(),
+            serde_json::to_value(self.grid).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
+            self.pre_grasps,
+            self.repeats,
+            self.piles,
+            self.shard.index,
+            self.shard.count,
+            self.refused,
+            self.resumed
+        )?;
+        writeln!(f, "  labels 0/1/2/3/4+: {:?}", self.label_histogram)?;
+        writeln!(f, "  closed frames: {}", self.closed_range)?;
+        writeln!(
+            f,
+            "  {} files; {:.1} trials/s over {:.1} s",
+            self.files.len(),
+            self.trials_per_second,
+            self.wall_seconds
+        )
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CollectError {
+    #[error(transparent)]
+    Sim(#[from] handful_bridge::sim::SimError),
+    #[error(transparent)]
+    Write(#[from] handful_recorder::writer::WriteError),
+    #[error("output directory {path}: {error}")]
+    Dir { path: String, error: std::io::Error },
+    #[error("bad request: {0}")]
+    Bad(String),
+}
+
+/// One trial's messages, buffered while it runs on a worker.
+#[derive(Default)]
+struct Buffered {
+    messages: Vec<Msg>,
+}
+
+enum Msg {
+    Hand(Box<HandState>),
+    Arm(ArmState),
+    Event(TrialEvent),
+    Scene(Box<SceneState>),
+}
+
+impl MessageSink for Buffered {
+    fn hand_state(&mut self, m: &HandState) {
+        self.messages.push(Msg::Hand(Box::new(*m)));
+    }
+    fn arm_state(&mut self, m: &ArmState) {
+        self.messages.push(Msg::Arm(*m));
+    }
+    fn trial_event(&mut self, m: &TrialEvent) {
+        self.messages.push(Msg::Event(*m));
+    }
+    fn count_estimate(&mut self, _m: &CountEstimate) {}
+    fn scene_state(&mut self, m: &SceneState) {
+        self.messages.push(Msg::Scene(Box::new(*m)));
+    }
+}
+
+impl Buffered {
+    /// Keeps the first and last scene only: scenes are for looking at, and
+    /// 150 objects at 21 Hz would be most of the file.
+    fn thin_scenes(&mut self) {
+        let scenes: Vec<usize> = (0..self.messages.len())
+            .filter(|&i| matches!(self.messages[i], Msg::Scene(_)))
+            .collect();
+        if scenes.len() <= 2 {
+            return;
+        }
+        let keep: BTreeSet<usize> = [scenes[0], *scenes.last().expect("non-empty")].into();
+        let mut i = 0;
+        self.messages.retain(|m| {
+            let k = !matches!(m, Msg::Scene(_)) || keep.contains(&i);
+            i += 1;
+            k
+        });
+    }
+}
+
+/// Simulated time between the starts of consecutive trials.
+const TRIAL_SPACING_NS: u64 = 10_000_000_000;
+
+fn file_name(shard: Shard, k: usize) -> String {
+    format!("trials-{}of{}-{k:04}.mcap", shard.index, shard.count)
+}
+
+fn io_err(path: &Path) -> impl Fn(std::io::Error) -> CollectError + '_ {
+    move |error| CollectError::Dir {
+        path: path.display().to_string(),
+        error,
+    }
+}
+
+/// One trial of a collection: pre-grasp `shape` on `pile`, its sensor seed
+/// `seed + i`, its clock starting at `i` trial spacings; None when the
+/// simulator refuses the pre-grasp (the hand does not fit the bin).
+fn run_one(
+    sim: &Simulator,
+    pile: &PileSnapshot,
+    shape: PreShape,
+    profile: &SensorProfile,
+    seed: u64,
+    i: u64,
+) -> Option<(Buffered, u32, [f64; HAND_JOINTS])> {
+    let plan = GraspPlan {
+        spread: shape[0].to_radians(),
+        fingers: [shape[1], shape[2], shape[3]].map(f64::to_radians),
+        x: sim.config.bin.origin[0],
+        y: sim.config.bin.origin[1],
+        yaw: 0.0,
+        depth: None,
+    };
+    let mut buf = Buffered::default();
+    let start = TrialStart::new(i, seed.wrapping_add(i), i * TRIAL_SPACING_NS);
+    let out = sim.run_trial(pile, &plan, profile, start, &mut buf).ok()?;
+    buf.thin_scenes();
+    Some((buf, out.label, out.joints_before_lift))
+}
+
+/// Runs (or resumes) a collection; `progress(done, total)` after each trial.
+pub fn collect(
+    req: &CollectRequest,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Manifest, CollectError> {
+    if req.jobs == 0 || req.repeats == 0 || req.per_file == 0 || req.trials_per_pile == 0 {
+        return Err(CollectError::Bad(
+            "jobs, repeats, trials per pile and per-file must be at least 1".into(),
+        ));
+    }
+    let profile = SensorProfile::by_name(&req.profile)?;
+    let cfg = req.config.with_pile(req.kind, req.count);
+    cfg.validate()?;
+    SimWorld::check_fits(&cfg.bin, &cfg.pile)?;
+    std::fs::create_dir_all(&req.out).map_err(io_err(&req.out))?;
+    let wall = Instant::now();
+
+    // What is already written.
+    let mut done: BTreeSet<u64> = BTreeSet::new();
+    let mut files: Vec<FileEntry> = Vec::new();
+    let mut hist = [0u64; 5];
+    let mut closed_range = RangeTally::default();
+    let limits = JointLimits::default();
+    let mut next_file = 0;
+    let prefix = format!("trials-{}of{}-", req.shard.index, req.shard.count);
+    let mut existing: Vec<PathBuf> = std::fs::read_dir(&req.out)
+        .map_err(io_err(&req.out))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension().is_some_and(|e| e == "mcap")
+                && p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with(&prefix))
+        })
+        .collect();
+    existing.sort();
+    for path in existing {
+        let name = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or_default()
+            .to_string();
+        let k: usize = name[prefix.len()..name.len() - 5].parse().unwrap_or(0);
+        next_file = next_file.max(k + 1);
+        match scan_file(&path, &mut |_| {}) {
+            Ok(scan) if scan.complete => {
+                for t in scan.trials.values() {
+                    done.insert(t.trial_id);
+                    if let Some(l) = t.label {
+                        hist[(l as usize).min(4)] += 1;
+                    }
+                }
+                files.push(FileEntry {
+                    name,
+                    trials: scan.trials.len() as u64,
+                });
+            }
+            _ => {
+                let aside = path.with_extension("mcap.partial");
+                tracing::warn!(
+                    "{} is incomplete: set aside as {}, its trials run again",
+                    path.display(),
+                    aside.display()
+                );
+                std::fs::rename(&path, &aside).map_err(io_err(&path))?;
+            }
+        }
+    }
+    let resumed = done.len() as u64;
+
+    let shapes: Vec<PreShape> = match &req.selected {
+        Some(sel) if sel.is_empty() => {
+            return Err(CollectError::Bad("no pre-grasps selected".into()))
+        }
+        Some(sel) => sel.iter().map(|s| s.shape).collect(),
+        None => req.grid.pre_shapes(),
+    };
+    let total = shapes.len() as u64 * req.repeats as u64;
+    let plan = PilePlan::new(req.seed, total, req.trials_per_pile);
+    // This shard's piles (whole piles: each is dropped on one machine), in
+    // pile order, each with its trials not yet written.
+    let groups: Vec<(u64, Vec<u64>)> = (0..plan.piles)
+        .filter(|p| p % req.shard.count as u64 == (req.shard.index - 1) as u64)
+        .map(|p| {
+            let trials = (p..total)
+                .step_by(plan.piles as usize)
+                .filter(|i| !done.contains(i))
+                .collect();
+            (p, trials)
+        })
+        .filter(|(_, trials): &(u64, Vec<u64>)| !trials.is_empty())
+        .collect();
+    let todo: usize = groups.iter().map(|(_, t)| t.len()).sum();
+    let sim = Simulator::new(cfg.clone());
+    let next = AtomicUsize::new(0);
+    let finished = AtomicUsize::new(0);
+    type Ran = Vec<(u64, Option<(Buffered, u32, [f64; HAND_JOINTS])>)>;
+    let (tx, rx) = mpsc::sync_channel::<(usize, Result<Ran, CollectError>)>(2 * req.jobs);
+    let mut refused = 0u64;
+    let mut written = 0u64;
+
+    std::thread::scope(|scope| -> Result<(), CollectError> {
+        for _ in 0..req.jobs {
+            let tx = tx.clone();
+            let (sim, cfg, shapes, groups, next, finished, profile) =
+                (&sim, &cfg, &shapes, &groups, &next, &finished, &profile);
+            scope.spawn(move || loop {
+                let n = next.fetch_add(1, Ordering::Relaxed);
+                let Some((p, trials)) = groups.get(n) else {
+                    break;
+                };
+                let ran = SimWorld::drop_pile(cfg.bin, cfg.pile, cfg.physics, plan.drop_seed(*p))
+                    .map_err(CollectError::from)
+                    .map(|(_, pile)| {
+                        trials
+                            .iter()
+                            .map(|&i| {
+                                let shape = shapes[(i / req.repeats as u64) as usize];
+                                let result = run_one(sim, &pile, shape, profile, req.seed, i);
+                                progress(finished.fetch_add(1, Ordering::Relaxed) + 1, todo);
+                                (i, result)
+                            })
+                            .collect::<Ran>()
+                    });
+                if tx.send((n, ran)).is_err() {
+                    break;
+                }
+            });
+        }
+        drop(tx);
+        // Store pile by pile in pile order, whatever order the workers
+        // finish in.
+        let mut pending: BTreeMap<usize, Result<Ran, CollectError>> = BTreeMap::new();
+        let mut want = 0usize;
+        let mut writer: Option<(TrialLogWriter<_>, String)> = None;
+        let mut in_file = 0usize;
+        let session =
+            SessionInfo::new("sim".parse().expect("valid"), &profile.name, Some(req.seed));
+        let robot = session.robot.clone();
+        for (n, r) in rx {
+            pending.insert(n, r);
+            while let Some(ran) = pending.remove(&want) {
+                let pile = plan.name(groups[want].0);
+                want += 1;
+                for (trial_id, r) in ran? {
+                    let Some((buf, label, closed_joints)) = r else {
+                        refused += 1;
+                        continue;
+                    };
+                    if writer.is_none() {
+                        let name = file_name(req.shard, next_file);
+                        next_file += 1;
+                        let w = TrialLogWriter::create(
+                            &req.out.join(&name),
+                            session.clone(),
+                            req.compression,
+                        )?;
+                        writer = Some((w, name));
+                        in_file = 0;
+                    }
+                    let (w, _) = writer.as_mut().expect("just opened");
+                    w.name_pile(&robot, trial_id, &pile);
+                    for m in &buf.messages {
+                        match m {
+                            Msg::Hand(m) => w.write(&robot, m.as_ref())?,
+                            Msg::Arm(m) => w.write(&robot, m)?,
+                            Msg::Event(m) => w.write_event(&robot, m)?,
+                            Msg::Scene(m) => w.write(&robot, m.as_ref())?,
+                        }
+                    }
+                    hist[(label as usize).min(4)] += 1;
+                    closed_range.add(&limits, &closed_joints);
+                    written += 1;
+                    in_file += 1;
+                    if in_file == req.per_file {
+                        let (w, name) = writer.take().expect("open");
+                        let stats = w.finish()?;
+                        files.push(FileEntry {
+                            name,
+                            trials: stats.trials,
+                        });
+                    }
+                }
+            }
+        }
+        if let Some((w, name)) = writer.take() {
+            let stats = w.finish()?;
+            files.push(FileEntry {
+                name,
+                trials: stats.trials,
+            });
+        }
+        Ok(())
+    })?;
+
+    files.sort_by(|a, b| a.name.cmp(&b.name));
+    let seconds = wall.elapsed().as_secs_f64();
+    let manifest = Manifest {
+        objects: req.kind,
+        pile_count: req.count,
+        grid: req.grid,
+        pre_grasps: shapes.len(),
+        repeats: req.repeats,
+        trials_per_pile: req.trials_per_pile,
+        piles: plan.piles,
+        profile: profile.name.clone(),
+        seed: req.seed,
+        shard: req.shard,
+        trials: resumed + written,
+        files,
+        refused,
+        label_histogram: hist,
+        closed_range,
+        resumed,
+        selected: req.selected.clone(),
+        wall_seconds: seconds,
+        trials_per_second: written as f64 / seconds.max(1e-9),
+    };
+    let path = req.out.join(if req.shard.count == 1 {
+        "manifest.json".to_string()
+    } else {
+        format!("manifest-{}of{}.json", req.shard.index, req.shard.count)
+    });
+    std::fs::write(
+        &path,
+        serde_json::to_string_pretty(&manifest).expect("serialises") + "\n",
+    )
+    .map_err(io_err(&path))?;
+    Ok(manifest)
+}
