@@ -1,0 +1,339 @@
+//! Trial logs offline: collecting, inspecting, recovering, exporting,
+//! training, evaluating, re-estimating.
+
+use super::*;
+
+#[derive(Args)]
+pub(super) struct CollectArgs {
+    #[command(flatten)]
+    sim: PileArgs,
+    /// Output directory (created; an existing run there is resumed).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// paper (7,260 pre-grasps, docs/datasets.md) or quick (9).
+    #[arg(long, value_parser = grid, default_value = "paper")]
+    grid: Grid,
+    /// Trials of each pre-grasp, each in another pile [default: the
+    /// paper's, 10 for balls, 6 for cubes and foam cubes].
+    #[arg(long)]
+    repeats: Option<u32>,
+    /// Trials grasping in each pile (1: a fresh pile per trial).
+    #[arg(long, default_value_t = handful_collect::DEFAULT_TRIALS_PER_PILE)]
+    trials_per_pile: u32,
+    /// Sensor profile: ideal or bh8-real.
+    #[arg(long, default_value = "ideal")]
+    profile: String,
+    #[arg(long, default_value_t = 7)]
+    seed: u64,
+    /// Worker threads (default: every core).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// This machine's part of the work, I/N.
+    #[arg(long, value_parser = shard, default_value = "1/1")]
+    shard: Shard,
+    /// Trials per file before the next file starts.
+    #[arg(long, default_value_t = 500)]
+    per_file: usize,
+    /// Chunk compression: zstd, lz4 or none.
+    #[arg(long, default_value = "zstd")]
+    compression: Compression,
+    /// The paper's second pass: collect on the K pre-grasps of the
+    /// collection in --from that most often held something.
+    #[arg(long, value_name = "K", requires = "from")]
+    select: Option<usize>,
+    /// The earlier collection --select chooses from.
+    #[arg(long, value_name = "DIR", requires = "select")]
+    from: Option<PathBuf>,
+    /// Print the manifest as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub(super) struct RecoverArgs {
+    /// The damaged trial log.
+    input: PathBuf,
+    /// Where to write the recovered one.
+    output: PathBuf,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub(super) struct InspectArgs {
+    /// MCAP trial logs.
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+    /// Print JSON (a list, one report per file).
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub(super) struct ExportArgs {
+    /// Object kind of the trials: ball, cube or foam-cube.
+    #[arg(long)]
+    objects: ObjectKind,
+    /// Trial logs (.mcap files, or directories of them).
+    #[arg(long, num_args = 1.., required = true)]
+    data: Vec<PathBuf>,
+    /// The CSV file to write.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+pub(super) struct TrainArgs {
+    /// Object kind the model is for: ball, cube or foam-cube.
+    #[arg(long)]
+    objects: ObjectKind,
+    /// Trial logs (.mcap files, or directories of them).
+    #[arg(long, num_args = 1.., required = true)]
+    data: Vec<PathBuf>,
+    /// The model directory to write (must not hold a model yet).
+    #[arg(long)]
+    out: PathBuf,
+    /// Epochs of each classifier (the paper: 3000).
+    #[arg(long, default_value_t = 3000)]
+    epochs: usize,
+    /// Epochs of each autoencoder (default: --epochs).
+    #[arg(long)]
+    autoencoder_epochs: Option<usize>,
+    /// Keep each network's weights from the epoch that scored best on the
+    /// validation split (classifiers: the RMSE of their class; regressor,
+    /// autoencoders: MSE), not the last epoch's (the paper's).
+    #[arg(long)]
+    keep_best: bool,
+    /// Fine-tune this model (transfer learning; split 40/10/50).
+    #[arg(long)]
+    from: Option<PathBuf>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, default_value_t = 500)]
+    batch: usize,
+    /// Ball diameter or cube edge for the volume bound, m (default: the
+    /// kind's nominal size).
+    #[arg(long)]
+    object_size: Option<f64>,
+    /// Print the test split's evaluation as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub(super) struct EvaluateArgs {
+    /// The model directory.
+    #[arg(long)]
+    model: PathBuf,
+    /// Trial logs (.mcap files, or directories of them).
+    #[arg(long, num_args = 1.., required = true)]
+    data: Vec<PathBuf>,
+    /// Which trials: all, or one split of the model's own split.
+    #[arg(long, default_value = "all")]
+    split: EvalSplit,
+    /// Write report.md and confusion matrices (PNG) here.
+    #[arg(long)]
+    report: Option<PathBuf>,
+    /// Score trials from piles the model trained or validated on (refused
+    /// otherwise: such a score is not held out).
+    #[arg(long)]
+    allow_overlap: bool,
+    /// Print exactly one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub(super) struct ReestimateArgs {
+    /// A trained model directory.
+    #[arg(long)]
+    model: PathBuf,
+    /// Trial logs to replay.
+    #[arg(required = true)]
+    inputs: Vec<PathBuf>,
+    /// Where the copies (and the report) go.
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, default_value = handful_estimator::live::DEFAULT_METHODS)]
+    methods: String,
+    /// Also write report.md and report.json into --out.
+    #[arg(long)]
+    report: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+pub(super) fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {
+    let defaults = CollectRequest::new(a.sim.objects, a.sim.count, a.out);
+    let req = CollectRequest {
+        grid: a.grid,
+        repeats: a.repeats.unwrap_or(defaults.repeats),
+        trials_per_pile: a.trials_per_pile,
+        profile: a.profile,
+        seed: a.seed,
+        jobs: a.jobs.unwrap_or(defaults.jobs),
+        shard: a.shard,
+        per_file: a.per_file,
+        compression: a.compression,
+        config: sim_config(&a.sim.sim_config)?,
+        selected: match (a.select, &a.from) {
+            (Some(k), Some(from)) => Some(select_pre_grasps(from, k)?),
+            _ => None,
+        },
+        ..defaults
+    };
+    let bar = indicatif::ProgressBar::new(0);
+    if a.json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let manifest = collect(&req, &|done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    print(&manifest, a.json)
+}
+
+pub(super) fn cmd_recover(a: RecoverArgs) -> anyhow::Result<()> {
+    print(&recover(&a.input, &a.output)?, a.json)
+}
+
+pub(super) fn cmd_inspect(a: InspectArgs) -> anyhow::Result<()> {
+    let mut reports = Vec::new();
+    for f in &a.files {
+        reports.push(inspect_file(f)?);
+    }
+    if a.json {
+        out(&(serde_json::to_string_pretty(&reports)? + "\n"))
+    } else {
+        let text: Vec<String> = reports.iter().map(|r| r.to_string()).collect();
+        out(&text.join("\n"))
+    }
+}
+
+pub(super) fn cmd_export(a: ExportArgs) -> anyhow::Result<()> {
+    use handful_estimator::samples::{load_samples, write_csv};
+    let loaded = load_samples(&a.data, a.objects, &mut |_, _, _| {})?;
+    let volume = handful_estimator::volume::VolumeBound::new(
+        a.objects,
+        a.objects.volume_of(a.objects.nominal_size()),
+    );
+    write_csv(
+        &a.out,
+        &loaded.samples,
+        handful_recorder::dataset::SplitFractions::SIM,
+        &volume,
+    )?;
+    out(&format!(
+        "{} trials written to {}\n",
+        loaded.samples.len(),
+        a.out.display()
+    ))
+}
+
+pub(super) fn cmd_train(a: TrainArgs) -> anyhow::Result<()> {
+    let mut req = TrainRequest::new(a.objects, a.data, a.out);
+    req.epochs = a.epochs;
+    req.autoencoder_epochs = a.autoencoder_epochs.unwrap_or(a.epochs);
+    req.keep_best = a.keep_best;
+    req.from = a.from;
+    req.seed = a.seed;
+    req.batch = a.batch;
+    req.object_size = a.object_size;
+    req.command = std::env::args().collect::<Vec<_>>().join(" ");
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{msg:28} {wide_bar} {pos}/{len} {eta}")
+            .expect("template"),
+    );
+    if a.json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    // The ensemble's six parts train two at a time: the bar counts
+    // their epochs together; the trees' rounds show in the message.
+    let ensemble_epochs = 3 * (req.autoencoder_epochs + req.epochs) as u64;
+    let trained = train(&req, &|p| match p {
+        Progress::Reading { file, files, path } => {
+            bar.set_length(files as u64);
+            bar.set_position(file as u64);
+            bar.set_message(format!("reading {}", path.display()));
+        }
+        Progress::Epoch {
+            part, epoch, loss, ..
+        } if part.starts_with("closing") => {
+            bar.set_message(format!("{part} round {epoch} {loss:.4}"));
+        }
+        Progress::Epoch { part, loss, .. } => {
+            if bar.length() != Some(ensemble_epochs) {
+                bar.set_length(ensemble_epochs);
+                bar.set_position(0);
+            }
+            bar.inc(1);
+            bar.set_message(format!("{part} {loss:.4}"));
+        }
+    })?;
+    bar.finish_and_clear();
+    let card = &trained.model.card;
+    if a.json {
+        return out(&(serde_json::to_string(&card.metrics)? + "\n"));
+    }
+    let mut text = format!(
+        "model {} written: {} trials ({} train, {} validation, {} test), {:.0} s\n",
+        req.out.display(),
+        card.training.trials.train + card.training.trials.validation + card.training.trials.test,
+        card.training.trials.train,
+        card.training.trials.validation,
+        card.training.trials.test,
+        card.training.wall_seconds
+    );
+    if let Some(line) = card.training.best_epochs_line() {
+        text += &format!("{line}\n");
+    }
+    if let Some(ev) = &trained.test {
+        text += &format!("\ntest split:\n{}", ev.markdown());
+    }
+    out(&text)
+}
+
+pub(super) fn cmd_evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
+    let (ev, _) =
+        handful_estimator::evaluate::evaluate_model(&a.model, &a.data, a.split, a.allow_overlap)?;
+    if let Some(dir) = &a.report {
+        handful_estimator::evaluate::write_evaluation_report(&a.model, dir, &ev)?;
+    }
+    if a.json {
+        out(&(serde_json::to_string(&ev.to_json())? + "\n"))
+    } else {
+        out(&ev.markdown())
+    }
+}
+
+pub(super) fn cmd_reestimate(a: ReestimateArgs) -> anyhow::Result<()> {
+    let methods = handful_estimator::live::parse_methods(&a.methods)
+        .map_err(|e| anyhow::anyhow!("--methods {}: {e}", a.methods))?;
+    let model = handful_estimator::serve::load_model(&a.model)?;
+    let bar = indicatif::ProgressBar::new(a.inputs.len() as u64);
+    if a.json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let report = handful_estimator::reestimate::reestimate(
+        &model,
+        &a.inputs,
+        &a.out,
+        &methods,
+        &mut |i, _, p| {
+            bar.set_position(i as u64);
+            bar.set_message(p.display().to_string());
+        },
+    )?;
+    bar.finish_and_clear();
+    if a.report {
+        std::fs::write(a.out.join("report.md"), report.markdown())?;
+        std::fs::write(
+            a.out.join("report.json"),
+            serde_json::to_string_pretty(&report)? + "\n",
+        )?;
+    }
+    print(&report, a.json)
+}
