@@ -72,7 +72,7 @@ fn every_shipped_model_reproduces_its_check() {
             "--repeats",
             "3",
             "--seed",
-            "7",
+            "3",
             "--profile",
             profile,
             "--out",

@@ -434,12 +434,17 @@ impl Evaluation {
         for m in METHODS {
             if let Some(s) = self.methods.get(m) {
                 out += &format!(
-                    "| {m} | {} | {} | {} | {} | {} | **{}**{} | {}{} | {} |\n",
+                    "| {m} | {}{} | {}{} | {}{} | {}{} | {}{} | **{}**{} | {}{} | {} |\n",
                     f(s.rmse_by_class[0]),
+                    ci(s.ci95.rmse_by_class[0]),
                     f(s.rmse_by_class[1]),
+                    ci(s.ci95.rmse_by_class[1]),
                     f(s.rmse_by_class[2]),
+                    ci(s.ci95.rmse_by_class[2]),
                     f(s.rmse_by_class[3]),
+                    ci(s.ci95.rmse_by_class[3]),
                     f(s.rmse_by_class[4]),
+                    ci(s.ci95.rmse_by_class[4]),
                     f(s.rmse),
                     ci(s.ci95.rmse),
                     pct(s.accuracy),

@@ -180,4 +180,12 @@ fn probabilistic_methods_are_scored_for_calibration_with_intervals_in_the_json()
         md.contains("10 trials from 10 piles") && md.contains("Brier"),
         "{md}"
     );
+    // In the report every RMSE that was scored carries its interval: the
+    // two classes that occur, the overall one, and the accuracy.
+    let row = md
+        .lines()
+        .find(|l| l.starts_with("| ensemble |"))
+        .expect("an ensemble row");
+    assert_eq!(row.matches('[').count(), 4, "{row}");
+    assert_eq!(row.matches("n/a").count(), 3, "{row}");
 }
