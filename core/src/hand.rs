@@ -226,6 +226,72 @@ impl JointLimits {
     }
 }
 
+/// A convex hull as vertices and triangles: the grasp volume's shape, the
+/// hull of the fingers' M, D and P points ([`HandModel::grasp_points`]).
+/// One definition for the volume bound (its volume) and the viewer (its
+/// mesh).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Hull {
+    /// The points' centroid; `centred` are the vertices relative to it.
+    pub centre: [f64; 3],
+    pub centred: Vec<[f64; 3]>,
+    /// Vertex indices, counter-clockwise seen from outside.
+    pub triangles: Vec<[u32; 3]>,
+}
+
+impl Hull {
+    /// The hull of `points`; None for fewer than 4 points or a set the
+    /// hull cannot be built for (all on a plane or a line).
+    pub fn of(points: &[[f64; 3]]) -> Option<Hull> {
+        if points.len() < 4 {
+            return None;
+        }
+        // Centred: parry builds the hull in f32.
+        let n = points.len() as f64;
+        let centre: [f64; 3] =
+            std::array::from_fn(|k| points.iter().map(|p| p[k]).sum::<f64>() / n);
+        let pts: Vec<parry3d::math::Vector> = points
+            .iter()
+            .map(|p| {
+                parry3d::math::Vector::new(
+                    (p[0] - centre[0]) as f32,
+                    (p[1] - centre[1]) as f32,
+                    (p[2] - centre[2]) as f32,
+                )
+            })
+            .collect();
+        // parry panics on degenerate sets rather than returning an error.
+        let (vertices, triangles) =
+            std::panic::catch_unwind(|| parry3d::transformation::convex_hull(&pts)).ok()?;
+        Some(Hull {
+            centre,
+            centred: vertices
+                .iter()
+                .map(|v| [v.x as f64, v.y as f64, v.z as f64])
+                .collect(),
+            triangles,
+        })
+    }
+
+    /// The enclosed volume, m^3 (0 for a flat hull).
+    pub fn volume(&self) -> f64 {
+        // Signed tetrahedra from the centroid, which is inside.
+        let v = |i: u32| Vector3::from(self.centred[i as usize]);
+        self.triangles
+            .iter()
+            .map(|t| v(t[0]).dot(&v(t[1]).cross(&v(t[2]))) / 6.0)
+            .sum::<f64>()
+            .abs()
+    }
+
+    /// The vertices where the points were.
+    pub fn vertices(&self) -> impl Iterator<Item = [f64; 3]> + '_ {
+        self.centred
+            .iter()
+            .map(|v| std::array::from_fn(|k| v[k] + self.centre[k]))
+    }
+}
+
 /// Frames of joint readings counted by how far their furthest reading lies
 /// outside its range: how well a hand (simulated or real) keeps its stops.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]

@@ -18,38 +18,9 @@ pub fn max_packing_density(kind: ObjectKind) -> f64 {
 }
 
 /// Volume of the convex hull of `points`, m^3 (0 for fewer than 4 points
-/// or a flat set).
+/// or a flat set): [`handful_core::hand::Hull`]'s.
 pub fn hull_volume(points: &[[f64; 3]]) -> f64 {
-    if points.len() < 4 {
-        return 0.0;
-    }
-    // Centre the points: the hull is computed in f32.
-    let c: [f64; 3] =
-        std::array::from_fn(|k| points.iter().map(|p| p[k]).sum::<f64>() / points.len() as f64);
-    let pts: Vec<parry3d::math::Vector> = points
-        .iter()
-        .map(|p| {
-            parry3d::math::Vector::new(
-                (p[0] - c[0]) as f32,
-                (p[1] - c[1]) as f32,
-                (p[2] - c[2]) as f32,
-            )
-        })
-        .collect();
-    let hull = std::panic::catch_unwind(|| parry3d::transformation::convex_hull(&pts));
-    let Ok((vertices, triangles)) = hull else {
-        return 0.0;
-    };
-    // Signed tetrahedra from the origin (inside the hull: the centroid).
-    let v = |i: u32| {
-        let p = vertices[i as usize];
-        nalgebra::Vector3::new(p.x as f64, p.y as f64, p.z as f64)
-    };
-    triangles
-        .iter()
-        .map(|t| v(t[0]).dot(&v(t[1]).cross(&v(t[2]))) / 6.0)
-        .sum::<f64>()
-        .abs()
+    handful_core::hand::Hull::of(points).map_or(0.0, |h| h.volume())
 }
 
 #[derive(Clone, Debug, PartialEq)]

@@ -571,13 +571,13 @@ const ARM_LINKS: usize = 6;
 /// The grasp volume's hull in the hand frame: vertices and triangles
 /// (empty when the points are flat).
 fn hull(points: &[Point3<f64>; 9]) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
-    let pts: Vec<parry3d::math::Vector> = points
-        .iter()
-        .map(|p| parry3d::math::Vector::new(p.x as f32, p.y as f32, p.z as f32))
-        .collect();
-    match std::panic::catch_unwind(|| parry3d::transformation::convex_hull(&pts)) {
-        Ok((v, t)) => (v.iter().map(|p| [p.x, p.y, p.z]).collect(), t),
-        Err(_) => (Vec::new(), Vec::new()),
+    let pts: Vec<[f64; 3]> = points.iter().map(|p| [p.x, p.y, p.z]).collect();
+    match handful_core::hand::Hull::of(&pts) {
+        Some(h) => (
+            h.vertices().map(|v| v.map(|c| c as f32)).collect(),
+            h.triangles,
+        ),
+        None => (Vec::new(), Vec::new()),
     }
 }
 

@@ -264,3 +264,38 @@ fn a_tally_counts_frames_by_their_furthest_joint_outside_its_range() {
     t.add(&lim, &j);
     assert_eq!(t.worst_deg, f64::INFINITY);
 }
+
+#[test]
+fn the_hull_of_a_box_far_from_the_origin_has_its_volume_and_its_corners() {
+    // 2 x 3 x 4 cm, a metre away: centred before parry's f32 hull.
+    let o = [1.0, -0.5, 0.8];
+    let mut pts: Vec<[f64; 3]> = (0..8)
+        .map(|i| {
+            [
+                o[0] + 0.02 * (i & 1) as f64,
+                o[1] + 0.03 * ((i >> 1) & 1) as f64,
+                o[2] + 0.04 * ((i >> 2) & 1) as f64,
+            ]
+        })
+        .collect();
+    pts.push([o[0] + 0.01, o[1] + 0.015, o[2] + 0.02]); // inside
+    let h = Hull::of(&pts).unwrap();
+    assert!(
+        (h.volume() - 0.02 * 0.03 * 0.04).abs() < 1e-9,
+        "{}",
+        h.volume()
+    );
+    assert_eq!(h.vertices().count(), 8);
+    for v in h.vertices() {
+        assert!(
+            pts[..8]
+                .iter()
+                .any(|p| (0..3).all(|k| (p[k] - v[k]).abs() < 1e-6)),
+            "{v:?}"
+        );
+    }
+    // Too few points, or all on a plane: no hull, or one without volume.
+    assert!(Hull::of(&pts[..3]).is_none());
+    let flat: Vec<[f64; 3]> = pts[..4].to_vec();
+    assert!(Hull::of(&flat).map_or(0.0, |h| h.volume()) < 1e-12);
+}
