@@ -17,18 +17,13 @@ use handful_estimator::samples::load_samples;
 use handful_estimator::train::{train, TrainRequest};
 use handful_recorder::{scan_file, Compression, Record, TrialLogWriter};
 
-/// The methods that decide before the lift (all but the after-lift force
-/// line).
-const PRE_LIFT: [&str; 8] = [
-    "force_before",
-    "volume",
-    "naive",
-    "encoder",
-    "encoder_regression",
-    "ensemble",
-    "ensemble_mean",
-    "closing",
-];
+/// The methods that decide before the lift: every scored one but the
+/// after-lift force line.
+fn pre_lift() -> impl Iterator<Item = &'static str> {
+    handful_estimator::evaluate::METHODS
+        .into_iter()
+        .filter(|m| *m != "force_after")
+}
 
 /// A copy of `input` in which everything after each trial's `closed`
 /// event is changed: hand and arm states altered, labels raised by 3,
@@ -160,7 +155,7 @@ fn nothing_after_the_close_changes_a_pre_lift_decision() {
         // The copy is really altered: other labels, other after-lift frames.
         assert_eq!(sy.label, sx.label + 3);
         assert_ne!(sx.after, sy.after);
-        for m in PRE_LIFT {
+        for m in pre_lift() {
             let (e, f) = (&x.estimates[m], &y.estimates[m]);
             assert_eq!(
                 (e.count, e.expected.to_bits(), e.probs.map(f64::to_bits)),
