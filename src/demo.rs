@@ -15,10 +15,10 @@ use serde::Serialize;
 use handful_bus::ipc::IpcNode;
 use handful_bus::launch::{self, LaunchFile, ProcessSpec};
 use handful_bus::BusArgs;
-use handful_core::msg::{CountEstimate, Method, ObjectKind, TrialEvent, TrialPhase};
+use handful_core::msg::{AnyMessage, CountEstimate, Method, ObjectKind, TrialEvent, TrialPhase};
 use handful_core::report::percentile;
 use handful_estimator::evaluate::{point, score_points};
-use handful_recorder::reader::{scan_file, Record};
+use handful_recorder::reader::scan_file;
 use handful_viewer::paint::snake;
 
 /// The methods the demo's estimator runs, in table order.
@@ -291,11 +291,11 @@ pub fn summarise(parts: &[PathBuf]) -> Result<(Vec<TrialSummary>, Vec<f64>), Dem
     let mut latencies = Vec::new();
     let mut records: BTreeMap<u64, handful_recorder::TrialRecord> = BTreeMap::new();
     for part in parts {
-        let scan = scan_file(part, &mut |r| match r {
-            Record::Event(_, e) if e.phase == TrialPhase::Start => {
+        let scan = scan_file(part, &mut |r| match r.msg {
+            AnyMessage::Event(e) if e.phase == TrialPhase::Start => {
                 starts.insert(e.trial_id, e);
             }
-            Record::Estimate(_, c) => {
+            AnyMessage::Estimate(c) => {
                 latencies.push(c.latency_ns as f64 / 1e3);
                 if c.decision && c.valid {
                     // The last decision of a trial is the one lifted on (a

@@ -212,7 +212,7 @@ fn only_the_robot_identity_publishes_sensor_topics_over_mutual_tls() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    std::thread::sleep(Duration::from_secs(1));
+    rec.wait_line(&["trial recorded", "trial=0", "label=Some(2)"]);
     let report = finish(rec);
     finish(robot_gw);
     finish(router);

@@ -41,7 +41,7 @@ fn record_run(host: &str, robot: &str, file: &std::path::Path, pucks: bool) {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    rec.wait_trial("trial recorded", 0);
     finish(rec);
 }
 

@@ -4,7 +4,7 @@
 //! Python mcap reader; SIGINT finishes the file cleanly.
 
 mod common;
-use common::{free_port, handful, signal, start_ready, tmp, Guard};
+use common::{free_port, handful, signal, start_ready, tmp, Guard, Log};
 
 use std::process::{Command, Stdio};
 
@@ -14,14 +14,17 @@ fn robot(name: &str) -> String {
 
 /// Starts `handful args`, its log discarded, killed if the test fails.
 fn spawn(args: &[&str], stdout: Stdio) -> Guard {
-    Guard(Some(
-        Command::new(env!("CARGO_BIN_EXE_handful"))
-            .args(args)
-            .stdout(stdout)
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    ))
+    Guard(
+        Some(
+            Command::new(env!("CARGO_BIN_EXE_handful"))
+                .args(args)
+                .stdout(stdout)
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        ),
+        Log::default(),
+    )
 }
 
 /// Starts `handful record` and waits until it has subscribed.
@@ -47,20 +50,29 @@ fn bridge_to_recorder_over_iceoryx2_loses_nothing_and_sigint_finishes_the_file()
         "--json",
     ]);
     // echo and hz listen too.
-    let spawn = |args: &[&str]| spawn(args, Stdio::piped());
-    let mut echo = spawn(&["echo", "hand/state", "--robot", &r, "-n", "5", "--json"]);
-    let mut hz = spawn(&[
-        "hz",
-        "arm/state",
-        "--robot",
-        &r,
-        "--window",
-        "3",
-        "--windows",
-        "1",
-        "--json",
-    ]);
-    std::thread::sleep(std::time::Duration::from_millis(500));
+    let listen = |args: &[&str], ready: &str| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_handful"));
+        cmd.args(args);
+        start_ready(cmd, Some(ready))
+    };
+    let mut echo = listen(
+        &["echo", "hand/state", "--robot", &r, "-n", "5", "--json"],
+        "echoing",
+    );
+    let mut hz = listen(
+        &[
+            "hz",
+            "arm/state",
+            "--robot",
+            &r,
+            "--window",
+            "3",
+            "--windows",
+            "1",
+            "--json",
+        ],
+        "measuring",
+    );
     let out = handful(&[
         "bridge", "sim", "--robot", &r, "--trials", "2", "--rate", "max", "--count", "60",
         "--seed", "3",
@@ -100,7 +112,7 @@ fn bridge_to_recorder_over_iceoryx2_loses_nothing_and_sigint_finishes_the_file()
     );
 
     // SIGINT: the recorder drains, finishes and reports.
-    std::thread::sleep(std::time::Duration::from_millis(500));
+    rec.wait_line(&["trial recorded", "trial=1", "label=Some(4)"]);
     let rec = rec.0.take().unwrap();
     signal(rec.id(), 2);
     let done = rec.wait_with_output().unwrap();
@@ -167,18 +179,16 @@ fn ps_lists_live_processes_and_drops_a_killed_one() {
     let port = free_port();
     let meet = format!("tcp/127.0.0.1:{port}");
     // The gateway listens; the recorder and ps connect to it.
-    let _gateway = spawn(
-        &[
-            "gateway",
-            "--robot",
-            &r,
-            "-l",
-            &meet,
-            "--no-multicast-scouting",
-        ],
-        Stdio::null(),
-    );
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    let mut gateway = Command::new(env!("CARGO_BIN_EXE_handful"));
+    gateway.args([
+        "gateway",
+        "--robot",
+        &r,
+        "-l",
+        &meet,
+        "--no-multicast-scouting",
+    ]);
+    let _gateway = start_ready(gateway, Some("gateway up"));
     let file = dir.join("ps.mcap");
     let mut rec = start_recorder(&[
         "record",
@@ -567,7 +577,7 @@ fn per_trial_split_writes_one_complete_file_per_trial() {
     let published = serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["messages"]
         .as_u64()
         .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    rec.wait_trial("trial recorded", 1);
     let rec = rec.0.take().unwrap();
     signal(rec.id(), 15);
     let done = rec.wait_with_output().unwrap();
@@ -605,7 +615,7 @@ fn a_recorder_killed_outright_leaves_a_file_that_recovers() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    rec.wait_trial("trial recorded", 2);
     let rec = rec.0.take().unwrap();
     signal(rec.id(), 9);
     let _ = rec.wait_with_output();

@@ -225,27 +225,11 @@ fn a_resumed_recorder_fills_in_the_trials_that_ended_while_it_was_down() {
         Some("recording"),
     );
     finish(first);
-    let mut echo = handful_on(
-        &host,
-        &bus(&["echo", "trial/event", "--json"], false)
-            .iter()
-            .map(String::as_str)
-            .collect::<Vec<_>>(),
-    )
-    .stdout(Stdio::piped())
-    .stderr(Stdio::null())
-    .spawn()
-    .unwrap();
-    let lines: Arc<Mutex<Vec<String>>> = Arc::default();
-    {
-        let (lines, stdout) = (lines.clone(), echo.stdout.take().unwrap());
-        std::thread::spawn(move || {
-            for l in BufReader::new(stdout).lines().map_while(Result::ok) {
-                lines.lock().unwrap().push(l);
-            }
-        });
-    }
-    std::thread::sleep(Duration::from_secs(1));
+    let mut echo = run(
+        refs(&bus(&["echo", "trial/event", "--json"], false)),
+        Some("echoing"),
+    );
+    let lines = Log::of(echo.0.as_mut().unwrap().stdout.take().unwrap());
     // Trials run with no recorder up ...
     let bridge = run(
         refs(&bus(
@@ -256,14 +240,12 @@ fn a_resumed_recorder_fills_in_the_trials_that_ended_while_it_was_down() {
         )),
         Some("bridge sim publishing"),
     );
-    let start = Instant::now();
-    while ends(&lines.lock().unwrap()).len() < 2 {
-        assert!(start.elapsed() < Duration::from_secs(60), "no trials end");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    lines.wait_until("of two trials' ends", Duration::from_secs(60), |all| {
+        ends(all).len() >= 2
+    });
     // An operator labels the first of them, with no recorder up: the
     // bridge keeps it in its history.
-    let relabelled = *ends(&lines.lock().unwrap()).keys().next().unwrap();
+    let relabelled = *ends(&lines.lines()).keys().next().unwrap();
     let label = handful_on(
         &host,
         &bus(
@@ -281,9 +263,9 @@ fn a_resumed_recorder_fills_in_the_trials_that_ended_while_it_was_down() {
         "{}",
         String::from_utf8_lossy(&label.stderr)
     );
-    std::thread::sleep(Duration::from_millis(300));
+    bridge.wait_line(&["operator's label noted", &format!("trial={relabelled}")]);
     // ... then a recorder resumes: it writes the next part, with the
-    // records of the trials it missed.
+    // records of the trials it missed (before it says it is recording).
     let rec = run(
         refs(&bus(
             &[
@@ -297,13 +279,11 @@ fn a_resumed_recorder_fills_in_the_trials_that_ended_while_it_was_down() {
         )),
         Some("recording"),
     );
-    std::thread::sleep(Duration::from_millis(500));
     let report = finish(rec);
     let _ = finish_output(bridge);
-    signal(echo.id(), 2);
-    let _ = echo.wait();
+    let _ = finish_output(echo);
     finish(gw);
-    let missed = ends(&lines.lock().unwrap());
+    let missed = ends(&lines.lines());
     assert!(
         report["trials_filled_in"].as_u64().unwrap() >= 2,
         "{report}"

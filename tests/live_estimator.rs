@@ -11,7 +11,6 @@ use common::{
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
-use std::time::Duration;
 
 fn model(name: &str) -> String {
     format!("{}/models/{name}", env!("CARGO_MANIFEST_DIR"))
@@ -146,14 +145,16 @@ fn live_against_offline(name: &str, estimator_flags: &[&str]) {
     args.extend(estimator_flags);
     let est = start(&host, &args, "estimating");
     let pid = est.0.as_ref().unwrap().id();
-    // A reload in the middle of the run.
+    // A reload in the middle of the run: once trial 0 is decided.
+    let log = est.1.clone();
     let reloader = std::thread::spawn(move || {
-        std::thread::sleep(Duration::from_millis(700));
+        log.wait_line(&["decision published", "trial=0"]);
         signal(pid, 1);
     });
     let b = bridge(&host, &robot, "3", "max");
     reloader.join().unwrap();
-    std::thread::sleep(Duration::from_secs(2));
+    est.wait_line(&["model reloaded"]);
+    est.wait_trial("decision published", 2);
     let report = finish(est);
     let recorded = finish(rec);
     assert_eq!(report["reloads"], 1, "{report}");
@@ -274,13 +275,14 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
     let mut first = start(&host, &as_str(&est_args(&[])), "estimating");
     let (h, r) = (host.clone(), robot.clone());
     let bridge_run = std::thread::spawn(move || bridge(&h, &r, "4", "realtime"));
-    std::thread::sleep(Duration::from_millis(600));
+    // Killed once it decided trial 0, before that trial's lift.
+    first.wait_trial("decision published", 0);
     let mut c = first.take();
     c.kill().unwrap();
     c.wait().unwrap();
     let second = start(&host, &as_str(&est_args(&[])), "estimating");
     let b = bridge_run.join().unwrap();
-    std::thread::sleep(Duration::from_secs(1));
+    second.wait_trial("decision published", 3);
     let resumed = finish(second);
     assert!(
         resumed["estimated_frames"].as_u64().unwrap() > 100,
@@ -297,7 +299,7 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
         "estimating",
     );
     let b2 = bridge(&host, &robot, "2", "max");
-    std::thread::sleep(Duration::from_millis(500));
+    slow.wait_trial("decision published", 1);
     let slow = finish(slow);
     assert!(
         slow["dropped"].as_u64().unwrap() > 0,
@@ -319,7 +321,7 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
         "estimating",
     );
     let b3 = bridge(&host, &robot, "2", "max");
-    std::thread::sleep(Duration::from_millis(500));
+    slow_polling.wait_trial("decision published", 1);
     let slow_polling = finish(slow_polling);
     let recorded = finish(rec);
     assert!(

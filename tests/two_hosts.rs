@@ -7,7 +7,9 @@
 //! stores. Needs root for `ip netns` (CI runs as root).
 
 mod common;
-use common::{finish, free_port, handful, handful_on, python, signal, start_ready, tmp, Guard};
+use common::{
+    finish, free_port, handful, handful_on, python, signal, start_ready, tmp, Guard, Log,
+};
 
 use handful_bench::process::NamespacePair;
 use std::io::{BufRead, BufReader, Read};
@@ -228,8 +230,9 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
             "--no-multicast-scouting",
             "--json",
         ],
-        None,
+        Some("echoing"),
     );
+    let echoed = Log::of(echo.0.as_mut().unwrap().stdout.take().unwrap());
     // A sees B's recorder: B's declarations have crossed the link.
     wait_for_roles(a, &host_a, &at_a, &robot, &["gateway", "recorder", "echo"]);
 
@@ -261,12 +264,14 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
     // back to the bridge's host.
     label_in(b, &host_b, &robot, 1, 3, local_b);
 
-    // Wait for the recorder to have everything, then stop all cleanly.
-    std::thread::sleep(Duration::from_secs(1));
+    // Wait for the recorder to have everything and the label to be back
+    // on A, then stop all cleanly.
+    rec.wait_line(&["trial recorded", "trial=1", "label=Some(3)"]);
+    echoed.wait_line(&["\"phase\":\"label\""]);
     let report = finish(rec);
     let echo_child = echo.take();
     signal(echo_child.id(), 2);
-    let echoed = echo_child.wait_with_output().unwrap();
+    assert!(echo_child.wait_with_output().unwrap().status.success());
     let (counts_a, counts_b) = (finish(gw_a), finish(gw_b));
 
     // Everything published on A is recorded on B once, in order, plus the label.
@@ -285,9 +290,9 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
 
     // On A: the bridge's own events (from iceoryx2) and the label from B,
     // exactly once.
-    let events: Vec<serde_json::Value> = String::from_utf8(echoed.stdout)
-        .unwrap()
+    let events: Vec<serde_json::Value> = echoed
         .lines()
+        .iter()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     let labels: Vec<_> = events
@@ -386,27 +391,29 @@ fn a_python_zenoh_client_reads_our_schema_and_labels_a_trial() {
         Some("recording"),
     );
     let want = 200;
-    let mut py = Guard(Some(
-        Command::new("python3")
-            .args([
-                "-c",
-                PY_CLIENT,
-                &meet,
-                &robot,
-                schemas.to_str().unwrap(),
-                &want.to_string(),
-            ])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    ));
+    let mut py = Guard(
+        Some(
+            Command::new("python3")
+                .args([
+                    "-c",
+                    PY_CLIENT,
+                    &meet,
+                    &robot,
+                    schemas.to_str().unwrap(),
+                    &want.to_string(),
+                ])
+                .stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap(),
+        ),
+        Log::default(),
+    );
     let mut py_out = BufReader::new(py.0.as_mut().unwrap().stdout.take().unwrap());
     let mut line = String::new();
     py_out.read_line(&mut line).unwrap();
+    // Subscribed, and the gateway knows it (the client waited for it).
     assert_eq!(line.trim(), "subscribed", "python client: {line}");
-    // Give the subscription a moment to reach the gateway.
-    std::thread::sleep(Duration::from_millis(500));
     let bridge = Command::new(bin())
         .args([
             "bridge", "sim", "--robot", &robot, "--trials", "1", "--rate", "max", "--count", "40",
@@ -450,7 +457,7 @@ fn a_python_zenoh_client_reads_our_schema_and_labels_a_trial() {
         .collect();
     assert!(seq.windows(2).all(|w| w[1] == w[0] + 1), "{seq:?}");
 
-    std::thread::sleep(Duration::from_millis(500));
+    rec.wait_line(&["trial recorded", "trial=0", "label=Some(2)"]);
     let _ = finish(rec);
     let counts = finish(gw);
     let t0 = trial_of(&file, 0);
@@ -491,6 +498,12 @@ const GAPS: &str = include_str!("py/two_hosts_gaps.py");
 /// marks what it missed as a gap record, and the drops are counted where
 /// they happened and shown by `handful ps`. (The kernel here has no netem
 /// qdisc, so delay and loss are not emulated: see docs/bus.md.)
+/// How long the link runs before the outage, and how long it is down
+/// (longer than Zenoh's 10 s lease, so the session closes): durations the
+/// test is about, not stand-ins for a condition.
+const FLOW_BEFORE_OUTAGE: Duration = Duration::from_secs(2);
+const OUTAGE: Duration = Duration::from_secs(13);
+
 #[test]
 fn a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap() {
     if !handful_bench::process::namespaces_allowed(
@@ -552,12 +565,13 @@ fn a_link_down_then_up_reconnects_and_the_far_recorder_marks_the_gap() {
         ])),
         Some("bridge sim publishing"),
     );
-    std::thread::sleep(Duration::from_secs(2));
+    // Two seconds of flow, then the gateways' memory: the baseline.
+    std::thread::sleep(FLOW_BEFORE_OUTAGE);
     let rss_before = [rss_kib(gw_a.id()), rss_kib(gw_b.id())];
     // Down for longer than the 10 s lease: the session between the hosts
     // closes; then up again.
     run("ip", &["-n", a, "link", "set", &hosts.veth_a, "down"]);
-    std::thread::sleep(Duration::from_secs(13));
+    std::thread::sleep(OUTAGE);
     let rss_down = [rss_kib(gw_a.id()), rss_kib(gw_b.id())];
     run("ip", &["-n", a, "link", "set", &hosts.veth_a, "up"]);
     // Reconnected: B's recorder is seen from A again and receives hand
@@ -753,8 +767,9 @@ fn a_slow_stalling_link_loses_nothing() {
     let bridge: serde_json::Value = serde_json::from_slice(&bridge.stdout).unwrap();
     let published = bridge["messages"].as_u64().unwrap();
     label_in(b, &host_b, &robot, 1, 2, local_b);
-    // Past the last stall and the delay.
-    std::thread::sleep(Duration::from_secs(3));
+    // Past the last stall and the delay: the last trial and the label in.
+    rec.wait_trial("trial recorded", 5);
+    rec.wait_line(&["trial recorded", "trial=1", "label=Some(2)"]);
     let report = finish(rec);
     finish(gw_b);
     finish(gw_a);

@@ -56,7 +56,7 @@ fn ur_rtde_reads_the_simulated_arm_from_the_virtual_controller() {
         Some("trials done; serving RTDE until stopped"),
     );
     // The last state is recorded before the recorder is stopped.
-    std::thread::sleep(std::time::Duration::from_millis(500));
+    rec.wait_trial("trial recorded", 0);
     finish(rec);
     let v = python(READ_BACK, &[file.to_str().unwrap(), &robot]);
     assert_eq!(v["connected"], true, "{v}");
@@ -147,19 +147,20 @@ fn bridge_ur_publishes_the_arm_states_the_sim_bridge_serves() {
     );
     // Until the sim's trial is over; then the controller goes down and
     // comes back: the ur bridge reconnects.
-    std::thread::sleep(std::time::Duration::from_secs(4));
+    sim.wait_line(&["trials done; serving RTDE until stopped"]);
     let first = finish_output(sim);
     assert!(
         first.status.success(),
         "{}",
         String::from_utf8_lossy(&first.stderr)
     );
-    std::thread::sleep(std::time::Duration::from_millis(700));
+    ur.wait_line(&["RTDE link:", "reconnecting"]);
     let sim2 = start_ready(
         handful_on(&host, &sim_args),
         Some("virtual UR controller serving RTDE"),
     );
-    std::thread::sleep(std::time::Duration::from_secs(2));
+    // Its next session.
+    ur.wait_line(&["bridge ur publishing"]);
     let report = finish(ur);
     let _ = finish_output(sim2);
     finish(rec_sim);

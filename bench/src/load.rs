@@ -20,7 +20,7 @@ use crate::process::{interrupt, spawn_ready, Proc};
 use handful_bus::ipc::{Delivery, IpcNode, LINGER};
 use handful_core::fixed::Maybe;
 use handful_core::msg::{
-    ArmState, CountEstimate, HandState, LabelSource, ObjectKind, TrialEvent, TrialPhase,
+    AnyMessage, ArmState, CountEstimate, HandState, LabelSource, ObjectKind, TrialEvent, TrialPhase,
 };
 use handful_core::report::percentile;
 use handful_core::topic::RobotName;
@@ -465,7 +465,7 @@ pub fn bench_load(req: &LoadRequest) -> anyhow::Result<LoadBench> {
 /// each sensor topic's seq; returns the gap records found.
 fn count_file(file: &Path, per_robot: &mut [RobotLoad]) -> anyhow::Result<u64> {
     use handful_core::topic::Topic;
-    use handful_recorder::reader::{scan_file_topics, Record};
+    use handful_recorder::reader::scan_file_topics;
     let index: std::collections::HashMap<String, usize> = per_robot
         .iter()
         .enumerate()
@@ -474,10 +474,11 @@ fn count_file(file: &Path, per_robot: &mut [RobotLoad]) -> anyhow::Result<u64> {
     let mut last: Vec<[Option<u64>; 2]> = vec![[None; 2]; per_robot.len()];
     let want = |t: Topic| matches!(t, Topic::HandState | Topic::ArmState | Topic::TrialEvent);
     let scan = scan_file_topics(file, &want, &mut |r| {
-        let (robot, topic, seq) = match &r {
-            Record::Hand(robot, m) => (robot, 0, Some(m.seq)),
-            Record::Arm(robot, m) => (robot, 1, Some(m.seq)),
-            Record::Event(robot, _) => (robot, 2, None),
+        let robot = &r.robot;
+        let (topic, seq) = match &r.msg {
+            AnyMessage::Hand(m) => (0, Some(m.seq)),
+            AnyMessage::Arm(m) => (1, Some(m.seq)),
+            AnyMessage::Event(_) => (2, None),
             _ => return,
         };
         let Some(&i) = index.get(robot.as_str()) else {

@@ -10,7 +10,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use handful_bridge::sim::{GraspPlan, SensorProfile, SimConfig, SimWorld, Simulator, TrialStart};
-use handful_core::msg::{Message, MessageInfo, ObjectKind};
+use handful_core::msg::{AnyMessage, MessageInfo, ObjectKind};
 use handful_core::sink::CollectSink;
 use handful_core::topic::{RobotName, Topic};
 
@@ -67,17 +67,6 @@ impl fmt::Display for BenchReport {
     }
 }
 
-enum Any {
-    Hand(Box<handful_core::msg::HandState>),
-    Arm(handful_core::msg::ArmState),
-    Event(handful_core::msg::TrialEvent),
-    Scene(Box<handful_core::msg::SceneState>),
-}
-
-fn json<M: Message>(m: &M) -> Vec<u8> {
-    serde_json::to_vec(m).expect("messages serialise")
-}
-
 /// Runs the bench on `trials` simulated trials.
 pub fn bench_trial_log(trials: usize, repeats: usize) -> anyhow::Result<BenchReport> {
     anyhow::ensure!(
@@ -87,7 +76,7 @@ pub fn bench_trial_log(trials: usize, repeats: usize) -> anyhow::Result<BenchRep
     let cfg = SimConfig::default().with_pile(ObjectKind::Ball, 150);
     let (_, pile) = SimWorld::drop_pile(cfg.bin, cfg.pile, cfg.physics, 1)?;
     let sim = Simulator::new(cfg.clone());
-    let mut msgs: Vec<Any> = Vec::new();
+    let mut msgs: Vec<AnyMessage> = Vec::new();
     let t = Instant::now();
     for i in 0..trials {
         let plan = GraspPlan {
@@ -108,32 +97,16 @@ pub fn bench_trial_log(trials: usize, repeats: usize) -> anyhow::Result<BenchRep
             &mut c,
         );
         // In time order as the simulator published them.
-        let mut all: Vec<(u64, u8, Any)> = Vec::new();
-        all.extend(
-            c.hands
-                .into_iter()
-                .map(|m| (m.stamp_ns, 1, Any::Hand(Box::new(m)))),
-        );
-        all.extend(c.arms.into_iter().map(|m| (m.stamp_ns, 1, Any::Arm(m))));
-        all.extend(c.events.into_iter().map(|m| (m.stamp_ns, 0, Any::Event(m))));
-        all.extend(
-            c.scenes
-                .into_iter()
-                .map(|m| (m.stamp_ns, 2, Any::Scene(Box::new(m)))),
-        );
+        let mut all: Vec<(u64, u8, AnyMessage)> = Vec::new();
+        all.extend(c.hands.into_iter().map(|m| (m.stamp_ns, 1, m.into())));
+        all.extend(c.arms.into_iter().map(|m| (m.stamp_ns, 1, m.into())));
+        all.extend(c.events.into_iter().map(|m| (m.stamp_ns, 0, m.into())));
+        all.extend(c.scenes.into_iter().map(|m| (m.stamp_ns, 2, m.into())));
         all.sort_by_key(|(s, k, _)| (*s, *k));
         msgs.extend(all.into_iter().map(|(_, _, m)| m));
     }
     let simulate_trials_per_s = trials as f64 / t.elapsed().as_secs_f64();
-    let payload_bytes: usize = msgs
-        .iter()
-        .map(|m| match m {
-            Any::Hand(m) => json(m.as_ref()).len(),
-            Any::Arm(m) => json(m).len(),
-            Any::Event(m) => json(m).len(),
-            Any::Scene(m) => json(m.as_ref()).len(),
-        })
-        .sum();
+    let payload_bytes: usize = msgs.iter().map(|m| m.to_json().len()).sum();
     let robot: RobotName = "sim".parse().expect("valid");
 
     let ours = || -> anyhow::Result<Vec<u8>> {
@@ -142,10 +115,8 @@ pub fn bench_trial_log(trials: usize, repeats: usize) -> anyhow::Result<BenchRep
         let mut w = TrialLogWriter::new(&mut buf, session, Compression::Zstd)?;
         for m in &msgs {
             match m {
-                Any::Hand(m) => w.write(&robot, m.as_ref())?,
-                Any::Arm(m) => w.write(&robot, m)?,
-                Any::Event(m) => w.write_event(&robot, m)?,
-                Any::Scene(m) => w.write(&robot, m.as_ref())?,
+                AnyMessage::Event(e) => w.write_event(&robot, e)?,
+                other => w.write_any(&robot, other)?,
             }
         }
         w.finish()?;
@@ -183,12 +154,7 @@ pub fn bench_trial_log(trials: usize, repeats: usize) -> anyhow::Result<BenchRep
             Ok(())
         };
         for m in &msgs {
-            match m {
-                Any::Hand(m) => put(&mut w, Topic::HandState, m.stamp_ns, json(m.as_ref()))?,
-                Any::Arm(m) => put(&mut w, Topic::ArmState, m.stamp_ns, json(m))?,
-                Any::Event(m) => put(&mut w, Topic::TrialEvent, m.stamp_ns, json(m))?,
-                Any::Scene(m) => put(&mut w, Topic::SimScene, m.stamp_ns, json(m.as_ref()))?,
-            }
+            put(&mut w, m.topic(), m.stamp_ns(), m.to_json())?;
         }
         w.finish()?;
         drop(w);

@@ -110,7 +110,7 @@ pub fn bench_view(req: &BenchViewRequest) -> anyhow::Result<BenchView> {
     let t = Instant::now();
     let mut hands = 0u64;
     let scan = scan_file(&mcap, &mut |r| {
-        if matches!(r, handful_recorder::Record::Hand(..)) {
+        if matches!(r.msg, handful_core::msg::AnyMessage::Hand(_)) {
             hands += 1;
         }
     })?;

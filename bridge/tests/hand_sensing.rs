@@ -9,8 +9,16 @@ use handful_core::msg::ObjectKind;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use rapier3d::prelude::*;
 
-/// A palm-up hand 0.3 m above the bin centre with a ball on its palm.
-fn hand_with_ball(fingers: f64) -> (SimWorld, SimHand, Isometry3<f64>) {
+/// A palm-up hand 0.3 m above the bin centre, pre-shaped at `fingers`
+/// rad, with a ball of `radius` m, `mass` kg and `friction` resting on its
+/// palm `dx` m off centre.
+fn hand_with(
+    fingers: f64,
+    radius: f64,
+    mass: f64,
+    friction: f64,
+    dx: f64,
+) -> (SimWorld, SimHand, Isometry3<f64>) {
     let cfg = SimConfig::default();
     let mut w = SimWorld::new(cfg.bin, PileSpec::new(ObjectKind::Ball, 0), cfg.physics);
     let pose = Isometry3::from_parts(
@@ -20,20 +28,25 @@ fn hand_with_ball(fingers: f64) -> (SimWorld, SimHand, Isometry3<f64>) {
     let model = HandModel::default();
     let joints = preshape(&model, 0.0, [fingers; 3]);
     let hand = SimHand::new(&mut w, model, HandDriveSpec::default(), pose, joints);
-    let ball = ObjectSpec::ball();
     let body = RigidBodyBuilder::dynamic()
         .translation(Vector::new(
-            cfg.bin.origin[0] as f32 + 0.011,
+            (cfg.bin.origin[0] + dx) as f32,
             cfg.bin.origin[1] as f32,
-            0.3 + 0.08 + 0.0201,
+            (0.3 + 0.08 + radius + 1e-4) as f32,
         ))
         .build();
-    let col = ColliderBuilder::ball(0.02)
-        .mass(ball.mass as f32)
-        .friction(ball.friction as f32)
+    let col = ColliderBuilder::ball(radius as f32)
+        .mass(mass as f32)
+        .friction(friction as f32)
         .user_data(Tag::Object(0).encode());
     w.world.insert(body, col);
     (w, hand, pose)
+}
+
+/// The pile's ping-pong ball, a little off the palm's centre.
+fn hand_with_ball(fingers: f64) -> (SimWorld, SimHand, Isometry3<f64>) {
+    let ball = ObjectSpec::ball();
+    hand_with(fingers, 0.02, ball.mass, ball.friction, 0.011)
 }
 
 use handful_bridge::sim::config::ObjectSpec;
@@ -107,28 +120,7 @@ fn a_ball_resting_on_the_palm_weighs_its_weight_on_the_cells_under_it() {
 /// A palm-up hand pre-shaped at `fingers` rad with a 50 g ball of radius
 /// `radius` m on its palm.
 fn hand_with_large_ball(fingers: f64, radius: f64) -> (SimWorld, SimHand, Isometry3<f64>) {
-    let cfg = SimConfig::default();
-    let mut w = SimWorld::new(cfg.bin, PileSpec::new(ObjectKind::Ball, 0), cfg.physics);
-    let pose = Isometry3::from_parts(
-        Translation3::new(cfg.bin.origin[0], cfg.bin.origin[1], 0.3),
-        UnitQuaternion::identity(),
-    );
-    let model = HandModel::default();
-    let joints = preshape(&model, 0.0, [fingers; 3]);
-    let hand = SimHand::new(&mut w, model, HandDriveSpec::default(), pose, joints);
-    let body = RigidBodyBuilder::dynamic()
-        .translation(Vector::new(
-            cfg.bin.origin[0] as f32,
-            cfg.bin.origin[1] as f32,
-            (0.3 + 0.08 + radius + 1e-4) as f32,
-        ))
-        .build();
-    let col = ColliderBuilder::ball(radius as f32)
-        .mass(0.05)
-        .friction(0.8)
-        .user_data(Tag::Object(0).encode());
-    w.world.insert(body, col);
-    (w, hand, pose)
+    hand_with(fingers, radius, 0.05, 0.8, 0.0)
 }
 
 /// Closes until every finger stalls (at most 1000 steps), as a trial does.

@@ -115,6 +115,28 @@ fn not_opened(key: &str, e: impl std::fmt::Debug) -> IpcError {
     }
 }
 
+/// The iceoryx2 domain of `host` for this process's user: the directory
+/// iceoryx2 keeps its files in and the prefix of its resources (files
+/// there and shared memory in /dev/shm). One per host, so that hosts
+/// simulated on one machine stay apart, and one per user: iceoryx2 makes
+/// its files with their creator's permissions, so a domain another user
+/// opened first would be closed to this one.
+pub fn domain(host: &str) -> (String, String) {
+    // SAFETY: getuid has no preconditions and cannot fail.
+    let uid = unsafe { libc::getuid() };
+    let prefix = format!("hf_{host}_u{uid}_")
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    (format!("/tmp/iceoryx2-u{uid}/"), prefix)
+}
+
 /// `S` is iceoryx2's service flavour: `ipc::Service` (ports stay on the
 /// thread that made them) unless a port must be used from other threads,
 /// as the gateway's inbound publishers are from Zenoh's callbacks
@@ -158,16 +180,11 @@ impl<S: iceoryx2::service::Service> IpcNode<S> {
         };
         let name = NodeName::new(role).map_err(|e| err(format!("node name {role:?}: {e:?}")))?;
         let mut config = iceoryx2::config::Config::global_config().clone();
-        let prefix: String = format!("hf_{host}_")
-            .chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
-                    c
-                } else {
-                    '_'
-                }
-            })
-            .collect();
+        let (root, prefix) = domain(host);
+        config.global.set_root_path(
+            &iceoryx2::prelude::Path::new(root.as_bytes())
+                .map_err(|e| err(format!("domain directory {root:?}: {e:?}")))?,
+        );
         config.global.prefix = iceoryx2::prelude::FileName::new(prefix.as_bytes())
             .map_err(|e| err(format!("domain {prefix:?}: {e:?}")))?;
         let node = NodeBuilder::new()

@@ -27,6 +27,7 @@ pub mod net;
 pub mod order;
 pub mod pace;
 pub mod presence;
+pub mod reader;
 pub mod signals;
 pub mod stats;
 pub mod tools;

@@ -20,6 +20,19 @@ pub struct LogArgs {
     pub log_format: LogFormat,
 }
 
+/// The binary's and the library crates' log targets.
+const OUR_CRATES: [&str; 9] = [
+    "handful",
+    "handful_core",
+    "handful_bus",
+    "handful_bridge",
+    "handful_recorder",
+    "handful_collect",
+    "handful_estimator",
+    "handful_viewer",
+    "handful_bench",
+];
+
 impl LogArgs {
     /// The filter directive for the verbosity: handful's own crates at the
     /// chosen level, everything else one step quieter.
@@ -36,7 +49,8 @@ impl LogArgs {
         } else {
             ""
         };
-        format!("{theirs},handful={ours},handful_core={ours},handful_bridge={ours},handful_estimator={ours},handful_recorder={ours},handful_viewer={ours}{rerun}")
+        let own: String = OUR_CRATES.iter().map(|c| format!(",{c}={ours}")).collect();
+        format!("{theirs}{own}{rerun}")
     }
 
     /// Installs the global subscriber. Call once, first thing in main.
@@ -54,8 +68,11 @@ impl LogArgs {
         } else {
             iceoryx2::prelude::LogLevel::Error
         });
+        // Colours only on a terminal: a log file (`handful up`'s
+        // processes.log) or a pipe gets plain text.
         let builder = tracing_subscriber::fmt()
             .with_env_filter(filter)
+            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
             .with_writer(std::io::stderr);
         let result = match self.log_format {
             LogFormat::Text => builder.try_init(),
@@ -80,6 +97,7 @@ mod tests {
         assert!(a.directive().starts_with("info,handful=debug"));
         a.verbose = 5;
         assert!(a.directive().contains("handful_core=trace"));
+        assert!(a.directive().contains("handful_bus=trace"));
         // Every directive is a valid filter.
         for v in 0..3 {
             a.verbose = v;

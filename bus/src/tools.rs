@@ -34,8 +34,10 @@ fn echo_typed<M: Message>(
     count: Option<u64>,
     stop: &AtomicBool,
     out: &mut dyn Write,
+    ready: &mut dyn FnMut(),
 ) -> Result<u64, ToolError> {
     let sub = node.subscriber::<M>()?;
+    ready();
     let mut n = 0;
     while !stop.load(Ordering::Relaxed) && count.is_none_or(|c| n < c) {
         match sub.receive()? {
@@ -56,7 +58,7 @@ fn echo_typed<M: Message>(
 }
 
 /// Prints `topic`'s messages until `count` are printed or `stop` is set;
-/// returns how many.
+/// returns how many. `ready` is called once the subscription exists.
 pub fn echo(
     robot: &RobotName,
     topic: Topic,
@@ -64,14 +66,16 @@ pub fn echo(
     count: Option<u64>,
     stop: &AtomicBool,
     out: &mut dyn Write,
+    ready: &mut dyn FnMut(),
 ) -> Result<u64, ToolError> {
     let node = IpcNode::new(robot, "echo")?;
+    let n = &node;
     match topic {
-        Topic::HandState => echo_typed::<HandState>(&node, format, count, stop, out),
-        Topic::ArmState => echo_typed::<ArmState>(&node, format, count, stop, out),
-        Topic::TrialEvent => echo_typed::<TrialEvent>(&node, format, count, stop, out),
-        Topic::EstimateCount => echo_typed::<CountEstimate>(&node, format, count, stop, out),
-        Topic::SimScene => echo_typed::<SceneState>(&node, format, count, stop, out),
+        Topic::HandState => echo_typed::<HandState>(n, format, count, stop, out, ready),
+        Topic::ArmState => echo_typed::<ArmState>(n, format, count, stop, out, ready),
+        Topic::TrialEvent => echo_typed::<TrialEvent>(n, format, count, stop, out, ready),
+        Topic::EstimateCount => echo_typed::<CountEstimate>(n, format, count, stop, out, ready),
+        Topic::SimScene => echo_typed::<SceneState>(n, format, count, stop, out, ready),
     }
 }
 
@@ -95,8 +99,10 @@ fn hz_typed<M: Message>(
     windows: Option<u64>,
     stop: &AtomicBool,
     on_window: &mut dyn FnMut(&Rate),
+    ready: &mut dyn FnMut(),
 ) -> Result<Vec<Rate>, ToolError> {
     let sub = node.subscriber::<M>()?;
+    ready();
     let mut out = Vec::new();
     while !stop.load(Ordering::Relaxed) && windows.is_none_or(|w| (out.len() as u64) < w) {
         let start = Instant::now();
@@ -129,7 +135,7 @@ fn hz_typed<M: Message>(
 }
 
 /// Measures `topic`'s rate over windows of `window` until `windows` are
-/// done or `stop` is set.
+/// done or `stop` is set. `ready` is called once the subscription exists.
 pub fn hz(
     robot: &RobotName,
     topic: Topic,
@@ -137,16 +143,18 @@ pub fn hz(
     windows: Option<u64>,
     stop: &AtomicBool,
     on_window: &mut dyn FnMut(&Rate),
+    ready: &mut dyn FnMut(),
 ) -> Result<Vec<Rate>, ToolError> {
     let node = IpcNode::new(robot, "hz")?;
+    let (n, w) = (&node, window);
     match topic {
-        Topic::HandState => hz_typed::<HandState>(&node, topic, window, windows, stop, on_window),
-        Topic::ArmState => hz_typed::<ArmState>(&node, topic, window, windows, stop, on_window),
-        Topic::TrialEvent => hz_typed::<TrialEvent>(&node, topic, window, windows, stop, on_window),
+        Topic::HandState => hz_typed::<HandState>(n, topic, w, windows, stop, on_window, ready),
+        Topic::ArmState => hz_typed::<ArmState>(n, topic, w, windows, stop, on_window, ready),
+        Topic::TrialEvent => hz_typed::<TrialEvent>(n, topic, w, windows, stop, on_window, ready),
         Topic::EstimateCount => {
-            hz_typed::<CountEstimate>(&node, topic, window, windows, stop, on_window)
+            hz_typed::<CountEstimate>(n, topic, w, windows, stop, on_window, ready)
         }
-        Topic::SimScene => hz_typed::<SceneState>(&node, topic, window, windows, stop, on_window),
+        Topic::SimScene => hz_typed::<SceneState>(n, topic, w, windows, stop, on_window, ready),
     }
 }
 

@@ -118,7 +118,14 @@ pub fn watch_labels(
         while !stop.load(std::sync::atomic::Ordering::Relaxed) {
             loop {
                 match sub.receive() {
-                    Ok(Some(e)) if e.source == LabelSource::Operator => book.note(&e),
+                    Ok(Some(e)) if e.source == LabelSource::Operator => {
+                        book.note(&e);
+                        tracing::info!(
+                            trial = e.trial_id,
+                            label = ?e.label.get(),
+                            "operator's label noted"
+                        );
+                    }
                     Ok(Some(_)) => {}
                     Ok(None) => break,
                     Err(e) => {

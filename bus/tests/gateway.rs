@@ -117,13 +117,25 @@ fn two_gateways_carry_both_ways_once_without_loops() {
         got.push(h.seq);
     }
     assert_eq!(got, (first..first + 2000).collect::<Vec<_>>());
-    std::thread::sleep(Duration::from_millis(300));
-    assert_eq!(hands_b.receive().unwrap(), None, "nothing twice");
+    // A marker behind them: what arrives before it (in order) would be a
+    // second copy.
+    let marker = first + 5000;
+    publish
+        .send(&HandState {
+            seq: marker,
+            ..Default::default()
+        })
+        .unwrap();
+    let next = wait_for(|| hands_b.receive().unwrap(), "the marker at B");
+    assert_eq!(next.seq, marker, "nothing twice");
     // A's own subscriber saw its 2000 and no echo from B.
     while hands_a.receive().unwrap().is_some() {
         echo += 1;
     }
-    assert_eq!(echo, 2000, "A sees its own messages once, none come back");
+    assert_eq!(
+        echo, 2001,
+        "A sees its own messages and the marker once, none come back"
+    );
 
     // A label published at B reaches A.
     let labels = recorder

@@ -22,7 +22,7 @@ use handful_bridge::sim::{
 };
 use handful_core::hand::{JointLimits, RangeTally};
 use handful_core::msg::{
-    ArmState, CountEstimate, HandState, ObjectKind, SceneState, TrialEvent, HAND_JOINTS,
+    AnyMessage, ArmState, CountEstimate, HandState, ObjectKind, SceneState, TrialEvent, HAND_JOINTS,
 };
 use handful_core::sink::MessageSink;
 
@@ -58,6 +58,9 @@ impl Default for Shard {
         Shard { index: 1, count: 1 }
     }
 }
+
+/// Trials per file before the next one starts, unless told otherwise.
+pub const DEFAULT_PER_FILE: usize = 500;
 
 #[derive(Clone, Debug)]
 pub struct CollectRequest {
@@ -96,11 +99,11 @@ impl CollectRequest {
             grid: Grid::Paper,
             repeats: paper_repeats(kind),
             trials_per_pile: DEFAULT_TRIALS_PER_PILE,
-            profile: "ideal".into(),
-            seed: 7,
+            profile: handful_bridge::sim::DEFAULT_PROFILE.into(),
+            seed: handful_bridge::sim::DEFAULT_SEED,
             jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
             shard: Shard::default(),
-            per_file: 500,
+            per_file: DEFAULT_PER_FILE,
             compression: Compression::Zstd,
             config: SimConfig::default(),
             selected: None,
@@ -305,29 +308,22 @@ pub enum CollectError {
 /// One trial's messages, buffered while it runs on a worker.
 #[derive(Default)]
 struct Buffered {
-    messages: Vec<Msg>,
-}
-
-enum Msg {
-    Hand(Box<HandState>),
-    Arm(ArmState),
-    Event(TrialEvent),
-    Scene(Box<SceneState>),
+    messages: Vec<AnyMessage>,
 }
 
 impl MessageSink for Buffered {
     fn hand_state(&mut self, m: &HandState) {
-        self.messages.push(Msg::Hand(Box::new(*m)));
+        self.messages.push((*m).into());
     }
     fn arm_state(&mut self, m: &ArmState) {
-        self.messages.push(Msg::Arm(*m));
+        self.messages.push((*m).into());
     }
     fn trial_event(&mut self, m: &TrialEvent) {
-        self.messages.push(Msg::Event(*m));
+        self.messages.push((*m).into());
     }
     fn count_estimate(&mut self, _m: &CountEstimate) {}
     fn scene_state(&mut self, m: &SceneState) {
-        self.messages.push(Msg::Scene(Box::new(*m)));
+        self.messages.push((*m).into());
     }
 }
 
@@ -336,7 +332,7 @@ impl Buffered {
     /// 150 objects at 21 Hz would be most of the file.
     fn thin_scenes(&mut self) {
         let scenes: Vec<usize> = (0..self.messages.len())
-            .filter(|&i| matches!(self.messages[i], Msg::Scene(_)))
+            .filter(|&i| matches!(self.messages[i], AnyMessage::Scene(_)))
             .collect();
         if scenes.len() <= 2 {
             return;
@@ -344,7 +340,7 @@ impl Buffered {
         let keep: BTreeSet<usize> = [scenes[0], *scenes.last().expect("non-empty")].into();
         let mut i = 0;
         self.messages.retain(|m| {
-            let k = !matches!(m, Msg::Scene(_)) || keep.contains(&i);
+            let k = !matches!(m, AnyMessage::Scene(_)) || keep.contains(&i);
             i += 1;
             k
         });
@@ -555,10 +551,8 @@ pub fn collect(
                     w.name_pile(&robot, trial_id, &pile);
                     for m in &buf.messages {
                         match m {
-                            Msg::Hand(m) => w.write(&robot, m.as_ref())?,
-                            Msg::Arm(m) => w.write(&robot, m)?,
-                            Msg::Event(m) => w.write_event(&robot, m)?,
-                            Msg::Scene(m) => w.write(&robot, m.as_ref())?,
+                            AnyMessage::Event(e) => w.write_event(&robot, e)?,
+                            other => w.write_any(&robot, other)?,
                         }
                     }
                     hist[(label as usize).min(4)] += 1;

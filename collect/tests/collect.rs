@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use handful_collect::*;
-use handful_core::msg::ObjectKind;
+use handful_core::msg::{AnyMessage, ObjectKind};
 use handful_recorder::*;
 
 fn request(out: &Path, jobs: usize, shard: Shard) -> CollectRequest {
@@ -39,17 +39,14 @@ fn trials(dir: &Path) -> BTreeMap<u64, (Option<u32>, Vec<String>)> {
         let mut current = None;
         let mut msgs: Vec<(u64, String)> = Vec::new();
         let scan = scan_file(&f, &mut |r| {
-            let (id, text) = match &r {
-                Record::Event(_, e) => {
+            let text = String::from_utf8(r.msg.to_json()).unwrap();
+            let id = match &r.msg {
+                AnyMessage::Event(e) => {
                     current = Some(e.trial_id);
-                    (e.trial_id, serde_json::to_string(e).unwrap())
+                    e.trial_id
                 }
-                Record::Hand(_, m) => (current.unwrap(), serde_json::to_string(m).unwrap()),
-                Record::Arm(_, m) => (current.unwrap(), serde_json::to_string(m).unwrap()),
-                Record::Scene(_, m) => {
-                    (current.unwrap(), serde_json::to_string(m.as_ref()).unwrap())
-                }
-                Record::Estimate(..) => unreachable!(),
+                AnyMessage::Estimate(..) => unreachable!(),
+                _ => current.unwrap(),
             };
             msgs.push((id, text));
         })

@@ -4,7 +4,7 @@
 use std::io::Cursor;
 
 use handful_bridge::sim::*;
-use handful_core::msg::{LabelSource, TrialPhase};
+use handful_core::msg::{AnyMessage, LabelSource, TrialPhase};
 use handful_core::sink::{CollectSink, MessageSink};
 use handful_recorder::*;
 use rand::{Rng, SeedableRng};
@@ -82,7 +82,7 @@ fn every_message_and_the_ground_truth_come_back() {
         let hands: Vec<_> = recs
             .iter()
             .filter_map(|r| {
-                if let Record::Hand(_, m) = r {
+                if let AnyMessage::Hand(m) = &r.msg {
                     Some(*m)
                 } else {
                     None
@@ -92,7 +92,7 @@ fn every_message_and_the_ground_truth_come_back() {
         let arms: Vec<_> = recs
             .iter()
             .filter_map(|r| {
-                if let Record::Arm(_, m) = r {
+                if let AnyMessage::Arm(m) = &r.msg {
                     Some(*m)
                 } else {
                     None
@@ -102,7 +102,7 @@ fn every_message_and_the_ground_truth_come_back() {
         let events: Vec<_> = recs
             .iter()
             .filter_map(|r| {
-                if let Record::Event(_, m) = r {
+                if let AnyMessage::Event(m) = &r.msg {
                     Some(*m)
                 } else {
                     None
@@ -111,15 +111,15 @@ fn every_message_and_the_ground_truth_come_back() {
             .collect();
         let scenes = recs
             .iter()
-            .filter(|r| matches!(r, Record::Scene(..)))
+            .filter(|r| matches!(r.msg, AnyMessage::Scene(_)))
             .count();
         assert_eq!(hands, c.hands, "bit-for-bit hand states ({compression:?})");
         assert_eq!(arms, c.arms);
         assert_eq!(events, c.events);
         assert_eq!(scenes, c.scenes.len());
-        assert!(recs.iter().all(|r| match r {
-            Record::Hand(robot, _) | Record::Arm(robot, _) | Record::Event(robot, _) =>
-                robot.as_str() == "lab1",
+        assert!(recs.iter().all(|r| match r.msg {
+            AnyMessage::Hand(_) | AnyMessage::Arm(_) | AnyMessage::Event(_) =>
+                r.robot.as_str() == "lab1",
             _ => true,
         }));
         let session = scan.session.unwrap();

@@ -1,6 +1,7 @@
 //! The TrueType font plots label their axes with: DejaVu Sans from the
 //! system (Debian package fonts-dejavu-core) or the file `HANDFUL_FONT`
-//! names. Found once per process; every crate that draws shares it.
+//! names. Found once per process; every crate that draws shares it, and
+//! registers it with plotters through [`ensure_font`] (feature `plot`).
 
 use std::sync::OnceLock;
 
@@ -29,4 +30,21 @@ pub fn system_font() -> Result<&'static [u8], String> {
         ))
     })
     .clone()
+}
+
+/// Registers [`system_font`] with plotters as its "sans-serif", once per
+/// process; every plot calls it before drawing text.
+#[cfg(feature = "plot")]
+pub fn ensure_font() -> Result<(), String> {
+    static REGISTERED: OnceLock<Result<(), String>> = OnceLock::new();
+    REGISTERED
+        .get_or_init(|| {
+            plotters::style::register_font(
+                "sans-serif",
+                plotters::style::FontStyle::Normal,
+                system_font()?,
+            )
+            .map_err(|_| "the plot font is not a TrueType font".to_string())
+        })
+        .clone()
 }

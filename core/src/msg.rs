@@ -344,15 +344,87 @@ impl MessageInfo {
     }
 }
 
-/// Every message type, one per topic.
-pub fn messages() -> [MessageInfo; 5] {
-    [
-        MessageInfo::of::<HandState>(),
-        MessageInfo::of::<ArmState>(),
-        MessageInfo::of::<TrialEvent>(),
-        MessageInfo::of::<CountEstimate>(),
-        MessageInfo::of::<SceneState>(),
-    ]
+/// The list of message types, written once: [`messages`] and
+/// [`AnyMessage`] (with its topic, stamp, JSON decoding and conversions)
+/// are generated from it, so a new message is one line here.
+macro_rules! all_messages {
+    ($( $(#[$vmeta:meta])* $variant:ident($payload:ty) = $msg:ident ),* $(,)?) => {
+        /// How many message types there are (one per topic).
+        pub const MESSAGE_TYPES: usize = [$(stringify!($msg)),*].len();
+
+        /// Every message type, one per topic.
+        pub fn messages() -> [MessageInfo; MESSAGE_TYPES] {
+            [$(MessageInfo::of::<$msg>()),*]
+        }
+
+        /// One message of any topic, by value. What a reader of several
+        /// topics hands on (the bus reader, a trial log's reader, a
+        /// trial's buffer). The scene, 20 KiB against the others' 1 KiB,
+        /// is boxed.
+        #[allow(clippy::large_enum_variant)]
+        #[derive(Clone, Debug, PartialEq)]
+        pub enum AnyMessage {
+            $( $(#[$vmeta])* $variant($payload) ),*
+        }
+
+        impl AnyMessage {
+            /// The topic it travels on.
+            pub fn topic(&self) -> Topic {
+                match self {
+                    $( AnyMessage::$variant(_) => <$msg as Message>::TOPIC ),*
+                }
+            }
+
+            /// Its sensor time, ns since the Unix epoch.
+            pub fn stamp_ns(&self) -> u64 {
+                match self {
+                    $( AnyMessage::$variant(m) => m.stamp_ns() ),*
+                }
+            }
+
+            /// Decodes the JSON form of a message of `topic`.
+            pub fn from_json(topic: Topic, bytes: &[u8]) -> serde_json::Result<AnyMessage> {
+                $(
+                    if topic == <$msg as Message>::TOPIC {
+                        return serde_json::from_slice::<$msg>(bytes).map(AnyMessage::from);
+                    }
+                )*
+                unreachable!("every topic has a message type (tested)")
+            }
+
+            /// The JSON form (what travels on Zenoh and is stored in MCAP).
+            pub fn to_json(&self) -> Vec<u8> {
+                match self {
+                    $( AnyMessage::$variant(m) => serde_json::to_vec(&*m) ),*
+                }
+                .expect("messages serialise")
+            }
+        }
+
+        $(
+            impl From<$msg> for AnyMessage {
+                fn from(m: $msg) -> Self {
+                    AnyMessage::$variant(m.into())
+                }
+            }
+        )*
+    };
+}
+
+all_messages! {
+    Hand(HandState) = HandState,
+    Arm(ArmState) = ArmState,
+    Event(TrialEvent) = TrialEvent,
+    Estimate(CountEstimate) = CountEstimate,
+    Scene(Box<SceneState>) = SceneState,
+}
+
+impl AnyMessage {
+    /// Where it goes in a stream of many topics: by stamp, and at one
+    /// stamp in [`Topic::tie_rank`]'s order.
+    pub fn order_key(&self) -> (u64, u8) {
+        (self.stamp_ns(), self.topic().tie_rank())
+    }
 }
 
 /// Writes every message's JSON Schema as `<schema name>.schema.json` into
@@ -385,7 +457,7 @@ impl Method {
     ];
 
     /// The name in JSON, on the command line (`--methods`) and in reports.
-    pub fn name(self) -> &'static str {
+    pub const fn name(self) -> &'static str {
         match self {
             Method::Force => "force",
             Method::Volume => "volume",

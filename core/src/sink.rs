@@ -46,6 +46,19 @@ impl MessageSink for CollectSink {
     }
 }
 
+/// A sink that watches a source's trials and decides, at each `closed`
+/// phase, how many objects the lift would take: what a grasp policy in
+/// the source's own process asks (the live estimator's decision, for
+/// `handful bridge sim --goal K`).
+pub trait Decides: MessageSink {
+    /// The count decided for `trial_id` so far, if any.
+    fn decided(&self, trial_id: u64) -> Option<u32>;
+    /// Why deciding stopped, if it did.
+    fn failure(&self) -> Option<String> {
+        None
+    }
+}
+
 /// Hands every message to both sinks, `a` first.
 pub struct Tee<'a> {
     pub a: &'a mut dyn MessageSink,

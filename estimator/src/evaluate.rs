@@ -28,37 +28,106 @@ use handful_core::msg::{CountEstimate, Method, COUNT_CLASSES};
 
 use crate::class_of;
 
-/// The methods in table order, as named in the JSON and the report.
-pub const METHODS: [&str; 9] = [
-    "force_before",
-    "force_after",
-    "volume",
-    "naive",
-    "encoder",
-    "encoder_regression",
-    "ensemble",
-    "ensemble_mean",
-    "closing",
-];
+/// A row of the tables: a [`Method`] scored at one point (module docs).
+/// A published method's row carries the method's name; the force
+/// regression has a row before the lift and one after, the ensemble one
+/// for its class and one for its expectation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Row {
+    ForceBefore,
+    ForceAfter,
+    Volume,
+    Naive,
+    Encoder,
+    EncoderRegression,
+    Ensemble,
+    EnsembleMean,
+    Closing,
+}
+
+impl Row {
+    /// In table order.
+    pub const ALL: [Row; 9] = [
+        Row::ForceBefore,
+        Row::ForceAfter,
+        Row::Volume,
+        Row::Naive,
+        Row::Encoder,
+        Row::EncoderRegression,
+        Row::Ensemble,
+        Row::EnsembleMean,
+        Row::Closing,
+    ];
+
+    /// The name in the JSON, the report and the model's estimates.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Row::ForceBefore => "force_before",
+            Row::ForceAfter => "force_after",
+            Row::EnsembleMean => "ensemble_mean",
+            _ => self.method().name(),
+        }
+    }
+
+    /// The method whose estimate the row scores.
+    pub const fn method(self) -> Method {
+        match self {
+            Row::ForceBefore | Row::ForceAfter => Method::Force,
+            Row::Volume => Method::Volume,
+            Row::Naive => Method::Naive,
+            Row::Encoder => Method::Encoder,
+            Row::EncoderRegression => Method::EncoderRegression,
+            Row::Ensemble | Row::EnsembleMean => Method::Ensemble,
+            Row::Closing => Method::Closing,
+        }
+    }
+
+    /// Scored by its class (the classifiers: the paper's "prediction"),
+    /// not its expectation.
+    pub const fn by_class(self) -> bool {
+        matches!(self, Row::Naive | Row::Encoder | Row::Ensemble)
+    }
+
+    /// The row named `name`.
+    pub fn by_name(name: &str) -> Option<Row> {
+        Row::ALL.into_iter().find(|r| r.name() == name)
+    }
+}
+
+/// The rows in table order, by name, as the JSON and the report list them.
+pub const METHODS: [&str; 9] = {
+    let mut names = [""; 9];
+    let mut i = 0;
+    while i < Row::ALL.len() {
+        names[i] = Row::ALL[i].name();
+        i += 1;
+    }
+    names
+};
 
 /// The [`METHODS`] rows a published method's estimate is scored under
 /// (the force regression publishes its before-lift line; the ensemble is
 /// scored by its class and by its expectation).
-pub fn scored_as(m: Method) -> &'static [&'static str] {
+pub fn scored_as(m: Method) -> &'static [Row] {
     match m {
-        Method::Force => &["force_before"],
-        Method::Volume => &["volume"],
-        Method::Naive => &["naive"],
-        Method::Encoder => &["encoder"],
-        Method::EncoderRegression => &["encoder_regression"],
-        Method::Ensemble => &["ensemble", "ensemble_mean"],
-        Method::Closing => &["closing"],
+        Method::Force => &[Row::ForceBefore],
+        Method::Volume => &[Row::Volume],
+        Method::Naive => &[Row::Naive],
+        Method::Encoder => &[Row::Encoder],
+        Method::EncoderRegression => &[Row::EncoderRegression],
+        Method::Ensemble => &[Row::Ensemble, Row::EnsembleMean],
+        Method::Closing => &[Row::Closing],
     }
 }
 
-/// Methods that publish a distribution over the classes, scored for
-/// calibration (the Brier score and the expected calibration error).
-pub const PROBABILISTIC: [&str; 4] = ["naive", "encoder", "ensemble", "closing"];
+/// Rows of methods that publish a distribution over the classes, scored
+/// for calibration (the Brier score and the expected calibration error).
+pub const PROBABILISTIC: [&str; 4] = [
+    Row::Naive.name(),
+    Row::Encoder.name(),
+    Row::Ensemble.name(),
+    Row::Closing.name(),
+];
 
 /// Resamples of the bootstrap over piles.
 pub const BOOTSTRAP_RESAMPLES: usize = 2000;
@@ -77,9 +146,10 @@ pub struct TrialEstimates {
 
 /// The value a method is scored by (module docs).
 pub fn point(method: &str, e: &CountEstimate) -> f64 {
-    match method {
-        "naive" | "encoder" | "ensemble" => e.count as f64,
-        _ => e.expected,
+    if Row::by_name(method).is_some_and(Row::by_class) {
+        e.count as f64
+    } else {
+        e.expected
     }
 }
 
@@ -406,7 +476,7 @@ impl Evaluation {
                 m["ece"] = json!(s.ece);
                 m["ece_ci95"] = interval_json(s.ci95.ece);
             }
-            if name == "volume" {
+            if name == Row::Volume.name() {
                 m["upper_bound_violations"] = json!(s.exceeded);
             }
             methods.insert(name.clone(), m);
@@ -453,7 +523,7 @@ impl Evaluation {
                 );
             }
         }
-        if let Some(v) = self.methods.get("volume") {
+        if let Some(v) = self.methods.get(Row::Volume.name()) {
             out += &format!(
                 "\nVolume bound: the true count exceeds it in {} of trials (the paper: 0.29 %).\n",
                 pct(v.exceeded)
@@ -500,76 +570,4 @@ pub enum EvalSplit {
     Train,
     Validation,
     Test,
-}
-
-/// Loads the model in `model_dir` and scores it on the labelled trials of
-/// `data` (those of `split`, by the model's own split fractions). Refused
-/// when the trials scored share piles with the model's train or
-/// validation split, unless `allow_overlap`: such a score is not held
-/// out.
-pub fn evaluate_model(
-    model_dir: &std::path::Path,
-    data: &[std::path::PathBuf],
-    split: EvalSplit,
-    allow_overlap: bool,
-) -> anyhow::Result<(Evaluation, crate::model::Model)> {
-    use handful_recorder::dataset::{Split, SplitFractions};
-    let model = crate::model::Model::open(model_dir)?;
-    let loaded = crate::samples::load_samples(data, model.card.object_kind, &mut |_, _, _| {})?;
-    let [train, validation] = model.card.training.split;
-    let f = SplitFractions { train, validation };
-    let keep = |s: &crate::samples::Sample| match split {
-        EvalSplit::All => true,
-        EvalSplit::Train => s.split(f) == Split::Train,
-        EvalSplit::Validation => s.split(f) == Split::Validation,
-        EvalSplit::Test => s.split(f) == Split::Test,
-    };
-    let samples: Vec<_> = loaded.samples.into_iter().filter(keep).collect();
-    if !allow_overlap {
-        check_no_overlap(&model.card.training.piles, &samples)?;
-    }
-    let estimates = model.estimate_samples(&samples)?;
-    let mut ev = evaluate(&estimates)?;
-    ev.data = loaded.files;
-    Ok((ev, model))
-}
-
-/// Refuses samples from piles the model trained or validated on.
-pub fn check_no_overlap(
-    trained: &[String],
-    samples: &[crate::samples::Sample],
-) -> anyhow::Result<()> {
-    let shared: std::collections::BTreeSet<&str> = samples
-        .iter()
-        .filter_map(|s| s.pile.as_deref())
-        .filter(|p| trained.binary_search_by(|t| t.as_str().cmp(p)).is_ok())
-        .collect();
-    if shared.is_empty() {
-        return Ok(());
-    }
-    let some: Vec<&str> = shared.iter().take(3).copied().collect();
-    let overlapping = samples
-        .iter()
-        .filter(|s| s.pile.as_deref().is_some_and(|p| shared.contains(p)))
-        .count();
-    anyhow::bail!(
-        "{overlapping} of the {} trials to score come from {} piles the model trained or \
-         validated on (e.g. {}): that score would not be held out. Score other piles (a \
-         collection with another seed), --split test of the model's own data, or pass \
-         --allow-overlap to score them anyway",
-        samples.len(),
-        shared.len(),
-        some.join(", ")
-    )
-}
-
-/// The report of an evaluation of the model in `model_dir`, into `dir`.
-pub fn write_evaluation_report(
-    model_dir: &std::path::Path,
-    dir: &std::path::Path,
-    ev: &Evaluation,
-) -> anyhow::Result<()> {
-    let model = crate::model::Model::open(model_dir)?;
-    crate::plots::write_report(dir, &model.card.name, ev, Some(&model.card))
-        .map_err(|e| anyhow::anyhow!("writing the report to {}: {e}", dir.display()))
 }

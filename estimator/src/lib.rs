@@ -10,7 +10,7 @@
 //! averaged); and ours, [`closing`] (boosted trees, [`gbdt`], on the
 //! closing phase). [`samples`] reads labelled trials, [`train`] fits a
 //! [`model`] directory, [`evaluate`] computes the paper's tables, [`plots`]
-//! draws them; [`live`] and [`serve`] estimate from the bus,
+//! draws them, [`scoring`] scores a model on trial logs with both; [`live`] and [`serve`] estimate from the bus,
 //! [`reestimate`] replays recordings.
 
 pub mod autoencoder;
@@ -28,6 +28,7 @@ pub mod padconv;
 pub mod plots;
 pub mod reestimate;
 pub mod samples;
+pub mod scoring;
 pub mod serve;
 pub mod train;
 pub mod volume;

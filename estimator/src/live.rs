@@ -25,6 +25,7 @@ use handful_core::msg::{
 };
 
 use crate::closing::{ClosingTrace, CLOSING_FEATURES};
+use crate::evaluate::Row;
 use crate::model::Model;
 use crate::samples::Sample;
 
@@ -37,7 +38,7 @@ pub const DEFAULT_METHODS: &str = "ensemble,closing,force,volume";
 pub fn parse_methods(list: &str) -> Result<Vec<&'static str>, String> {
     let mut out = Vec::new();
     for name in list.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-        let internal = crate::evaluate::scored_as(name.parse::<Method>()?)[0];
+        let internal = crate::evaluate::scored_as(name.parse::<Method>()?)[0].name();
         if !out.contains(&internal) {
             out.push(internal);
         }
@@ -110,7 +111,7 @@ impl Tracker {
     /// methods will estimate them (without `closing`, the features are
     /// left zero and not computed).
     pub fn for_methods(mut self, methods: &[&str]) -> Self {
-        self.closing_features = methods.contains(&"closing");
+        self.closing_features = methods.contains(&Row::Closing.name());
         self
     }
 
@@ -266,6 +267,15 @@ impl Decider {
     pub fn decided(&self, trial_id: u64) -> Option<u32> {
         let e = self.last.filter(|e| e.trial_id == trial_id && e.valid)?;
         Some(crate::class_of(crate::evaluate::point(self.method, &e)) as u32)
+    }
+}
+
+impl handful_core::sink::Decides for Decider {
+    fn decided(&self, trial_id: u64) -> Option<u32> {
+        Decider::decided(self, trial_id)
+    }
+    fn failure(&self) -> Option<String> {
+        self.error.clone()
     }
 }
 

@@ -17,7 +17,7 @@ use handful_core::msg::{CountEstimate, Method, ObjectKind, COUNT_CLASSES};
 
 use crate::closing::{closing_inputs, ClosingCard, ClosingModel};
 use crate::ensemble::{regression_distribution, Ensemble, ModelError};
-use crate::evaluate::TrialEstimates;
+use crate::evaluate::{Row, TrialEstimates};
 use crate::force::ForceRegression;
 use crate::infer::FrozenEnsemble;
 use crate::samples::{DataFile, Sample};
@@ -323,12 +323,13 @@ impl Model {
         let hands: Vec<_> = samples.iter().map(|s| s.before.0).collect();
         let ok: Vec<bool> = inputs.iter().map(finite_inputs).collect();
         let ensemble_parts = [
-            "naive",
-            "encoder",
-            "encoder_regression",
-            "ensemble",
-            "ensemble_mean",
-        ];
+            Row::Naive,
+            Row::Encoder,
+            Row::EncoderRegression,
+            Row::Ensemble,
+            Row::EnsembleMean,
+        ]
+        .map(Row::name);
         let probs = if ensemble_parts.iter().any(|m| want(m)) {
             self.infer.predict_parts(&hands)
         } else {
@@ -336,7 +337,7 @@ impl Model {
         };
         // The volume bound of each sample, once for both methods that use
         // it (a convex hull per frame).
-        let bounds: Vec<f64> = if want("closing") {
+        let bounds: Vec<f64> = if want(Row::Closing.name()) {
             inputs
                 .iter()
                 .map(|i| self.volume.bound(&i.hand.joints))
@@ -344,7 +345,7 @@ impl Model {
         } else {
             Vec::new()
         };
-        let closing = if want("closing") {
+        let closing = if want(Row::Closing.name()) {
             let closing_rows: Vec<Vec<f32>> = samples
                 .iter()
                 .zip(&inputs)
@@ -362,28 +363,30 @@ impl Model {
             .map(|(i, s)| {
                 let input = &inputs[i];
                 let mut est = std::collections::BTreeMap::new();
-                if want("force_before") {
-                    est.insert("force_before", self.force_before.estimate(input));
+                if want(Row::ForceBefore.name()) {
+                    est.insert(Row::ForceBefore.name(), self.force_before.estimate(input));
                 }
-                if let (true, Some(f), Some(after)) =
-                    (want("force_after"), &self.force_after, s.after_input())
-                {
-                    est.insert("force_after", f.estimate(&after));
+                if let (true, Some(f), Some(after)) = (
+                    want(Row::ForceAfter.name()),
+                    &self.force_after,
+                    s.after_input(),
+                ) {
+                    est.insert(Row::ForceAfter.name(), f.estimate(&after));
                 }
-                if want("volume") {
+                if want(Row::Volume.name()) {
                     let e = match bounds.get(i) {
                         Some(b) => self.volume.estimate_from(input, || *b),
                         None => self.volume.estimate(input),
                     };
-                    est.insert("volume", e);
+                    est.insert(Row::Volume.name(), e);
                 }
                 if let Some(p) = probs.get(i) {
                     let valid = ok[i] && p.all_finite();
                     let dist = |m: Method, probs: [f32; COUNT_CLASSES]| {
                         distribution_estimate(m, &name, input, probs, valid)
                     };
-                    est.insert("naive", dist(Method::Naive, p.naive));
-                    est.insert("encoder", dist(Method::Encoder, p.encoder));
+                    est.insert(Row::Naive.name(), dist(Method::Naive, p.naive));
+                    est.insert(Row::Encoder.name(), dist(Method::Encoder, p.encoder));
                     let mut r = dist(
                         Method::EncoderRegression,
                         regression_distribution(p.regression),
@@ -392,10 +395,10 @@ impl Model {
                         r.expected = p.regression.max(0.0) as f64;
                         r.count = class_of(r.expected) as u32;
                     }
-                    est.insert("encoder_regression", r);
+                    est.insert(Row::EncoderRegression.name(), r);
                     let ens = dist(Method::Ensemble, p.ensemble());
-                    est.insert("ensemble", ens);
-                    est.insert("ensemble_mean", ens);
+                    est.insert(Row::Ensemble.name(), ens);
+                    est.insert(Row::EnsembleMean.name(), ens);
                     est.retain(|m, _| want(m));
                 }
                 if let Some(&(cp, mean)) = closing.get(i) {
@@ -404,7 +407,7 @@ impl Model {
                     if valid_c {
                         c.expected = mean;
                     }
-                    est.insert("closing", c);
+                    est.insert(Row::Closing.name(), c);
                 }
                 TrialEstimates {
                     trial_id: s.trial_id,

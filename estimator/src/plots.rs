@@ -5,27 +5,16 @@
 //! package fonts-dejavu-core) or the file `HANDFUL_FONT` names.
 
 use std::path::Path;
-use std::sync::OnceLock;
 
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use handful_core::msg::COUNT_CLASSES;
+use handful_core::font::ensure_font;
+use handful_core::msg::{Method, COUNT_CLASSES};
 
 use crate::ensemble::{ENSEMBLE_PARTS, VALIDATION_SUFFIX};
-use crate::evaluate::{Evaluation, METHODS};
+use crate::evaluate::{Evaluation, Row, METHODS};
 use crate::model::ModelCard;
-
-/// Registers the system font with plotters once.
-pub fn ensure_font() -> Result<(), String> {
-    static FONT: OnceLock<Result<(), String>> = OnceLock::new();
-    FONT.get_or_init(|| {
-        let bytes = handful_core::font::system_font()?;
-        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-            .map_err(|_| "the plot font is not a TrueType font".to_string())
-    })
-    .clone()
-}
 
 /// The ensemble's regression part, whose validation curve is an MSE.
 const REGRESSION_PART: &str = ENSEMBLE_PARTS[5];
@@ -294,7 +283,8 @@ pub fn write_report(
     md += "\n## Confusion matrices (rows: true count, columns: estimated)\n\n";
     for m in METHODS {
         if let Some(s) = ev.methods.get(m) {
-            if m == "volume" || m.starts_with("force") {
+            if Row::by_name(m).is_some_and(|r| matches!(r.method(), Method::Volume | Method::Force))
+            {
                 continue;
             }
             let file = format!("confusion-{m}.png");

@@ -69,7 +69,7 @@ fn decisions_table(
             let mut estimates = BTreeMap::new();
             for e in ests {
                 for n in crate::evaluate::scored_as(e.method) {
-                    estimates.insert(*n, *e);
+                    estimates.insert(n.name(), *e);
                 }
             }
             Some(TrialEstimates {

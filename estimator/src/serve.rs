@@ -29,17 +29,14 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use handful_bus::ipc::{Delivery, IpcError, IpcNode, IpcPublisher};
-use handful_bus::order::StampOrder;
-use handful_core::msg::{ArmState, CountEstimate, HandState, TrialEvent};
+use handful_bus::reader::{BusReader, IDLE_WAIT};
+use handful_core::msg::{AnyMessage, CountEstimate};
 use handful_core::report::percentile;
 use handful_core::topic::{RobotName, Topic};
 
 use crate::ensemble::ModelError;
 use crate::live::{estimate, TrackError, Tracker, Work};
 use crate::model::Model;
-
-/// Longest sleep between two looks at the ports with nothing announced.
-const WAKE_TIMEOUT: Duration = Duration::from_millis(5);
 
 #[derive(Clone, Debug)]
 pub struct ServeRequest {
@@ -214,6 +211,16 @@ impl Estimating<'_> {
         self.report.estimates += estimates.len() as u64;
         if work.decision {
             self.report.decisions += 1;
+            // One line per trial: what each method decided, before the lift.
+            let counts: Vec<String> = estimates
+                .iter()
+                .map(|e| format!("{}:{}", e.method.name(), e.count))
+                .collect();
+            tracing::info!(
+                trial = estimates.first().map_or(0, |e| e.trial_id),
+                counts = %counts.join(","),
+                "decision published"
+            );
         } else {
             self.report.estimated_frames += 1;
         }
@@ -252,15 +259,6 @@ pub fn load_model(dir: &std::path::Path) -> Result<Model, ModelError> {
     Ok(model)
 }
 
-/// Message of one of the three input topics (by value: mostly hand
-/// states, which pass through at once).
-#[allow(clippy::large_enum_variant)]
-enum Input {
-    Hand(HandState),
-    Arm(ArmState),
-    Event(TrialEvent),
-}
-
 /// The receiving side (its own thread: iceoryx2 ports stay where they
 /// were made). Ends when `stop` is set or on a trial the model cannot
 /// take (the error says which). With `inline`, it also estimates and
@@ -276,13 +274,11 @@ fn receive(
     mut inline: Option<Inline<'_, '_>>,
 ) -> Result<(), ServeError> {
     let ports = (|| -> Result<_, IpcError> {
-        let node = IpcNode::new(robot, "estimator-in")?;
-        let subscribers = (
-            node.subscriber::<TrialEvent>()?,
-            node.subscriber::<HandState>()?,
-            node.subscriber::<ArmState>()?,
-            node.wake()?,
-        );
+        let reader = BusReader::open(
+            robot,
+            "estimator-in",
+            &[Topic::TrialEvent, Topic::HandState, Topic::ArmState],
+        )?;
         // Inline, the estimates go out from this thread.
         let publisher = match inline {
             Some(_) => Some(
@@ -290,9 +286,9 @@ fn receive(
             ),
             None => None,
         };
-        Ok((subscribers, publisher, node))
+        Ok((reader, publisher))
     })();
-    let ((events, hand, arm, wake), publisher, _node) = match ports {
+    let (mut reader, publisher) = match ports {
         Ok(p) => {
             ready.lock().unwrap_or_else(|e| e.into_inner()).push(Ok(()));
             if let Some(i) = inline.as_mut() {
@@ -310,18 +306,19 @@ fn receive(
     };
     // The order the recorder writes (handful_bus::order): a replay of its
     // file gives the tracker the same sequence.
-    let mut order: StampOrder<Input> = StampOrder::new();
-    let feed = |m: Input, tracker: &mut Tracker, now: Instant| -> Result<(), ServeError> {
+    let feed = |m: AnyMessage, tracker: &mut Tracker, now: Instant| -> Result<(), ServeError> {
         let work = match m {
-            Input::Hand(h) => {
+            AnyMessage::Hand(h) => {
                 hands.fetch_add(1, Ordering::Relaxed);
                 tracker.hand(&h)
             }
-            Input::Arm(a) => {
+            AnyMessage::Arm(a) => {
                 tracker.arm(&a);
                 None
             }
-            Input::Event(e) => tracker.event(&e)?,
+            AnyMessage::Event(e) => tracker.event(&e)?,
+            // Not subscribed to.
+            AnyMessage::Estimate(_) | AnyMessage::Scene(_) => None,
         };
         if let Some(w) = work {
             queue.push(w, now);
@@ -335,30 +332,13 @@ fn receive(
     let mut wakes_owed = false;
     loop {
         let stopping = stop.load(Ordering::Relaxed);
-        let mut drained = 0usize;
-        // Events, the readings, events again (see handful_bus::order).
-        while let Some(e) = events.receive()? {
-            order.push(Topic::TrialEvent, e.stamp_ns, Input::Event(e));
-            drained += 1;
-        }
-        while let Some(h) = hand.receive()? {
-            order.push(Topic::HandState, h.stamp_ns, Input::Hand(h));
-            drained += 1;
-        }
-        while let Some(a) = arm.receive()? {
-            order.push(Topic::ArmState, a.stamp_ns, Input::Arm(a));
-            drained += 1;
-        }
-        while let Some(e) = events.receive()? {
-            order.push(Topic::TrialEvent, e.stamp_ns, Input::Event(e));
-            drained += 1;
-        }
+        let drained = reader.drain()?;
         let now = Instant::now();
-        while let Some(m) = order.pop() {
+        while let Some(m) = reader.next_placed() {
             feed(m, &mut tracker, now)?;
         }
         if stopping {
-            for m in order.drain() {
+            for m in reader.flush() {
                 feed(m, &mut tracker, now)?;
             }
             break;
@@ -383,7 +363,7 @@ fn receive(
             continue;
         }
         if wakes_owed {
-            wake.take_pending()?;
+            reader.take_wakes()?;
             wakes_owed = false;
         }
         if last_message.elapsed() < busy_poll {
@@ -396,7 +376,7 @@ fn receive(
         } else {
             // Asleep until a publisher of the robot sends (the timeout
             // only bounds the wait should a wake-up be lost).
-            wake.wait(WAKE_TIMEOUT)?;
+            reader.wait(IDLE_WAIT)?;
         }
     }
     if let (Some(i), Some(publisher)) = (inline.as_mut(), publisher.as_ref()) {
@@ -572,7 +552,7 @@ fn serve_threads(
 mod tests {
     use super::*;
     use crate::live::Tracker;
-    use handful_core::msg::ObjectKind;
+    use handful_core::msg::{ArmState, HandState, ObjectKind};
 
     /// Work for hand state `seq` (decision or not), through a tracker.
     fn work(seq: u64, decision: bool) -> Work {

@@ -52,18 +52,26 @@ pub struct TrainRequest {
     pub keep_best: bool,
 }
 
+/// The paper's epochs of each network.
+pub const PAPER_EPOCHS: usize = 3000;
+/// The paper's batch size.
+pub const PAPER_BATCH: usize = 500;
+/// The seed of the networks' initial weights and of the batches, unless
+/// told otherwise.
+pub const DEFAULT_TRAIN_SEED: u64 = 1;
+
 impl TrainRequest {
-    /// The paper's settings (3000 epochs, batch 500) for `objects`.
+    /// The paper's settings ([`PAPER_EPOCHS`], [`PAPER_BATCH`]) for `objects`.
     pub fn new(objects: ObjectKind, data: Vec<PathBuf>, out: PathBuf) -> Self {
         TrainRequest {
             objects,
             data,
             out,
-            epochs: 3000,
-            autoencoder_epochs: 3000,
+            epochs: PAPER_EPOCHS,
+            autoencoder_epochs: PAPER_EPOCHS,
             from: None,
-            seed: 1,
-            batch: 500,
+            seed: DEFAULT_TRAIN_SEED,
+            batch: PAPER_BATCH,
             split: None,
             object_size: None,
             command: String::new(),

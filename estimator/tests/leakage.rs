@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use handful_collect::{collect, CollectRequest, Grid};
-use handful_core::msg::{ObjectKind, TrialPhase};
+use handful_core::msg::{AnyMessage, ObjectKind, TrialPhase};
 use handful_core::topic::RobotName;
 use handful_estimator::model::Model;
 use handful_estimator::reestimate::reestimate;
@@ -38,9 +38,9 @@ fn alter_after_closed(input: &Path, output: &Path) {
     let after = |closed: &BTreeMap<RobotName, Option<u64>>, r: &RobotName, stamp: u64| {
         closed.get(r).copied().flatten().is_some_and(|c| stamp > c)
     };
-    for r in records {
-        match r {
-            Record::Event(robot, mut e) => {
+    for Record { robot, msg } in records {
+        match msg {
+            AnyMessage::Event(mut e) => {
                 match e.phase {
                     TrialPhase::Start => {
                         closed.insert(robot.clone(), None);
@@ -55,7 +55,7 @@ fn alter_after_closed(input: &Path, output: &Path) {
                 }
                 w.write_event(&robot, &e).unwrap();
             }
-            Record::Hand(robot, mut h) => {
+            AnyMessage::Hand(mut h) => {
                 if after(&closed, &robot, h.stamp_ns) {
                     h.joints.iter_mut().for_each(|j| *j *= 0.5);
                     h.strain = [1.0; 3];
@@ -64,19 +64,19 @@ fn alter_after_closed(input: &Path, output: &Path) {
                 }
                 w.write(&robot, &h).unwrap();
             }
-            Record::Arm(robot, mut a) => {
+            AnyMessage::Arm(mut a) => {
                 if after(&closed, &robot, a.stamp_ns) {
                     a.wrench = [5.0, -4.0, 30.0, 1.0, 1.0, 1.0];
                     a.tcp_pose[2] += 0.3;
                 }
                 w.write(&robot, &a).unwrap();
             }
-            Record::Scene(robot, s) => {
+            AnyMessage::Scene(s) => {
                 if !after(&closed, &robot, s.stamp_ns) {
                     w.write(&robot, s.as_ref()).unwrap();
                 }
             }
-            Record::Estimate(..) => {}
+            AnyMessage::Estimate(_) => {}
         }
     }
     w.finish().unwrap();

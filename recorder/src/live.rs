@@ -14,22 +14,19 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 pub use crate::parts::{next_part, parts};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use serde::Serialize;
 
-use handful_bus::ipc::{IpcError, IpcNode, IpcSubscriber, IpcWake};
-use handful_bus::order::StampOrder;
+use handful_bus::ipc::IpcError;
+use handful_bus::reader::{read_until, BusReader};
 use handful_bus::trials::{TrialBook, TrialEntry};
-use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent, TrialPhase};
+use handful_core::msg::{AnyMessage, TrialPhase};
 use handful_core::topic::{RobotName, Topic};
 
 use crate::format::{Compression, Gap, SessionInfo};
 use crate::writer::{TrialLogWriter, WriteError};
-
-/// Longest sleep between two looks at the ports with nothing announced.
-const WAKE_TIMEOUT: Duration = Duration::from_millis(5);
 
 /// How a recording is cut into files.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -131,9 +128,25 @@ pub enum RecordError {
     Io { path: String, why: String },
     #[error("{0}")]
     Request(String),
+    #[error(transparent)]
+    Net(#[from] handful_bus::net::NetError),
 }
 
 impl RecordRequest {
+    /// Whether this recording resumes earlier parts: `resume` asked for,
+    /// and the file (or, split per trial, the directory's files) already
+    /// there. Only then is the bus asked what was missed: a first start
+    /// has missed nothing.
+    pub fn resumes_earlier_parts(&self) -> bool {
+        self.resume
+            && match self.split {
+                SplitFiles::None => self.out.exists(),
+                SplitFiles::PerTrial => {
+                    std::fs::read_dir(&self.out).is_ok_and(|mut d| d.next().is_some())
+                }
+            }
+    }
+
     /// Every robot recorded, the first the session's.
     pub fn robots(&self) -> Vec<RobotName> {
         let mut all = vec![self.robot.clone()];
@@ -159,46 +172,6 @@ impl RecordRequest {
             }
         }
         Ok(())
-    }
-}
-
-/// One robot's subscriptions.
-struct Subs {
-    robot: RobotName,
-    hand: Option<IpcSubscriber<HandState>>,
-    arm: Option<IpcSubscriber<ArmState>>,
-    event: Option<IpcSubscriber<TrialEvent>>,
-    estimate: Option<IpcSubscriber<CountEstimate>>,
-    scene: Option<IpcSubscriber<SceneState>>,
-}
-
-/// One message of any topic, as a round of draining collects them (hand
-/// states dominate a round: boxing them would only add allocations).
-#[allow(clippy::large_enum_variant)]
-enum Item {
-    Hand(HandState),
-    Arm(ArmState),
-    Event(TrialEvent),
-    Estimate(CountEstimate),
-    // 20 KB against the others' 1 KB: boxed, so a round's vector stays small.
-    Scene(Box<SceneState>),
-}
-
-impl Item {
-    /// Where the item goes in the file: by stamp, and at one stamp the
-    /// sensor readings before what describes them (the hand and arm state
-    /// at `t`, then the scene, then an event or estimate at `t`), the order
-    /// in which a source produces them. The live estimator orders its
-    /// input the same way ([`handful_core::topic::Topic::tie_rank`]).
-    fn order(&self) -> (u64, u8) {
-        let (stamp, topic) = match self {
-            Item::Hand(m) => (m.stamp_ns, Topic::HandState),
-            Item::Arm(m) => (m.stamp_ns, Topic::ArmState),
-            Item::Event(m) => (m.stamp_ns, Topic::TrialEvent),
-            Item::Estimate(m) => (m.stamp_ns, Topic::EstimateCount),
-            Item::Scene(m) => (m.stamp_ns, Topic::SimScene),
-        };
-        (stamp, topic.tie_rank())
     }
 }
 
@@ -297,35 +270,10 @@ pub fn record(
     } else if req.out.exists() && !req.resume {
         return Err(WriteError::Exists(req.out.display().to_string()).into());
     }
-    let want = |t: Topic| req.topics.is_empty() || req.topics.contains(&t);
-    let mut nodes = Vec::new();
-    let mut all_subs = Vec::new();
-    for robot in req.robots() {
-        let node = IpcNode::new(&robot, "recorder")?;
-        all_subs.push(Subs {
-            robot,
-            hand: want(Topic::HandState)
-                .then(|| node.subscriber())
-                .transpose()?,
-            arm: want(Topic::ArmState)
-                .then(|| node.subscriber())
-                .transpose()?,
-            event: want(Topic::TrialEvent)
-                .then(|| node.subscriber())
-                .transpose()?,
-            estimate: want(Topic::EstimateCount)
-                .then(|| node.subscriber())
-                .transpose()?,
-            scene: want(Topic::SimScene)
-                .then(|| node.subscriber())
-                .transpose()?,
-        });
-        nodes.push(node);
-    }
-    // Asleep between messages: the robots' publishers wake this side.
-    let wakes = nodes
+    let mut readers = req
+        .robots()
         .iter()
-        .map(IpcNode::wake)
+        .map(|robot| BusReader::open(robot, "recorder", &req.topics))
         .collect::<Result<Vec<_>, _>>()?;
     let mut files = Files {
         req: req.clone(),
@@ -361,111 +309,65 @@ pub fn record(
     }
     ready();
     let mut current_trial = 0u64;
-    // Per robot: hand, arm and trial messages in the one order the live
-    // estimator also acts on (handful_bus::order); estimates and scenes
-    // as they come.
-    let mut orders: Vec<StampOrder<Item>> = all_subs.iter().map(|_| StampOrder::new()).collect();
     let mut gaps = GapWatch::default();
     // Gaps marked and messages they miss.
     let mut files_gaps = (0u64, 0u64);
-    IpcWake::on_any(&wakes, |wait| -> Result<(), RecordError> {
-        loop {
-            // Read the flag before draining: what was sent before the stop is
-            // still written.
-            let stopping = stop.load(Ordering::Relaxed);
-            let mut arrived = false;
-            for ((subs, order), book) in all_subs.iter().zip(orders.iter_mut()).zip(trials.books) {
-                let mut round: Vec<Item> = Vec::new();
-                let mut drained = 0usize;
-                macro_rules! drain {
-                    ($sub:expr, $variant:ident, $topic:expr) => {
-                        if let Some(s) = &$sub {
-                            while let Some(m) = s.receive()? {
-                                order.push($topic, m.stamp_ns, Item::$variant(m));
-                                drained += 1;
-                            }
-                        }
-                    };
+    let robots = req.robots();
+    // Each robot's messages in the one order the live estimator also acts
+    // on (handful_bus::order).
+    read_until(
+        &mut readers,
+        stop,
+        |robot, msg| -> Result<(), RecordError> {
+            if let AnyMessage::Event(e) = &msg {
+                if req.split == SplitFiles::PerTrial
+                    && e.phase == TrialPhase::Approach
+                    && e.trial_id != current_trial
+                {
+                    files.close()?;
+                    current_trial = e.trial_id;
                 }
-                // Events, the readings, events again: see handful_bus::order.
-                drain!(subs.event, Event, Topic::TrialEvent);
-                drain!(subs.hand, Hand, Topic::HandState);
-                drain!(subs.arm, Arm, Topic::ArmState);
-                drain!(subs.event, Event, Topic::TrialEvent);
-                if let Some(s) = &subs.estimate {
-                    while let Some(m) = s.receive()? {
-                        round.push(Item::Estimate(m));
-                    }
+                if files.writer.is_none() {
+                    current_trial = e.trial_id;
                 }
-                if let Some(s) = &subs.scene {
-                    while let Some(m) = s.receive()? {
-                        round.push(Item::Scene(Box::new(m)));
-                    }
-                }
-                arrived |= drained > 0 || !round.is_empty();
-                let mut placed: Vec<Item> = std::iter::from_fn(|| order.pop()).collect();
-                if stopping {
-                    placed.extend(order.drain());
-                }
-                // Estimates and scenes merged in by stamp (stable: the placed
-                // messages keep their order).
-                placed.append(&mut round);
-                placed.sort_by_key(Item::order);
-                let robot = &subs.robot;
-                for item in &placed {
-                    if let Item::Event(e) = item {
-                        if req.split == SplitFiles::PerTrial
-                            && e.phase == TrialPhase::Approach
-                            && e.trial_id != current_trial
-                        {
-                            files.close()?;
-                            current_trial = e.trial_id;
-                        }
-                        if files.writer.is_none() {
-                            current_trial = e.trial_id;
-                        }
-                    }
-                    let w = files.open(current_trial)?;
-                    let gap = match item {
-                        Item::Hand(m) => gaps.see(robot, Topic::HandState, m.seq, m.stamp_ns),
-                        Item::Arm(m) => gaps.see(robot, Topic::ArmState, m.seq, m.stamp_ns),
-                        _ => None,
-                    };
-                    if let Some(g) = gap {
-                        tracing::warn!(
-                            robot = %g.robot,
-                            topic = %g.topic,
-                            missing = g.missing(),
-                            "gap: messages lost on the way (marked in the file)"
+            }
+            let w = files.open(current_trial)?;
+            let gap = match &msg {
+                AnyMessage::Hand(m) => gaps.see(robot, Topic::HandState, m.seq, m.stamp_ns),
+                AnyMessage::Arm(m) => gaps.see(robot, Topic::ArmState, m.seq, m.stamp_ns),
+                _ => None,
+            };
+            if let Some(g) = gap {
+                tracing::warn!(
+                    robot = %g.robot,
+                    topic = %g.topic,
+                    missing = g.missing(),
+                    "gap: messages lost on the way (marked in the file)"
+                );
+                w.write_gap(&g)?;
+                handful_bus::stats::topic(&g.topic).add_lost(g.missing());
+                files_gaps.0 += 1;
+                files_gaps.1 += g.missing();
+            }
+            match &msg {
+                AnyMessage::Event(e) => {
+                    w.write_event(robot, e)?;
+                    if matches!(e.phase, TrialPhase::End | TrialPhase::Label) {
+                        tracing::info!(
+                            robot = %robot,
+                            trial = e.trial_id,
+                            label = ?e.label.get(),
+                            "trial recorded"
                         );
-                        w.write_gap(&g)?;
-                        handful_bus::stats::topic(&g.topic).add_lost(g.missing());
-                        files_gaps.0 += 1;
-                        files_gaps.1 += g.missing();
                     }
-                    match item {
-                        Item::Event(e) => {
-                            w.write_event(robot, e)?;
-                            book.note(e);
-                        }
-                        Item::Hand(m) => w.write(robot, m)?,
-                        Item::Arm(m) => w.write(robot, m)?,
-                        Item::Estimate(m) => w.write(robot, m)?,
-                        Item::Scene(m) => w.write(robot, m.as_ref())?,
-                    }
+                    let k = robots.iter().position(|r| r == robot).expect("one of ours");
+                    trials.books[k].note(e);
                 }
+                other => w.write_any(robot, other)?,
             }
-            if stopping {
-                break;
-            }
-            if !arrived {
-                // The timeout bounds the wait should a wake-up be lost (and
-                // releases what the order holds past its wait).
-                wait(WAKE_TIMEOUT)?;
-            }
-        }
-        Ok(())
-    })??;
+            Ok(())
+        },
+    )?;
     files.close()?;
     let mut report = files.report;
     (report.gaps, report.missing) = files_gaps;
@@ -473,9 +375,47 @@ pub fn record(
     Ok(report)
 }
 
+/// `handful record` on the process's Zenoh session: answers each robot's
+/// trial history (a bridge of any of them that restarts asks for its last
+/// trial), asks the bus for the trials this recording missed when it
+/// resumes earlier parts (for up to `ask`), and records until `stop`.
+pub fn record_on_bus(
+    req: &RecordRequest,
+    session: &zenoh::Session,
+    ask: Duration,
+    stop: &AtomicBool,
+    ready: &mut dyn FnMut(),
+) -> Result<RecordReport, RecordError> {
+    let robots = req.robots();
+    let books: Vec<TrialBook> = robots.iter().map(|_| TrialBook::default()).collect();
+    let _answering = robots
+        .iter()
+        .zip(&books)
+        .map(|(r, b)| b.serve(session, r, "recorder"))
+        .collect::<Result<Vec<_>, _>>()?;
+    let history = || {
+        handful_bus::trials::ask(session, &req.robot, ask).unwrap_or_else(|e| {
+            tracing::warn!("asking the bus for the trial history: {e}");
+            Default::default()
+        })
+    };
+    record(
+        req,
+        &Trials {
+            books: &books,
+            ask: req
+                .resumes_earlier_parts()
+                .then_some(&history as &dyn Fn() -> _),
+        },
+        stop,
+        ready,
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use handful_core::msg::TrialEvent;
 
     #[test]
     fn a_seq_jump_is_a_gap_and_a_restart_or_a_repeat_is_not() {
@@ -499,5 +439,132 @@ mod tests {
         assert_eq!(w.see(&r, Topic::HandState, 0, 200), None);
         assert_eq!(w.see(&r, Topic::HandState, 1, 210), None);
         assert_eq!(w.see(&r, Topic::ArmState, 101, 211), None);
+    }
+
+    fn request(out: PathBuf, robot: &RobotName, resume: bool) -> RecordRequest {
+        RecordRequest {
+            out,
+            split: SplitFiles::None,
+            robot: robot.clone(),
+            more_robots: Vec::new(),
+            topics: Vec::new(),
+            compression: Compression::Zstd,
+            sensor_profile: "ideal".into(),
+            resume,
+        }
+    }
+
+    fn scratch(tag: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("handful-record-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn only_a_resume_with_something_recorded_resumes_earlier_parts() {
+        let dir = scratch("parts");
+        let robot: RobotName = "r".parse().unwrap();
+        let file = dir.join("trials.mcap");
+        assert!(!request(file.clone(), &robot, true).resumes_earlier_parts());
+        std::fs::write(&file, b"").unwrap();
+        assert!(request(file.clone(), &robot, true).resumes_earlier_parts());
+        assert!(!request(file, &robot, false).resumes_earlier_parts());
+        let mut per_trial = request(dir.join("split"), &robot, true);
+        per_trial.split = SplitFiles::PerTrial;
+        std::fs::create_dir_all(&per_trial.out).unwrap();
+        assert!(!per_trial.resumes_earlier_parts(), "an empty directory");
+        std::fs::write(per_trial.out.join("trial-000000.mcap"), b"").unwrap();
+        assert!(per_trial.resumes_earlier_parts());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    fn session() -> zenoh::Session {
+        let args = handful_bus::BusArgs {
+            no_multicast_scouting: true,
+            ..handful_bus::BusArgs::default()
+        };
+        handful_bus::net::open_session(&args).unwrap()
+    }
+
+    fn event(trial_id: u64, phase: TrialPhase, stamp_ns: u64, label: Option<u32>) -> TrialEvent {
+        TrialEvent {
+            stamp_ns,
+            trial_id,
+            phase,
+            label: label.into(),
+            ..Default::default()
+        }
+    }
+
+    /// The publishers a test source used: kept until the recording ends
+    /// (a publisher's samples go with it).
+    type Sent = Vec<Box<dyn std::any::Any>>;
+
+    /// Records what `send` publishes once the recorder is ready, then stops.
+    fn record_once(
+        req: &RecordRequest,
+        session: &zenoh::Session,
+        send: &dyn Fn(&handful_bus::ipc::IpcNode) -> Sent,
+    ) -> RecordReport {
+        let stop = AtomicBool::new(false);
+        let node = handful_bus::ipc::IpcNode::new(&req.robot, "test-source").unwrap();
+        let mut alive = Sent::new();
+        let report = record_on_bus(req, session, Duration::from_secs(2), &stop, &mut || {
+            alive = send(&node);
+            // The flag is read before each drain: what was sent is kept.
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        })
+        .unwrap();
+        drop(alive);
+        report
+    }
+
+    #[test]
+    fn a_resumed_recording_writes_the_next_part_and_fills_in_what_it_missed() {
+        use handful_bus::ipc::Delivery;
+        use handful_core::msg::HandState;
+        let dir = scratch("resume");
+        let robot: RobotName = format!("rec-{}", std::process::id()).parse().unwrap();
+        let session = session();
+        let first = request(dir.join("trials.mcap"), &robot, false);
+        let report = record_once(&first, &session, &|node| {
+            let hands = node.publisher::<HandState>(Delivery::Reliable).unwrap();
+            let events = node.publisher::<TrialEvent>(Delivery::Reliable).unwrap();
+            events.send(&event(0, TrialPhase::Start, 1, None)).unwrap();
+            for i in 0..3 {
+                hands
+                    .send(&HandState {
+                        stamp_ns: 2 + i,
+                        seq: i,
+                        ..Default::default()
+                    })
+                    .unwrap();
+            }
+            events.send(&event(0, TrialPhase::End, 9, Some(2))).unwrap();
+            vec![Box::new(hands), Box::new(events)]
+        });
+        assert_eq!(report.files, [first.out.display().to_string()]);
+        assert_eq!(
+            (report.messages, report.trials, report.trials_filled_in),
+            (5, 1, 0)
+        );
+        // Trial 1 ran and was labelled while no recorder ran: a bridge's
+        // book on the bus still knows it.
+        let book = TrialBook::default();
+        book.note(&event(1, TrialPhase::Start, 20, None));
+        book.note(&event(1, TrialPhase::End, 30, Some(1)));
+        let _bridge = book.serve(&session, &robot, "bridge").unwrap();
+        let again = request(dir.join("trials.mcap"), &robot, true);
+        let report = record_once(&again, &session, &|_| Sent::new());
+        assert_eq!(
+            report.files,
+            [dir.join("trials.2.mcap").display().to_string()]
+        );
+        assert_eq!(report.trials_filled_in, 1, "{report:?}");
+        // The first part is left as it was.
+        let scan = crate::reader::scan_file(&first.out, &mut |_| {}).unwrap();
+        assert_eq!(scan.trials.len(), 1);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

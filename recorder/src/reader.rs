@@ -11,24 +11,18 @@ use mcap::read::LinearReader;
 use mcap::records::Record as McapRecord;
 use serde::Serialize;
 
-use handful_core::msg::{ArmState, CountEstimate, HandState, Message, SceneState, TrialEvent};
+use handful_core::msg::AnyMessage;
 use handful_core::topic::{RobotName, Topic};
 
 use crate::format::{
     Gap, SessionInfo, TrialRecord, GAP_METADATA, SESSION_METADATA, TRIAL_METADATA,
 };
 
-/// One decoded message with the robot whose channel it came on. Records
-/// are handed over one at a time, so their size does not add up; only the
-/// 20 KiB scene is boxed.
-#[allow(clippy::large_enum_variant)]
+/// One decoded message with the robot whose channel it came on.
 #[derive(Clone, Debug, PartialEq)]
-pub enum Record {
-    Hand(RobotName, HandState),
-    Arm(RobotName, ArmState),
-    Event(RobotName, TrialEvent),
-    Estimate(RobotName, CountEstimate),
-    Scene(RobotName, Box<SceneState>),
+pub struct Record {
+    pub robot: RobotName,
+    pub msg: AnyMessage,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -174,19 +168,11 @@ pub struct RawMessage<'a> {
 impl RawMessage<'_> {
     /// Decodes it against its topic's message type.
     pub fn decode(&self) -> Option<Record> {
-        let robot = self.robot.clone();
-        let data = self.data;
-        match self.topic {
-            Topic::HandState => decode::<HandState>(data).map(|m| Record::Hand(robot, m)),
-            Topic::ArmState => decode::<ArmState>(data).map(|m| Record::Arm(robot, m)),
-            Topic::TrialEvent => decode::<TrialEvent>(data).map(|m| Record::Event(robot, m)),
-            Topic::EstimateCount => {
-                decode::<CountEstimate>(data).map(|m| Record::Estimate(robot, m))
-            }
-            Topic::SimScene => {
-                decode::<SceneState>(data).map(|m| Record::Scene(robot, Box::new(m)))
-            }
-        }
+        let msg = AnyMessage::from_json(self.topic, self.data).ok()?;
+        Some(Record {
+            robot: self.robot.clone(),
+            msg,
+        })
     }
 }
 
@@ -406,10 +392,6 @@ fn decompress(
         ));
     }
     Ok(out)
-}
-
-fn decode<M: Message>(data: &[u8]) -> Option<M> {
-    serde_json::from_slice(data).ok()
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -8,7 +8,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::format::{Compression, SessionInfo};
-use crate::reader::{scan_file, ReadError, Record};
+use crate::reader::{scan_file, ReadError};
 use crate::writer::{TrialLogWriter, WriteError};
 
 #[derive(Debug, thiserror::Error)]
@@ -69,13 +69,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, RecoverErro
         .unwrap_or_else(|| SessionInfo::new("recovered".parse().expect("valid"), "unknown", None));
     let mut w = TrialLogWriter::create(output, session, Compression::Zstd)?;
     for r in &records {
-        match r {
-            Record::Hand(robot, m) => w.write(robot, m)?,
-            Record::Arm(robot, m) => w.write(robot, m)?,
-            Record::Event(robot, m) => w.write(robot, m)?,
-            Record::Estimate(robot, m) => w.write(robot, m)?,
-            Record::Scene(robot, m) => w.write(robot, m.as_ref())?,
-        }
+        w.write_any(&r.robot, &r.msg)?;
     }
     for t in scan.trials.values() {
         w.write_trial(t)?;

@@ -6,8 +6,8 @@ use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
 use handful_core::msg::{
-    ArmState, CountEstimate, HandState, LabelSource, Message, MessageInfo, SceneState, TrialEvent,
-    TrialPhase,
+    AnyMessage, ArmState, CountEstimate, HandState, LabelSource, Message, MessageInfo, SceneState,
+    TrialEvent, TrialPhase,
 };
 use handful_core::sink::MessageSink;
 use handful_core::topic::{RobotName, Topic};
@@ -259,6 +259,19 @@ impl<W: Write + Seek> TrialLogWriter<W> {
         self.mcap.write_to_known_channel(&header, data)?;
         self.stats.messages += 1;
         Ok(())
+    }
+
+    /// Writes a message of any topic as it is (an event without touching
+    /// its trial's record, as a copy of a log does: see
+    /// [`Self::write_event`]).
+    pub fn write_any(&mut self, robot: &RobotName, m: &AnyMessage) -> Result<(), WriteError> {
+        match m {
+            AnyMessage::Hand(m) => self.write(robot, m),
+            AnyMessage::Arm(m) => self.write(robot, m),
+            AnyMessage::Event(m) => self.write(robot, m),
+            AnyMessage::Estimate(m) => self.write(robot, m),
+            AnyMessage::Scene(m) => self.write(robot, m.as_ref()),
+        }
     }
 
     /// Writes a trial event and keeps the trial's record up to date: the

@@ -2,6 +2,10 @@
 //! bridges; moving a real hand between trials.
 
 use super::*;
+use handful_bridge::sim::goal::{
+    GoalError, GoalPolicy, DEFAULT_MAX_REGRASPS, DEFAULT_REGRASP_STEP,
+};
+use handful_bridge::sim::serve::{run_sim_bridge, GoalSeeking, SimBridgeRequest};
 
 #[derive(Subcommand)]
 pub(super) enum BridgeCommand {
@@ -29,9 +33,13 @@ pub(super) struct BridgeBarrettArgs {
     hz: f64,
     /// Strain-gauge counts per N m and at zero torque (the hand's
     /// calibration).
-    #[arg(long, default_value_t = 2000.0)]
+    #[arg(long, default_value_t = handful_bridge::barrett::hand::DEFAULT_STRAIN_COUNTS_PER_NM)]
     strain_counts_per_nm: f64,
-    #[arg(long, default_value_t = 2048.0, allow_hyphen_values = true)]
+    #[arg(
+        long,
+        default_value_t = handful_bridge::barrett::hand::DEFAULT_STRAIN_OFFSET,
+        allow_hyphen_values = true
+    )]
     strain_offset: f64,
     /// Print the report as JSON at the end.
     #[arg(long)]
@@ -65,7 +73,7 @@ pub(super) struct BridgeSimArgs {
     /// goes on until this many have run in all (default: until stopped).
     #[arg(long)]
     trials: Option<u64>,
-    #[arg(long, default_value_t = 7)]
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     seed: u64,
     /// realtime paces simulated time to wall time; max runs as fast as the
     /// subscribers keep up (back-pressure, no loss).
@@ -78,7 +86,7 @@ pub(super) struct BridgeSimArgs {
     #[arg(long, default_value_t = 500.0)]
     arm_hz: f64,
     /// Sensor profile: ideal or bh8-real.
-    #[arg(long, default_value = "ideal")]
+    #[arg(long, default_value = DEFAULT_PROFILE)]
     profile: String,
     /// Grasp this many objects: at each closed phase the decision estimate
     /// (of --model) decides to lift or to re-grasp (shallower when it
@@ -92,10 +100,10 @@ pub(super) struct BridgeSimArgs {
     #[arg(long, default_value = "closing")]
     goal_method: String,
     /// Depth change per re-grasp, m.
-    #[arg(long, default_value_t = 0.02)]
+    #[arg(long, default_value_t = DEFAULT_REGRASP_STEP)]
     regrasp_step: f64,
     /// Re-grasps at most per trial before lifting anyway.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = DEFAULT_MAX_REGRASPS)]
     max_regrasps: u32,
     /// Also serve the simulated arm over RTDE, as a UR controller would
     /// (e.g. 127.0.0.1:30004); the process then stays up after its trials
@@ -148,21 +156,6 @@ pub(super) enum HandAction {
     /// Zero the tactile pads at their present load (hand open, touching
     /// nothing).
     Tare,
-}
-
-/// The goal-seeking grasp's estimator, shared with its policy.
-pub(super) struct SharedDecider<'a>(&'a std::cell::RefCell<handful_estimator::live::Decider>);
-
-impl handful_core::sink::MessageSink for SharedDecider<'_> {
-    fn hand_state(&mut self, m: &handful_core::msg::HandState) {
-        self.0.borrow_mut().hand_state(m);
-    }
-    fn arm_state(&mut self, m: &handful_core::msg::ArmState) {
-        self.0.borrow_mut().arm_state(m);
-    }
-    fn trial_event(&mut self, m: &handful_core::msg::TrialEvent) {
-        self.0.borrow_mut().trial_event(m);
-    }
 }
 
 pub(super) fn cmd_bridge(command: BridgeCommand) -> anyhow::Result<()> {
@@ -238,87 +231,35 @@ pub(super) fn cmd_bridge(command: BridgeCommand) -> anyhow::Result<()> {
             rates(&mut config, a.hand_hz, a.arm_hz)?;
             let stop = stop_flag()?;
             let bus = join(&a.bus, "bridge-sim")?;
-            // The trials this bridge runs, for whoever restarts after a
-            // crash (a recorder asks for the labels it missed).
-            let book = handful_bus::trials::TrialBook::default();
-            let _trials = book.serve(&bus.session, &a.bus.robot, "bridge")?;
-            // Operators' labels too, given while no recorder may run.
-            let labels_done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-            let labels = handful_bus::trials::watch_labels(
-                book.clone(),
-                a.bus.robot.clone(),
-                labels_done.clone(),
-            );
-            let first_trial = if a.resume {
-                let known = handful_bus::trials::ask(&bus.session, &a.bus.robot, RESUME_ASK)?;
-                let next = known.keys().next_back().map_or(0, |last| last + 1);
-                tracing::info!(known = known.len(), first_trial = next, "resuming");
-                next
-            } else {
-                0
+            let req = SimBridgeRequest {
+                live: LiveRequest {
+                    objects: a.sim.objects,
+                    count: a.sim.count,
+                    trials: a.trials,
+                    first_trial: 0,
+                    seed: a.seed,
+                    rate: a.rate,
+                    profile: a.profile,
+                    config,
+                },
+                rtde_listen: a.rtde_listen,
+                barrett_pucks: a.barrett_pucks,
+                resume: a.resume,
+                resume_ask: RESUME_ASK,
             };
-            let req = LiveRequest {
-                objects: a.sim.objects,
-                count: a.sim.count,
-                trials: a.trials,
-                first_trial,
-                seed: a.seed,
-                rate: a.rate,
-                profile: a.profile,
-                config,
-            };
-            let node = IpcNode::new(&a.bus.robot, "bridge-sim")?;
-            let mut sink = IpcSink::new(&node, Delivery::Reliable)?;
-            let controller = match &a.rtde_listen {
-                Some(addr) => {
-                    let vc = handful_bridge::ur::server::VirtualController::bind(addr)
-                        .with_context(|| format!("--rtde-listen {addr}"))?;
-                    tracing::info!(addr = %vc.local_addr(), "virtual UR controller serving RTDE");
-                    Some(vc)
-                }
+            let mut decider = match a.goal {
                 None => None,
-            };
-            let mut to_controller: Box<dyn handful_core::sink::MessageSink> = match &controller {
-                Some(vc) => Box::new(handful_bridge::ur::server::ControllerSink(vc)),
-                None => Box::new(NullSink),
-            };
-            let mut noting = handful_bus::trials::Noting { book: &book };
-            let mut to_book = handful_core::sink::Tee {
-                a: &mut *to_controller,
-                b: &mut noting,
-            };
-            let mut both = handful_core::sink::Tee {
-                a: &mut sink,
-                b: &mut to_book,
-            };
-            let mut relay = None;
-            let both: &mut dyn handful_core::sink::MessageSink = if a.barrett_pucks {
-                let r = handful_bridge::barrett::relay::PuckRelay::start(
-                    &mut both,
-                    Default::default(),
-                    Default::default(),
-                )
-                .context("--barrett-pucks")?;
-                tracing::info!("hand read through virtual Barrett pucks");
-                relay.insert(r)
-            } else {
-                &mut both
-            };
-            tracing::info!(robot = %a.bus.robot, "bridge sim publishing");
-            let report = match a.goal {
-                None => run_live(&req, both, &stop, &mut |trial, label| {
-                    tracing::info!(trial, label, "trial done")
-                })?,
                 Some(goal) => {
-                    anyhow::ensure!(
-                        (1..=4).contains(&goal),
-                        "--goal {goal}: give 1 to 4 objects"
-                    );
-                    anyhow::ensure!(
-                        a.regrasp_step > 0.0 && a.regrasp_step < 0.2,
-                        "--regrasp-step {}: give a depth change in (0, 0.2) m",
-                        a.regrasp_step
-                    );
+                    let policy = GoalPolicy::new(goal, a.regrasp_step, a.max_regrasps).map_err(
+                        |e| match e {
+                            GoalError::Goal(g) => {
+                                anyhow::anyhow!("--goal {g}: give 1 to 4 objects")
+                            }
+                            GoalError::Step(s) => anyhow::anyhow!(
+                                "--regrasp-step {s}: give a depth change in (0, 0.2) m"
+                            ),
+                        },
+                    )?;
                     let methods = handful_estimator::live::parse_methods(&a.goal_method)
                         .map_err(|e| anyhow::anyhow!("--goal-method {}: {e}", a.goal_method))?;
                     anyhow::ensure!(methods.len() == 1, "--goal-method: give one method");
@@ -331,69 +272,17 @@ pub(super) fn cmd_bridge(command: BridgeCommand) -> anyhow::Result<()> {
                         model.card.object_kind.name(),
                         a.sim.objects.name()
                     );
-                    let decider = std::cell::RefCell::new(handful_estimator::live::Decider::new(
-                        model, methods[0],
-                    ));
-                    let mut shared = SharedDecider(&decider);
-                    let mut tee = handful_core::sink::Tee {
-                        a: both,
-                        b: &mut shared,
-                    };
-                    let (step, max) = (a.regrasp_step, a.max_regrasps);
-                    let mut offset = 0.0f64;
-                    let mut policy = |trial: u64, attempt: u32| -> Option<f64> {
-                        if attempt == 0 {
-                            offset = 0.0;
-                        }
-                        let d = decider.borrow();
-                        let count = d.decided(trial)?;
-                        tracing::info!(trial, attempt, count, goal, "decision");
-                        if count == goal || attempt >= max {
-                            return None;
-                        }
-                        // Expecting more than the goal: grasp shallower.
-                        offset += if count > goal { -step } else { step };
-                        Some(offset)
-                    };
-                    let report = handful_bridge::sim::live::run_live_with(
-                        &req,
-                        &mut tee,
-                        &stop,
-                        &mut |trial, label| tracing::info!(trial, label, "trial done"),
-                        Some(&mut policy),
-                    )?;
-                    if let Some(e) = &decider.borrow().error {
-                        anyhow::bail!("the goal-seeking grasp's estimator: {e}");
-                    }
-                    report
+                    Some((
+                        policy,
+                        handful_estimator::live::Decider::new(model, methods[0]),
+                    ))
                 }
             };
-            if let Some(vc) = &controller {
-                // A controller stays on after the trials: clients keep
-                // reading the arm where it stopped.
-                tracing::info!(addr = %vc.local_addr(), "trials done; serving RTDE until stopped");
-                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                    std::thread::sleep(std::time::Duration::from_millis(50));
-                }
-            }
-            if let Some(r) = relay {
-                if let Some(e) = &r.first_error {
-                    anyhow::bail!(
-                        "{} hand readings through the virtual pucks were lost; the first: {e}",
-                        r.failed
-                    );
-                }
-            }
-            // Let the subscribers take the last messages before we go.
-            std::thread::sleep(handful_bus::ipc::LINGER);
-            labels_done.store(true, std::sync::atomic::Ordering::Relaxed);
-            let _ = labels.join();
-            if let Some(e) = &sink.first_error {
-                anyhow::bail!(
-                    "{} messages could not be published; the first: {e}",
-                    sink.errors
-                );
-            }
+            let goal = decider.as_mut().map(|(policy, decider)| GoalSeeking {
+                policy: policy.clone(),
+                decider,
+            });
+            let report = run_sim_bridge(&req, &a.bus.robot, &bus.session, &stop, goal, &mut || {})?;
             out(&(serde_json::to_string(&report)? + "\n"))
         }
     }

@@ -266,6 +266,7 @@ pub(super) fn cmd_echo(a: EchoArgs) -> anyhow::Result<()> {
         a.count,
         &stop,
         &mut stdout.lock(),
+        &mut || tracing::info!(topic = %a.topic, "echoing"),
     )?;
     Ok(())
 }
@@ -298,6 +299,7 @@ pub(super) fn cmd_hz(a: HzArgs) -> anyhow::Result<()> {
             };
             let _ = out(&(line + "\n"));
         },
+        &mut || tracing::info!(topic = %a.topic, "measuring"),
     )?;
     Ok(())
 }

@@ -21,9 +21,9 @@ pub(super) struct CollectArgs {
     #[arg(long, default_value_t = handful_collect::DEFAULT_TRIALS_PER_PILE)]
     trials_per_pile: u32,
     /// Sensor profile: ideal or bh8-real.
-    #[arg(long, default_value = "ideal")]
+    #[arg(long, default_value = DEFAULT_PROFILE)]
     profile: String,
-    #[arg(long, default_value_t = 7)]
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     seed: u64,
     /// Worker threads (default: every core).
     #[arg(long)]
@@ -32,7 +32,7 @@ pub(super) struct CollectArgs {
     #[arg(long, value_parser = shard, default_value = "1/1")]
     shard: Shard,
     /// Trials per file before the next file starts.
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = handful_collect::DEFAULT_PER_FILE)]
     per_file: usize,
     /// Chunk compression: zstd, lz4 or none.
     #[arg(long, default_value = "zstd")]
@@ -95,7 +95,7 @@ pub(super) struct TrainArgs {
     #[arg(long)]
     out: PathBuf,
     /// Epochs of each classifier (the paper: 3000).
-    #[arg(long, default_value_t = 3000)]
+    #[arg(long, default_value_t = handful_estimator::train::PAPER_EPOCHS)]
     epochs: usize,
     /// Epochs of each autoencoder (default: --epochs).
     #[arg(long)]
@@ -108,9 +108,9 @@ pub(super) struct TrainArgs {
     /// Fine-tune this model (transfer learning; split 40/10/50).
     #[arg(long)]
     from: Option<PathBuf>,
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = handful_estimator::train::DEFAULT_TRAIN_SEED)]
     seed: u64,
-    #[arg(long, default_value_t = 500)]
+    #[arg(long, default_value_t = handful_estimator::train::PAPER_BATCH)]
     batch: usize,
     /// Ball diameter or cube edge for the volume bound, m (default: the
     /// kind's nominal size).
@@ -298,9 +298,9 @@ pub(super) fn cmd_train(a: TrainArgs) -> anyhow::Result<()> {
 
 pub(super) fn cmd_evaluate(a: EvaluateArgs) -> anyhow::Result<()> {
     let (ev, _) =
-        handful_estimator::evaluate::evaluate_model(&a.model, &a.data, a.split, a.allow_overlap)?;
+        handful_estimator::scoring::evaluate_model(&a.model, &a.data, a.split, a.allow_overlap)?;
     if let Some(dir) = &a.report {
-        handful_estimator::evaluate::write_evaluation_report(&a.model, dir, &ev)?;
+        handful_estimator::scoring::write_evaluation_report(&a.model, dir, &ev)?;
     }
     if a.json {
         out(&(serde_json::to_string(&ev.to_json())? + "\n"))

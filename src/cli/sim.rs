@@ -31,7 +31,7 @@ pub(super) struct SimSweepArgs {
     #[arg(long, default_value_t = 2)]
     threads: usize,
     /// Sensor profile: ideal or bh8-real.
-    #[arg(long, default_value = "ideal")]
+    #[arg(long, default_value = DEFAULT_PROFILE)]
     profile: String,
     /// Print JSON.
     #[arg(long)]
@@ -43,7 +43,7 @@ pub(super) struct SimTrialArgs {
     #[command(flatten)]
     sim: PileArgs,
     /// Seed of the pile and the sensor noise.
-    #[arg(long, default_value_t = 7)]
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     seed: u64,
     /// Spread angle, degrees.
     #[arg(long, default_value_t = 40.0, allow_hyphen_values = true)]
@@ -62,7 +62,7 @@ pub(super) struct SimTrialArgs {
     #[arg(long, allow_hyphen_values = true)]
     depth: Option<f64>,
     /// Sensor profile: ideal or bh8-real.
-    #[arg(long, default_value = "ideal")]
+    #[arg(long, default_value = DEFAULT_PROFILE)]
     profile: String,
     /// A pile saved by `handful sim pile` (overrides --objects, --count).
     #[arg(long, value_name = "FILE")]
@@ -82,7 +82,7 @@ pub(super) struct SimTrialArgs {
 pub(super) struct SimPileArgs {
     #[command(flatten)]
     sim: PileArgs,
-    #[arg(long, default_value_t = 7)]
+    #[arg(long, default_value_t = DEFAULT_SEED)]
     seed: u64,
     /// Where to write the settled pile (JSON).
     #[arg(long, value_name = "FILE")]

@@ -15,9 +15,8 @@ pub(super) struct ViewArgs {
     /// Stop once this many trials have ended (live).
     #[arg(long, conflicts_with = "from")]
     trials: Option<u64>,
-    /// Pressure at the top of the tactile colour scale, N/cm^2.
-    #[arg(long, default_value_t = 2.0)]
-    pressure_full_scale: f64,
+    #[command(flatten)]
+    paint: PaintOptions,
     /// Go on from a viewer that stopped (live): an existing --out is left
     /// as it is and the next part written beside it (session.2.rrd, ...).
     #[arg(long, conflicts_with = "from")]
@@ -64,7 +63,7 @@ pub(super) struct DemoArgs {
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Sensor profile: ideal or bh8-real.
-    #[arg(long, default_value = "ideal")]
+    #[arg(long, default_value = DEFAULT_PROFILE)]
     profile: String,
     /// Re-grasp before lifting until the decision estimate says K.
     #[arg(long)]
@@ -84,11 +83,7 @@ pub(super) struct DemoArgs {
 
 pub(super) fn cmd_view(a: ViewArgs) -> anyhow::Result<()> {
     a.bus.validate()?;
-    anyhow::ensure!(
-        a.pressure_full_scale.is_finite() && a.pressure_full_scale > 0.0,
-        "--pressure-full-scale must be a positive number of N/cm^2, got {}",
-        a.pressure_full_scale
-    );
+    a.paint.check().map_err(anyhow::Error::msg)?;
     let req = ViewRequest {
         out: if a.resume {
             handful_recorder::parts::next_part(&a.out)
@@ -96,10 +91,7 @@ pub(super) fn cmd_view(a: ViewArgs) -> anyhow::Result<()> {
             a.out
         },
         robot: a.bus.robot.clone(),
-        paint: PaintOptions {
-            pressure_full_scale: a.pressure_full_scale,
-            ..PaintOptions::default()
-        },
+        paint: a.paint,
     };
     let report = if a.from.is_empty() {
         let stop = stop_flag()?;

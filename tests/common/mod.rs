@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 use std::process::{Command, Output};
+use std::time::Duration;
 
 use serde_json::Value;
 
@@ -47,8 +48,85 @@ pub fn tmp(name: &str) -> PathBuf {
     dir
 }
 
-/// A child process killed if the test fails before it ends.
-pub struct Guard(pub Option<std::process::Child>);
+/// A child process killed if the test fails before it ends, with the
+/// lines it has logged since it was ready.
+pub struct Guard(pub Option<std::process::Child>, pub Log);
+
+/// A process's log lines as they come (stderr, where `tracing` writes).
+#[derive(Clone, Default)]
+pub struct Log(std::sync::Arc<(std::sync::Mutex<Vec<String>>, std::sync::Condvar)>);
+
+impl Log {
+    fn push(&self, line: String) {
+        let (lines, more) = &*self.0;
+        lines.lock().unwrap().push(line);
+        more.notify_all();
+    }
+
+    /// Waits (at most `within`) until `done` holds of the lines so far;
+    /// panics naming `what` and the lines seen when it does not.
+    pub fn wait_until(&self, what: &str, within: Duration, done: impl Fn(&[String]) -> bool) {
+        let (lines, more) = &*self.0;
+        let deadline = std::time::Instant::now() + within;
+        let mut seen = lines.lock().unwrap();
+        loop {
+            if done(&seen) {
+                return;
+            }
+            let now = std::time::Instant::now();
+            assert!(
+                now < deadline,
+                "no log {what} within {within:?}; the log:\n{}",
+                seen.join("")
+            );
+            seen = more.wait_timeout(seen, deadline - now).unwrap().0;
+        }
+    }
+
+    /// Waits (at most `within`) for a line for which `wanted` holds.
+    pub fn wait_for(&self, what: &str, within: Duration, wanted: impl Fn(&str) -> bool) {
+        self.wait_until(&format!("line {what}"), within, |all| {
+            all.iter().any(|l| wanted(l))
+        })
+    }
+
+    /// Every line so far.
+    pub fn lines(&self) -> Vec<String> {
+        self.0 .0.lock().unwrap().clone()
+    }
+
+    /// A log of what `from` prints, line by line, from a thread of its own.
+    pub fn of(from: impl std::io::Read + Send + 'static) -> Log {
+        use std::io::BufRead;
+        let log = Log::default();
+        let keep = log.clone();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(from).lines() {
+                let Ok(line) = line else { break };
+                keep.push(line + "\n");
+            }
+        });
+        log
+    }
+
+    /// Waits for a line holding every one of `words`: a `key=value`
+    /// word as one of the line's fields, any other as a part of the line.
+    pub fn wait_line(&self, words: &[&str]) {
+        self.wait_for(&format!("with {words:?}"), LOG_PATIENCE, |l| {
+            words.iter().all(|w| {
+                if w.contains('=') {
+                    l.split_whitespace().any(|t| t == *w)
+                } else {
+                    l.contains(w)
+                }
+            })
+        });
+    }
+}
+
+/// How long a test waits for a process to log what it waits for: a bound
+/// for a stuck process, not a timing (a loaded machine takes long).
+pub const LOG_PATIENCE: Duration = Duration::from_secs(120);
 
 impl Drop for Guard {
     fn drop(&mut self) {
@@ -60,6 +138,19 @@ impl Drop for Guard {
 }
 
 impl Guard {
+    /// Waits for the process to log a line with every one of `words`
+    /// ([`Log::wait_line`]).
+    pub fn wait_line(&self, words: &[&str]) {
+        self.1.wait_line(words)
+    }
+
+    /// Waits until the recorder or estimator has dealt with trial `trial`:
+    /// recorded its end (a recorder) or published its decision (an
+    /// estimator), `what` being "trial recorded" or "decision published".
+    pub fn wait_trial(&self, what: &str, trial: u64) {
+        self.wait_line(&[what, &format!("trial={trial}")])
+    }
+
     /// The child, no longer killed on drop.
     pub fn take(&mut self) -> std::process::Child {
         self.0.take().expect("still running")
@@ -95,8 +186,7 @@ pub fn start_ready(mut cmd: Command, ready: Option<&str>) -> Guard {
             }
         }
     }
-    std::thread::spawn(move || for _ in err.lines() {});
-    Guard(Some(child))
+    Guard(Some(child), Log::of(err))
 }
 
 /// `handful args` with host id `host` (its own iceoryx2 domain).

@@ -9,6 +9,14 @@ conf.insert_json5("scouting/multicast/enabled", "false")
 got, encodings, attachments, errors = [], set(), set(), []
 with zenoh.open(conf) as session:
     sub = session.declare_subscriber(f"handful/{robot}/hand/state")
+    # The gateway has our subscription once it answers a query sent after
+    # it (its stats): one session's messages keep their order.
+    deadline = time.time() + 30
+    while time.time() < deadline:
+        if any(r.ok is not None for r in session.get(f"handful/{robot}/stats/**", timeout=2.0)):
+            break
+    else:
+        sys.exit("the gateway never answered")
     print("subscribed", flush=True)
     deadline = time.time() + 60
     while len(got) < want and time.time() < deadline:

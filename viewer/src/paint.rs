@@ -69,20 +69,39 @@ pub mod path {
     }
 }
 
-/// How the painter draws (the uncertain choices, configurable).
-#[derive(Clone, Debug, Serialize)]
+/// How the painter draws (the uncertain choices, configurable; the
+/// command line's `handful view` flags).
+#[derive(Clone, Debug, Serialize, clap::Args)]
 pub struct PaintOptions {
-    /// Pressure at the top of the colour scale, N/cm^2.
+    /// Pressure at the top of the tactile colour scale, N/cm^2.
+    #[arg(long, default_value_t = PaintOptions::PRESSURE_FULL_SCALE)]
     pub pressure_full_scale: f64,
     /// Wrist-force arrow length per newton, m/N.
+    #[arg(skip = PaintOptions::FORCE_ARROW_SCALE)]
     pub force_arrow_scale: f64,
+}
+
+impl PaintOptions {
+    pub const PRESSURE_FULL_SCALE: f64 = 2.0;
+    pub const FORCE_ARROW_SCALE: f64 = 0.01;
+
+    /// Refuses scales that cannot draw (the flag named).
+    pub fn check(&self) -> Result<(), String> {
+        if !(self.pressure_full_scale.is_finite() && self.pressure_full_scale > 0.0) {
+            return Err(format!(
+                "--pressure-full-scale must be a positive number of N/cm^2, got {}",
+                self.pressure_full_scale
+            ));
+        }
+        Ok(())
+    }
 }
 
 impl Default for PaintOptions {
     fn default() -> Self {
         PaintOptions {
-            pressure_full_scale: 2.0,
-            force_arrow_scale: 0.01,
+            pressure_full_scale: Self::PRESSURE_FULL_SCALE,
+            force_arrow_scale: Self::FORCE_ARROW_SCALE,
         }
     }
 }

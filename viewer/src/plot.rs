@@ -5,13 +5,15 @@
 
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::sync::OnceLock;
 
 use plotters::prelude::*;
 use serde::Serialize;
 
+use handful_core::font::ensure_font;
 use handful_core::hand::{joint, Pad};
-use handful_core::msg::{CountEstimate, HandState, TrialEvent, TrialPhase, CELLS_PER_PAD};
+use handful_core::msg::{
+    AnyMessage, CountEstimate, HandState, TrialEvent, TrialPhase, CELLS_PER_PAD,
+};
 use handful_core::topic::RobotName;
 use handful_recorder::reader::{scan_file, ReadError, Record};
 
@@ -88,8 +90,9 @@ pub fn read_trial(
         let mine = |rb: &RobotName, t: &TrialTrace| {
             robot.is_none_or(|want| want == rb) && t.robot.as_ref().is_none_or(|have| have == rb)
         };
-        match r {
-            Record::Event(rb, e) => {
+        let Record { robot: rb, msg } = r;
+        match msg {
+            AnyMessage::Event(e) => {
                 if !mine(&rb, &t) {
                     return;
                 }
@@ -112,8 +115,8 @@ pub fn read_trial(
                     inside = false;
                 }
             }
-            Record::Hand(rb, h) if inside && mine(&rb, &t) => t.hands.push(h),
-            Record::Estimate(rb, c) if c.trial_id == trial && c.valid && mine(&rb, &t) => {
+            AnyMessage::Hand(h) if inside && mine(&rb, &t) => t.hands.push(h),
+            AnyMessage::Estimate(c) if c.trial_id == trial && c.valid && mine(&rb, &t) => {
                 t.estimates.push(c)
             }
             _ => {}
@@ -166,16 +169,6 @@ pub struct PlotReport {
     pub estimates: usize,
     pub pngs: Vec<String>,
     pub warnings: Vec<String>,
-}
-
-fn ensure_font() -> Result<(), String> {
-    static FONT: OnceLock<Result<(), String>> = OnceLock::new();
-    FONT.get_or_init(|| {
-        let bytes = handful_core::font::system_font()?;
-        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
-            .map_err(|_| "the plot font is not a TrueType font".to_string())
-    })
-    .clone()
 }
 
 /// Renders trial `trial` of `file` into `out` (created if missing):

@@ -9,8 +9,9 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
-use handful_bus::ipc::{IpcError, IpcNode, LINGER};
-use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent};
+use handful_bus::ipc::{IpcError, LINGER};
+use handful_bus::reader::{read_until, BusReader};
+use handful_core::msg::AnyMessage;
 use handful_core::report::percentile;
 use handful_core::topic::RobotName;
 use handful_recorder::reader::{check_file, scan_file, ReadError, Record};
@@ -111,13 +112,15 @@ pub fn open(req: &ViewRequest) -> Result<Painter, ViewError> {
 
 /// Draws one record; false when it is of another robot.
 fn paint(p: &mut Painter, robot: &RobotName, r: &Record) -> Result<bool, PaintError> {
-    match r {
-        Record::Hand(rb, m) if rb == robot => p.hand_state(m)?,
-        Record::Arm(rb, m) if rb == robot => p.arm_state(m)?,
-        Record::Event(rb, m) if rb == robot => p.trial_event(m)?,
-        Record::Estimate(rb, m) if rb == robot => p.estimate(m)?,
-        Record::Scene(rb, m) if rb == robot => p.scene(m)?,
-        _ => return Ok(false),
+    if &r.robot != robot {
+        return Ok(false);
+    }
+    match &r.msg {
+        AnyMessage::Hand(m) => p.hand_state(m)?,
+        AnyMessage::Arm(m) => p.arm_state(m)?,
+        AnyMessage::Event(m) => p.trial_event(m)?,
+        AnyMessage::Estimate(m) => p.estimate(m)?,
+        AnyMessage::Scene(m) => p.scene(m)?,
     }
     Ok(true)
 }
@@ -164,7 +167,7 @@ pub fn view_files(inputs: &[PathBuf], req: &ViewRequest) -> Result<ViewReport, V
             match paint(&mut painter, &req.robot, &r) {
                 Ok(true) => {}
                 Ok(false) => {
-                    others.insert(robot_of(&r).to_string());
+                    others.insert(r.robot.to_string());
                 }
                 Err(e) => failed = Some(e),
             }
@@ -212,16 +215,6 @@ pub fn view_files(inputs: &[PathBuf], req: &ViewRequest) -> Result<ViewReport, V
     Ok(report)
 }
 
-fn robot_of(r: &Record) -> &RobotName {
-    match r {
-        Record::Hand(rb, _)
-        | Record::Arm(rb, _)
-        | Record::Event(rb, _)
-        | Record::Estimate(rb, _)
-        | Record::Scene(rb, _) => rb,
-    }
-}
-
 /// Messages the live queue holds at most (about 10 s of one robot).
 pub const LIVE_QUEUE: usize = 8192;
 
@@ -234,7 +227,10 @@ struct Queue {
 impl Queue {
     fn push(&self, at: Instant, r: Record) {
         let mut q = self.items.lock().unwrap_or_else(|e| e.into_inner());
-        let reading = matches!(r, Record::Hand(..) | Record::Arm(..) | Record::Scene(..));
+        let reading = matches!(
+            r.msg,
+            AnyMessage::Hand(_) | AnyMessage::Arm(_) | AnyMessage::Scene(_)
+        );
         if reading && q.len() >= LIVE_QUEUE {
             self.dropped.fetch_add(1, Ordering::Relaxed);
             return;
@@ -253,8 +249,9 @@ impl Queue {
     }
 }
 
-/// The bus side of the live viewer: drains this host's services of one
-/// robot into the queue, so a slow painter never holds the bridge up.
+/// The bus side of the live viewer: takes this host's messages of one
+/// robot, in the bus's one order, into the queue, so a slow painter never
+/// holds the bridge up.
 fn receive(
     robot: &RobotName,
     queue: &Queue,
@@ -264,22 +261,10 @@ fn receive(
     let set_ready = |r: Result<(), IpcError>| {
         *ready.lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
     };
-    let subs = (|| -> Result<_, IpcError> {
-        let node = IpcNode::new(robot, "viewer")?;
-        Ok((
-            node.subscriber::<HandState>()?,
-            node.subscriber::<ArmState>()?,
-            node.subscriber::<TrialEvent>()?,
-            node.subscriber::<CountEstimate>()?,
-            node.subscriber::<SceneState>()?,
-            node.wake()?,
-            node,
-        ))
-    })();
-    let (hand, arm, event, estimate, scene, wake, _node) = match subs {
-        Ok(s) => {
+    let reader = match BusReader::open(robot, "viewer", &[]) {
+        Ok(r) => {
             set_ready(Ok(()));
-            s
+            r
         }
         Err(e) => {
             // Reported through `ready`.
@@ -287,57 +272,16 @@ fn receive(
             return Ok(());
         }
     };
-    let rb = || robot.clone();
-    loop {
-        // Read the flag before draining: what came before the stop is drawn.
-        let stopping = stop.load(Ordering::Relaxed);
-        let mut n = 0usize;
-        let now = Instant::now();
-        while let Some(m) = event.receive()? {
-            queue.push(now, Record::Event(rb(), m));
-            n += 1;
-        }
-        while let Some(m) = hand.receive()? {
-            queue.push(now, Record::Hand(rb(), m));
-            n += 1;
-        }
-        while let Some(m) = arm.receive()? {
-            queue.push(now, Record::Arm(rb(), m));
-            n += 1;
-        }
-        while let Some(m) = estimate.receive()? {
-            queue.push(now, Record::Estimate(rb(), m));
-            n += 1;
-        }
-        while let Some(m) = scene.receive()? {
-            queue.push(now, Record::Scene(rb(), Box::new(m)));
-            n += 1;
-        }
-        while let Some(m) = event.receive()? {
-            queue.push(now, Record::Event(rb(), m));
-            n += 1;
-        }
-        if stopping {
-            return Ok(());
-        }
-        if n == 0 {
-            // Asleep until a publisher of the robot sends (the timeout
-            // bounds the wait should a wake-up be lost).
-            wake.wait(Duration::from_millis(5))?;
-        }
-    }
-}
-
-fn order_key(r: &Record) -> (u64, u8) {
-    use handful_core::topic::Topic;
-    let (stamp, topic) = match r {
-        Record::Hand(_, m) => (m.stamp_ns, Topic::HandState),
-        Record::Arm(_, m) => (m.stamp_ns, Topic::ArmState),
-        Record::Event(_, m) => (m.stamp_ns, Topic::TrialEvent),
-        Record::Estimate(_, m) => (m.stamp_ns, Topic::EstimateCount),
-        Record::Scene(_, m) => (m.stamp_ns, Topic::SimScene),
-    };
-    (stamp, topic.tie_rank())
+    read_until(&mut [reader], stop, |robot, msg| -> Result<(), IpcError> {
+        queue.push(
+            Instant::now(),
+            Record {
+                robot: robot.clone(),
+                msg,
+            },
+        );
+        Ok(())
+    })
 }
 
 /// Views the bus until `stop` is set or `trials` trials have ended.
@@ -390,9 +334,8 @@ pub fn view_live(
                     receiver_stop.store(true, Ordering::Relaxed);
                     draining = true;
                 }
-                let mut batch = queue.take_all(Duration::from_millis(20));
+                let batch = queue.take_all(Duration::from_millis(20));
                 depths.push(batch.len());
-                batch.sort_by_key(|(_, r)| order_key(r));
                 let now = Instant::now();
                 for (at, r) in &batch {
                     waits.push(now.duration_since(*at).as_secs_f64() * 1e6);

@@ -35,14 +35,19 @@ pub struct Scales {
     pub strain_offset: f64,
 }
 
+/// A hand's strain-gauge calibration unless told otherwise: counts per
+/// N m and counts at zero torque.
+pub const DEFAULT_STRAIN_COUNTS_PER_NM: f64 = 2000.0;
+pub const DEFAULT_STRAIN_OFFSET: f64 = 2048.0;
+
 impl Default for Scales {
     fn default() -> Self {
         Scales {
             motor_counts_per_rad: 195_000.0 / (140f64.to_radians() * 125.0),
             joint_counts_per_rad: 4096.0 * 50.0 / std::f64::consts::TAU,
             spread_counts_per_rad: 36_000.0 / std::f64::consts::PI,
-            strain_counts_per_nm: 2000.0,
-            strain_offset: 2048.0,
+            strain_counts_per_nm: DEFAULT_STRAIN_COUNTS_PER_NM,
+            strain_offset: DEFAULT_STRAIN_OFFSET,
         }
     }
 }

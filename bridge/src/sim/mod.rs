@@ -3,18 +3,24 @@
 //! protocol. See docs/simulator.md.
 
 pub mod config;
+pub mod goal;
 pub mod grid;
 pub mod hand;
 pub mod live;
 pub mod report;
 pub mod sensors;
+pub mod serve;
 pub mod sweep;
 pub mod trial;
 pub mod world;
 
 pub use config::SimConfig;
 pub use handful_core::sink::{CollectSink, MessageSink, NullSink};
-pub use sensors::SensorProfile;
+pub use sensors::{SensorProfile, DEFAULT_PROFILE};
+
+/// The seed of the simulator's piles unless told otherwise (live bridge,
+/// single trials, sweeps and collections alike).
+pub const DEFAULT_SEED: u64 = 7;
 pub use trial::{GraspPlan, Simulator, TrialOutcome, TrialStart};
 pub use world::{PileSnapshot, SimWorld};
 

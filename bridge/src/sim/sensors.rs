@@ -47,11 +47,14 @@ pub struct SensorProfile {
     pub wrench_torque_noise: f64,
 }
 
+/// The sensor profile every command uses unless told otherwise.
+pub const DEFAULT_PROFILE: &str = "ideal";
+
 impl SensorProfile {
     /// Exact readings (joints still come in encoder counts).
     pub fn ideal() -> Self {
         SensorProfile {
-            name: "ideal".into(),
+            name: DEFAULT_PROFILE.into(),
             tactile_noise_n: 0.0,
             tactile_offset_n: 0.0,
             tactile_quantise: false,

@@ -53,7 +53,7 @@ impl SweepRequest {
             threads,
             spreads_deg: (0..=4).map(|i| 40.0 * i as f64).collect(),
             fingers_deg: (0..=4).map(|i| 30.0 + 15.0 * i as f64).collect(),
-            profile: "ideal".into(),
+            profile: crate::sim::DEFAULT_PROFILE.into(),
             config: SimConfig::default(),
         }
     }

@@ -238,6 +238,29 @@ fn every_topic_has_exactly_one_message_type() {
 }
 
 #[test]
+fn any_message_knows_its_topic_and_stamp_and_round_trips_as_json() {
+    let all: Vec<AnyMessage> = vec![
+        hand_state().into(),
+        arm_state().into(),
+        trial_event().into(),
+        count_estimate().into(),
+        scene_state().into(),
+    ];
+    assert_eq!(all.len(), MESSAGE_TYPES);
+    let topics: Vec<Topic> = all.iter().map(AnyMessage::topic).collect();
+    assert_eq!(topics, Topic::ALL);
+    assert_eq!(all[0].stamp_ns(), hand_state().stamp_ns);
+    assert_eq!(all[4].stamp_ns(), scene_state().stamp_ns);
+    for m in &all {
+        let back = AnyMessage::from_json(m.topic(), &m.to_json()).expect("decodes");
+        assert_eq!(&back, m);
+        assert_eq!(m.order_key(), (m.stamp_ns(), m.topic().tie_rank()));
+    }
+    // JSON of one topic is not taken as another's.
+    assert!(AnyMessage::from_json(Topic::ArmState, &all[0].to_json()).is_err());
+}
+
+#[test]
 fn schema_name_version_and_type_name_agree() {
     for m in messages() {
         let schema = (m.json_schema)();
