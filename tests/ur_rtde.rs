@@ -72,6 +72,11 @@ fn ur_rtde_reads_the_simulated_arm_from_the_virtual_controller() {
     assert!(out.status.success());
 }
 
+/// How long each RTDE session goes on once it runs: the test is about the
+/// arm states of both sessions (about 1,000 each at 500 Hz), a duration it
+/// measures, not a stand-in for a condition.
+const SESSION: std::time::Duration = std::time::Duration::from_secs(2);
+
 #[test]
 fn bridge_ur_publishes_the_arm_states_the_sim_bridge_serves() {
     let dir = tmp("bridge-ur");
@@ -148,6 +153,7 @@ fn bridge_ur_publishes_the_arm_states_the_sim_bridge_serves() {
     // Until the sim's trial is over; then the controller goes down and
     // comes back: the ur bridge reconnects.
     sim.wait_line(&["trials done; serving RTDE until stopped"]);
+    std::thread::sleep(SESSION);
     let first = finish_output(sim);
     assert!(
         first.status.success(),
@@ -161,6 +167,7 @@ fn bridge_ur_publishes_the_arm_states_the_sim_bridge_serves() {
     );
     // Its next session.
     ur.wait_line(&["bridge ur publishing"]);
+    std::thread::sleep(SESSION);
     let report = finish(ur);
     let _ = finish_output(sim2);
     finish(rec_sim);

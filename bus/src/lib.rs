@@ -132,12 +132,12 @@ impl From<Endpoint> for String {
 }
 
 /// Where a process meets the others.
-#[derive(Clone, Debug, PartialEq, clap::Args, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, clap::Args, Serialize)]
 pub struct BusArgs {
     /// Robot name: ROBOT in every topic handful/ROBOT/TOPIC.
     #[arg(
         long,
-        default_value = "sim",
+        default_value = RobotName::DEFAULT,
         env = "HANDFUL_ROBOT",
         value_name = "NAME"
     )]
@@ -158,19 +158,6 @@ pub struct BusArgs {
     /// A Zenoh JSON5 configuration file, applied before the flags above.
     #[arg(short = 'c', long = "config", value_name = "FILE")]
     pub config: Option<PathBuf>,
-}
-
-impl Default for BusArgs {
-    fn default() -> Self {
-        BusArgs {
-            robot: "sim".parse().expect("valid default"),
-            mode: None,
-            connect: Vec::new(),
-            listen: Vec::new(),
-            no_multicast_scouting: false,
-            config: None,
-        }
-    }
 }
 
 #[derive(Debug, thiserror::Error)]

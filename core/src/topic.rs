@@ -99,6 +99,17 @@ pub const PREFIX: &str = "handful";
 #[serde(try_from = "String", into = "String")]
 pub struct RobotName(String);
 
+impl RobotName {
+    /// The robot every command means unless told otherwise (`--robot`).
+    pub const DEFAULT: &'static str = "sim";
+}
+
+impl Default for RobotName {
+    fn default() -> Self {
+        RobotName(Self::DEFAULT.to_string())
+    }
+}
+
 /// The longest robot name accepted; it must fit the fixed-size fields of
 /// the messages that carry it.
 pub const ROBOT_NAME_MAX: usize = 32;

@@ -38,21 +38,36 @@ pub enum SplitFiles {
     PerTrial,
 }
 
-#[derive(Clone, Debug)]
+/// What `handful record` records, and where: its command line's flags
+/// (the robot is the bus flags' `--robot`, set after parsing).
+#[derive(Clone, Debug, clap::Args)]
 pub struct RecordRequest {
+    /// The trial log to write (a directory with --split per-trial).
+    #[arg(long)]
     pub out: PathBuf,
+    #[arg(long, value_enum, default_value_t = SplitFiles::None)]
     pub split: SplitFiles,
-    pub robot: RobotName,
-    /// Further robots recorded into the same file, each on its own
-    /// channels (one file only: no per-trial split, no resume).
-    pub more_robots: Vec<RobotName>,
-    /// Topics recorded (default: all).
+    /// Topics to record (default: all), e.g. hand/state arm/state.
+    #[arg(long, num_args = 1.., value_parser = <Topic as std::str::FromStr>::from_str)]
     pub topics: Vec<Topic>,
+    /// Further robots on this host to record into the same file, each on
+    /// its own channels, comma-separated (--robot is the session's).
+    #[arg(long, value_delimiter = ',')]
+    pub more_robots: Vec<RobotName>,
+    #[arg(long, default_value = "zstd")]
     pub compression: Compression,
-    pub sensor_profile: String,
-    /// Go on from a recorder that stopped: a file that exists is left as
-    /// it is and the next part written beside it (`trials.2.mcap`, ...).
+    /// Go on from a recorder that stopped (killed, restarted by `handful
+    /// up`): an existing file is left as it is and the next part written
+    /// beside it (trials.2.mcap, ...), with the records of trials that
+    /// ended in between, from the bus's history.
+    #[arg(long)]
     pub resume: bool,
+    /// The sensor profile to note in the session header.
+    #[arg(long = "profile", value_name = "PROFILE", default_value = "unknown")]
+    pub sensor_profile: String,
+    /// The session's robot: the bus flags' `--robot`.
+    #[arg(skip = RobotName::default())]
+    pub robot: RobotName,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]

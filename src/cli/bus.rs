@@ -7,29 +7,8 @@ use super::*;
 pub(super) struct RecordArgs {
     #[command(flatten)]
     bus: BusArgs,
-    /// The trial log to write (a directory with --split per-trial).
-    #[arg(long)]
-    out: PathBuf,
-    #[arg(long, value_enum, default_value_t = SplitFiles::None)]
-    split: SplitFiles,
-    /// Topics to record (default: all), e.g. hand/state arm/state.
-    #[arg(long, num_args = 1.., value_parser = topic_path)]
-    topics: Vec<Topic>,
-    /// Further robots on this host to record into the same file, each on
-    /// its own channels, comma-separated (--robot is the session's).
-    #[arg(long, value_delimiter = ',')]
-    more_robots: Vec<RobotName>,
-    #[arg(long, default_value = "zstd")]
-    compression: Compression,
-    /// Go on from a recorder that stopped (killed, restarted by `handful
-    /// up`): an existing file is left as it is and the next part written
-    /// beside it (trials.2.mcap, ...), with the records of trials that
-    /// ended in between, from the bus's history.
-    #[arg(long)]
-    resume: bool,
-    /// The sensor profile to note in the session header.
-    #[arg(long, default_value = "unknown")]
-    profile: String,
+    #[command(flatten)]
+    record: RecordRequest,
     /// Print the report as JSON at the end.
     #[arg(long)]
     json: bool,
@@ -150,49 +129,15 @@ pub(super) struct EstimatorArgs {
 pub(super) fn cmd_record(a: RecordArgs) -> anyhow::Result<()> {
     a.bus.validate()?;
     let req = RecordRequest {
-        out: a.out,
-        split: a.split,
         robot: a.bus.robot.clone(),
-        more_robots: a.more_robots,
-        topics: a.topics,
-        compression: a.compression,
-        sensor_profile: a.profile,
-        resume: a.resume,
+        ..a.record
     };
     let stop = stop_flag()?;
     let bus = join(&a.bus, "recorder")?;
-    // Each robot's trial history, answered for all of them (a
-    // bridge of any of them that restarts asks for its last trial).
-    let robots = req.robots();
-    let books: Vec<_> = robots
-        .iter()
-        .map(|_| handful_bus::trials::TrialBook::default())
-        .collect();
-    let _trials = robots
-        .iter()
-        .zip(&books)
-        .map(|(r, b)| b.serve(&bus.session, r, "recorder"))
-        .collect::<Result<Vec<_>, _>>()?;
-    // Only a real resume asks: a first start has missed nothing.
-    let resuming = req.resume
-        && match req.split {
-            SplitFiles::None => req.out.exists(),
-            SplitFiles::PerTrial => {
-                std::fs::read_dir(&req.out).is_ok_and(|mut d| d.next().is_some())
-            }
-        };
-    let ask = || {
-        handful_bus::trials::ask(&bus.session, &a.bus.robot, RESUME_ASK).unwrap_or_else(|e| {
-            tracing::warn!("asking the bus for the trial history: {e}");
-            Default::default()
-        })
-    };
-    let report = record(
+    let report = record_on_bus(
         &req,
-        &handful_recorder::live::Trials {
-            books: &books,
-            ask: resuming.then_some(&ask as &dyn Fn() -> _),
-        },
+        &bus.session,
+        RESUME_ASK,
         &stop,
         &mut || tracing::info!(out = %req.out.display(), "recording"),
     )?;

@@ -28,7 +28,7 @@ use handful_core::topic::{RobotName, Topic};
 use handful_estimator::evaluate::EvalSplit;
 use handful_estimator::train::{train, Progress, TrainRequest};
 use handful_recorder::inspect::inspect_file;
-use handful_recorder::live::{record, RecordRequest, SplitFiles};
+use handful_recorder::live::{record_on_bus, RecordRequest};
 use handful_recorder::recover::recover;
 use handful_recorder::{Compression, SessionInfo, TrialLogWriter};
 use handful_viewer::plot::plot_trial;
