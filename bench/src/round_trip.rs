@@ -21,9 +21,18 @@ use iceoryx2::prelude::*;
 pub(crate) type Payload = [u64; 108];
 const STOP: u64 = u64::MAX;
 
-/// A node of raw iceoryx2 (no handful around it) for the references.
+/// A node of raw iceoryx2 (no handful around it) for the references:
+/// iceoryx2's defaults but for its directory, which is this user's (the
+/// default one belongs to whoever made it first on this machine, and
+/// another user's is closed to us).
 pub(crate) fn raw_node() -> anyhow::Result<Node<ipc::Service>> {
+    let mut config = iceoryx2::config::Config::global_config().clone();
+    let (root, _) = handful_bus::ipc::domain("raw");
+    config.global.set_root_path(
+        &Path::new(root.as_bytes()).map_err(|e| anyhow::anyhow!("directory {root:?}: {e:?}"))?,
+    );
     Ok(NodeBuilder::new()
+        .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()?)
 }

@@ -44,24 +44,22 @@ impl BusReader {
     /// seen: iceoryx2 keeps no history for late subscribers.
     pub fn open(robot: &RobotName, role: &str, topics: &[Topic]) -> Result<Self, IpcError> {
         let node = IpcNode::new(robot, role)?;
-        let want = |t: Topic| topics.is_empty() || topics.contains(&t);
+        // A subscriber of each topic asked for (each type's own topic).
+        fn wanted<M: handful_core::msg::Message>(
+            node: &IpcNode,
+            topics: &[Topic],
+        ) -> Result<Option<IpcSubscriber<M>>, IpcError> {
+            (topics.is_empty() || topics.contains(&M::TOPIC))
+                .then(|| node.subscriber())
+                .transpose()
+        }
         Ok(BusReader {
             robot: robot.clone(),
-            hand: want(Topic::HandState)
-                .then(|| node.subscriber())
-                .transpose()?,
-            arm: want(Topic::ArmState)
-                .then(|| node.subscriber())
-                .transpose()?,
-            event: want(Topic::TrialEvent)
-                .then(|| node.subscriber())
-                .transpose()?,
-            estimate: want(Topic::EstimateCount)
-                .then(|| node.subscriber())
-                .transpose()?,
-            scene: want(Topic::SimScene)
-                .then(|| node.subscriber())
-                .transpose()?,
+            hand: wanted(&node, topics)?,
+            arm: wanted(&node, topics)?,
+            event: wanted(&node, topics)?,
+            estimate: wanted(&node, topics)?,
+            scene: wanted(&node, topics)?,
             wake: Some(node.wake()?),
             order: StampOrder::new(),
             _node: node,
