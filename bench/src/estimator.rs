@@ -160,21 +160,32 @@ fn torch_times(
             )?,
         ),
     ];
-    std::fs::create_dir_all(dir)?;
-    let path = dir.join(format!("handful-bench-{}.safetensors", std::process::id()));
-    candle_core::safetensors::save(&tensors.iter().cloned().collect(), &path)?;
+    // This process's own directory (a shared temporary directory may hold
+    // another user's files of the same name), removed whatever happens.
+    let work = dir.join(format!("handful-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&work)?;
+    let path = work.join("data.safetensors");
     // The script travels inside the binary.
-    let script = dir.join("handful-bench-torch.py");
-    std::fs::write(&script, include_str!("../../scripts/bench_torch.py"))?;
-    let out = std::process::Command::new(python)
-        .arg(&script)
-        .arg(&path)
-        .arg(epochs.to_string())
-        .arg(threads().to_string())
-        .output()
-        .map_err(|e| anyhow::anyhow!("running {python} {}: {e}", script.display()))?;
-    let _ = std::fs::remove_file(&path);
-    let _ = std::fs::remove_file(&script);
+    let script = work.join("bench_torch.py");
+    let ran = candle_core::safetensors::save(&tensors.iter().cloned().collect(), &path)
+        .map_err(anyhow::Error::from)
+        .and_then(|_| {
+            Ok(std::fs::write(
+                &script,
+                include_str!("../../scripts/bench_torch.py"),
+            )?)
+        })
+        .and_then(|_| {
+            std::process::Command::new(python)
+                .arg(&script)
+                .arg(&path)
+                .arg(epochs.to_string())
+                .arg(threads().to_string())
+                .output()
+                .map_err(|e| anyhow::anyhow!("running {python} {}: {e}", script.display()))
+        });
+    let _ = std::fs::remove_dir_all(&work);
+    let out = ran?;
     if !out.status.success() {
         anyhow::bail!(
             "{python} {} failed (does it have torch and safetensors?): {}",
