@@ -12,11 +12,9 @@ mod common;
 use common::*;
 
 use std::collections::BTreeMap;
-use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// The pid of the one process with `HANDFUL_HOST=host` whose handful
 /// subcommand is `sub`, read from /proc as a person would with ps.
@@ -70,32 +68,13 @@ fn killing_each_process_of_a_demo_in_turn_loses_no_label() {
     .spawn()
     .unwrap();
     // The demo's own lines: one per trial that ended, with its label.
-    let ended: Arc<Mutex<BTreeMap<u64, String>>> = Arc::default();
-    let reader = {
-        let (ended, stdout) = (ended.clone(), demo.stdout.take().unwrap());
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                let w: Vec<&str> = line.split_whitespace().collect();
-                if w.first() == Some(&"trial") {
-                    let label = w.iter().position(|x| *x == "label").map(|i| w[i + 1]);
-                    ended
-                        .lock()
-                        .unwrap()
-                        .insert(w[1].parse().unwrap(), label.unwrap().to_string());
-                }
-            }
-        })
-    };
-    let started = Instant::now();
+    let lines = Log::of(demo.stdout.take().unwrap());
     let wait_for = |n: usize| {
-        while ended.lock().unwrap().len() < n {
-            assert!(
-                started.elapsed() < Duration::from_secs(240),
-                "the demo stalled at {:?}",
-                ended.lock().unwrap().keys().collect::<Vec<_>>()
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        lines.wait_until(
+            &format!("of {n} trials ended"),
+            Duration::from_secs(240),
+            |all| trials_ended(all).len() >= n,
+        )
     };
     let mut killed = Vec::new();
     for (after, sub) in [
@@ -111,7 +90,7 @@ fn killing_each_process_of_a_demo_in_turn_loses_no_label() {
         killed.push(sub);
     }
     let status = demo.wait().unwrap();
-    reader.join().unwrap();
+    lines.wait_end();
     assert!(status.success(), "the demo failed after the kills");
 
     // Reported and restarted, once each.
@@ -136,7 +115,7 @@ fn killing_each_process_of_a_demo_in_turn_loses_no_label() {
 
     // Every trial that ended has its label in the recording; the bridge's
     // kill aborts at most the trial it was in.
-    let ended = ended.lock().unwrap().clone();
+    let ended = trials_ended(&lines.lines());
     assert!(ended.len() as u64 >= trials - 1, "ended: {ended:?}");
     let parts: Vec<String> = std::iter::once(out.join("trials.mcap"))
         .chain((2..10).map(|n| out.join(format!("trials.{n}.mcap"))))
@@ -179,6 +158,21 @@ fn killing_each_process_of_a_demo_in_turn_loses_no_label() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
+}
+
+/// The demo's lines of trials that ended: trial id and label.
+fn trials_ended(lines: &[String]) -> BTreeMap<u64, String> {
+    lines
+        .iter()
+        .filter_map(|line| {
+            let w: Vec<&str> = line.split_whitespace().collect();
+            if w.first() != Some(&"trial") {
+                return None;
+            }
+            let label = w.iter().position(|x| *x == "label").map(|i| w[i + 1])?;
+            Some((w[1].parse().ok()?, label.to_string()))
+        })
+        .collect()
 }
 
 /// Trial ends on the bus, as `handful echo` prints them.
@@ -282,6 +276,7 @@ fn a_resumed_recorder_fills_in_the_trials_that_ended_while_it_was_down() {
     let report = finish(rec);
     let _ = finish_output(bridge);
     let _ = finish_output(echo);
+    lines.wait_end();
     finish(gw);
     let missed = ends(&lines.lines());
     assert!(

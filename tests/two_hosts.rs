@@ -272,6 +272,7 @@ fn bridge_and_recorder_on_two_hosts_through_both_gateways_both_ways() {
     let echo_child = echo.take();
     signal(echo_child.id(), 2);
     assert!(echo_child.wait_with_output().unwrap().status.success());
+    echoed.wait_end();
     let (counts_a, counts_b) = (finish(gw_a), finish(gw_b));
 
     // Everything published on A is recorded on B once, in order, plus the label.

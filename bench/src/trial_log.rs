@@ -114,10 +114,7 @@ pub fn bench_trial_log(trials: usize, repeats: usize) -> anyhow::Result<BenchRep
         let session = SessionInfo::new(robot.clone(), "bh8-real", Some(1));
         let mut w = TrialLogWriter::new(&mut buf, session, Compression::Zstd)?;
         for m in &msgs {
-            match m {
-                AnyMessage::Event(e) => w.write_event(&robot, e)?,
-                other => w.write_any(&robot, other)?,
-            }
+            w.record(&robot, m)?;
         }
         w.finish()?;
         Ok(buf.into_inner())

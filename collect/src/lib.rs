@@ -550,10 +550,7 @@ pub fn collect(
                     let (w, _) = writer.as_mut().expect("just opened");
                     w.name_pile(&robot, trial_id, &pile);
                     for m in &buf.messages {
-                        match m {
-                            AnyMessage::Event(e) => w.write_event(&robot, e)?,
-                            other => w.write_any(&robot, other)?,
-                        }
+                        w.record(&robot, m)?;
                     }
                     hist[(label as usize).min(4)] += 1;
                     closed_range.add(&limits, &closed_joints);

@@ -364,21 +364,18 @@ pub fn record(
                 files_gaps.0 += 1;
                 files_gaps.1 += g.missing();
             }
-            match &msg {
-                AnyMessage::Event(e) => {
-                    w.write_event(robot, e)?;
-                    if matches!(e.phase, TrialPhase::End | TrialPhase::Label) {
-                        tracing::info!(
-                            robot = %robot,
-                            trial = e.trial_id,
-                            label = ?e.label.get(),
-                            "trial recorded"
-                        );
-                    }
-                    let k = robots.iter().position(|r| r == robot).expect("one of ours");
-                    trials.books[k].note(e);
+            w.record(robot, &msg)?;
+            if let AnyMessage::Event(e) = &msg {
+                if matches!(e.phase, TrialPhase::End | TrialPhase::Label) {
+                    tracing::info!(
+                        robot = %robot,
+                        trial = e.trial_id,
+                        label = ?e.label.get(),
+                        "trial recorded"
+                    );
                 }
-                other => w.write_any(robot, other)?,
+                let k = robots.iter().position(|r| r == robot).expect("one of ours");
+                trials.books[k].note(e);
             }
             Ok(())
         },

@@ -274,6 +274,16 @@ impl<W: Write + Seek> TrialLogWriter<W> {
         }
     }
 
+    /// Writes a message as a recording does: an event through
+    /// [`Self::write_event`] (its trial's record kept up to date), any
+    /// other as it is.
+    pub fn record(&mut self, robot: &RobotName, m: &AnyMessage) -> Result<(), WriteError> {
+        match m {
+            AnyMessage::Event(e) => self.write_event(robot, e),
+            other => self.write_any(robot, other),
+        }
+    }
+
     /// Writes a trial event and keeps the trial's record up to date: the
     /// `handful.trial` record goes out at `end` and again at every `label`.
     pub fn write_event(&mut self, robot: &RobotName, e: &TrialEvent) -> Result<(), WriteError> {

@@ -54,13 +54,32 @@ pub struct Guard(pub Option<std::process::Child>, pub Log);
 
 /// A process's log lines as they come (stderr, where `tracing` writes).
 #[derive(Clone, Default)]
-pub struct Log(std::sync::Arc<(std::sync::Mutex<Vec<String>>, std::sync::Condvar)>);
+pub struct Log(
+    std::sync::Arc<(std::sync::Mutex<Vec<String>>, std::sync::Condvar)>,
+    /// Set once the stream has ended (its process closed it).
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+);
 
 impl Log {
     fn push(&self, line: String) {
         let (lines, more) = &*self.0;
         lines.lock().unwrap().push(line);
         more.notify_all();
+    }
+
+    fn close(&self) {
+        let (lines, more) = &*self.0;
+        // Under the lock, so that a waiter cannot miss it.
+        let _held = lines.lock().unwrap();
+        self.1.store(true, std::sync::atomic::Ordering::SeqCst);
+        more.notify_all();
+    }
+
+    /// Waits until the stream has ended: every line is in.
+    pub fn wait_end(&self) {
+        self.wait_until("end", LOG_PATIENCE, |_| {
+            self.1.load(std::sync::atomic::Ordering::SeqCst)
+        })
     }
 
     /// Waits (at most `within`) until `done` holds of the lines so far;
@@ -105,6 +124,7 @@ impl Log {
                 let Ok(line) = line else { break };
                 keep.push(line + "\n");
             }
+            keep.close();
         });
         log
     }
