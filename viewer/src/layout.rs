@@ -2,7 +2,7 @@
 //! on the left; on the right the four pads, the time series in tabs, and
 //! the trial log.
 
-use rerun::blueprint::{
+use crate::rerun::blueprint::{
     Blueprint, ContainerLike, Grid, Horizontal, Spatial2DView, Spatial3DView, Tabs, TextLogView,
     TimeSeriesView, Vertical,
 };

@@ -6,6 +6,7 @@ pub mod colour;
 pub mod layout;
 pub mod paint;
 pub mod plot;
+mod rerun;
 pub mod view;
 
 pub use paint::{PaintCounts, PaintOptions, Painter};

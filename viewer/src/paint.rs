@@ -10,8 +10,8 @@
 
 use std::collections::BTreeMap;
 
+use crate::rerun::{self, RecordingStream};
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
-use rerun::RecordingStream;
 use serde::{Deserialize, Serialize};
 
 use handful_core::arm::ArmModel;

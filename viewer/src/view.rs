@@ -18,6 +18,7 @@ use handful_recorder::reader::{check_file, scan_file, ReadError, Record};
 
 use crate::layout::blueprint;
 use crate::paint::{PaintCounts, PaintError, PaintOptions, Painter};
+use crate::rerun;
 
 /// The application id the recordings carry (Rerun groups by it).
 pub const APP_ID: &str = "handful";
