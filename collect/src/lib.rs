@@ -178,10 +178,41 @@ pub struct SelectedPreGrasp {
     pub success_rate: f64,
 }
 
-/// The paper's second pass: the `k` pre-grasps of an earlier collection
-/// (every trial log in `from`) that most often held one or more objects;
-/// ties go to the one with more trials, then to the smaller angles.
-pub fn select_pre_grasps(from: &Path, k: usize) -> Result<Vec<SelectedPreGrasp>, CollectError> {
+/// What an earlier collection says of one pre-grasp: how many of its
+/// trials held each number of objects after the lift. The statistics a
+/// policy that wants a given count chooses its pre-grasp from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PreGraspStats {
+    /// Spread, F1, F2, F3, degrees.
+    pub shape: PreShape,
+    /// `held[n]`: trials that held exactly `n` objects (as long as the
+    /// largest count seen).
+    pub held: Vec<u64>,
+}
+
+impl PreGraspStats {
+    pub fn trials(&self) -> u64 {
+        self.held.iter().sum()
+    }
+
+    /// Trials that held one or more objects.
+    pub fn successes(&self) -> u64 {
+        self.held.iter().skip(1).sum()
+    }
+
+    /// Share of the trials that held exactly `n` objects.
+    pub fn share_exactly(&self, n: u32) -> f64 {
+        let trials = self.trials();
+        if trials == 0 {
+            return 0.0;
+        }
+        self.held.get(n as usize).copied().unwrap_or(0) as f64 / trials as f64
+    }
+}
+
+/// Every pre-grasp of an earlier collection (every trial log in `from`)
+/// with the counts its trials held, in the order of their angles.
+pub fn pre_grasp_stats(from: &Path) -> Result<Vec<PreGraspStats>, CollectError> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(from)
         .map_err(io_err(from))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -195,23 +226,39 @@ pub fn select_pre_grasps(from: &Path, k: usize) -> Result<Vec<SelectedPreGrasp>,
         )));
     }
     // Keyed by hundredths of a degree: the angles went through radians.
-    let mut by_shape: BTreeMap<[i64; 4], (u64, u64)> = BTreeMap::new();
+    let mut by_shape: BTreeMap<[i64; 4], Vec<u64>> = BTreeMap::new();
     handful_recorder::dataset::read_trials(&files, Default::default(), &mut |row| {
         let g = row.pre_grasp;
         let key = [g.spread, g.fingers[0], g.fingers[1], g.fingers[2]]
             .map(|a| (a.to_degrees() * 100.0).round() as i64);
-        let e = by_shape.entry(key).or_default();
-        e.0 += 1;
-        e.1 += (row.label > 0) as u64;
+        let held = by_shape.entry(key).or_default();
+        let n = row.label as usize;
+        if held.len() <= n {
+            held.resize(n + 1, 0);
+        }
+        held[n] += 1;
     })
     .map_err(|e| CollectError::Bad(e.to_string()))?;
-    let mut all: Vec<SelectedPreGrasp> = by_shape
+    Ok(by_shape
         .into_iter()
-        .map(|(key, (trials, successes))| SelectedPreGrasp {
+        .map(|(key, held)| PreGraspStats {
             shape: key.map(|v| v as f64 / 100.0),
-            trials,
-            successes,
-            success_rate: successes as f64 / trials as f64,
+            held,
+        })
+        .collect())
+}
+
+/// The paper's second pass: the `k` pre-grasps of an earlier collection
+/// (every trial log in `from`) that most often held one or more objects;
+/// ties go to the one with more trials, then to the smaller angles.
+pub fn select_pre_grasps(from: &Path, k: usize) -> Result<Vec<SelectedPreGrasp>, CollectError> {
+    let mut all: Vec<SelectedPreGrasp> = pre_grasp_stats(from)?
+        .into_iter()
+        .map(|p| SelectedPreGrasp {
+            shape: p.shape,
+            trials: p.trials(),
+            successes: p.successes(),
+            success_rate: p.successes() as f64 / p.trials() as f64,
         })
         .collect();
     all.sort_by(|a, b| {

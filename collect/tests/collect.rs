@@ -161,6 +161,40 @@ fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
     assert!(all[3..]
         .iter()
         .all(|c| c.success_rate <= chosen[2].success_rate));
+    // The statistics behind the choice: every trial counted once, under
+    // the count it held, and the choice's figures follow from them.
+    let stats = pre_grasp_stats(&first).unwrap();
+    assert_eq!(stats.len(), 9);
+    assert_eq!(stats.iter().map(|p| p.trials()).sum::<u64>(), 18);
+    let mut labels = Vec::new();
+    let files: Vec<_> = std::fs::read_dir(&first)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .collect();
+    handful_recorder::dataset::read_trials(&files, Default::default(), &mut |row| {
+        labels.push(row.label)
+    })
+    .unwrap();
+    for n in 0..=labels.iter().copied().max().unwrap() {
+        let counted: u64 = stats
+            .iter()
+            .map(|p| *p.held.get(n as usize).unwrap_or(&0))
+            .sum();
+        assert_eq!(
+            counted,
+            labels.iter().filter(|&&l| l == n).count() as u64,
+            "held {n}"
+        );
+    }
+    for p in &stats {
+        let shares: f64 = (0..p.held.len() as u32).map(|n| p.share_exactly(n)).sum();
+        assert!((shares - 1.0).abs() < 1e-12, "{p:?}");
+        assert_eq!(p.share_exactly(1000), 0.0);
+        let c = all.iter().find(|c| c.shape == p.shape).unwrap();
+        assert_eq!((c.trials, c.successes), (p.trials(), p.successes()));
+    }
+    assert!(pre_grasp_stats(&second.join("nothing")).is_err());
     let shapes: Vec<PreShape> = Grid::Quick.pre_shapes();
     assert!(
         chosen.iter().all(|c| shapes.contains(&c.shape)),
