@@ -40,12 +40,41 @@ pub fn refused(args: &[&str], needle: &str) {
     );
 }
 
-/// A fresh scratch directory for one test.
+/// A fresh scratch directory for one test. The first call of a process
+/// removes those of test processes that have ended: a failed run's files
+/// stay for a look until the next run, and the temporary directory does
+/// not fill up run after run (a suite leaves about 100 MB).
 pub fn tmp(name: &str) -> PathBuf {
+    static SWEPT: std::sync::Once = std::sync::Once::new();
+    SWEPT.call_once(remove_ended_runs);
     let dir = std::env::temp_dir().join(format!("handful-e2e-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     dir
+}
+
+/// Removes the scratch directories (`handful-e2e-<pid>-...`) whose
+/// process is no longer running; anything else, or what it may not
+/// remove, it leaves.
+fn remove_ended_runs() {
+    let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some(pid) = name
+            .to_str()
+            .and_then(|n| n.strip_prefix("handful-e2e-"))
+            .and_then(|rest| rest.split('-').next())
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        let running = std::path::Path::new(&format!("/proc/{pid}")).exists();
+        if pid != std::process::id() && !running {
+            let _ = std::fs::remove_dir_all(entry.path());
+        }
+    }
 }
 
 /// A child process killed if the test fails before it ends, with the
