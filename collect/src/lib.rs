@@ -254,11 +254,14 @@ pub fn pre_grasp_stats(from: &Path) -> Result<Vec<PreGraspStats>, CollectError> 
 pub fn select_pre_grasps(from: &Path, k: usize) -> Result<Vec<SelectedPreGrasp>, CollectError> {
     let mut all: Vec<SelectedPreGrasp> = pre_grasp_stats(from)?
         .into_iter()
-        .map(|p| SelectedPreGrasp {
-            shape: p.shape,
-            trials: p.trials(),
-            successes: p.successes(),
-            success_rate: p.successes() as f64 / p.trials() as f64,
+        .map(|p| {
+            let (trials, successes) = (p.trials(), p.successes());
+            SelectedPreGrasp {
+                shape: p.shape,
+                trials,
+                successes,
+                success_rate: successes as f64 / trials as f64,
+            }
         })
         .collect();
     all.sort_by(|a, b| {

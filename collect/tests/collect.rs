@@ -148,7 +148,7 @@ fn bad_requests_are_refused() {
 #[test]
 fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
     let (first, second) = (dir("pass1"), dir("pass2"));
-    collect(&request(&first, 2, Shard::default()), &|_, _| {}).unwrap();
+    let pass1 = collect(&request(&first, 2, Shard::default()), &|_, _| {}).unwrap();
     let chosen = select_pre_grasps(&first, 3).unwrap();
     assert_eq!(chosen.len(), 3);
     assert!(chosen
@@ -162,31 +162,18 @@ fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
         .iter()
         .all(|c| c.success_rate <= chosen[2].success_rate));
     // The statistics behind the choice: every trial counted once, under
-    // the count it held, and the choice's figures follow from them.
+    // the count it held (the manifest's histogram, ">= 4" last), and the
+    // choice's figures follow from them.
     let stats = pre_grasp_stats(&first).unwrap();
     assert_eq!(stats.len(), 9);
     assert_eq!(stats.iter().map(|p| p.trials()).sum::<u64>(), 18);
-    let mut labels = Vec::new();
-    let files: Vec<_> = std::fs::read_dir(&first)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-        .collect();
-    handful_recorder::dataset::read_trials(&files, Default::default(), &mut |row| {
-        labels.push(row.label)
-    })
-    .unwrap();
-    for n in 0..=labels.iter().copied().max().unwrap() {
-        let counted: u64 = stats
-            .iter()
-            .map(|p| *p.held.get(n as usize).unwrap_or(&0))
-            .sum();
-        assert_eq!(
-            counted,
-            labels.iter().filter(|&&l| l == n).count() as u64,
-            "held {n}"
-        );
+    let mut histogram = [0u64; 5];
+    for p in &stats {
+        for (n, &c) in p.held.iter().enumerate() {
+            histogram[n.min(4)] += c;
+        }
     }
+    assert_eq!(histogram, pass1.label_histogram);
     for p in &stats {
         let shares: f64 = (0..p.held.len() as u32).map(|n| p.share_exactly(n)).sum();
         assert!((shares - 1.0).abs() < 1e-12, "{p:?}");

@@ -10,7 +10,6 @@
 
 use std::collections::BTreeMap;
 
-use crate::rerun::{self, RecordingStream};
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -22,6 +21,7 @@ use handful_core::msg::{
 };
 
 use crate::colour;
+use crate::rerun::{self, RecordingStream};
 
 /// Timeline of sensor time (the messages' stamps).
 pub const SENSOR_TIME: &str = "sensor_time";

@@ -1,5 +1,5 @@
-//! The Rerun SDK as the viewer draws with it: recording streams and sinks
-//! from `re_sdk`, the archetypes, components and blueprints from
+//! The Rerun SDK as the viewer draws with it: recording streams, sinks and
+//! blueprints from `re_sdk`, the archetypes, components and datatypes from
 //! `re_sdk_types`, under the names the umbrella `rerun` crate gives them.
 //!
 //! Those two crates are what the umbrella re-exports for logging. Depending
