@@ -14,6 +14,33 @@ pub fn percentile(sorted: &[f64], p: f64) -> Option<f64> {
     (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * p).round() as usize])
 }
 
+/// The Wilson score interval at 95 % for `successes` of `trials`
+/// (a proportion's interval that stays inside 0..1 and is sound for small
+/// counts); [0, 1] when there are no trials.
+pub fn wilson95(successes: u64, trials: u64) -> [f64; 2] {
+    if trials == 0 {
+        return [0.0, 1.0];
+    }
+    let z = 1.959_963_984_540_054_f64;
+    let n = trials as f64;
+    let p = successes.min(trials) as f64 / n;
+    let centre = p + z * z / (2.0 * n);
+    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt();
+    let d = 1.0 + z * z / n;
+    // At none and at all the bound is exactly 0 or 1 (rounding aside).
+    let lo = if successes == 0 {
+        0.0
+    } else {
+        ((centre - half) / d).max(0.0)
+    };
+    let hi = if successes >= trials {
+        1.0
+    } else {
+        ((centre + half) / d).min(1.0)
+    };
+    [lo, hi]
+}
+
 /// Parses `N` comma-separated numbers, e.g. a joint vector on the command
 /// line, naming what was expected when it fails.
 pub fn parse_list<const N: usize>(text: &str, what: &str) -> Result<[f64; N], String> {
@@ -311,6 +338,22 @@ impl fmt::Display for ArmIkReport {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_wilson_interval_matches_published_values() {
+        // 8 of 10: 0.4902..0.9433 (Wilson's formula, z = 1.96).
+        let [lo, hi] = wilson95(8, 10);
+        assert!(
+            (lo - 0.4902).abs() < 1e-4 && (hi - 0.9433).abs() < 1e-4,
+            "{lo} {hi}"
+        );
+        // None and all of 20 stay inside 0..1 and are not degenerate.
+        let [lo, hi] = wilson95(0, 20);
+        assert!(lo == 0.0 && (hi - 0.1611).abs() < 1e-4, "{hi}");
+        let [lo, hi] = wilson95(20, 20);
+        assert!((lo - 0.8389).abs() < 1e-4 && hi == 1.0, "{lo}");
+        assert_eq!(wilson95(0, 0), [0.0, 1.0]);
+    }
 
     #[test]
     fn lists_parse_and_name_their_errors() {

@@ -42,6 +42,7 @@ mod bridge;
 mod bus;
 mod data;
 mod model;
+mod pick;
 mod sim;
 mod view;
 
@@ -82,6 +83,10 @@ enum Command {
     /// Run the paper's data collection with the simulator in-process on all
     /// cores, into rolling MCAP trial logs and a manifest.json.
     Collect(data::CollectArgs),
+    /// Take a desired number of objects out of the pile: the multi-object
+    /// grasping benchmark's protocols (opo, apt, pta) on the embedded
+    /// simulator, every policy on the same piles.
+    Pick(pick::PickArgs),
     /// Sources of hand and arm data, publishing on the bus.
     #[command(subcommand)]
     Bridge(bridge::BridgeCommand),
@@ -247,6 +252,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inspect(c) => data::cmd_inspect(c),
         Command::Recover(c) => data::cmd_recover(c),
         Command::Collect(c) => data::cmd_collect(c),
+        Command::Pick(c) => pick::cmd_pick(c),
         Command::Bridge(c) => bridge::cmd_bridge(c),
         Command::Record(c) => bus::cmd_record(c),
         Command::Gateway(c) => bus::cmd_gateway(c),

@@ -103,6 +103,31 @@ impl Default for BinSpec {
 }
 
 impl BinSpec {
+    /// The pick protocols' second bin: 0.25 m square, as deep as this
+    /// one, on the table 5 cm beyond this one's +x wall.
+    pub fn beside(&self) -> BinSpec {
+        let inner = [0.25, 0.25, self.inner[2]];
+        let t = self.wall_thickness;
+        BinSpec {
+            inner,
+            origin: [
+                self.origin[0] + self.inner[0] / 2.0 + 2.0 * t + 0.05 + inner[0] / 2.0,
+                self.origin[1],
+                self.origin[2],
+            ],
+            ..*self
+        }
+    }
+
+    /// Whether a point lies inside the walls, no higher than the rim and
+    /// an object `size` above it.
+    pub fn holds(&self, p: [f64; 3], size: f64) -> bool {
+        (p[0] - self.origin[0]).abs() <= self.inner[0] / 2.0
+            && (p[1] - self.origin[1]).abs() <= self.inner[1] / 2.0
+            && p[2] >= self.floor_z()
+            && p[2] <= self.rim_z() + size
+    }
+
     pub fn floor_z(&self) -> f64 {
         self.origin[2]
     }

@@ -549,6 +549,24 @@ impl SimHand {
         self.mode = DriveMode::Open(*pre);
     }
 
+    /// Opens finger `f` by `angle` rad from where its worms stand (both
+    /// links, no further than their open stops) at the motors' speed from
+    /// the next step, the other fingers held where they are: letting go of
+    /// what that finger pinches. See [`SimHand::opened`].
+    pub fn release(&mut self, f: Finger, angle: f64) {
+        let lim = self.model.limits;
+        let mut to = self.joints;
+        for g in Finger::ALL {
+            let (ii, oi) = g.joint_indices();
+            let [wi, wo] = self.worms[g.index()];
+            let back = if g == f { angle.max(0.0) } else { 0.0 };
+            to[ii] = lim.inner.clamp(wi - back);
+            to[oi] = lim.outer.clamp(wo - back);
+        }
+        self.motors = [FingerMotor::engaged(); 3];
+        self.mode = DriveMode::Open(to);
+    }
+
     /// Whether an opening has reached its pre-shape (or every link that
     /// still lags it is blocked).
     pub fn opened(&self) -> bool {

@@ -10,17 +10,17 @@ use serde::Serialize;
 use handful_core::arm::{iso_to_pose, ArmModel};
 use handful_core::fixed::BoundedVec;
 use handful_core::fixed::Maybe;
-use handful_core::hand::{HandModel, Pad};
+use handful_core::hand::{Finger, HandModel, Pad};
 use handful_core::msg::{
     ArmState, HandState, LabelSource, PreGrasp, SceneObject, SceneState, TrialEvent, TrialPhase,
     CELLS_PER_PAD, HAND_JOINTS,
 };
 use handful_core::sink::MessageSink;
 
-use super::config::SimConfig;
+use super::config::{BinSpec, SimConfig};
 use super::hand::{preshape, LinkContact, Readout, SimHand};
 use super::sensors::{SensorModel, SensorProfile};
-use super::world::{PileSnapshot, SimWorld, Tag};
+use super::world::{ObjectPose, PileSnapshot, SimWorld, Tag};
 use super::SimError;
 
 /// Highest a grasp may stop above the pile top (negative depth), m.
@@ -74,6 +74,14 @@ pub struct Frame {
 /// How far the opened hand rises before a re-grasp descends again, m.
 pub const REGRASP_RISE: f64 = 0.03;
 
+/// How far above both rims the hand's lowest point (and an object under
+/// it) passes when carrying to a second bin, m.
+pub const CARRY_CLEARANCE: f64 = 0.03;
+
+/// How long the opened hand waits for what it let go to come to rest, s
+/// (a ping-pong ball dropped into a bin bounces for about this long).
+pub const LET_GO_TIME: f64 = 1.0;
+
 /// What one trial came to.
 #[derive(Clone, Debug, Serialize)]
 pub struct TrialOutcome {
@@ -82,6 +90,8 @@ pub struct TrialOutcome {
     pub label: u32,
     /// Re-grasps a policy asked for before the lift.
     pub regrasps: u32,
+    /// Finger openings a policy asked for while lifting.
+    pub releases: u32,
     /// Objects touching the hand in the before-lift frame.
     pub in_contact_before_lift: u32,
     /// Where they press in that frame: each object on each link face.
@@ -132,7 +142,7 @@ pub struct Simulator {
 }
 
 /// One trial's mutable state.
-struct Run<'a> {
+pub(super) struct Run<'a> {
     sim: &'a Simulator,
     world: SimWorld,
     hand: SimHand,
@@ -273,6 +283,64 @@ impl Simulator {
         self.config.bin.floor_z() + self.config.protocol.floor_clearance - probe
     }
 
+    /// The hand frame's height for carrying over the rims of the first
+    /// bin and `to`: the hand's lowest point (at `joints`) one object and
+    /// [`CARRY_CLEARANCE`] above the higher rim.
+    fn carry_z(&self, plan: &GraspPlan, joints: &[f64; HAND_JOINTS], to: &BinSpec) -> f64 {
+        let rim = self.config.bin.rim_z().max(to.rim_z());
+        rim + CARRY_CLEARANCE + self.config.pile.object.size - probe_below(self, joints, plan)
+    }
+
+    /// Checks that `to` stands on the table beside the first bin (their
+    /// walls apart) and that the arm reaches over its centre at the
+    /// carrying height.
+    pub fn check_transfer(
+        &self,
+        plan: &GraspPlan,
+        pile: &PileSnapshot,
+        to: &BinSpec,
+    ) -> Result<(), SimError> {
+        let bin = &self.config.bin;
+        if to
+            .inner
+            .iter()
+            .any(|v| !(v.is_finite() && *v > 2.0 * pile.pile.object.size))
+        {
+            return Err(SimError::BadConfig(format!(
+                "second bin {:?} m: each inner side must exceed two objects ({} m)",
+                to.inner, pile.pile.object.size
+            )));
+        }
+        if (to.origin[2] - bin.origin[2]).abs() > 1e-9 {
+            return Err(SimError::BadConfig(format!(
+                "second bin at z = {} m: it stands on the table with the first (z = {} m)",
+                to.origin[2], bin.origin[2]
+            )));
+        }
+        let apart = |k: usize| {
+            (to.origin[k] - bin.origin[k]).abs()
+                >= (to.inner[k] + bin.inner[k]) / 2.0 + to.wall_thickness + bin.wall_thickness
+        };
+        if !(apart(0) || apart(1)) {
+            return Err(SimError::BadConfig(format!(
+                "second bin at ({:.3}, {:.3}) m overlaps the first (centre {:.3}, {:.3})",
+                to.origin[0], to.origin[1], bin.origin[0], bin.origin[1]
+            )));
+        }
+        let joints = preshape(&self.hand, plan.spread, plan.fingers);
+        let z = self.carry_z(plan, &joints, to);
+        let over = self.hand_pose(to.origin[0], to.origin[1], z, plan.yaw);
+        self.arm
+            .inverse_nearest(&self.tcp_for_hand(&over), &self.config.arm_home)
+            .map_err(|e| {
+                SimError::Unreachable(format!(
+                    "the wrist over the second bin at ({:.3}, {:.3}, {z:.3}) m: {e}",
+                    to.origin[0], to.origin[1]
+                ))
+            })?;
+        Ok(())
+    }
+
     /// Runs one trial on a settled pile.
     pub fn run_trial(
         &self,
@@ -299,8 +367,36 @@ impl Simulator {
         profile: &SensorProfile,
         start: TrialStart,
         sink: &mut dyn MessageSink,
-        mut policy: Option<&mut dyn FnMut(u64, u32) -> Option<f64>>,
+        policy: Option<&mut dyn FnMut(u64, u32) -> Option<f64>>,
     ) -> Result<TrialOutcome, SimError> {
+        let mut regrasps = Regrasps(policy);
+        let round = self.run_round(
+            pile,
+            plan,
+            profile,
+            start,
+            sink,
+            &mut regrasps,
+            &RoundSpec::default(),
+        )?;
+        Ok(round.trial)
+    }
+
+    /// One trial as a pick protocol runs it: [`Simulator::run_trial_with`]
+    /// with a [`TrialPolicy`] that may also open fingers while the hand
+    /// rises, and, as `spec` asks, the held objects carried to a second bin
+    /// (or let go over the first) and the pile left behind settled again.
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_round(
+        &self,
+        pile: &PileSnapshot,
+        plan: &GraspPlan,
+        profile: &SensorProfile,
+        start: TrialStart,
+        sink: &mut dyn MessageSink,
+        policy: &mut dyn TrialPolicy,
+        spec: &RoundSpec,
+    ) -> Result<RoundOutcome, SimError> {
         let TrialStart {
             trial_id,
             seed,
@@ -308,8 +404,14 @@ impl Simulator {
         } = start;
         let wall = Instant::now();
         let [start_z, bottom_z, lift_z] = self.check_plan(plan, pile)?;
+        if let Some(to) = &spec.transfer_to {
+            self.check_transfer(plan, pile, to)?;
+        }
         let cfg = &self.config;
         let mut world = SimWorld::restore(pile, cfg.physics);
+        if let Some(to) = &spec.transfer_to {
+            world.add_bin(to);
+        }
         let live = world.freeze_outside(plan.x, plan.y, cfg.physics.freeze_radius);
         let joints = preshape(&self.hand, plan.spread, plan.fingers);
         let start = self.hand_pose(plan.x, plan.y, start_z, plan.yaw);
@@ -364,7 +466,7 @@ impl Simulator {
         let mut regrasps = 0u32;
         let floor_z = bottom_z.min(self.deepest_bottom(plan));
         let mut at_z = bottom_z;
-        while let Some(dz) = policy.as_mut().and_then(|p| p(trial_id, regrasps)) {
+        while let Some(dz) = policy.at_closed(trial_id, regrasps) {
             regrasps += 1;
             run.hand.open_to(&joints);
             run.phase = 0;
@@ -386,16 +488,35 @@ impl Simulator {
         // by one object, what stays in the pile can no longer support what
         // the hand holds: the pile is frozen and only what the hand carries
         // (or drops) moves on. (Labels over the default sweep are the same
-        // with and without.)
+        // with and without.) The policy may open a finger in steps while
+        // the hand rises and in the first half of the hold, one opening at
+        // a time.
         run.event(TrialPhase::Lift, None);
         run.phase = 2;
         let object = pile.pile.object;
         let clear_z = pile.top_z() + object.size - probe_below(self, &run.hand.joints, plan);
         let mut pile_frozen = !cfg.physics.freeze_cleared_pile;
+        let mut releases = 0u32;
+        let mut releasing = false;
+        let mut may_release = |run: &mut Run, z: f64| {
+            if releasing {
+                if !run.hand.opened() {
+                    return;
+                }
+                run.hand.hold();
+                releasing = false;
+            }
+            if let Some((finger, angle)) = policy.while_lifting(trial_id, z - at_z) {
+                run.hand.release(finger, angle);
+                releasing = true;
+                releases += 1;
+            }
+        };
         while z < lift_z {
             z = (z + cfg.protocol.lift_speed * dt).min(lift_z);
             let pose = self.hand_pose(plan.x, plan.y, z, plan.yaw);
             run.step_to(pose)?;
+            may_release(&mut run, z);
             if !pile_frozen && z >= clear_z {
                 run.world.freeze_below(pile.top_z() - object.half_height());
                 pile_frozen = true;
@@ -413,24 +534,44 @@ impl Simulator {
             if i >= hold_steps / 2 {
                 support += run.readout.support;
                 support_steps += 1;
+            } else {
+                may_release(&mut run, z);
             }
         }
+        // An opening under way when releases stop is finished as asked.
+        run.hand.hold();
         let support = support / support_steps.max(1) as f64;
         let held = run.held();
         let label = held.len() as u32;
         let after = run.publish();
         let joints_after_lift = run.hand.joints;
         run.event(TrialPhase::Settled, None);
+        let held_after_lift: Vec<u32> = held.iter().map(|&i| i as u32).collect();
+
+        // Where what the hand holds goes: into the second bin, or back
+        // into the first.
+        let mut delivery = None;
+        if spec.transfer_to.is_some() || spec.keep_pile {
+            let to = spec
+                .transfer_to
+                .filter(|_| policy.transfer(trial_id, &held_after_lift));
+            delivery = Some(run.deliver(plan, z, to.as_ref())?);
+        }
         run.event(TrialPhase::End, Some(label));
         run.scene();
+        let left = match (&delivery, spec.keep_pile) {
+            (Some(d), true) => Some(run.pile_left(pile, d)),
+            _ => None,
+        };
         let held_weight = label as f64 * pile.pile.object.weight();
-        Ok(TrialOutcome {
+        let trial = TrialOutcome {
             trial_id,
             label,
             regrasps,
+            releases,
             in_contact_before_lift: in_contact,
             contacts_before_lift: contacts,
-            held_after_lift: held.iter().map(|&i| i as u32).collect(),
+            held_after_lift,
             before_lift: before,
             after_lift: after,
             joints_before_lift,
@@ -444,8 +585,80 @@ impl Simulator {
             steps: run.step,
             live_objects: live,
             pile_count: pile.objects.len() as u32,
+        };
+        Ok(RoundOutcome {
+            trial,
+            delivery,
+            left,
         })
     }
+}
+
+/// What a pick protocol's policy decides inside one trial (the default
+/// of each: as the paper's protocol does).
+pub trait TrialPolicy {
+    /// At the `closed` phase of grasp `attempt` (0: the first): re-grasp
+    /// with the depth changed by `dz` m (Some; positive = deeper), or lift
+    /// (None).
+    fn at_closed(&mut self, _trial_id: u64, _attempt: u32) -> Option<f64> {
+        None
+    }
+    /// At each step of the lift and of the first half of the hold, the
+    /// hand `rise` m above its grasp, once any earlier opening is done: a
+    /// finger to open by an angle, rad (both its links, at the motor's
+    /// opening speed; the others held), or None.
+    fn while_lifting(&mut self, _trial_id: u64, _rise: f64) -> Option<(Finger, f64)> {
+        None
+    }
+    /// After the hold, when the round may carry to a second bin: whether
+    /// to (true) or to let go over the first bin (false). `held` is what
+    /// the simulation counts; a policy that stands for a real hand must
+    /// not read it (it is there for tests and oracles).
+    fn transfer(&mut self, _trial_id: u64, _held: &[u32]) -> bool {
+        true
+    }
+}
+
+/// The re-grasp closure of [`Simulator::run_trial_with`] as a policy.
+struct Regrasps<'a>(Option<&'a mut dyn FnMut(u64, u32) -> Option<f64>>);
+
+impl TrialPolicy for Regrasps<'_> {
+    fn at_closed(&mut self, trial_id: u64, attempt: u32) -> Option<f64> {
+        self.0.as_mut().and_then(|p| p(trial_id, attempt))
+    }
+}
+
+/// What a round of a pick protocol does after the paper's trial.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RoundSpec {
+    /// The second bin the held objects are carried to (it stands in the
+    /// world for the whole trial).
+    pub transfer_to: Option<BinSpec>,
+    /// Settle the first bin's pile again once the hand is out of it, for
+    /// the next round ([`RoundOutcome::left`]).
+    pub keep_pile: bool,
+}
+
+/// Where the objects went after the hold.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Delivery {
+    /// Whether the hand carried to the second bin (false: it opened over
+    /// the first).
+    pub carried: bool,
+    /// Objects resting in the second bin once the hand opened there.
+    pub transferred: Vec<u32>,
+    /// Objects outside both bins (dropped on the table on the way).
+    pub lost: Vec<u32>,
+}
+
+/// One trial of a pick protocol.
+#[derive(Clone, Debug)]
+pub struct RoundOutcome {
+    pub trial: TrialOutcome,
+    pub delivery: Option<Delivery>,
+    /// The first bin's objects, settled again without the hand
+    /// (`keep_pile`).
+    pub left: Option<PileSnapshot>,
 }
 
 /// How far the hand (at `joints`) reaches below its frame.
@@ -616,6 +829,89 @@ impl Run<'_> {
         };
         self.last = Some(f);
         f
+    }
+
+    /// After the hold: carries to `to` (up until the hand clears both
+    /// rims, then across on a smooth path), or stays over the first bin
+    /// (None); opens the hand fully and lets what falls come to rest; says
+    /// where the objects are.
+    fn deliver(
+        &mut self,
+        plan: &GraspPlan,
+        mut z: f64,
+        to: Option<&BinSpec>,
+    ) -> Result<Delivery, SimError> {
+        let sim = self.sim;
+        let cfg = &sim.config;
+        let dt = cfg.physics.dt;
+        let speed = cfg.protocol.lift_speed;
+        self.phase = 2;
+        let (mut x, mut y) = (plan.x, plan.y);
+        if let Some(b) = to {
+            let carry_z = sim.carry_z(plan, &self.hand.joints, b).max(z);
+            while z < carry_z {
+                z = (z + speed * dt).min(carry_z);
+                self.step_to(sim.hand_pose(x, y, z, plan.yaw))?;
+            }
+            // Across at the lift speed on average, starting and stopping
+            // smoothly (what the hand holds is not jerked off).
+            let (x0, y0) = (x, y);
+            let d = ((b.origin[0] - x0).powi(2) + (b.origin[1] - y0).powi(2)).sqrt();
+            let steps = (d / (speed * dt)).ceil().max(1.0) as u64;
+            for k in 1..=steps {
+                let t = k as f64 / steps as f64;
+                let f = t * t * (3.0 - 2.0 * t);
+                x = x0 + (b.origin[0] - x0) * f;
+                y = y0 + (b.origin[1] - y0) * f;
+                self.step_to(sim.hand_pose(x, y, z, plan.yaw))?;
+            }
+        }
+        self.phase = 3;
+        let open = preshape(&sim.hand, plan.spread, [0.0; 3]);
+        self.hand.open_to(&open);
+        let pose = sim.hand_pose(x, y, z, plan.yaw);
+        for _ in 0..(LET_GO_TIME / dt).ceil() as u64 {
+            self.step_to(pose)?;
+        }
+        self.hand.hold();
+        let mut delivery = Delivery {
+            carried: to.is_some(),
+            ..Delivery::default()
+        };
+        let size = self.world.pile.object.size;
+        for i in 0..self.world.objects.len() {
+            let p = self.world.object_pose(i).translation.vector;
+            if to.is_some_and(|b| b.holds(p.into(), size)) {
+                delivery.transferred.push(i as u32);
+            } else if !cfg.bin.holds(p.into(), size) {
+                delivery.lost.push(i as u32);
+            }
+        }
+        Ok(delivery)
+    }
+
+    /// The first bin's objects (neither carried off nor lost), settled
+    /// again without the hand: the pile the next round grasps in.
+    fn pile_left(&self, pile: &PileSnapshot, delivery: &Delivery) -> PileSnapshot {
+        let gone = |i: u32| delivery.transferred.contains(&i) || delivery.lost.contains(&i);
+        let now = self.world.snapshot(pile.seed, pile.settle_seconds);
+        let objects: Vec<ObjectPose> = now
+            .objects
+            .into_iter()
+            .enumerate()
+            .filter(|(i, _)| !gone(*i as u32))
+            .map(|(_, o)| o)
+            .collect();
+        let mut spec = pile.pile;
+        spec.count = objects.len();
+        let kept = PileSnapshot {
+            pile: spec,
+            objects,
+            ..pile.clone()
+        };
+        let mut w = SimWorld::restore(&kept, self.sim.config.physics);
+        let t = w.settle();
+        w.snapshot(pile.seed, pile.settle_seconds + t)
     }
 
     /// Objects supported by the hand: touching it, or resting on an object

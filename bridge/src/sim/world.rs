@@ -142,6 +142,53 @@ fn integration(physics: &PhysicsSpec) -> IntegrationParameters {
     }
 }
 
+/// The bin's walls (and, for the first bin, the table under it).
+fn insert_walls(world: &mut PhysicsWorld, bin: &BinSpec, table: bool) {
+    let static_collider = |hx: f64, hy: f64, hz: f64, c: [f64; 3]| {
+        ColliderBuilder::cuboid(hx as f32, hy as f32, hz as f32)
+            .translation(Vector::new(c[0] as f32, c[1] as f32, c[2] as f32))
+            .friction(bin.friction as f32)
+            .restitution(0.2)
+            .user_data(Tag::Static.encode())
+    };
+    let [ox, oy, oz] = bin.origin;
+    let [ix, iy, iz] = bin.inner;
+    let t = bin.wall_thickness;
+    // The table is the bin's floor.
+    if table {
+        world.insert_collider(static_collider(1.0, 1.0, 0.05, [ox, oy, oz - 0.05]), None);
+    }
+    let walls = [
+        (
+            t / 2.0,
+            iy / 2.0 + t,
+            iz / 2.0,
+            [ox - ix / 2.0 - t / 2.0, oy, oz + iz / 2.0],
+        ),
+        (
+            t / 2.0,
+            iy / 2.0 + t,
+            iz / 2.0,
+            [ox + ix / 2.0 + t / 2.0, oy, oz + iz / 2.0],
+        ),
+        (
+            ix / 2.0,
+            t / 2.0,
+            iz / 2.0,
+            [ox, oy - iy / 2.0 - t / 2.0, oz + iz / 2.0],
+        ),
+        (
+            ix / 2.0,
+            t / 2.0,
+            iz / 2.0,
+            [ox, oy + iy / 2.0 + t / 2.0, oz + iz / 2.0],
+        ),
+    ];
+    for (hx, hy, hz, c) in walls {
+        world.insert_collider(static_collider(hx, hy, hz, c), None);
+    }
+}
+
 impl SimWorld {
     /// An empty bin on the table.
     pub fn new(bin: BinSpec, pile: PileSpec, physics: PhysicsSpec) -> Self {
@@ -150,47 +197,7 @@ impl SimWorld {
             integration_parameters: integration(&physics),
             ..PhysicsWorld::default()
         };
-        let static_collider = |hx: f64, hy: f64, hz: f64, c: [f64; 3]| {
-            ColliderBuilder::cuboid(hx as f32, hy as f32, hz as f32)
-                .translation(Vector::new(c[0] as f32, c[1] as f32, c[2] as f32))
-                .friction(bin.friction as f32)
-                .restitution(0.2)
-                .user_data(Tag::Static.encode())
-        };
-        let [ox, oy, oz] = bin.origin;
-        let [ix, iy, iz] = bin.inner;
-        let t = bin.wall_thickness;
-        // The table is the bin's floor.
-        world.insert_collider(static_collider(1.0, 1.0, 0.05, [ox, oy, oz - 0.05]), None);
-        let walls = [
-            (
-                t / 2.0,
-                iy / 2.0 + t,
-                iz / 2.0,
-                [ox - ix / 2.0 - t / 2.0, oy, oz + iz / 2.0],
-            ),
-            (
-                t / 2.0,
-                iy / 2.0 + t,
-                iz / 2.0,
-                [ox + ix / 2.0 + t / 2.0, oy, oz + iz / 2.0],
-            ),
-            (
-                ix / 2.0,
-                t / 2.0,
-                iz / 2.0,
-                [ox, oy - iy / 2.0 - t / 2.0, oz + iz / 2.0],
-            ),
-            (
-                ix / 2.0,
-                t / 2.0,
-                iz / 2.0,
-                [ox, oy + iy / 2.0 + t / 2.0, oz + iz / 2.0],
-            ),
-        ];
-        for (hx, hy, hz, c) in walls {
-            world.insert_collider(static_collider(hx, hy, hz, c), None);
-        }
+        insert_walls(&mut world, &bin, true);
         SimWorld {
             world,
             bin,
@@ -300,24 +307,37 @@ impl SimWorld {
             );
             w.insert_object(&Isometry3::from_parts(p.into(), rot), v);
         }
+        let t = w.settle();
+        let snapshot = w.snapshot(seed, t);
+        Ok((w, snapshot))
+    }
+
+    /// Steps until every object moves slower than the pile's settle speed
+    /// (after at least 0.3 s) or its longest settling time is up; returns
+    /// the time taken.
+    pub fn settle(&mut self) -> f64 {
         let mut t = 0.0;
         let check_every = 25;
         loop {
             for _ in 0..check_every {
-                w.world.step();
+                self.world.step();
             }
-            t += physics.dt * check_every as f64;
-            let max_speed = w
+            t += self.physics.dt * check_every as f64;
+            let max_speed = self
                 .objects
                 .iter()
-                .map(|o| w.world.bodies[o.body].linvel().length() as f64)
+                .map(|o| self.world.bodies[o.body].linvel().length() as f64)
                 .fold(0.0, f64::max);
-            if (t > 0.3 && max_speed < pile.settle_speed) || t >= pile.max_settle_time {
+            if (t > 0.3 && max_speed < self.pile.settle_speed) || t >= self.pile.max_settle_time {
                 break;
             }
         }
-        let snapshot = w.snapshot(seed, t);
-        Ok((w, snapshot))
+        t
+    }
+
+    /// A second bin's walls on the table (the pick protocols' transfers).
+    pub fn add_bin(&mut self, bin: &BinSpec) {
+        insert_walls(&mut self.world, bin, false);
     }
 
     /// The poses of every object now.

@@ -1,0 +1,575 @@
+//! handful-pick: taking a desired number of objects out of a pile, on the
+//! embedded simulator, by the protocols of the multi-object grasping
+//! benchmark (Chen et al., "Benchmarking Multi-Object Grasping"):
+//!
+//! - **OPO**, only pick once: one grasp and lift must hold exactly `goal`
+//!   objects;
+//! - **APT**, accurate pick-transferring: move exactly `goal` objects to a
+//!   second bin, up to `per_round` a round, over as many rounds as needed;
+//! - **PTA**, pick-transferring all: a bin of `goal` objects emptied into
+//!   the second bin, `per_round` at a time, none lost.
+//!
+//! Every trial grasps in a fresh pile (the same piles for every policy of
+//! a run); every lift is one simulated trial ([`policy`] says who decides
+//! what in it). Success rates carry a Wilson 95 % interval over trials;
+//! the picking accuracy is the RMSE of the count moved (OPO: held) against
+//! the goal, divided by the goal.
+
+pub mod policy;
+
+use std::collections::BTreeMap;
+use std::str::FromStr;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Mutex;
+
+use serde::Serialize;
+
+use handful_bridge::sim::config::BinSpec;
+use handful_bridge::sim::trial::RoundSpec;
+use handful_bridge::sim::{
+    MessageSink, NullSink, PileSnapshot, SensorProfile, SimConfig, SimError, SimWorld, Simulator,
+    TrialStart,
+};
+use handful_collect::{PilePlan, PreGraspStats};
+use handful_core::msg::ObjectKind;
+use handful_core::report::wilson95;
+use handful_core::sink::Tee;
+use handful_estimator::model::Model;
+
+pub use policy::{PolicyName, PolicySettings};
+
+/// A pick protocol.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Protocol {
+    Opo,
+    Apt,
+    Pta,
+}
+
+impl Protocol {
+    pub const ALL: [Protocol; 3] = [Protocol::Opo, Protocol::Apt, Protocol::Pta];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Protocol::Opo => "opo",
+            Protocol::Apt => "apt",
+            Protocol::Pta => "pta",
+        }
+    }
+
+    /// Whether rounds carry to the second bin.
+    fn carries(self) -> bool {
+        self != Protocol::Opo
+    }
+}
+
+impl FromStr for Protocol {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Protocol::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| format!("unknown protocol {s:?} (known: opo, apt, pta)"))
+    }
+}
+
+/// Rounds a carrying protocol may take, per round it needs at best.
+pub const ROUNDS_PER_IDEAL_ROUND: u32 = 3;
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct PickRequest {
+    pub protocol: Protocol,
+    /// OPO: objects to hold; APT: objects to move; PTA: objects in the bin.
+    pub goal: u32,
+    /// APT and PTA: objects wanted per round (K).
+    pub per_round: u32,
+    pub objects: ObjectKind,
+    /// Objects in the pile (OPO, APT; PTA's pile is `goal` objects).
+    pub count: usize,
+    pub trials: u64,
+    pub seed: u64,
+    /// In the order they are reported.
+    pub policies: Vec<PolicyName>,
+    pub settings: PolicySettings,
+    pub profile: String,
+    pub config: SimConfig,
+    /// The second bin (default: [`BinSpec::beside`] the first).
+    pub second_bin: Option<BinSpec>,
+    pub jobs: usize,
+}
+
+impl PickRequest {
+    /// The command line's defaults for `protocol` and `goal`: balls, the
+    /// default pile, 2 objects a round, 100 trials, seed 7, every policy,
+    /// ideal sensors.
+    pub fn new(protocol: Protocol, goal: u32) -> Self {
+        PickRequest {
+            protocol,
+            goal,
+            per_round: 2,
+            objects: ObjectKind::Ball,
+            count: handful_bridge::sim::config::DEFAULT_PILE_COUNT,
+            trials: 100,
+            seed: handful_bridge::sim::DEFAULT_SEED,
+            policies: PolicyName::ALL.to_vec(),
+            settings: PolicySettings::default(),
+            profile: "ideal".into(),
+            config: SimConfig::default(),
+            second_bin: None,
+            jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+
+    /// Objects dropped in the bin.
+    pub fn pile_count(&self) -> usize {
+        match self.protocol {
+            Protocol::Pta => self.goal as usize,
+            _ => self.count,
+        }
+    }
+
+    /// The most rounds one trial may take.
+    pub fn max_rounds(&self) -> u32 {
+        match self.protocol {
+            Protocol::Opo => 1,
+            _ => ROUNDS_PER_IDEAL_ROUND * self.goal.div_ceil(self.per_round.max(1)),
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PickError {
+    #[error("{0}")]
+    Bad(String),
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("policy {policy}: {why}")]
+    Policy { policy: &'static str, why: String },
+}
+
+/// One policy's results over the run's trials.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct PolicyResult {
+    pub success_rate: f64,
+    /// Wilson 95 % interval of the success rate over trials.
+    pub ci95: [f64; 2],
+    /// RMSE of (count - goal) / goal over trials.
+    pub picking_accuracy: f64,
+    /// Lifts and transfers over all trials.
+    pub lifts: u64,
+    pub transfers: u64,
+    /// Simulated time over all trials, s.
+    pub sim_seconds: f64,
+    pub trials: u64,
+    pub successes: u64,
+    pub regrasps: u64,
+    pub releases: u64,
+    /// Trials by the count they ended with (OPO: held; APT, PTA: moved).
+    pub counts: BTreeMap<u32, u64>,
+    /// Objects dropped outside both bins.
+    pub lost: u64,
+    /// Trials that ended without reaching the goal for a reason other
+    /// than the count: "rounds" (the most rounds were used), "pile empty".
+    pub stopped: BTreeMap<String, u64>,
+    /// The pre-grasp of the first round (spread, F1, F2, F3, degrees).
+    pub pre_grasp: [f64; 4],
+}
+
+/// `handful pick --json`: one object.
+#[derive(Clone, Debug, Serialize)]
+pub struct PickReport {
+    pub protocol: Protocol,
+    pub goal: u32,
+    /// APT and PTA: objects wanted per round.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub per_round: Option<u32>,
+    pub objects: ObjectKind,
+    pub trials: u64,
+    pub seed: u64,
+    /// Objects in each trial's pile.
+    pub pile_count: usize,
+    /// By policy name, each policy run.
+    pub policies: BTreeMap<String, PolicyResult>,
+    /// The model the estimate-driven policies read, if any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    pub wall_seconds: f64,
+}
+
+/// What one trial (all its rounds) came to for one policy.
+#[derive(Clone, Debug, Default, PartialEq)]
+struct TrialResult {
+    count: u32,
+    success: bool,
+    lifts: u32,
+    transfers: u32,
+    sim_seconds: f64,
+    regrasps: u32,
+    releases: u32,
+    lost: u32,
+    stopped: Option<&'static str>,
+}
+
+/// Checks a request before anything is simulated.
+pub fn check(
+    req: &PickRequest,
+    stats: &[PreGraspStats],
+    model: Option<&Model>,
+) -> Result<(), PickError> {
+    let bad = |s: String| Err(PickError::Bad(s));
+    if req.goal == 0 {
+        return bad(format!(
+            "--goal 0: {} needs at least one object",
+            req.protocol.name()
+        ));
+    }
+    if req.trials == 0 || req.jobs == 0 {
+        return bad("--trials and --jobs must be at least 1".into());
+    }
+    if req.policies.is_empty() {
+        return bad("no policy to run".into());
+    }
+    let pile = req.pile_count();
+    match req.protocol {
+        Protocol::Opo if req.goal > 4 => {
+            return bad(format!(
+                "--goal {}: the hand holds 1 to 4 objects in one grasp (the estimators' classes end at >= 4)",
+                req.goal
+            ))
+        }
+        Protocol::Opo | Protocol::Apt if req.goal as usize > pile => {
+            return bad(format!(
+                "--goal {}: the bin holds only {pile} objects",
+                req.goal
+            ))
+        }
+        Protocol::Apt | Protocol::Pta if !(1..=4).contains(&req.per_round) => {
+            return bad(format!(
+                "--per-round {}: give 1 to 4 objects a round",
+                req.per_round
+            ))
+        }
+        Protocol::Apt if req.per_round > req.goal => {
+            return bad(format!(
+                "--per-round {} is more than the goal {}: the goal is reached in one round of {} (use --per-round {})",
+                req.per_round, req.goal, req.goal, req.goal
+            ))
+        }
+        _ => {}
+    }
+    if stats.is_empty() {
+        return bad("no first-pass statistics (--stats FILE or --from DIR)".into());
+    }
+    let needs_model = req.policies.iter().any(|p| p.needs_model());
+    match model {
+        None if needs_model => {
+            let names: Vec<&str> = req
+                .policies
+                .iter()
+                .filter(|p| p.needs_model())
+                .map(|p| p.name())
+                .collect();
+            return bad(format!(
+                "policies {} need a model (--model DIR)",
+                names.join(", ")
+            ));
+        }
+        Some(m) if needs_model && m.card.object_kind != req.objects => {
+            return bad(format!(
+                "model {} is for {}, the pile is of {}: give a {} model",
+                m.dir.display(),
+                m.card.object_kind.name(),
+                req.objects.name(),
+                req.objects.name()
+            ))
+        }
+        _ => {}
+    }
+    let cfg = req.config.with_pile(req.objects, pile);
+    cfg.validate()?;
+    SimWorld::check_fits(&cfg.bin, &cfg.pile)?;
+    SensorProfile::by_name(&req.profile)?;
+    Ok(())
+}
+
+/// Runs the protocol for every policy of `req` on the same piles;
+/// `progress(done, total)` after each trial of each policy.
+pub fn run_pick(
+    req: &PickRequest,
+    stats: &[PreGraspStats],
+    model: Option<&Model>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<PickReport, PickError> {
+    check(req, stats, model)?;
+    let wall = std::time::Instant::now();
+    let cfg = req.config.with_pile(req.objects, req.pile_count());
+    let sim = Simulator::new(cfg.clone());
+    let profile = SensorProfile::by_name(&req.profile)?;
+    let to = req.second_bin.unwrap_or_else(|| cfg.bin.beside());
+    let piles = PilePlan::new(req.seed, req.trials, 1);
+    let total = req.trials * req.policies.len() as u64;
+    let done = AtomicU64::new(0);
+    let next = AtomicU64::new(0);
+    let results: Mutex<Vec<(u64, Vec<TrialResult>)>> = Mutex::new(Vec::new());
+    let failure: Mutex<Option<PickError>> = Mutex::new(None);
+    std::thread::scope(|s| {
+        for _ in 0..req.jobs.min(req.trials as usize) {
+            s.spawn(|| loop {
+                let t = next.fetch_add(1, Ordering::Relaxed);
+                if t >= req.trials || failure.lock().expect("not poisoned").is_some() {
+                    return;
+                }
+                let run = (|| -> Result<Vec<TrialResult>, PickError> {
+                    let (_, pile) =
+                        SimWorld::drop_pile(cfg.bin, cfg.pile, cfg.physics, piles.drop_seed(t))?;
+                    let mut per_policy = Vec::with_capacity(req.policies.len());
+                    for &name in &req.policies {
+                        let r = run_trial(
+                            req,
+                            &sim,
+                            &profile,
+                            &to,
+                            stats,
+                            model,
+                            name,
+                            t,
+                            &pile,
+                            &mut NullSink,
+                        )?;
+                        per_policy.push(r);
+                        progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+                    }
+                    Ok(per_policy)
+                })();
+                match run {
+                    Ok(r) => results.lock().expect("not poisoned").push((t, r)),
+                    Err(e) => {
+                        failure.lock().expect("not poisoned").get_or_insert(e);
+                    }
+                }
+            });
+        }
+    });
+    if let Some(e) = failure.into_inner().expect("not poisoned") {
+        return Err(e);
+    }
+    let mut results = results.into_inner().expect("not poisoned");
+    results.sort_by_key(|(t, _)| *t);
+    let mut policies = BTreeMap::new();
+    for (k, &name) in req.policies.iter().enumerate() {
+        let trials: Vec<&TrialResult> = results.iter().map(|(_, r)| &r[k]).collect();
+        let first = policy::choose(name, stats, first_want(req), req.settings.min_trials)
+            .expect("checked by run_trial");
+        policies.insert(name.name().to_string(), summarise(req.goal, &trials, first));
+    }
+    Ok(PickReport {
+        protocol: req.protocol,
+        goal: req.goal,
+        per_round: req.protocol.carries().then_some(req.per_round),
+        objects: req.objects,
+        trials: req.trials,
+        seed: req.seed,
+        pile_count: req.pile_count(),
+        policies,
+        model: model
+            .filter(|_| req.policies.iter().any(|p| p.needs_model()))
+            .map(|m| m.version.clone()),
+        wall_seconds: wall.elapsed().as_secs_f64(),
+    })
+}
+
+/// Objects the first round wants.
+fn first_want(req: &PickRequest) -> u32 {
+    match req.protocol {
+        Protocol::Opo => req.goal,
+        _ => req.per_round.min(req.goal),
+    }
+}
+
+fn summarise(goal: u32, trials: &[&TrialResult], pre_grasp: [f64; 4]) -> PolicyResult {
+    let n = trials.len() as u64;
+    let successes = trials.iter().filter(|t| t.success).count() as u64;
+    let se: f64 = trials
+        .iter()
+        .map(|t| ((t.count as f64 - goal as f64) / goal as f64).powi(2))
+        .sum();
+    let mut counts = BTreeMap::new();
+    let mut stopped = BTreeMap::new();
+    for t in trials {
+        *counts.entry(t.count).or_insert(0) += 1;
+        if let Some(why) = t.stopped {
+            *stopped.entry(why.to_string()).or_insert(0) += 1;
+        }
+    }
+    PolicyResult {
+        success_rate: successes as f64 / n.max(1) as f64,
+        ci95: wilson95(successes, n),
+        picking_accuracy: (se / n.max(1) as f64).sqrt(),
+        lifts: trials.iter().map(|t| t.lifts as u64).sum(),
+        transfers: trials.iter().map(|t| t.transfers as u64).sum(),
+        sim_seconds: trials.iter().map(|t| t.sim_seconds).sum(),
+        trials: n,
+        successes,
+        regrasps: trials.iter().map(|t| t.regrasps as u64).sum(),
+        releases: trials.iter().map(|t| t.releases as u64).sum(),
+        counts,
+        lost: trials.iter().map(|t| t.lost as u64).sum(),
+        stopped,
+        pre_grasp,
+    }
+}
+
+/// Simulated time between the starts of consecutive rounds.
+const ROUND_SPACING_NS: u64 = 10_000_000_000;
+
+/// One trial of the protocol (all its rounds) for one policy, on `pile`;
+/// every round's messages go to `sink` (round `r` of trial `t` is trial
+/// id `t * max_rounds + r`).
+#[allow(clippy::too_many_arguments)]
+fn run_trial(
+    req: &PickRequest,
+    sim: &Simulator,
+    profile: &SensorProfile,
+    to: &BinSpec,
+    stats: &[PreGraspStats],
+    model: Option<&Model>,
+    name: PolicyName,
+    t: u64,
+    pile: &PileSnapshot,
+    sink: &mut dyn MessageSink,
+) -> Result<TrialResult, PickError> {
+    let max_rounds = req.max_rounds();
+    let mut pile = pile.clone();
+    let mut out = TrialResult::default();
+    let bin = sim.config.bin;
+    let spec = RoundSpec {
+        transfer_to: req.protocol.carries().then_some(*to),
+        keep_pile: req.protocol.carries(),
+    };
+    let policy_err = |why: String| PickError::Policy {
+        policy: name.name(),
+        why,
+    };
+    for r in 0..max_rounds {
+        let want = match req.protocol {
+            Protocol::Opo => req.goal,
+            Protocol::Apt => req.per_round.min(req.goal - out.count),
+            Protocol::Pta => req.per_round.min(pile.objects.len() as u32),
+        };
+        if req.protocol == Protocol::Apt && pile.objects.len() < want as usize {
+            out.stopped = Some("pile empty");
+            break;
+        }
+        let shape =
+            policy::choose(name, stats, want, req.settings.min_trials).ok_or_else(|| {
+                policy_err(format!(
+                    "no pre-grasp of the first pass has {} trials or more",
+                    req.settings.min_trials
+                ))
+            })?;
+        let plan = policy::plan_of(shape, bin.origin[0], bin.origin[1]);
+        let (mut brain, mut watch) =
+            policy::RoundBrain::new(name, &req.settings, want, model, req.objects)
+                .map_err(policy_err)?;
+        let id = t * max_rounds as u64 + r as u64;
+        let start = TrialStart::new(id, req.seed.wrapping_add(id), id * ROUND_SPACING_NS);
+        let mut tee = Tee {
+            a: sink,
+            b: &mut watch,
+        };
+        let round = sim.run_round(&pile, &plan, profile, start, &mut tee, &mut brain, &spec)?;
+        if let Some(why) = brain.failure() {
+            return Err(policy_err(format!("its estimator: {why}")));
+        }
+        out.lifts += 1;
+        out.sim_seconds += round.trial.sim_seconds;
+        out.regrasps += round.trial.regrasps;
+        out.releases += round.trial.releases;
+        match req.protocol {
+            Protocol::Opo => {
+                out.count = round.trial.label;
+                break;
+            }
+            _ => {
+                let d = round.delivery.expect("a carrying round delivers");
+                out.transfers += u32::from(d.carried);
+                out.count += d.transferred.len() as u32;
+                out.lost += d.lost.len() as u32;
+                pile = round.left.expect("a carrying round keeps the pile");
+                let finished = match req.protocol {
+                    Protocol::Apt => out.count >= req.goal,
+                    _ => pile.objects.is_empty(),
+                };
+                if finished {
+                    break;
+                }
+                if r + 1 == max_rounds {
+                    out.stopped = Some("rounds");
+                }
+            }
+        }
+    }
+    out.success = match req.protocol {
+        Protocol::Opo | Protocol::Apt => out.count == req.goal,
+        Protocol::Pta => out.count == req.goal && out.lost == 0,
+    };
+    Ok(out)
+}
+
+impl std::fmt::Display for PickReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let per_round = self
+            .per_round
+            .map(|k| format!(", {k} a round"))
+            .unwrap_or_default();
+        writeln!(
+            f,
+            "{} goal {}{per_round}: {} trials on fresh piles of {} {} (seed {}){}",
+            self.protocol.name().to_uppercase(),
+            self.goal,
+            self.trials,
+            self.pile_count,
+            self.objects.name(),
+            self.seed,
+            self.model
+                .as_ref()
+                .map(|m| format!(", model {m}"))
+                .unwrap_or_default()
+        )?;
+        writeln!(
+            f,
+            "{:<12} {:>8} {:>15} {:>9} {:>7} {:>9} {:>8} {:>8} {:>9}",
+            "policy",
+            "success",
+            "95 % interval",
+            "accuracy",
+            "lifts",
+            "transfers",
+            "regrasps",
+            "releases",
+            "sim s"
+        )?;
+        for (name, r) in &self.policies {
+            writeln!(
+                f,
+                "{:<12} {:>7.1}% {:>6.1}-{:>5.1} % {:>9.3} {:>7} {:>9} {:>8} {:>8} {:>9.1}",
+                name,
+                100.0 * r.success_rate,
+                100.0 * r.ci95[0],
+                100.0 * r.ci95[1],
+                r.picking_accuracy,
+                r.lifts,
+                r.transfers,
+                r.regrasps,
+                r.releases,
+                r.sim_seconds
+            )?;
+        }
+        writeln!(
+            f,
+            "accuracy: RMSE of (count - goal) / goal over trials; interval: Wilson 95 % over trials"
+        )
+    }
+}

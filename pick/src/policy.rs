@@ -1,0 +1,391 @@
+//! The policies a pick protocol compares: where each round grasps, and
+//! what the hand does inside the round (re-grasp before the lift, open a
+//! finger while lifting, carry or let go).
+//!
+//! - `lift`: the pre-grasp that most often held something in the first
+//!   pass, lifted at once (the baseline; it ignores the goal).
+//! - `table`: the pre-grasp whose first-pass trials most often held
+//!   exactly the round's goal, lifted at once.
+//! - `regrasp`: `table`'s pre-grasp; at the `closed` phase the decision
+//!   estimate says how many the lift would take, and the hand grasps again
+//!   shallower (too many) or deeper (too few), as `bridge sim --goal` does.
+//! - `release`: `table`'s pre-grasp; while the hand rises the count is
+//!   tracked on the hand's own readings, and while it says more than the
+//!   goal the finger pressing least opens by a small step, letting the
+//!   loosest object drop.
+//! - `closed-loop`: both, and in a protocol that carries, a round whose
+//!   tracked count after the hold is more than the goal (or none) is let
+//!   go over the first bin instead of carried (a lift spent, no
+//!   overshoot).
+//!
+//! The estimates come from a trained model's methods on the messages the
+//! hand sends, never from the simulation's own count.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::str::FromStr;
+
+use handful_bridge::sim::goal::{GoalPolicy, DEFAULT_MAX_REGRASPS, DEFAULT_REGRASP_STEP};
+use handful_bridge::sim::trial::TrialPolicy;
+use handful_bridge::sim::GraspPlan;
+use handful_collect::PreGraspStats;
+use handful_core::hand::Finger;
+use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent, TrialPhase};
+use handful_core::sink::MessageSink;
+use handful_estimator::live::{estimate, Tracker, Work};
+use handful_estimator::model::Model;
+
+/// A policy's name, as `--policy` takes it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum PolicyName {
+    Lift,
+    Table,
+    Regrasp,
+    Release,
+    ClosedLoop,
+}
+
+impl PolicyName {
+    pub const ALL: [PolicyName; 5] = [
+        PolicyName::Lift,
+        PolicyName::Table,
+        PolicyName::Regrasp,
+        PolicyName::Release,
+        PolicyName::ClosedLoop,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            PolicyName::Lift => "lift",
+            PolicyName::Table => "table",
+            PolicyName::Regrasp => "regrasp",
+            PolicyName::Release => "release",
+            PolicyName::ClosedLoop => "closed-loop",
+        }
+    }
+
+    /// Whether it reads a model's estimates.
+    pub fn needs_model(self) -> bool {
+        matches!(
+            self,
+            PolicyName::Regrasp | PolicyName::Release | PolicyName::ClosedLoop
+        )
+    }
+
+    fn regrasps(self) -> bool {
+        matches!(self, PolicyName::Regrasp | PolicyName::ClosedLoop)
+    }
+
+    fn releases(self) -> bool {
+        matches!(self, PolicyName::Release | PolicyName::ClosedLoop)
+    }
+}
+
+impl FromStr for PolicyName {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        PolicyName::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                let known: Vec<&str> = PolicyName::ALL.iter().map(|p| p.name()).collect();
+                format!("unknown policy {s:?} (known: {})", known.join(", "))
+            })
+    }
+}
+
+/// How the estimate-driven policies act on their estimates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicySettings {
+    /// The method deciding at the `closed` phase (a published method name).
+    pub decide_with: &'static str,
+    /// The method tracking the count while the hand rises.
+    pub track_with: &'static str,
+    /// Depth change per re-grasp, m, and re-grasps per round at most.
+    pub regrasp_step: f64,
+    pub max_regrasps: u32,
+    /// How far one release opens a finger, rad.
+    pub release_step: f64,
+    /// Releases per round at most.
+    pub max_releases: u32,
+    /// Rise before the tracked count is acted on, m: objects the lift
+    /// drags out of the pile fall back in the first centimetres.
+    pub track_from_rise: f64,
+    /// Hand states between tracked estimates.
+    pub track_every: u32,
+    /// First-pass trials a pre-grasp needs before `table` trusts its share.
+    pub min_trials: u64,
+}
+
+impl Default for PolicySettings {
+    fn default() -> Self {
+        PolicySettings {
+            decide_with: "ensemble",
+            track_with: "ensemble",
+            regrasp_step: DEFAULT_REGRASP_STEP,
+            max_regrasps: DEFAULT_MAX_REGRASPS,
+            release_step: 0.1,
+            max_releases: 6,
+            track_from_rise: 0.03,
+            track_every: 5,
+            min_trials: 3,
+        }
+    }
+}
+
+/// The spread and finger angles (degrees) a policy grasps with for a
+/// round wanting `want` objects, from the first pass's statistics: None
+/// when no pre-grasp qualifies.
+pub fn choose(
+    name: PolicyName,
+    stats: &[PreGraspStats],
+    want: u32,
+    min_trials: u64,
+) -> Option<[f64; 4]> {
+    let trusted = stats.iter().filter(|s| s.trials() >= min_trials.max(1));
+    // Ties: more trials, then the smaller angles (the stats' order).
+    let best = |score: &dyn Fn(&PreGraspStats) -> f64| {
+        trusted
+            .clone()
+            .fold(None::<&PreGraspStats>, |best, s| match best {
+                Some(b) if score(b) > score(s) => Some(b),
+                Some(b) if score(b) == score(s) && b.trials() >= s.trials() => Some(b),
+                _ => Some(s),
+            })
+            .map(|s| s.shape)
+    };
+    match name {
+        PolicyName::Lift => best(&|s| s.successes() as f64 / s.trials() as f64),
+        _ => best(&|s| s.share_exactly(want)),
+    }
+}
+
+/// The grasp plan of a pre-grasp over the bin centre.
+pub fn plan_of(shape: [f64; 4], x: f64, y: f64) -> GraspPlan {
+    GraspPlan {
+        spread: shape[0].to_radians(),
+        fingers: [shape[1], shape[2], shape[3]].map(f64::to_radians),
+        x,
+        y,
+        yaw: 0.0,
+        depth: None,
+    }
+}
+
+/// What the policy knows of the round so far, from the hand's messages.
+struct Seen {
+    tracker: Tracker,
+    /// The decision estimate of this round's latest grasp.
+    decided: Option<CountEstimate>,
+    /// The latest frame, to track on.
+    latest: Option<Work>,
+    lifting: bool,
+    error: Option<String>,
+}
+
+/// Feeds the hand's messages to the policy (the sink side of a round).
+pub struct Watch<'m> {
+    seen: Rc<RefCell<Seen>>,
+    model: Option<&'m Model>,
+    decide_with: &'static str,
+}
+
+impl MessageSink for Watch<'_> {
+    fn hand_state(&mut self, m: &HandState) {
+        let mut s = self.seen.borrow_mut();
+        if let Some(w) = s.tracker.hand(m) {
+            s.latest = Some(w);
+        }
+    }
+    fn arm_state(&mut self, m: &ArmState) {
+        self.seen.borrow_mut().tracker.arm(m);
+    }
+    fn trial_event(&mut self, m: &TrialEvent) {
+        let mut s = self.seen.borrow_mut();
+        match m.phase {
+            TrialPhase::Lift => s.lifting = true,
+            TrialPhase::Approach => s.lifting = false,
+            _ => {}
+        }
+        match s.tracker.event(m) {
+            Ok(Some(w)) if w.decision => {
+                if let Some(model) = self.model {
+                    match estimate(model, std::slice::from_ref(&w), &[self.decide_with]) {
+                        Ok(e) => s.decided = e.first().copied(),
+                        Err(e) => s.error = Some(e.to_string()),
+                    }
+                }
+            }
+            Ok(_) => {}
+            Err(e) => s.error = Some(e.to_string()),
+        }
+    }
+    fn count_estimate(&mut self, _m: &CountEstimate) {}
+    fn scene_state(&mut self, _m: &SceneState) {}
+}
+
+/// One round's policy inside the trial.
+pub struct RoundBrain<'m> {
+    name: PolicyName,
+    settings: PolicySettings,
+    want: u32,
+    seen: Rc<RefCell<Seen>>,
+    model: Option<&'m Model>,
+    regrasp: GoalPolicy,
+    releases: u32,
+    calls: u32,
+    /// The last tracked count while lifting.
+    pub tracked: Option<u32>,
+    /// Whether the round may carry only on a tracked count of `want`.
+    carry_on_goal_only: bool,
+}
+
+impl<'m> RoundBrain<'m> {
+    /// The policy `name` for a round wanting `want` objects (1 to 4 for
+    /// the estimate-driven ones), and the sink it watches the hand through.
+    pub fn new(
+        name: PolicyName,
+        settings: &PolicySettings,
+        want: u32,
+        model: Option<&'m Model>,
+        kind: handful_core::msg::ObjectKind,
+    ) -> Result<(RoundBrain<'m>, Watch<'m>), String> {
+        let seen = Rc::new(RefCell::new(Seen {
+            tracker: Tracker::new("pick", kind, 1)
+                .for_methods(&[settings.decide_with, settings.track_with]),
+            decided: None,
+            latest: None,
+            lifting: false,
+            error: None,
+        }));
+        let regrasp = GoalPolicy::new(
+            want.clamp(1, 4),
+            settings.regrasp_step,
+            if name.regrasps() {
+                settings.max_regrasps
+            } else {
+                0
+            },
+        )
+        .map_err(|e| e.to_string())?;
+        if name.needs_model() && model.is_none() {
+            return Err(format!(
+                "policy {} needs a model (--model DIR)",
+                name.name()
+            ));
+        }
+        Ok((
+            RoundBrain {
+                name,
+                settings: settings.clone(),
+                want,
+                seen: seen.clone(),
+                model,
+                regrasp,
+                releases: 0,
+                calls: 0,
+                tracked: None,
+                carry_on_goal_only: name == PolicyName::ClosedLoop,
+            },
+            Watch {
+                seen,
+                model: if name.needs_model() { model } else { None },
+                decide_with: settings.decide_with,
+            },
+        ))
+    }
+
+    /// Why estimating stopped, if it did.
+    pub fn failure(&self) -> Option<String> {
+        self.seen.borrow().error.clone()
+    }
+
+    fn class(method: &str, e: &CountEstimate) -> Option<u32> {
+        e.valid.then(|| {
+            handful_estimator::class_of(handful_estimator::evaluate::point(method, e)) as u32
+        })
+    }
+
+    /// The count the tracking method gives the latest frame.
+    fn track(&mut self) -> Option<u32> {
+        let model = self.model?;
+        let work = self.seen.borrow().latest.clone()?;
+        match estimate(
+            model,
+            std::slice::from_ref(&work),
+            &[self.settings.track_with],
+        ) {
+            Ok(e) => e
+                .first()
+                .and_then(|e| Self::class(self.settings.track_with, e)),
+            Err(e) => {
+                self.seen.borrow_mut().error = Some(e.to_string());
+                None
+            }
+        }
+    }
+}
+
+/// The finger whose two pads press least in `h` (the loosest grip): the
+/// one to open first.
+fn loosest_finger(h: &HandState) -> Finger {
+    let t = &h.tactile;
+    let sums = [&t.f1, &t.f2, &t.f3].map(|p| p.iter().sum::<f64>());
+    let mut best = Finger::F1;
+    for f in Finger::ALL {
+        if sums[f.index()] < sums[best.index()] {
+            best = f;
+        }
+    }
+    best
+}
+
+impl TrialPolicy for RoundBrain<'_> {
+    fn at_closed(&mut self, _trial_id: u64, attempt: u32) -> Option<f64> {
+        if !self.name.regrasps() {
+            return None;
+        }
+        let count = self
+            .seen
+            .borrow()
+            .decided
+            .and_then(|e| Self::class(self.settings.decide_with, &e));
+        self.regrasp.next(attempt, count)
+    }
+
+    fn while_lifting(&mut self, _trial_id: u64, rise: f64) -> Option<(Finger, f64)> {
+        if !(self.name.releases() || self.carry_on_goal_only)
+            || rise < self.settings.track_from_rise
+        {
+            return None;
+        }
+        self.calls += 1;
+        if !(self.calls - 1).is_multiple_of(self.settings.track_every.max(1)) {
+            return None;
+        }
+        self.tracked = self.track();
+        let count = self.tracked?;
+        if !self.name.releases()
+            || count <= self.want
+            || self.releases >= self.settings.max_releases
+        {
+            return None;
+        }
+        let hand = self.seen.borrow().latest.as_ref()?.sample.before.0;
+        self.releases += 1;
+        Some((loosest_finger(&hand), self.settings.release_step))
+    }
+
+    fn transfer(&mut self, _trial_id: u64, _held: &[u32]) -> bool {
+        if !self.carry_on_goal_only {
+            return true;
+        }
+        // The count at the end of the hold, on the last frame seen: more
+        // than wanted cannot be undone once in the second bin, fewer can
+        // be made up by the next round.
+        match self.track().or(self.tracked) {
+            Some(count) => (1..=self.want).contains(&count),
+            None => true,
+        }
+    }
+}

@@ -1,0 +1,147 @@
+//! `handful pick`: the multi-object grasping benchmark's protocols on the
+//! embedded simulator (handful-pick).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use clap::Args;
+
+use handful_collect::{pre_grasp_stats, PreGraspStats};
+use handful_core::msg::ObjectKind;
+use handful_estimator::model::Model;
+use handful_pick::{run_pick, PickRequest, PolicyName, Protocol};
+
+use super::{object_kind, print, sim_config};
+
+/// The file of first-pass statistics a model directory may carry.
+pub(super) const FIRST_PASS_FILE: &str = "first-pass.json";
+
+#[derive(Args)]
+pub(super) struct PickArgs {
+    /// opo (one lift holds exactly --goal), apt (move exactly --goal to
+    /// the second bin, --per-round at a time) or pta (empty a bin of
+    /// --goal objects).
+    #[arg(long, value_parser = protocol)]
+    protocol: Protocol,
+    #[arg(long)]
+    goal: u32,
+    /// APT and PTA: objects wanted per round.
+    #[arg(long, default_value_t = 2)]
+    per_round: u32,
+    /// Object kind in the pile: ball, cube or foam-cube.
+    #[arg(long, value_parser = object_kind, default_value = "ball")]
+    objects: ObjectKind,
+    /// Objects in the pile (OPO, APT; PTA's bin holds --goal).
+    #[arg(long, default_value_t = handful_bridge::sim::config::DEFAULT_PILE_COUNT)]
+    count: usize,
+    /// Trials, each on a fresh pile (the same piles for every policy).
+    #[arg(long, default_value_t = 100)]
+    trials: u64,
+    #[arg(long, default_value_t = handful_bridge::sim::DEFAULT_SEED)]
+    seed: u64,
+    /// A policy to run (repeatable): lift, table, regrasp, release,
+    /// closed-loop [default: all].
+    #[arg(long = "policy", value_parser = policy)]
+    policies: Vec<PolicyName>,
+    /// The trained model the estimate-driven policies read.
+    #[arg(long, value_name = "DIR")]
+    model: Option<PathBuf>,
+    /// The first pass the pre-grasps are chosen from: a collection's
+    /// directory, or a statistics file (--save-stats) [default: the
+    /// model's first-pass.json].
+    #[arg(long, value_name = "PATH")]
+    from: Option<PathBuf>,
+    /// Write the first pass's statistics per pre-grasp to FILE (JSON).
+    #[arg(long, value_name = "FILE")]
+    save_stats: Option<PathBuf>,
+    /// Sensor profile: ideal or bh8-real.
+    #[arg(long, default_value = handful_bridge::sim::DEFAULT_PROFILE)]
+    profile: String,
+    /// Simulator configuration (JSON, as `handful sim config` prints it).
+    #[arg(long = "sim-config", value_name = "FILE")]
+    sim_config: Option<PathBuf>,
+    /// Worker threads (default: every core).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Print the report as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+fn protocol(s: &str) -> Result<Protocol, String> {
+    s.parse()
+}
+
+fn policy(s: &str) -> Result<PolicyName, String> {
+    s.parse()
+}
+
+/// The first pass's statistics from a collection directory or a file.
+pub(super) fn load_stats(path: &Path) -> anyhow::Result<Vec<PreGraspStats>> {
+    if path.is_dir() {
+        return Ok(pre_grasp_stats(path)?);
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("first-pass statistics {}", path.display()))?;
+    let stats: Vec<PreGraspStats> = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "first-pass statistics {}: not a JSON list of pre-grasps",
+            path.display()
+        )
+    })?;
+    Ok(stats)
+}
+
+pub(super) fn cmd_pick(a: PickArgs) -> anyhow::Result<()> {
+    let model = match &a.model {
+        Some(dir) => Some(
+            Model::load(dir, a.objects).with_context(|| format!("--model {}", dir.display()))?,
+        ),
+        None => None,
+    };
+    let from = match (&a.from, &a.model) {
+        (Some(p), _) => p.clone(),
+        (None, Some(dir)) => dir.join(FIRST_PASS_FILE),
+        (None, None) => {
+            anyhow::bail!("give --from (a first pass) or --model (with its first-pass.json)")
+        }
+    };
+    let stats = load_stats(&from).with_context(|| format!("--from {}", from.display()))?;
+    if let Some(out) = &a.save_stats {
+        std::fs::write(out, serde_json::to_string_pretty(&stats)? + "\n")
+            .with_context(|| format!("--save-stats {}", out.display()))?;
+    }
+    let defaults = PickRequest::new(a.protocol, a.goal);
+    let req = PickRequest {
+        per_round: a.per_round,
+        objects: a.objects,
+        count: a.count,
+        trials: a.trials,
+        seed: a.seed,
+        policies: if a.policies.is_empty() {
+            defaults.policies.clone()
+        } else {
+            let mut p: Vec<PolicyName> = Vec::new();
+            for name in &a.policies {
+                if !p.contains(name) {
+                    p.push(*name);
+                }
+            }
+            p
+        },
+        profile: a.profile,
+        config: sim_config(&a.sim_config)?,
+        jobs: a.jobs.unwrap_or(defaults.jobs),
+        ..defaults
+    };
+    let bar = indicatif::ProgressBar::new(0);
+    if a.json {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let report = run_pick(&req, &stats, model.as_ref(), &|done, total| {
+        bar.set_length(total);
+        bar.set_position(done);
+    })?;
+    bar.finish_and_clear();
+    print(&report, a.json)
+}
