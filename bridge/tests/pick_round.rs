@@ -2,7 +2,7 @@
 //! the first, opening fingers while lifting, and the pile left behind.
 
 use handful_bridge::sim::config::{BinSpec, PileSpec};
-use handful_bridge::sim::trial::{RoundOutcome, RoundSpec, TrialPolicy};
+use handful_bridge::sim::trial::{Regrasp, RoundOutcome, RoundSpec, TrialPolicy};
 use handful_bridge::sim::*;
 use handful_core::hand::Finger;
 use handful_core::msg::ObjectKind;
@@ -212,4 +212,55 @@ fn a_second_bin_that_overlaps_is_not_on_the_table_or_out_of_reach_is_refused() {
     }
     sim.check_transfer(&plan(&sim), &snap, &bin.beside())
         .expect("the default second bin is fine");
+}
+
+/// Grasps once more, moved by `shift`.
+struct MoveOnce {
+    shift: [f64; 2],
+}
+
+impl TrialPolicy for MoveOnce {
+    fn at_closed(&mut self, _: u64, attempt: u32) -> Option<Regrasp> {
+        (attempt == 0).then_some(Regrasp {
+            deeper: 0.0,
+            shift: self.shift,
+        })
+    }
+}
+
+#[test]
+fn a_regrasp_elsewhere_moves_the_hand_over_the_pile_and_a_place_outside_the_bin_is_not_gone_to() {
+    let (sim, snap) = pile(60, 11);
+    let stay = round(
+        &sim,
+        &snap,
+        &mut Plain { carry: true },
+        RoundSpec::default(),
+    );
+    let moved = round(
+        &sim,
+        &snap,
+        &mut MoveOnce { shift: [0.04, 0.0] },
+        RoundSpec::default(),
+    );
+    assert_eq!(moved.trial.regrasps, 1);
+    let x = |o: &RoundOutcome| o.trial.after_lift.arm.tcp_pose[0];
+    let y = |o: &RoundOutcome| o.trial.after_lift.arm.tcp_pose[1];
+    assert!(
+        (x(&moved) - x(&stay) - 0.04).abs() < 1e-3,
+        "{} {}",
+        x(&moved),
+        x(&stay)
+    );
+    assert!((y(&moved) - y(&stay)).abs() < 1e-3);
+    // The second grasp is its own closed frame.
+    assert_ne!(moved.trial.before_lift, stay.trial.before_lift);
+    let outside = round(
+        &sim,
+        &snap,
+        &mut MoveOnce { shift: [1.0, 0.0] },
+        RoundSpec::default(),
+    );
+    assert_eq!(outside.trial.regrasps, 1);
+    assert!((x(&outside) - x(&stay)).abs() < 1e-3, "stayed in the bin");
 }

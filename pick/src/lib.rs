@@ -18,9 +18,10 @@
 pub mod policy;
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::str::FromStr;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc;
 
 use serde::Serialize;
 
@@ -31,10 +32,14 @@ use handful_bridge::sim::{
     TrialStart,
 };
 use handful_collect::{PilePlan, PreGraspStats};
-use handful_core::msg::ObjectKind;
+use handful_core::msg::{
+    AnyMessage, ArmState, CountEstimate, HandState, ObjectKind, SceneState, TrialEvent,
+};
 use handful_core::report::wilson95;
 use handful_core::sink::Tee;
 use handful_estimator::model::Model;
+use handful_recorder::format::PICK_METADATA;
+use handful_recorder::{Compression, SessionInfo, TrialLogWriter, WriteError};
 
 pub use policy::{PolicyName, PolicySettings};
 
@@ -98,6 +103,8 @@ pub struct PickRequest {
     /// The second bin (default: [`BinSpec::beside`] the first).
     pub second_bin: Option<BinSpec>,
     pub jobs: usize,
+    /// Write every round as a trial into `<dir>/<policy>.mcap`.
+    pub record: Option<PathBuf>,
 }
 
 impl PickRequest {
@@ -119,6 +126,7 @@ impl PickRequest {
             config: SimConfig::default(),
             second_bin: None,
             jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            record: None,
         }
     }
 
@@ -147,6 +155,8 @@ pub enum PickError {
     Sim(#[from] SimError),
     #[error("policy {policy}: {why}")]
     Policy { policy: &'static str, why: String },
+    #[error("--record {path}: {error}")]
+    Record { path: String, error: String },
 }
 
 /// One policy's results over the run's trials.
@@ -201,6 +211,8 @@ pub struct PickReport {
 /// What one trial (all its rounds) came to for one policy.
 #[derive(Clone, Debug, Default, PartialEq)]
 struct TrialResult {
+    policy: &'static str,
+    trial: u64,
     count: u32,
     success: bool,
     lifts: u32,
@@ -260,7 +272,20 @@ pub fn check(
         _ => {}
     }
     if stats.is_empty() {
-        return bad("no first-pass statistics (--stats FILE or --from DIR)".into());
+        return bad("no first-pass statistics (--from DIR or FILE)".into());
+    }
+    if policy::choose(
+        PolicyName::Table,
+        stats,
+        first_want(req),
+        req.settings.min_trials,
+    )
+    .is_none()
+    {
+        return bad(format!(
+            "no pre-grasp of the first pass has {} trials or more to choose from",
+            req.settings.min_trials
+        ));
     }
     let needs_model = req.policies.iter().any(|p| p.needs_model());
     match model {
@@ -310,56 +335,113 @@ pub fn run_pick(
     let to = req.second_bin.unwrap_or_else(|| cfg.bin.beside());
     let piles = PilePlan::new(req.seed, req.trials, 1);
     let total = req.trials * req.policies.len() as u64;
+    let mut writers = match &req.record {
+        Some(dir) => open_writers(dir, req, model)?,
+        None => Vec::new(),
+    };
+    let recording = !writers.is_empty();
     let done = AtomicU64::new(0);
     let next = AtomicU64::new(0);
-    let results: Mutex<Vec<(u64, Vec<TrialResult>)>> = Mutex::new(Vec::new());
-    let failure: Mutex<Option<PickError>> = Mutex::new(None);
+    let failed = AtomicBool::new(false);
+    type Ran = Result<Vec<(TrialResult, Vec<RoundLog>)>, PickError>;
+    let (tx, rx) = mpsc::channel::<(u64, Ran)>();
+    let mut results: Vec<Vec<TrialResult>> = Vec::with_capacity(req.trials as usize);
+    let mut first_error: Option<PickError> = None;
     std::thread::scope(|s| {
         for _ in 0..req.jobs.min(req.trials as usize) {
-            s.spawn(|| loop {
+            let tx = tx.clone();
+            let (next, failed, done, cfg, sim, profile, to) =
+                (&next, &failed, &done, &cfg, &sim, &profile, &to);
+            s.spawn(move || loop {
                 let t = next.fetch_add(1, Ordering::Relaxed);
-                if t >= req.trials || failure.lock().expect("not poisoned").is_some() {
+                if t >= req.trials || failed.load(Ordering::Relaxed) {
                     return;
                 }
-                let run = (|| -> Result<Vec<TrialResult>, PickError> {
+                let run = (|| -> Ran {
                     let (_, pile) =
                         SimWorld::drop_pile(cfg.bin, cfg.pile, cfg.physics, piles.drop_seed(t))?;
                     let mut per_policy = Vec::with_capacity(req.policies.len());
-                    for &name in &req.policies {
+                    for (k, &name) in req.policies.iter().enumerate() {
+                        let mut logs = Vec::new();
+                        let at = Trial {
+                            t,
+                            policy: k,
+                            pile: piles.name(t),
+                        };
                         let r = run_trial(
                             req,
-                            &sim,
-                            &profile,
-                            &to,
+                            sim,
+                            profile,
+                            to,
                             stats,
                             model,
                             name,
-                            t,
+                            &at,
                             &pile,
-                            &mut NullSink,
+                            recording.then_some(&mut logs),
                         )?;
-                        per_policy.push(r);
+                        per_policy.push((r, logs));
                         progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
                     }
                     Ok(per_policy)
                 })();
-                match run {
-                    Ok(r) => results.lock().expect("not poisoned").push((t, r)),
-                    Err(e) => {
-                        failure.lock().expect("not poisoned").get_or_insert(e);
-                    }
+                if run.is_err() {
+                    failed.store(true, Ordering::Relaxed);
+                }
+                if tx.send((t, run)).is_err() {
+                    return;
                 }
             });
         }
+        drop(tx);
+        // Trials are written in their order, whichever worker ran them.
+        let mut pending = BTreeMap::new();
+        for (t, ran) in rx {
+            pending.insert(t, ran);
+            while let Some(ran) = pending.remove(&(results.len() as u64)) {
+                let per_policy = match ran {
+                    Ok(r) => r,
+                    Err(e) => {
+                        first_error.get_or_insert(e);
+                        failed.store(true, Ordering::Relaxed);
+                        break;
+                    }
+                };
+                let mut row = Vec::with_capacity(per_policy.len());
+                for (k, (r, logs)) in per_policy.into_iter().enumerate() {
+                    if let Some((w, path)) = writers.get_mut(k) {
+                        if let Err(e) = write_rounds(w, req, &r, logs) {
+                            first_error.get_or_insert(PickError::Record {
+                                path: path.clone(),
+                                error: e.to_string(),
+                            });
+                            failed.store(true, Ordering::Relaxed);
+                        }
+                    }
+                    row.push(r);
+                }
+                results.push(row);
+            }
+            if first_error.is_some() {
+                break;
+            }
+        }
     });
-    if let Some(e) = failure.into_inner().expect("not poisoned") {
+    // What was written stays readable, whatever stopped the run.
+    for (w, path) in writers {
+        if let Err(e) = w.finish() {
+            first_error.get_or_insert(PickError::Record {
+                path,
+                error: e.to_string(),
+            });
+        }
+    }
+    if let Some(e) = first_error {
         return Err(e);
     }
-    let mut results = results.into_inner().expect("not poisoned");
-    results.sort_by_key(|(t, _)| *t);
     let mut policies = BTreeMap::new();
     for (k, &name) in req.policies.iter().enumerate() {
-        let trials: Vec<&TrialResult> = results.iter().map(|(_, r)| &r[k]).collect();
+        let trials: Vec<&TrialResult> = results.iter().map(|r| &r[k]).collect();
         let first = policy::choose(name, stats, first_want(req), req.settings.min_trials)
             .expect("checked by run_trial");
         policies.insert(name.name().to_string(), summarise(req.goal, &trials, first));
@@ -421,6 +503,120 @@ fn summarise(goal: u32, trials: &[&TrialResult], pre_grasp: [f64; 4]) -> PolicyR
     }
 }
 
+/// Which trial of the run, for which policy (its index in the request),
+/// in which pile.
+struct Trial {
+    t: u64,
+    policy: usize,
+    pile: String,
+}
+
+/// One round's messages and what the round came to, for the recording.
+struct RoundLog {
+    id: u64,
+    pile: String,
+    messages: Vec<AnyMessage>,
+    meta: BTreeMap<String, String>,
+}
+
+/// A round's messages, kept for the recording.
+#[derive(Default)]
+struct Messages(Vec<AnyMessage>);
+
+impl MessageSink for Messages {
+    fn hand_state(&mut self, m: &HandState) {
+        self.0.push((*m).into());
+    }
+    fn arm_state(&mut self, m: &ArmState) {
+        self.0.push((*m).into());
+    }
+    fn trial_event(&mut self, m: &TrialEvent) {
+        self.0.push((*m).into());
+    }
+    fn count_estimate(&mut self, _m: &CountEstimate) {}
+    fn scene_state(&mut self, m: &SceneState) {
+        self.0.push((*m).into());
+    }
+}
+
+impl Messages {
+    /// The first and last scene of the round only (the pile before and
+    /// after): 150 objects at 21 Hz would be most of the file.
+    fn thin_scenes(&mut self) {
+        let scenes: Vec<usize> = (0..self.0.len())
+            .filter(|&i| matches!(self.0[i], AnyMessage::Scene(_)))
+            .collect();
+        if let (Some(&first), Some(&last)) = (scenes.first(), scenes.last()) {
+            let mut i = 0;
+            self.0.retain(|m| {
+                let keep = !matches!(m, AnyMessage::Scene(_)) || i == first || i == last;
+                i += 1;
+                keep
+            });
+        }
+    }
+}
+
+/// A trial log being written to a file.
+type FileLog = TrialLogWriter<std::io::BufWriter<std::fs::File>>;
+
+/// One trial log per policy, `<dir>/<policy>.mcap` (refused if there).
+fn open_writers(
+    dir: &std::path::Path,
+    req: &PickRequest,
+    model: Option<&Model>,
+) -> Result<Vec<(FileLog, String)>, PickError> {
+    let err = |path: &std::path::Path, e: &dyn std::fmt::Display| PickError::Record {
+        path: path.display().to_string(),
+        error: e.to_string(),
+    };
+    std::fs::create_dir_all(dir).map_err(|e| err(dir, &e))?;
+    let mut out = Vec::new();
+    for name in &req.policies {
+        let path = dir.join(format!("{}.mcap", name.name()));
+        let mut session =
+            SessionInfo::new("sim".parse().expect("valid"), &req.profile, Some(req.seed));
+        if let Some(m) = model.filter(|_| name.needs_model()) {
+            session.models.push(m.version.clone());
+        }
+        let w = TrialLogWriter::create(&path, session, Compression::Zstd)
+            .map_err(|e| err(&path, &e))?;
+        out.push((w, path.display().to_string()));
+    }
+    Ok(out)
+}
+
+/// Writes one trial's rounds, each with its `handful.pick` record.
+fn write_rounds(
+    w: &mut FileLog,
+    req: &PickRequest,
+    r: &TrialResult,
+    logs: Vec<RoundLog>,
+) -> Result<(), WriteError> {
+    let robot: handful_core::topic::RobotName = "sim".parse().expect("valid");
+    for log in logs {
+        w.name_pile(&robot, log.id, &log.pile);
+        for m in &log.messages {
+            w.record(&robot, m)?;
+        }
+        let mut meta = log.meta;
+        for (k, v) in [
+            ("protocol", req.protocol.name().to_string()),
+            ("goal", req.goal.to_string()),
+            ("per_round", req.per_round.to_string()),
+            ("policy", r.policy.to_string()),
+            ("trial", r.trial.to_string()),
+            ("trial_count", r.count.to_string()),
+            ("trial_success", r.success.to_string()),
+            ("trial_stopped", r.stopped.unwrap_or("").to_string()),
+        ] {
+            meta.insert(k.to_string(), v);
+        }
+        w.write_metadata(PICK_METADATA, meta)?;
+    }
+    Ok(())
+}
+
 /// Simulated time between the starts of consecutive rounds.
 const ROUND_SPACING_NS: u64 = 10_000_000_000;
 
@@ -436,13 +632,18 @@ fn run_trial(
     stats: &[PreGraspStats],
     model: Option<&Model>,
     name: PolicyName,
-    t: u64,
+    at: &Trial,
     pile: &PileSnapshot,
-    sink: &mut dyn MessageSink,
+    mut logs: Option<&mut Vec<RoundLog>>,
 ) -> Result<TrialResult, PickError> {
+    let t = at.t;
     let max_rounds = req.max_rounds();
     let mut pile = pile.clone();
-    let mut out = TrialResult::default();
+    let mut out = TrialResult {
+        policy: name.name(),
+        trial: t,
+        ..TrialResult::default()
+    };
     let bin = sim.config.bin;
     let spec = RoundSpec {
         transfer_to: req.protocol.carries().then_some(*to),
@@ -473,10 +674,16 @@ fn run_trial(
         let (mut brain, mut watch) =
             policy::RoundBrain::new(name, &req.settings, want, model, req.objects)
                 .map_err(policy_err)?;
-        let id = t * max_rounds as u64 + r as u64;
+        let id = (t * req.policies.len() as u64 + at.policy as u64) * max_rounds as u64 + r as u64;
         let start = TrialStart::new(id, req.seed.wrapping_add(id), id * ROUND_SPACING_NS);
+        let mut messages = Messages::default();
+        let mut none = NullSink;
         let mut tee = Tee {
-            a: sink,
+            a: if logs.is_some() {
+                &mut messages
+            } else {
+                &mut none
+            },
             b: &mut watch,
         };
         let round = sim.run_round(&pile, &plan, profile, start, &mut tee, &mut brain, &spec)?;
@@ -487,6 +694,28 @@ fn run_trial(
         out.sim_seconds += round.trial.sim_seconds;
         out.regrasps += round.trial.regrasps;
         out.releases += round.trial.releases;
+        if let Some(logs) = logs.as_mut() {
+            messages.thin_scenes();
+            let d = round.delivery.clone().unwrap_or_default();
+            let meta = [
+                ("round", r.to_string()),
+                ("trial_id", id.to_string()),
+                ("pile", at.pile.clone()),
+                ("want", want.to_string()),
+                ("held", round.trial.label.to_string()),
+                ("carried", d.carried.to_string()),
+                ("transferred", d.transferred.len().to_string()),
+                ("lost", d.lost.len().to_string()),
+                ("regrasps", round.trial.regrasps.to_string()),
+                ("releases", round.trial.releases.to_string()),
+            ];
+            logs.push(RoundLog {
+                id,
+                pile: at.pile.clone(),
+                messages: messages.0,
+                meta: meta.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
+            });
+        }
         match req.protocol {
             Protocol::Opo => {
                 out.count = round.trial.label;

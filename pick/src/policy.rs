@@ -8,7 +8,9 @@
 //!   exactly the round's goal, lifted at once.
 //! - `regrasp`: `table`'s pre-grasp; at the `closed` phase the decision
 //!   estimate says how many the lift would take, and the hand grasps again
-//!   shallower (too many) or deeper (too few), as `bridge sim --goal` does.
+//!   shallower (too many), or at the planned depth at another place in the
+//!   pile, 4 cm off round the first (too few: the planned grasp already
+//!   goes as deep as the floor allows).
 //! - `release`: `table`'s pre-grasp; while the hand rises the count is
 //!   tracked on the hand's own readings, and while it says more than the
 //!   goal the finger pressing least opens by a small step, letting the
@@ -25,8 +27,8 @@ use std::cell::RefCell;
 use std::rc::Rc;
 use std::str::FromStr;
 
-use handful_bridge::sim::goal::{GoalPolicy, DEFAULT_MAX_REGRASPS, DEFAULT_REGRASP_STEP};
-use handful_bridge::sim::trial::TrialPolicy;
+use handful_bridge::sim::goal::{DEFAULT_MAX_REGRASPS, DEFAULT_REGRASP_STEP};
+use handful_bridge::sim::trial::{Regrasp, TrialPolicy};
 use handful_bridge::sim::GraspPlan;
 use handful_collect::PreGraspStats;
 use handful_core::hand::Finger;
@@ -94,15 +96,22 @@ impl FromStr for PolicyName {
     }
 }
 
+/// The force regression fitted on after-lift frames (its model row name).
+pub const AFTER_LIFT_FORCE: &str = "force_after";
+
 /// How the estimate-driven policies act on their estimates.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolicySettings {
-    /// The method deciding at the `closed` phase (a published method name).
+    /// The method deciding at the `closed` phase, and the one tracking the
+    /// count while the hand rises (model row names: `closing`, `ensemble`,
+    /// `force_after`, ...).
     pub decide_with: &'static str,
-    /// The method tracking the count while the hand rises.
     pub track_with: &'static str,
-    /// Depth change per re-grasp, m, and re-grasps per round at most.
+    /// Depth change per re-grasp when the decision says too many, m;
+    /// how far the hand moves to another place in the pile when it says
+    /// too few, m; re-grasps per round at most.
     pub regrasp_step: f64,
+    pub shift_step: f64,
     pub max_regrasps: u32,
     /// How far one release opens a finger, rad.
     pub release_step: f64,
@@ -120,9 +129,10 @@ pub struct PolicySettings {
 impl Default for PolicySettings {
     fn default() -> Self {
         PolicySettings {
-            decide_with: "ensemble",
+            decide_with: "closing",
             track_with: "ensemble",
             regrasp_step: DEFAULT_REGRASP_STEP,
+            shift_step: 0.04,
             max_regrasps: DEFAULT_MAX_REGRASPS,
             release_step: 0.1,
             max_releases: 6,
@@ -231,7 +241,10 @@ pub struct RoundBrain<'m> {
     want: u32,
     seen: Rc<RefCell<Seen>>,
     model: Option<&'m Model>,
-    regrasp: GoalPolicy,
+    /// The present grasp's depth change from the planned one, m, and
+    /// which place round the first it is at.
+    deeper: f64,
+    place: usize,
     releases: u32,
     calls: u32,
     /// The last tracked count while lifting.
@@ -258,16 +271,6 @@ impl<'m> RoundBrain<'m> {
             lifting: false,
             error: None,
         }));
-        let regrasp = GoalPolicy::new(
-            want.clamp(1, 4),
-            settings.regrasp_step,
-            if name.regrasps() {
-                settings.max_regrasps
-            } else {
-                0
-            },
-        )
-        .map_err(|e| e.to_string())?;
         if name.needs_model() && model.is_none() {
             return Err(format!(
                 "policy {} needs a model (--model DIR)",
@@ -281,7 +284,8 @@ impl<'m> RoundBrain<'m> {
                 want,
                 seen: seen.clone(),
                 model,
-                regrasp,
+                deeper: 0.0,
+                place: 0,
                 releases: 0,
                 calls: 0,
                 tracked: None,
@@ -309,7 +313,11 @@ impl<'m> RoundBrain<'m> {
     /// The count the tracking method gives the latest frame.
     fn track(&mut self) -> Option<u32> {
         let model = self.model?;
-        let work = self.seen.borrow().latest.clone()?;
+        let mut work = self.seen.borrow().latest.clone()?;
+        // The after-lift force line reads the frame as an after-lift one.
+        if self.settings.track_with == AFTER_LIFT_FORCE {
+            work.sample.after = Some(work.sample.before);
+        }
         match estimate(
             model,
             std::slice::from_ref(&work),
@@ -341,16 +349,43 @@ fn loosest_finger(h: &HandState) -> Finger {
 }
 
 impl TrialPolicy for RoundBrain<'_> {
-    fn at_closed(&mut self, _trial_id: u64, attempt: u32) -> Option<f64> {
+    fn at_closed(&mut self, _trial_id: u64, attempt: u32) -> Option<Regrasp> {
         if !self.name.regrasps() {
             return None;
+        }
+        if attempt == 0 {
+            self.deeper = 0.0;
+            self.place = 0;
         }
         let count = self
             .seen
             .borrow()
             .decided
-            .and_then(|e| Self::class(self.settings.decide_with, &e));
-        self.regrasp.next(attempt, count)
+            .and_then(|e| Self::class(self.settings.decide_with, &e))?;
+        if count == self.want || attempt >= self.settings.max_regrasps {
+            return None;
+        }
+        if count > self.want {
+            // Too many: shallower, here.
+            self.deeper -= self.settings.regrasp_step;
+            return Some(Regrasp {
+                deeper: self.deeper,
+                shift: [0.0; 2],
+            });
+        }
+        // Too few (the planned depth is already the deepest): the planned
+        // depth at the next place round the first.
+        let d = self.settings.shift_step;
+        let places = [[0.0, 0.0], [d, 0.0], [-d, 0.0], [0.0, d], [0.0, -d]];
+        let from = places[self.place % places.len()];
+        self.place += 1;
+        let to = places[self.place % places.len()];
+        let deeper = -self.deeper;
+        self.deeper = 0.0;
+        Some(Regrasp {
+            deeper,
+            shift: [to[0] - from[0], to[1] - from[1]],
+        })
     }
 
     fn while_lifting(&mut self, _trial_id: u64, rise: f64) -> Option<(Finger, f64)> {

@@ -24,6 +24,8 @@ pub const SESSION_METADATA: &str = "handful.session";
 pub const TRIAL_METADATA: &str = "handful.trial";
 /// One per run of messages the recorder knows it did not get.
 pub const GAP_METADATA: &str = "handful.gap";
+/// One per round of a pick protocol (`handful pick --record`).
+pub const PICK_METADATA: &str = "handful.pick";
 
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {

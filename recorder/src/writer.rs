@@ -330,6 +330,20 @@ impl<W: Write + Seek> TrialLogWriter<W> {
         Ok(())
     }
 
+    /// Writes a metadata record of another kind (`name`, e.g.
+    /// [`crate::format::PICK_METADATA`]) now.
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        metadata: std::collections::BTreeMap<String, String>,
+    ) -> Result<(), WriteError> {
+        self.mcap.write_metadata(&mcap::records::Metadata {
+            name: name.into(),
+            metadata,
+        })?;
+        Ok(())
+    }
+
     /// Marks messages known not to have arrived.
     pub fn write_gap(&mut self, gap: &crate::format::Gap) -> Result<(), WriteError> {
         self.mcap.write_metadata(&mcap::records::Metadata {

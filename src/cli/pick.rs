@@ -8,8 +8,9 @@ use clap::Args;
 
 use handful_collect::{pre_grasp_stats, PreGraspStats};
 use handful_core::msg::ObjectKind;
+use handful_estimator::evaluate::METHODS;
 use handful_estimator::model::Model;
-use handful_pick::{run_pick, PickRequest, PolicyName, Protocol};
+use handful_pick::{run_pick, PickRequest, PolicyName, PolicySettings, Protocol};
 
 use super::{object_kind, print, sim_config};
 
@@ -54,12 +55,25 @@ pub(super) struct PickArgs {
     /// Write the first pass's statistics per pre-grasp to FILE (JSON).
     #[arg(long, value_name = "FILE")]
     save_stats: Option<PathBuf>,
+    /// The method whose decision at the `closed` phase the re-grasping
+    /// policies act on (a model row: closing, ensemble, ensemble_mean,
+    /// force_before, volume, ...).
+    #[arg(long, value_parser = method, default_value = "closing")]
+    decide_with: &'static str,
+    /// The method tracking the count while the hand rises (force_after:
+    /// the after-lift force line on each frame).
+    #[arg(long, value_parser = method, default_value = "ensemble")]
+    track_with: &'static str,
     /// Sensor profile: ideal or bh8-real.
     #[arg(long, default_value = handful_bridge::sim::DEFAULT_PROFILE)]
     profile: String,
     /// Simulator configuration (JSON, as `handful sim config` prints it).
     #[arg(long = "sim-config", value_name = "FILE")]
     sim_config: Option<PathBuf>,
+    /// Write every round as a trial, with its `handful.pick` record, into
+    /// DIR/<policy>.mcap (docs/format.md).
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
     /// Worker threads (default: every core).
     #[arg(long)]
     jobs: Option<usize>,
@@ -74,6 +88,14 @@ fn protocol(s: &str) -> Result<Protocol, String> {
 
 fn policy(s: &str) -> Result<PolicyName, String> {
     s.parse()
+}
+
+fn method(s: &str) -> Result<&'static str, String> {
+    METHODS
+        .iter()
+        .find(|m| **m == s)
+        .copied()
+        .ok_or_else(|| format!("unknown method {s:?} (known: {})", METHODS.join(", ")))
 }
 
 /// The first pass's statistics from a collection directory or a file.
@@ -129,9 +151,15 @@ pub(super) fn cmd_pick(a: PickArgs) -> anyhow::Result<()> {
             }
             p
         },
+        settings: PolicySettings {
+            decide_with: a.decide_with,
+            track_with: a.track_with,
+            ..PolicySettings::default()
+        },
         profile: a.profile,
         config: sim_config(&a.sim_config)?,
         jobs: a.jobs.unwrap_or(defaults.jobs),
+        record: a.record,
         ..defaults
     };
     let bar = indicatif::ProgressBar::new(0);

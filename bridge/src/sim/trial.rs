@@ -462,25 +462,46 @@ impl Simulator {
         let mut z = start_z;
         let (mut before, mut in_contact, mut contacts) = run.grasp(plan, &mut z, bottom_z)?;
 
-        // Re-grasps, while the policy asks for them.
+        // Re-grasps, while the policy asks for them: the hand opens to its
+        // pre-shape while rising, and grasps again at another depth, or,
+        // moved to another place, rises clear of the pile first (a place
+        // where the pre-shaped hand would not fit is not gone to).
         let mut regrasps = 0u32;
         let floor_z = bottom_z.min(self.deepest_bottom(plan));
         let mut at_z = bottom_z;
-        while let Some(dz) = policy.at_closed(trial_id, regrasps) {
+        let mut now = *plan;
+        while let Some(g) = policy.at_closed(trial_id, regrasps) {
             regrasps += 1;
             run.hand.open_to(&joints);
             run.phase = 0;
+            let to = (g.shift != [0.0; 2])
+                .then(|| GraspPlan {
+                    x: now.x + g.shift[0],
+                    y: now.y + g.shift[1],
+                    ..now
+                })
+                .filter(|p| self.check_plan(p, pile).is_ok());
             // Rise while the fingers open at their motors' speed; the
             // descent starts once both are done.
-            let rise_to = at_z + REGRASP_RISE;
+            let rise_to = if to.is_some() {
+                start_z
+            } else {
+                at_z + REGRASP_RISE
+            };
             while z < rise_to || !run.hand.opened() {
                 z = (z + cfg.protocol.lift_speed * dt).min(rise_to);
-                let pose = self.hand_pose(plan.x, plan.y, z, plan.yaw);
+                let pose = self.hand_pose(now.x, now.y, z, now.yaw);
                 run.step_to(pose)?;
             }
-            at_z = (bottom_z - dz).clamp(floor_z, start_z - REGRASP_RISE);
-            (before, in_contact, contacts) = run.grasp(plan, &mut z, at_z)?;
+            if let Some(to) = to {
+                run.glide(&now, [to.x, to.y], z)?;
+                run.world.thaw_within(to.x, to.y, cfg.physics.freeze_radius);
+                now = to;
+            }
+            at_z = (bottom_z - g.deeper).clamp(floor_z, start_z - REGRASP_RISE);
+            (before, in_contact, contacts) = run.grasp(&now, &mut z, at_z)?;
         }
+        let plan = &now;
         let lift_z = lift_z + (at_z - bottom_z);
         let joints_before_lift = run.hand.joints;
 
@@ -597,10 +618,9 @@ impl Simulator {
 /// What a pick protocol's policy decides inside one trial (the default
 /// of each: as the paper's protocol does).
 pub trait TrialPolicy {
-    /// At the `closed` phase of grasp `attempt` (0: the first): re-grasp
-    /// with the depth changed by `dz` m (Some; positive = deeper), or lift
-    /// (None).
-    fn at_closed(&mut self, _trial_id: u64, _attempt: u32) -> Option<f64> {
+    /// At the `closed` phase of grasp `attempt` (0: the first): grasp
+    /// again (Some), or lift (None).
+    fn at_closed(&mut self, _trial_id: u64, _attempt: u32) -> Option<Regrasp> {
         None
     }
     /// At each step of the lift and of the first half of the hold, the
@@ -623,9 +643,23 @@ pub trait TrialPolicy {
 struct Regrasps<'a>(Option<&'a mut dyn FnMut(u64, u32) -> Option<f64>>);
 
 impl TrialPolicy for Regrasps<'_> {
-    fn at_closed(&mut self, trial_id: u64, attempt: u32) -> Option<f64> {
-        self.0.as_mut().and_then(|p| p(trial_id, attempt))
+    fn at_closed(&mut self, trial_id: u64, attempt: u32) -> Option<Regrasp> {
+        let deeper = self.0.as_mut().and_then(|p| p(trial_id, attempt))?;
+        Some(Regrasp {
+            deeper,
+            shift: [0.0; 2],
+        })
     }
+}
+
+/// A grasp again, as a policy asks for it.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Regrasp {
+    /// Depth change from the planned grasp, m (positive: deeper).
+    pub deeper: f64,
+    /// Where to go, world x and y from the present place, m (zero: the
+    /// same place).
+    pub shift: [f64; 2],
 }
 
 /// What a round of a pick protocol does after the paper's trial.
@@ -831,6 +865,24 @@ impl Run<'_> {
         f
     }
 
+    /// Moves the hand at height `z` from over `from` to over `to` (x, y)
+    /// at the lift speed on average, starting and stopping smoothly (what
+    /// the hand holds is not jerked off).
+    fn glide(&mut self, from: &GraspPlan, to: [f64; 2], z: f64) -> Result<(), SimError> {
+        let sim = self.sim;
+        let dt = sim.config.physics.dt;
+        let d = ((to[0] - from.x).powi(2) + (to[1] - from.y).powi(2)).sqrt();
+        let steps = (d / (sim.config.protocol.lift_speed * dt)).ceil().max(1.0) as u64;
+        for k in 1..=steps {
+            let t = k as f64 / steps as f64;
+            let f = t * t * (3.0 - 2.0 * t);
+            let x = from.x + (to[0] - from.x) * f;
+            let y = from.y + (to[1] - from.y) * f;
+            self.step_to(sim.hand_pose(x, y, z, from.yaw))?;
+        }
+        Ok(())
+    }
+
     /// After the hold: carries to `to` (up until the hand clears both
     /// rims, then across on a smooth path), or stays over the first bin
     /// (None); opens the hand fully and lets what falls come to rest; says
@@ -853,18 +905,9 @@ impl Run<'_> {
                 z = (z + speed * dt).min(carry_z);
                 self.step_to(sim.hand_pose(x, y, z, plan.yaw))?;
             }
-            // Across at the lift speed on average, starting and stopping
-            // smoothly (what the hand holds is not jerked off).
-            let (x0, y0) = (x, y);
-            let d = ((b.origin[0] - x0).powi(2) + (b.origin[1] - y0).powi(2)).sqrt();
-            let steps = (d / (speed * dt)).ceil().max(1.0) as u64;
-            for k in 1..=steps {
-                let t = k as f64 / steps as f64;
-                let f = t * t * (3.0 - 2.0 * t);
-                x = x0 + (b.origin[0] - x0) * f;
-                y = y0 + (b.origin[1] - y0) * f;
-                self.step_to(sim.hand_pose(x, y, z, plan.yaw))?;
-            }
+            let to = [b.origin[0], b.origin[1]];
+            self.glide(&GraspPlan { x, y, ..*plan }, to, z)?;
+            [x, y] = to;
         }
         self.phase = 3;
         let open = preshape(&sim.hand, plan.spread, [0.0; 3]);

@@ -395,6 +395,19 @@ impl SimWorld {
         }
     }
 
+    /// Lets every frozen object within `radius` horizontally of `(x, y)`
+    /// move again (a hand that moved to another place in the pile).
+    pub fn thaw_within(&mut self, x: f64, y: f64, radius: f64) {
+        for o in &self.objects {
+            let b = &mut self.world.bodies[o.body];
+            let p = b.translation();
+            let d = ((p.x as f64 - x).powi(2) + (p.y as f64 - y).powi(2)).sqrt();
+            if d <= radius && b.body_type() == RigidBodyType::Fixed {
+                b.set_body_type(RigidBodyType::Dynamic, true);
+            }
+        }
+    }
+
     /// Freezes every object further than `radius` horizontally from
     /// `(x, y)`; returns how many stay dynamic.
     pub fn freeze_outside(&mut self, x: f64, y: f64, radius: f64) -> usize {
