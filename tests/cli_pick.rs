@@ -114,6 +114,18 @@ fn pick_reports_every_policy_from_a_collection_or_its_saved_statistics() {
         let n = bytes.windows(13).filter(|w| w == b"trial_success").count();
         assert_eq!(n, 2, "{name}: one pick record per round");
     }
+    // The viewer notes each round on its log, at its trial's end.
+    let rrd = dir.join("lift.rrd");
+    let viewed = ok_json(&[
+        "view",
+        "--from",
+        rec.join("lift.mcap").to_str().unwrap(),
+        "--out",
+        rrd.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(viewed["counts"]["pick_rounds"], 2, "{viewed}");
+    assert_eq!(viewed["counts"]["trials_ended"], 2, "{viewed}");
     // A second run does not write over the first.
     refused(&with_save, "exists already");
 

@@ -15,7 +15,7 @@ use handful_core::msg::AnyMessage;
 use handful_core::topic::{RobotName, Topic};
 
 use crate::format::{
-    Gap, SessionInfo, TrialRecord, GAP_METADATA, SESSION_METADATA, TRIAL_METADATA,
+    Gap, SessionInfo, TrialRecord, GAP_METADATA, PICK_METADATA, SESSION_METADATA, TRIAL_METADATA,
 };
 
 /// One decoded message with the robot whose channel it came on.
@@ -55,6 +55,9 @@ pub struct LogScan {
     pub channels: BTreeMap<u16, ChannelInfo>,
     /// Runs of messages the recorder marked as not received.
     pub gaps: Vec<Gap>,
+    /// The `handful.pick` records, in file order (one per round of a pick
+    /// protocol; docs/format.md).
+    pub picks: Vec<BTreeMap<String, String>>,
     pub messages: u64,
     /// The file ended with its footer and magic.
     pub complete: bool,
@@ -476,6 +479,7 @@ fn handle(
                 Ok(g) => out.gaps.push(g),
                 Err(e) => out.problems.push(e.to_string()),
             },
+            PICK_METADATA => out.picks.push(m.metadata.clone()),
             _ => {}
         },
         _ => {}

@@ -115,6 +115,8 @@ pub struct PaintCounts {
     pub estimates: u64,
     pub scenes: u64,
     pub trials_ended: u64,
+    /// Rounds of a pick protocol noted (`handful pick --record`).
+    pub pick_rounds: u64,
     /// Temporal rows per entity path (static geometry not counted).
     pub rows: BTreeMap<String, u64>,
 }
@@ -469,6 +471,52 @@ impl Painter {
             .with_quaternions(cubes.iter().map(|o| pose(o).1))
             .with_colors(cubes.iter().map(|o| colour(o.held)))
             .with_fill_mode(rerun::FillMode::Solid),
+        )?;
+        Ok(())
+    }
+
+    /// A round of a pick protocol (its `handful.pick` record), noted on
+    /// the log at its trial's end (`end_ns`).
+    pub fn pick_round(
+        &mut self,
+        end_ns: u64,
+        m: &BTreeMap<String, String>,
+    ) -> Result<(), PaintError> {
+        let get = |k: &str| m.get(k).map(String::as_str).unwrap_or("?");
+        let Ok(trial_id) = get("trial_id").parse::<u64>() else {
+            return Ok(());
+        };
+        self.counts.pick_rounds += 1;
+        self.at_trial(end_ns, trial_id);
+        let whither = match (get("protocol"), get("carried")) {
+            ("opo", _) => String::new(),
+            (_, "true") => format!(
+                ", carried: {} in the second bin, {} lost",
+                get("transferred"),
+                get("lost")
+            ),
+            _ => ", let go over the first bin".into(),
+        };
+        let outcome = match get("trial_success") {
+            "true" => "met",
+            _ => "missed",
+        };
+        let text = format!(
+            "{} goal {} ({}): trial {} round {}: wanted {}, held {}{whither}; re-grasps {}, releases {}; the trial ended at {} ({outcome})",
+            get("protocol").to_uppercase(),
+            get("goal"),
+            get("policy"),
+            get("trial"),
+            get("round"),
+            get("want"),
+            get("held"),
+            get("regrasps"),
+            get("releases"),
+            get("trial_count"),
+        );
+        self.log(
+            format!("{}/pick", path::LOG),
+            &rerun::TextLog::new(text).with_level(rerun::TextLogLevel::INFO),
         )?;
         Ok(())
     }

@@ -176,6 +176,17 @@ pub fn view_files(inputs: &[PathBuf], req: &ViewRequest) -> Result<ViewReport, V
         if let Some(e) = failed {
             return Err(e.into());
         }
+        // Rounds of a pick protocol, each at its trial's end.
+        for m in &scan.picks {
+            let end = m
+                .get("trial_id")
+                .and_then(|id| id.parse::<u64>().ok())
+                .and_then(|id| scan.trials.get(&(req.robot.to_string(), id)))
+                .map(|t| t.end_ns);
+            if let Some(end) = end {
+                painter.pick_round(end, m)?;
+            }
+        }
         if !scan.complete || !scan.problems.is_empty() {
             let mut w = format!(
                 "{}: {} ({} messages read and drawn)",
