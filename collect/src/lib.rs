@@ -355,13 +355,14 @@ pub enum CollectError {
     Bad(String),
 }
 
-/// One trial's messages, buffered while it runs on a worker.
+/// One trial's messages, buffered while it runs on a worker (estimates
+/// are not kept: a simulated trial makes none), to be written in order.
 #[derive(Default)]
-struct Buffered {
-    messages: Vec<AnyMessage>,
+pub struct TrialMessages {
+    pub messages: Vec<AnyMessage>,
 }
 
-impl MessageSink for Buffered {
+impl MessageSink for TrialMessages {
     fn hand_state(&mut self, m: &HandState) {
         self.messages.push((*m).into());
     }
@@ -377,10 +378,10 @@ impl MessageSink for Buffered {
     }
 }
 
-impl Buffered {
+impl TrialMessages {
     /// Keeps the first and last scene only: scenes are for looking at, and
     /// 150 objects at 21 Hz would be most of the file.
-    fn thin_scenes(&mut self) {
+    pub fn thin_scenes(&mut self) {
         let scenes: Vec<usize> = (0..self.messages.len())
             .filter(|&i| matches!(self.messages[i], AnyMessage::Scene(_)))
             .collect();
@@ -421,7 +422,7 @@ fn run_one(
     profile: &SensorProfile,
     seed: u64,
     i: u64,
-) -> Option<(Buffered, u32, [f64; HAND_JOINTS])> {
+) -> Option<(TrialMessages, u32, [f64; HAND_JOINTS])> {
     let plan = GraspPlan {
         spread: shape[0].to_radians(),
         fingers: [shape[1], shape[2], shape[3]].map(f64::to_radians),
@@ -430,7 +431,7 @@ fn run_one(
         yaw: 0.0,
         depth: None,
     };
-    let mut buf = Buffered::default();
+    let mut buf = TrialMessages::default();
     let start = TrialStart::new(i, seed.wrapping_add(i), i * TRIAL_SPACING_NS);
     let out = sim.run_trial(pile, &plan, profile, start, &mut buf).ok()?;
     buf.thin_scenes();
@@ -533,7 +534,7 @@ pub fn collect(
     let sim = Simulator::new(cfg.clone());
     let next = AtomicUsize::new(0);
     let finished = AtomicUsize::new(0);
-    type Ran = Vec<(u64, Option<(Buffered, u32, [f64; HAND_JOINTS])>)>;
+    type Ran = Vec<(u64, Option<(TrialMessages, u32, [f64; HAND_JOINTS])>)>;
     let (tx, rx) = mpsc::sync_channel::<(usize, Result<Ran, CollectError>)>(2 * req.jobs);
     let mut refused = 0u64;
     let mut written = 0u64;

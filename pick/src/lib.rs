@@ -28,13 +28,10 @@ use serde::Serialize;
 use handful_bridge::sim::config::BinSpec;
 use handful_bridge::sim::trial::RoundSpec;
 use handful_bridge::sim::{
-    MessageSink, NullSink, PileSnapshot, SensorProfile, SimConfig, SimError, SimWorld, Simulator,
-    TrialStart,
+    NullSink, PileSnapshot, SensorProfile, SimConfig, SimError, SimWorld, Simulator, TrialStart,
 };
-use handful_collect::{PilePlan, PreGraspStats};
-use handful_core::msg::{
-    AnyMessage, ArmState, CountEstimate, HandState, ObjectKind, SceneState, TrialEvent,
-};
+use handful_collect::{PilePlan, PreGraspStats, TrialMessages};
+use handful_core::msg::{AnyMessage, ObjectKind};
 use handful_core::report::wilson95;
 use handful_core::sink::Tee;
 use handful_estimator::model::Model;
@@ -519,44 +516,6 @@ struct RoundLog {
     meta: BTreeMap<String, String>,
 }
 
-/// A round's messages, kept for the recording.
-#[derive(Default)]
-struct Messages(Vec<AnyMessage>);
-
-impl MessageSink for Messages {
-    fn hand_state(&mut self, m: &HandState) {
-        self.0.push((*m).into());
-    }
-    fn arm_state(&mut self, m: &ArmState) {
-        self.0.push((*m).into());
-    }
-    fn trial_event(&mut self, m: &TrialEvent) {
-        self.0.push((*m).into());
-    }
-    fn count_estimate(&mut self, _m: &CountEstimate) {}
-    fn scene_state(&mut self, m: &SceneState) {
-        self.0.push((*m).into());
-    }
-}
-
-impl Messages {
-    /// The first and last scene of the round only (the pile before and
-    /// after): 150 objects at 21 Hz would be most of the file.
-    fn thin_scenes(&mut self) {
-        let scenes: Vec<usize> = (0..self.0.len())
-            .filter(|&i| matches!(self.0[i], AnyMessage::Scene(_)))
-            .collect();
-        if let (Some(&first), Some(&last)) = (scenes.first(), scenes.last()) {
-            let mut i = 0;
-            self.0.retain(|m| {
-                let keep = !matches!(m, AnyMessage::Scene(_)) || i == first || i == last;
-                i += 1;
-                keep
-            });
-        }
-    }
-}
-
 /// A trial log being written to a file.
 type FileLog = TrialLogWriter<std::io::BufWriter<std::fs::File>>;
 
@@ -676,7 +635,7 @@ fn run_trial(
                 .map_err(policy_err)?;
         let id = (t * req.policies.len() as u64 + at.policy as u64) * max_rounds as u64 + r as u64;
         let start = TrialStart::new(id, req.seed.wrapping_add(id), id * ROUND_SPACING_NS);
-        let mut messages = Messages::default();
+        let mut messages = TrialMessages::default();
         let mut none = NullSink;
         let mut tee = Tee {
             a: if logs.is_some() {
@@ -712,7 +671,7 @@ fn run_trial(
             logs.push(RoundLog {
                 id,
                 pile: at.pile.clone(),
-                messages: messages.0,
+                messages: messages.messages,
                 meta: meta.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
             });
         }
