@@ -76,6 +76,55 @@ impl FromStr for Protocol {
     }
 }
 
+/// Where each round's grasp goes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Aim {
+    /// The hand axis over the bin centre (as the collections grasp).
+    Centre,
+    /// Over the centre of the objects left in the bin (what a camera over
+    /// the bin gives), moved towards the bin centre as far as the
+    /// pre-shaped hand needs to fit.
+    Objects,
+}
+
+impl FromStr for Aim {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "centre" | "center" => Ok(Aim::Centre),
+            "objects" => Ok(Aim::Objects),
+            other => Err(format!("unknown aim {other:?} (known: centre, objects)")),
+        }
+    }
+}
+
+/// The grasp plan of pre-grasp `shape` on `pile` as `aim` says.
+pub fn aim(
+    aim: Aim,
+    sim: &Simulator,
+    shape: [f64; 4],
+    pile: &PileSnapshot,
+) -> handful_bridge::sim::GraspPlan {
+    let [cx, cy] = [sim.config.bin.origin[0], sim.config.bin.origin[1]];
+    let centre = policy::plan_of(shape, cx, cy);
+    if aim == Aim::Centre || pile.objects.is_empty() {
+        return centre;
+    }
+    let n = pile.objects.len() as f64;
+    let ox = pile.objects.iter().map(|o| o.position[0]).sum::<f64>() / n;
+    let oy = pile.objects.iter().map(|o| o.position[1]).sum::<f64>() / n;
+    // From the objects' centre towards the bin's, the first place the
+    // hand fits.
+    (0..=10)
+        .map(|k| {
+            let f = k as f64 / 10.0;
+            policy::plan_of(shape, ox + (cx - ox) * f, oy + (cy - oy) * f)
+        })
+        .find(|p| sim.check_plan(p, pile).is_ok())
+        .unwrap_or(centre)
+}
+
 /// Rounds a carrying protocol may take, per round it needs at best.
 pub const ROUNDS_PER_IDEAL_ROUND: u32 = 3;
 
@@ -102,6 +151,7 @@ pub struct PickRequest {
     pub jobs: usize,
     /// Write every round as a trial into `<dir>/<policy>.mcap`.
     pub record: Option<PathBuf>,
+    pub aim: Aim,
 }
 
 impl PickRequest {
@@ -124,6 +174,7 @@ impl PickRequest {
             second_bin: None,
             jobs: std::thread::available_parallelism().map_or(1, |n| n.get()),
             record: None,
+            aim: Aim::Centre,
         }
     }
 
@@ -603,7 +654,6 @@ fn run_trial(
         trial: t,
         ..TrialResult::default()
     };
-    let bin = sim.config.bin;
     let spec = RoundSpec {
         transfer_to: req.protocol.carries().then_some(*to),
         keep_pile: req.protocol.carries(),
@@ -629,7 +679,7 @@ fn run_trial(
                     req.settings.min_trials
                 ))
             })?;
-        let plan = policy::plan_of(shape, bin.origin[0], bin.origin[1]);
+        let plan = aim(req.aim, sim, shape, &pile);
         let (mut brain, mut watch) =
             policy::RoundBrain::new(name, &req.settings, want, model, req.objects)
                 .map_err(policy_err)?;

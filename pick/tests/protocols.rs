@@ -3,11 +3,12 @@
 
 use std::path::PathBuf;
 
+use handful_bridge::sim::{SimConfig, SimWorld, Simulator};
 use handful_collect::PreGraspStats;
 use handful_core::msg::ObjectKind;
 use handful_estimator::model::Model;
 use handful_pick::policy::choose;
-use handful_pick::{check, run_pick, PickRequest, PolicyName, Protocol};
+use handful_pick::{aim, check, run_pick, Aim, PickRequest, PolicyName, Protocol};
 
 /// A first pass of three pre-grasps: one that most often held something
 /// (mostly three), one that most often held exactly one, one with a
@@ -250,4 +251,32 @@ fn goals_policies_and_models_that_cannot_work_are_refused_by_name() {
     let err = "grab".parse::<PolicyName>().expect_err("unknown");
     assert!(err.contains("closed-loop"), "{err}");
     assert!("xyz".parse::<Protocol>().is_err());
+}
+
+#[test]
+fn aimed_at_the_objects_the_hand_goes_where_they_are_as_far_as_it_fits() {
+    let cfg = SimConfig::default().with_pile(ObjectKind::Ball, 12);
+    let sim = Simulator::new(cfg.clone());
+    let (_, mut pile) = SimWorld::drop_pile(cfg.bin, cfg.pile, cfg.physics, 4).unwrap();
+    // Every object pushed 8 cm towards +x (inside the bin still).
+    for o in &mut pile.objects {
+        o.position[0] = (o.position[0] + 0.08).min(cfg.bin.origin[0] + 0.13);
+    }
+    let shape = [40.0, 60.0, 60.0, 60.0];
+    let centre = aim(Aim::Centre, &sim, shape, &pile);
+    assert_eq!((centre.x, centre.y), (cfg.bin.origin[0], cfg.bin.origin[1]));
+    let aimed = aim(Aim::Objects, &sim, shape, &pile);
+    assert!(
+        aimed.x > centre.x + 0.02,
+        "{} against {}",
+        aimed.x,
+        centre.x
+    );
+    sim.check_plan(&aimed, &pile)
+        .expect("the hand fits where it is aimed");
+    assert_eq!("objects".parse::<Aim>(), Ok(Aim::Objects));
+    assert!("corner"
+        .parse::<Aim>()
+        .unwrap_err()
+        .contains("centre, objects"));
 }

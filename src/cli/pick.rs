@@ -10,7 +10,7 @@ use handful_collect::{pre_grasp_stats, PreGraspStats};
 use handful_core::msg::ObjectKind;
 use handful_estimator::evaluate::METHODS;
 use handful_estimator::model::Model;
-use handful_pick::{run_pick, PickRequest, PolicyName, PolicySettings, Protocol};
+use handful_pick::{run_pick, Aim, PickRequest, PolicyName, PolicySettings, Protocol};
 
 use super::{object_kind, print, sim_config};
 
@@ -70,6 +70,11 @@ pub(super) struct PickArgs {
     /// Simulator configuration (JSON, as `handful sim config` prints it).
     #[arg(long = "sim-config", value_name = "FILE")]
     sim_config: Option<PathBuf>,
+    /// Where each round grasps: centre (the hand axis over the bin centre,
+    /// as the collections grasp) or objects (over the centre of the
+    /// objects left, as a camera over the bin would give).
+    #[arg(long, value_parser = aim, default_value = "centre")]
+    aim: Aim,
     /// Write every round as a trial, with its `handful.pick` record, into
     /// DIR/<policy>.mcap (docs/format.md).
     #[arg(long, value_name = "DIR")]
@@ -83,6 +88,10 @@ pub(super) struct PickArgs {
 }
 
 fn protocol(s: &str) -> Result<Protocol, String> {
+    s.parse()
+}
+
+fn aim(s: &str) -> Result<Aim, String> {
     s.parse()
 }
 
@@ -160,6 +169,7 @@ pub(super) fn cmd_pick(a: PickArgs) -> anyhow::Result<()> {
         config: sim_config(&a.sim_config)?,
         jobs: a.jobs.unwrap_or(defaults.jobs),
         record: a.record,
+        aim: a.aim,
         ..defaults
     };
     let bar = indicatif::ProgressBar::new(0);
