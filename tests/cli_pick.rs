@@ -140,6 +140,11 @@ fn pick_reports_every_policy_from_a_collection_or_its_saved_statistics() {
     );
 }
 
+/// `pick` of one object in one lift, choosing from `from`.
+fn opo_one_from(from: &str) -> [&str; 7] {
+    ["pick", "--protocol", "opo", "--goal", "1", "--from", from]
+}
+
 #[test]
 fn pick_refuses_what_cannot_be_run_by_name() {
     let dir = tmp("pick-bad");
@@ -186,46 +191,19 @@ fn pick_refuses_what_cannot_be_run_by_name() {
         r#"[{"shape": [0.0, 45.0, 45.0, 45.0], "held": [0, 1, 1]}]"#,
     )
     .unwrap();
-    refused(
-        &[
-            "pick",
-            "--protocol",
-            "opo",
-            "--goal",
-            "1",
-            "--from",
-            thin.to_str().unwrap(),
-        ],
-        "3 trials or more",
-    );
+    refused(&opo_one_from(thin.to_str().unwrap()), "3 trials or more");
     refused(
         &["pick", "--protocol", "sort", "--goal", "1", "--from", s],
         "unknown protocol \"sort\"",
     );
     refused(
-        &[
-            "pick",
-            "--protocol",
-            "opo",
-            "--goal",
-            "1",
-            "--from",
-            "/nonexistent/first-pass.json",
-        ],
+        &opo_one_from("/nonexistent/first-pass.json"),
         "/nonexistent/first-pass.json",
     );
     let junk = dir.join("junk.json");
     std::fs::write(&junk, "{\"not\": \"a list\"}").unwrap();
     refused(
-        &[
-            "pick",
-            "--protocol",
-            "opo",
-            "--goal",
-            "1",
-            "--from",
-            junk.to_str().unwrap(),
-        ],
+        &opo_one_from(junk.to_str().unwrap()),
         "not a JSON list of pre-grasps",
     );
     refused(
