@@ -16,9 +16,9 @@
 //!   goal the finger pressing least opens by a small step, letting the
 //!   loosest object drop.
 //! - `closed-loop`: both, and in a protocol that carries, a round whose
-//!   tracked count after the hold is more than the goal (or none) is let
+//!   tracked count after the hold is more than the goal, or zero, is let
 //!   go over the first bin instead of carried (a lift spent, no
-//!   overshoot).
+//!   overshoot); with no valid estimate it carries.
 //!
 //! The estimates come from a trained model's methods on the messages the
 //! hand sends, never from the simulation's own count.
@@ -32,7 +32,7 @@ use handful_bridge::sim::trial::{Regrasp, TrialPolicy};
 use handful_bridge::sim::GraspPlan;
 use handful_collect::PreGraspStats;
 use handful_core::hand::Finger;
-use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent, TrialPhase};
+use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent};
 use handful_core::sink::MessageSink;
 use handful_estimator::live::{estimate, Tracker, Work};
 use handful_estimator::model::Model;
@@ -189,7 +189,6 @@ struct Seen {
     decided: Option<CountEstimate>,
     /// The latest frame, to track on.
     latest: Option<Work>,
-    lifting: bool,
     error: Option<String>,
 }
 
@@ -212,11 +211,6 @@ impl MessageSink for Watch<'_> {
     }
     fn trial_event(&mut self, m: &TrialEvent) {
         let mut s = self.seen.borrow_mut();
-        match m.phase {
-            TrialPhase::Lift => s.lifting = true,
-            TrialPhase::Approach => s.lifting = false,
-            _ => {}
-        }
         match s.tracker.event(m) {
             Ok(Some(w)) if w.decision => {
                 if let Some(model) = self.model {
@@ -268,7 +262,6 @@ impl<'m> RoundBrain<'m> {
                 .for_methods(&[settings.decide_with, settings.track_with]),
             decided: None,
             latest: None,
-            lifting: false,
             error: None,
         }));
         if name.needs_model() && model.is_none() {
