@@ -248,30 +248,43 @@ pub fn pre_grasp_stats(from: &Path) -> Result<Vec<PreGraspStats>, CollectError> 
         .collect())
 }
 
+/// `stats` best first by `score`; ties go to the one with more trials,
+/// then to the smaller angles. How the second pass and the pick policies
+/// choose among a first pass's pre-grasps.
+pub fn rank_pre_grasps<'a>(
+    stats: impl IntoIterator<Item = &'a PreGraspStats>,
+    score: impl Fn(&PreGraspStats) -> f64,
+) -> Vec<&'a PreGraspStats> {
+    let mut all: Vec<&PreGraspStats> = stats.into_iter().collect();
+    all.sort_by(|a, b| {
+        score(b)
+            .total_cmp(&score(a))
+            .then(b.trials().cmp(&a.trials()))
+            .then(a.shape.partial_cmp(&b.shape).expect("finite"))
+    });
+    all
+}
+
+/// The share of a pre-grasp's trials that held one or more objects.
+pub fn success_rate(s: &PreGraspStats) -> f64 {
+    s.successes() as f64 / s.trials().max(1) as f64
+}
+
 /// The paper's second pass: the `k` pre-grasps of an earlier collection
 /// (every trial log in `from`) that most often held one or more objects;
 /// ties go to the one with more trials, then to the smaller angles.
 pub fn select_pre_grasps(from: &Path, k: usize) -> Result<Vec<SelectedPreGrasp>, CollectError> {
-    let mut all: Vec<SelectedPreGrasp> = pre_grasp_stats(from)?
+    let stats = pre_grasp_stats(from)?;
+    Ok(rank_pre_grasps(&stats, success_rate)
         .into_iter()
-        .map(|p| {
-            let (trials, successes) = (p.trials(), p.successes());
-            SelectedPreGrasp {
-                shape: p.shape,
-                trials,
-                successes,
-                success_rate: successes as f64 / trials as f64,
-            }
+        .take(k)
+        .map(|p| SelectedPreGrasp {
+            shape: p.shape,
+            trials: p.trials(),
+            successes: p.successes(),
+            success_rate: success_rate(p),
         })
-        .collect();
-    all.sort_by(|a, b| {
-        b.success_rate
-            .total_cmp(&a.success_rate)
-            .then(b.trials.cmp(&a.trials))
-            .then(a.shape.partial_cmp(&b.shape).expect("finite"))
-    });
-    all.truncate(k);
-    Ok(all)
+        .collect())
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

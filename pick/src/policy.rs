@@ -30,7 +30,7 @@ use std::str::FromStr;
 use handful_bridge::sim::goal::{DEFAULT_MAX_REGRASPS, DEFAULT_REGRASP_STEP};
 use handful_bridge::sim::trial::{Regrasp, TrialPolicy};
 use handful_bridge::sim::GraspPlan;
-use handful_collect::PreGraspStats;
+use handful_collect::{rank_pre_grasps, success_rate, PreGraspStats};
 use handful_core::hand::Finger;
 use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent};
 use handful_core::sink::MessageSink;
@@ -153,21 +153,11 @@ pub fn choose(
     min_trials: u64,
 ) -> Option<[f64; 4]> {
     let trusted = stats.iter().filter(|s| s.trials() >= min_trials.max(1));
-    // Ties: more trials, then the smaller angles (the stats' order).
-    let best = |score: &dyn Fn(&PreGraspStats) -> f64| {
-        trusted
-            .clone()
-            .fold(None::<&PreGraspStats>, |best, s| match best {
-                Some(b) if score(b) > score(s) => Some(b),
-                Some(b) if score(b) == score(s) && b.trials() >= s.trials() => Some(b),
-                _ => Some(s),
-            })
-            .map(|s| s.shape)
+    let ranked = match name {
+        PolicyName::Lift => rank_pre_grasps(trusted, success_rate),
+        _ => rank_pre_grasps(trusted, |s| s.share_exactly(want)),
     };
-    match name {
-        PolicyName::Lift => best(&|s| s.successes() as f64 / s.trials() as f64),
-        _ => best(&|s| s.share_exactly(want)),
-    }
+    ranked.first().map(|s| s.shape)
 }
 
 /// The grasp plan of a pre-grasp over the bin centre.
