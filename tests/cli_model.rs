@@ -244,7 +244,7 @@ fn schemas_check_out_in_python_jsonschema() {
     let out = handful(&["schema", "--out", dir.to_str().unwrap()]);
     assert!(out.status.success());
     let listed = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(listed.lines().count(), 5);
+    assert_eq!(listed.lines().count(), handful_core::msg::MESSAGE_TYPES);
     let hand = ok_json(&["schema", "--topic", "hand-state"]);
     assert_eq!(hand["$id"], "urn:handful:HandState:v1");
     let script = include_str!("py/cli_model_schemas.py");

@@ -108,11 +108,17 @@ fn pick_reports_every_policy_from_a_collection_or_its_saved_statistics() {
         assert_eq!(r["trials"].as_array().unwrap().len(), 2, "{name}: {r}");
         assert_eq!(r["unlabelled"], 0, "{name}: {r}");
         assert_eq!(r["complete"], true, "{name}: {r}");
-        let bytes = std::fs::read(&file).unwrap();
-        // (The record's name is in the summary's index too; its keys only
-        // in the record.)
-        let n = bytes.windows(13).filter(|w| w == b"trial_success").count();
-        assert_eq!(n, 2, "{name}: one pick record per round");
+        let picks = r["picks"].as_array().unwrap();
+        assert_eq!(picks.len(), 2, "{name}: one pick record per round: {r}");
+        for (t, p) in picks.iter().enumerate() {
+            assert_eq!(p["policy"], name, "{p}");
+            assert_eq!(p["protocol"], "opo", "{p}");
+            assert_eq!(p["trial"], t.to_string(), "{p}");
+            assert_eq!(p["trial_done"], "true", "{p}");
+            assert_eq!(p["aborted"], "false", "{p}");
+            assert_eq!(p["trial_count"], p["held"], "{p}");
+            assert!(!p["pile"].as_str().unwrap().is_empty(), "{p}");
+        }
     }
     // The viewer notes each round on its log, at its trial's end.
     let rrd = dir.join("lift.rrd");
@@ -222,4 +228,110 @@ fn pick_refuses_what_cannot_be_run_by_name() {
         ],
         "more than the goal",
     );
+}
+
+/// `handful bench pick`, small: every OPO goal on balls, one trial a
+/// case, the report, its JSON and plots written; a kind without a
+/// first pass and a report already there refused by name.
+#[test]
+fn bench_pick_writes_a_report_with_plots_and_refuses_what_it_lacks() {
+    let dir = tmp("bench-pick");
+    let out = dir.join("report");
+    let out_s = out.to_str().unwrap();
+    let models = concat!(env!("CARGO_MANIFEST_DIR"), "/models");
+    let run = [
+        "bench",
+        "pick",
+        "--objects",
+        "ball",
+        "--protocols",
+        "opo",
+        "--trials",
+        "1",
+        "--models",
+        models,
+        "--out",
+        out_s,
+        "--json",
+    ];
+    let v = ok_json(&run);
+    let cases = v["cases"].as_array().unwrap();
+    let labels: Vec<&str> = cases.iter().map(|c| c["label"].as_str().unwrap()).collect();
+    assert_eq!(
+        labels,
+        [
+            "OPO 1 ball",
+            "OPO 2 ball",
+            "OPO 3 ball",
+            "OPO 4 ball",
+            "PTA 20/3 ball"
+        ]
+    );
+    for c in cases {
+        let policies = c["report"]["policies"].as_object().unwrap();
+        assert_eq!(policies.len(), 5, "every policy: {c}");
+        assert_eq!(c["report"]["trials"], 1, "{c}");
+    }
+    // The cases run on piles apart from each other.
+    let seeds: std::collections::BTreeSet<u64> = cases
+        .iter()
+        .map(|c| c["report"]["seed"].as_u64().unwrap())
+        .collect();
+    assert_eq!(seeds.len(), cases.len());
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("| OPO 3 ball |") && md.contains("closed-loop"),
+        "{md}"
+    );
+    for png in ["success.png", "lifts.png"] {
+        let bytes = std::fs::read(out.join(png)).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "{png}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(json["cases"], v["cases"]);
+    // Not over a report.
+    refused(&run, "a report is there already");
+    // A kind whose model carries no first pass, and a kind with no model.
+    let bare = dir.join("models");
+    std::fs::create_dir_all(bare.join("ball")).unwrap();
+    for f in std::fs::read_dir(format!("{models}/ball")).unwrap() {
+        let f = f.unwrap().path();
+        if f.is_file() && !f.ends_with("first-pass.json") {
+            std::fs::copy(&f, bare.join("ball").join(f.file_name().unwrap())).unwrap();
+        }
+    }
+    let other = dir.join("other");
+    let bare_s = bare.to_str().unwrap();
+    let other_s = other.to_str().unwrap();
+    for (kind, says) in [("ball", "first-pass.json"), ("cube", "the cube model")] {
+        refused(
+            &[
+                "bench",
+                "pick",
+                "--objects",
+                kind,
+                "--models",
+                bare_s,
+                "--out",
+                other_s,
+            ],
+            says,
+        );
+    }
+    assert!(!other.exists(), "nothing written by a refused run");
+    refused(
+        &[
+            "bench",
+            "pick",
+            "--objects",
+            "cube",
+            "--protocols",
+            "apt",
+            "--out",
+            other.to_str().unwrap(),
+        ],
+        "no case to run",
+    );
+    std::fs::remove_dir_all(dir).unwrap();
 }

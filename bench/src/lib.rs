@@ -5,7 +5,8 @@
 //! ([`trial_log`]), training and inference against PyTorch
 //! ([`estimator`]), the live estimator and re-estimation ([`live`]), many
 //! robots into one recorder and one estimator ([`load`]), the viewer
-//! ([`viewer`]). [`process`] starts handful processes and waits until they
+//! ([`viewer`]), the pick protocols against the `lift` baseline
+//! ([`pick`]). [`process`] starts handful processes and waits until they
 //! are ready, on this host or in one of two network namespaces that stand
 //! for two hosts: the benchmarks' harness and the end-to-end tests'.
 //! Nothing here is part of a product process.
@@ -14,6 +15,7 @@ pub mod bus;
 pub mod estimator;
 pub mod live;
 pub mod load;
+pub mod pick;
 pub mod process;
 pub mod round_trip;
 pub mod throughput;

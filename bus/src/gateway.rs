@@ -25,7 +25,9 @@ use iceoryx2::service::ipc_threadsafe;
 use crate::ipc::{Delivery, IpcError, IpcNode, IpcPublisher, IpcSubscriber};
 use crate::net::{declare_subscriber, Decoder, NetError, NetPublisher, Rejects};
 use crate::pace::{Pacer, Rest};
-use handful_core::msg::{ArmState, CountEstimate, HandState, Message, SceneState, TrialEvent};
+use handful_core::msg::{
+    ArmState, CountEstimate, HandState, Message, PickRound, SceneState, TrialEvent,
+};
 use handful_core::topic::{RobotName, Topic};
 
 #[derive(Debug, thiserror::Error)]
@@ -257,6 +259,8 @@ pub fn run_gateway(
         InLane::<CountEstimate>::new(&in_node, robot, h, in_lane(Topic::EstimateCount), f.clone())?;
     let scene_in =
         InLane::<SceneState>::new(&in_node, robot, h, in_lane(Topic::SimScene), f.clone())?;
+    let pick_in =
+        InLane::<PickRound>::new(&in_node, robot, h, in_lane(Topic::PickRound), f.clone())?;
     // What the inbound side injects, by publisher: not sent back out.
     let own = [
         hand_in.to_ipc.id(),
@@ -264,6 +268,7 @@ pub fn run_gateway(
         event_in.to_ipc.id(),
         estimate_in.to_ipc.id(),
         scene_in.to_ipc.id(),
+        pick_in.to_ipc.id(),
     ];
     let node = IpcNode::in_domain(robot, "gateway", host)?;
     let out = |t| counts.of(t);
@@ -273,12 +278,14 @@ pub fn run_gateway(
     let estimate =
         OutLane::<CountEstimate>::new(&node, session, robot, host, out(Topic::EstimateCount))?;
     let scene = OutLane::<SceneState>::new(&node, session, robot, host, out(Topic::SimScene))?;
+    let pick = OutLane::<PickRound>::new(&node, session, robot, host, out(Topic::PickRound))?;
     let subscribers = [
         subscribe(session, robot, hand_in)?,
         subscribe(session, robot, arm_in)?,
         subscribe(session, robot, event_in)?,
         subscribe(session, robot, estimate_in)?,
         subscribe(session, robot, scene_in)?,
+        subscribe(session, robot, pick_in)?,
     ];
     let wake = node.gateway_wake()?;
     ready(&counts);
@@ -290,7 +297,8 @@ pub fn run_gateway(
                 + arm.pump(&own)?
                 + event.pump(&own)?
                 + estimate.pump(&own)?
-                + scene.pump(&own)?;
+                + scene.pump(&own)?
+                + pick.pump(&own)?;
             if moved > 0 {
                 pace.arrived(Instant::now());
                 continue;

@@ -650,6 +650,7 @@ pub struct IpcSink {
     event: IpcPublisher<handful_core::msg::TrialEvent>,
     estimate: IpcPublisher<handful_core::msg::CountEstimate>,
     scene: IpcPublisher<handful_core::msg::SceneState>,
+    pick: IpcPublisher<handful_core::msg::PickRound>,
     pub sent: u64,
     pub errors: u64,
     pub first_error: Option<String>,
@@ -663,6 +664,7 @@ impl IpcSink {
             event: node.publisher(delivery)?,
             estimate: node.publisher(delivery)?,
             scene: node.publisher(delivery)?,
+            pick: node.publisher(delivery)?,
             sent: 0,
             errors: 0,
             first_error: None,
@@ -702,6 +704,10 @@ impl handful_core::sink::MessageSink for IpcSink {
     }
     fn scene_state(&mut self, m: &handful_core::msg::SceneState) {
         let r = self.scene.send(m);
+        self.done(r);
+    }
+    fn pick_round(&mut self, m: &handful_core::msg::PickRound) {
+        let r = self.pick.send(m);
         self.done(r);
     }
 }

@@ -407,6 +407,11 @@ mod tests {
         let names: Vec<&str> = lab.process.iter().map(|p| p.name.as_str()).collect();
         assert_eq!(names, ["viewer", "recorder", "estimator"]);
         assert!(lab.process.iter().all(|p| p.ready.is_some() && !p.wait));
+        let pick = shipped("pick.toml");
+        let names: Vec<&str> = pick.process.iter().map(|p| p.name.as_str()).collect();
+        assert_eq!(names, ["viewer", "recorder", "estimator", "pick"]);
+        assert_eq!(pick.process[3].args[..2], ["pick", "--live"]);
+        assert!(pick.process[3].wait);
     }
 
     #[test]

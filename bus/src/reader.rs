@@ -2,7 +2,7 @@
 //! estimator and the viewer all take a robot's messages through a
 //! [`BusReader`]. It subscribes to the robot's topics on this host, drains
 //! them in the order [`crate::order`] needs (events, the readings, the
-//! estimates and the scene, events again), hands them over in that one
+//! estimates and the scene, events again, pick rounds), hands them over in that one
 //! order, and sleeps on the robot's wake service when nothing came, so
 //! that a reader costs nothing between messages. [`read_until`] is the
 //! whole loop for readers that only act on each message; a reader with a
@@ -13,7 +13,9 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use handful_core::msg::{AnyMessage, ArmState, CountEstimate, HandState, SceneState, TrialEvent};
+use handful_core::msg::{
+    AnyMessage, ArmState, CountEstimate, HandState, PickRound, SceneState, TrialEvent,
+};
 use handful_core::topic::{RobotName, Topic};
 
 use crate::ipc::{IpcError, IpcNode, IpcSubscriber, IpcWake};
@@ -32,6 +34,7 @@ pub struct BusReader {
     event: Option<IpcSubscriber<TrialEvent>>,
     estimate: Option<IpcSubscriber<CountEstimate>>,
     scene: Option<IpcSubscriber<SceneState>>,
+    pick: Option<IpcSubscriber<PickRound>>,
     /// Taken out while [`read_until`] waits on several readers at once.
     wake: Option<IpcWake>,
     order: StampOrder<AnyMessage>,
@@ -60,6 +63,7 @@ impl BusReader {
             event: wanted(&node, topics)?,
             estimate: wanted(&node, topics)?,
             scene: wanted(&node, topics)?,
+            pick: wanted(&node, topics)?,
             wake: Some(node.wake()?),
             order: StampOrder::new(),
             _node: node,
@@ -92,7 +96,8 @@ impl BusReader {
             + take(&self.arm, order)?
             + take(&self.estimate, order)?
             + take(&self.scene, order)?
-            + take(&self.event, order)?)
+            + take(&self.event, order)?
+            + take(&self.pick, order)?)
     }
 
     /// The next message in order, once nothing still unseen can come

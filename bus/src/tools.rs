@@ -8,7 +8,9 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use crate::ipc::{IpcError, IpcNode};
-use handful_core::msg::{ArmState, CountEstimate, HandState, Message, SceneState, TrialEvent};
+use handful_core::msg::{
+    ArmState, CountEstimate, HandState, Message, PickRound, SceneState, TrialEvent,
+};
 use handful_core::topic::{RobotName, Topic};
 
 #[derive(Debug, thiserror::Error)]
@@ -76,6 +78,7 @@ pub fn echo(
         Topic::TrialEvent => echo_typed::<TrialEvent>(n, format, count, stop, out, ready),
         Topic::EstimateCount => echo_typed::<CountEstimate>(n, format, count, stop, out, ready),
         Topic::SimScene => echo_typed::<SceneState>(n, format, count, stop, out, ready),
+        Topic::PickRound => echo_typed::<PickRound>(n, format, count, stop, out, ready),
     }
 }
 
@@ -155,6 +158,7 @@ pub fn hz(
             hz_typed::<CountEstimate>(n, topic, w, windows, stop, on_window, ready)
         }
         Topic::SimScene => hz_typed::<SceneState>(n, topic, w, windows, stop, on_window, ready),
+        Topic::PickRound => hz_typed::<PickRound>(n, topic, w, windows, stop, on_window, ready),
     }
 }
 

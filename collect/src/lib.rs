@@ -22,7 +22,8 @@ use handful_bridge::sim::{
 };
 use handful_core::hand::{JointLimits, RangeTally};
 use handful_core::msg::{
-    AnyMessage, ArmState, CountEstimate, HandState, ObjectKind, SceneState, TrialEvent, HAND_JOINTS,
+    AnyMessage, ArmState, CountEstimate, HandState, ObjectKind, PickRound, SceneState, TrialEvent,
+    HAND_JOINTS,
 };
 use handful_core::sink::MessageSink;
 
@@ -369,7 +370,8 @@ pub enum CollectError {
 }
 
 /// One trial's messages, buffered while it runs on a worker (estimates
-/// are not kept: a simulated trial makes none), to be written in order.
+/// are not kept: a simulated trial makes none; a pick round's outcome
+/// is), to be written in order.
 #[derive(Default)]
 pub struct TrialMessages {
     pub messages: Vec<AnyMessage>,
@@ -387,6 +389,9 @@ impl MessageSink for TrialMessages {
     }
     fn count_estimate(&mut self, _m: &CountEstimate) {}
     fn scene_state(&mut self, m: &SceneState) {
+        self.messages.push((*m).into());
+    }
+    fn pick_round(&mut self, m: &PickRound) {
         self.messages.push((*m).into());
     }
 }

@@ -305,6 +305,85 @@ message! {
     }
 }
 
+payload! {
+    /// A pick protocol of the multi-object grasping benchmark.
+    pub enum PickProtocol {
+        /// Only pick once: one lift must hold exactly the goal.
+        #[default]
+        Opo,
+        /// Accurate pick-transferring: move exactly the goal to a second
+        /// bin, over as many rounds as needed.
+        Apt,
+        /// Pick-transferring all: empty the bin into the second one.
+        Pta,
+    }
+}
+
+payload! {
+    /// Why a pick protocol's trial ended short of its goal.
+    pub enum PickStop {
+        /// It did not (still going, or the goal was met or missed by
+        /// count).
+        #[default]
+        None,
+        /// The most rounds a trial may take were used.
+        Rounds,
+        /// Fewer objects were left in the bin than the round wanted.
+        PileEmpty,
+        /// A round's decision did not come in time, again: the round was
+        /// aborted (the hand opened without lifting).
+        NoDecision,
+    }
+}
+
+message! {
+    /// One round of a pick protocol (one grasp and lift, with its
+    /// re-grasps and releases) and what it came to, sent by the bridge
+    /// running the protocol once the round's trial has ended. The recorder
+    /// writes each as a `handful.pick` record too (docs/format.md).
+    topic: PickRound, name: "handful.PickRound", version: 1, type_name: "handful.PickRound/v1";
+    pub struct PickRound {
+        /// The round's end (its trial's `end` event).
+        pub stamp_ns: u64,
+        /// The round's trial id: its messages'.
+        pub trial_id: u64,
+        pub protocol: PickProtocol,
+        /// OPO: objects to hold; APT: to move; PTA: objects in the bin.
+        pub goal: u32,
+        /// APT and PTA: objects wanted per round.
+        pub per_round: u32,
+        /// The policy's name (`handful pick --policy`).
+        pub policy: FixedStr<16>,
+        /// The protocol's trial this round belongs to, and the round in it
+        /// (from 0).
+        pub trial: u64,
+        pub round: u32,
+        /// Objects this round wanted.
+        pub want: u32,
+        /// Objects in the hand after the lift and hold.
+        pub held: u32,
+        /// Whether the hand carried to the second bin (false: it opened
+        /// over the first, or the protocol does not carry).
+        pub carried: bool,
+        /// Objects that came to rest in the second bin, and outside both.
+        pub transferred: u32,
+        pub lost: u32,
+        pub regrasps: u32,
+        pub releases: u32,
+        /// Decisions that did not come in time in this round.
+        pub late_decisions: u32,
+        /// The round ended without a lift: its decision never came.
+        pub aborted: bool,
+        /// The trial's count after this round (OPO: held; APT, PTA: moved).
+        pub trial_count: u32,
+        /// Set on the trial's last round, with whether it met the goal and,
+        /// if it stopped short, why.
+        pub trial_done: bool,
+        pub trial_success: bool,
+        pub trial_stopped: PickStop,
+    }
+}
+
 /// What the rest of the system needs to know of a message type without
 /// being generic over it.
 #[derive(Clone, Copy, Debug)]
@@ -417,6 +496,7 @@ all_messages! {
     Event(TrialEvent) = TrialEvent,
     Estimate(CountEstimate) = CountEstimate,
     Scene(Box<SceneState>) = SceneState,
+    Pick(PickRound) = PickRound,
 }
 
 impl AnyMessage {
@@ -480,6 +560,41 @@ impl std::str::FromStr for Method {
                 let known: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
                 format!("unknown method {s:?} (known: {})", known.join(", "))
             })
+    }
+}
+
+impl PickProtocol {
+    pub const ALL: [PickProtocol; 3] = [PickProtocol::Opo, PickProtocol::Apt, PickProtocol::Pta];
+
+    /// The name on the command line and in records.
+    pub fn name(self) -> &'static str {
+        match self {
+            PickProtocol::Opo => "opo",
+            PickProtocol::Apt => "apt",
+            PickProtocol::Pta => "pta",
+        }
+    }
+}
+
+impl std::str::FromStr for PickProtocol {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        PickProtocol::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| format!("unknown protocol {s:?} (known: opo, apt, pta)"))
+    }
+}
+
+impl PickStop {
+    /// The name in records and reports ("" for none).
+    pub fn name(self) -> &'static str {
+        match self {
+            PickStop::None => "",
+            PickStop::Rounds => "rounds",
+            PickStop::PileEmpty => "pile empty",
+            PickStop::NoDecision => "no decision",
+        }
     }
 }
 

@@ -2,7 +2,7 @@
 //! hardware bridge) publishes through, whatever is behind it (the bus, an
 //! MCAP file, a test's vectors).
 
-use crate::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent};
+use crate::msg::{ArmState, CountEstimate, HandState, PickRound, SceneState, TrialEvent};
 
 /// Receives messages in the order they happen. Every method defaults to
 /// dropping the message.
@@ -12,6 +12,7 @@ pub trait MessageSink {
     fn trial_event(&mut self, _m: &TrialEvent) {}
     fn count_estimate(&mut self, _m: &CountEstimate) {}
     fn scene_state(&mut self, _m: &SceneState) {}
+    fn pick_round(&mut self, _m: &PickRound) {}
 }
 
 /// Keeps nothing.
@@ -26,6 +27,7 @@ pub struct CollectSink {
     pub events: Vec<TrialEvent>,
     pub estimates: Vec<CountEstimate>,
     pub scenes: Vec<SceneState>,
+    pub picks: Vec<PickRound>,
 }
 
 impl MessageSink for CollectSink {
@@ -43,6 +45,9 @@ impl MessageSink for CollectSink {
     }
     fn scene_state(&mut self, m: &SceneState) {
         self.scenes.push(*m);
+    }
+    fn pick_round(&mut self, m: &PickRound) {
+        self.picks.push(*m);
     }
 }
 
@@ -85,5 +90,9 @@ impl MessageSink for Tee<'_> {
     fn scene_state(&mut self, m: &SceneState) {
         self.a.scene_state(m);
         self.b.scene_state(m);
+    }
+    fn pick_round(&mut self, m: &PickRound) {
+        self.a.pick_round(m);
+        self.b.pick_round(m);
     }
 }

@@ -20,15 +20,17 @@ pub enum Topic {
     TrialEvent,
     EstimateCount,
     SimScene,
+    PickRound,
 }
 
 impl Topic {
-    pub const ALL: [Topic; 5] = [
+    pub const ALL: [Topic; 6] = [
         Topic::HandState,
         Topic::ArmState,
         Topic::TrialEvent,
         Topic::EstimateCount,
         Topic::SimScene,
+        Topic::PickRound,
     ];
 
     /// The topic's path below the robot, e.g. `hand/state`.
@@ -39,12 +41,14 @@ impl Topic {
             Topic::TrialEvent => "trial/event",
             Topic::EstimateCount => "estimate/count",
             Topic::SimScene => "sim/scene",
+            Topic::PickRound => "pick/round",
         }
     }
 
     /// Order among messages with the same stamp: the hand and arm
     /// readings at `t` first, then the scene, the trial event and the
-    /// estimates about them (the order a source produces them in).
+    /// estimates about them (the order a source produces them in), a pick
+    /// round's outcome last.
     pub const fn tie_rank(self) -> u8 {
         match self {
             Topic::HandState => 0,
@@ -52,6 +56,7 @@ impl Topic {
             Topic::SimScene => 2,
             Topic::TrialEvent => 3,
             Topic::EstimateCount => 4,
+            Topic::PickRound => 5,
         }
     }
 

@@ -207,7 +207,7 @@ fn read_windows(
                 Err(_) => return false,
             },
             // Nothing here needs the scene: copied as stored.
-            Topic::SimScene => None,
+            Topic::SimScene | Topic::PickRound => None,
         };
         let at = window.bytes.len();
         window.bytes.extend_from_slice(m.data);

@@ -318,7 +318,7 @@ fn receive(
             }
             AnyMessage::Event(e) => tracker.event(&e)?,
             // Not subscribed to.
-            AnyMessage::Estimate(_) | AnyMessage::Scene(_) => None,
+            AnyMessage::Estimate(_) | AnyMessage::Scene(_) | AnyMessage::Pick(_) => None,
         };
         if let Some(w) = work {
             queue.push(w, now);

@@ -76,7 +76,7 @@ fn alter_after_closed(input: &Path, output: &Path) {
                     w.write(&robot, s.as_ref()).unwrap();
                 }
             }
-            AnyMessage::Estimate(_) => {}
+            AnyMessage::Estimate(_) | AnyMessage::Pick(_) => {}
         }
     }
     w.finish().unwrap();

@@ -15,10 +15,13 @@
 //! the picking accuracy is the RMSE of the count moved (OPO: held) against
 //! the goal, divided by the goal.
 
+pub mod live;
 pub mod policy;
 
+use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::rc::Rc;
 use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
@@ -31,49 +34,23 @@ use handful_bridge::sim::{
     NullSink, PileSnapshot, SensorProfile, SimConfig, SimError, SimWorld, Simulator, TrialStart,
 };
 use handful_collect::{PilePlan, PreGraspStats, TrialMessages};
-use handful_core::msg::{AnyMessage, ObjectKind};
+use handful_core::msg::{AnyMessage, ObjectKind, PickRound, PickStop};
 use handful_core::report::wilson95;
+use handful_core::sink::MessageSink;
 use handful_core::sink::Tee;
 use handful_estimator::model::Model;
-use handful_recorder::format::PICK_METADATA;
 use handful_recorder::{Compression, SessionInfo, TrialLogWriter, WriteError};
 
+use policy::{Counts, ModelCounts, NoCounts};
 pub use policy::{PolicyName, PolicySettings};
 
-/// A pick protocol.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Protocol {
-    Opo,
-    Apt,
-    Pta,
-}
+/// A pick protocol (the message schema's, so that a round's record names
+/// it the same way).
+pub use handful_core::msg::PickProtocol as Protocol;
 
-impl Protocol {
-    pub const ALL: [Protocol; 3] = [Protocol::Opo, Protocol::Apt, Protocol::Pta];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Protocol::Opo => "opo",
-            Protocol::Apt => "apt",
-            Protocol::Pta => "pta",
-        }
-    }
-
-    /// Whether rounds carry to the second bin.
-    fn carries(self) -> bool {
-        self != Protocol::Opo
-    }
-}
-
-impl FromStr for Protocol {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Protocol::ALL
-            .into_iter()
-            .find(|p| p.name() == s)
-            .ok_or_else(|| format!("unknown protocol {s:?} (known: opo, apt, pta)"))
-    }
+/// Whether a protocol's rounds carry to the second bin.
+pub(crate) fn carries(p: Protocol) -> bool {
+    p != Protocol::Opo
 }
 
 /// Where each round's grasp goes.
@@ -229,8 +206,12 @@ pub struct PolicyResult {
     /// Objects dropped outside both bins.
     pub lost: u64,
     /// Trials that ended without reaching the goal for a reason other
-    /// than the count: "rounds" (the most rounds were used), "pile empty".
+    /// than the count: "rounds" (the most rounds were used), "pile empty",
+    /// "no decision" (a round aborted: its decision did not come in time).
     pub stopped: BTreeMap<String, u64>,
+    /// Rounds aborted, and decisions that came late (live runs).
+    pub aborted: u64,
+    pub late_decisions: u64,
     /// The pre-grasp of the first round (spread, F1, F2, F3, degrees).
     pub pre_grasp: [f64; 4],
 }
@@ -258,7 +239,7 @@ pub struct PickReport {
 
 /// What one trial (all its rounds) came to for one policy.
 #[derive(Clone, Debug, Default, PartialEq)]
-struct TrialResult {
+pub(crate) struct TrialResult {
     policy: &'static str,
     trial: u64,
     count: u32,
@@ -269,15 +250,15 @@ struct TrialResult {
     regrasps: u32,
     releases: u32,
     lost: u32,
-    stopped: Option<&'static str>,
+    stopped: Option<PickStop>,
+    /// Rounds aborted (no decision in time) and decisions late.
+    aborted: u32,
+    late: u32,
 }
 
-/// Checks a request before anything is simulated.
-pub fn check(
-    req: &PickRequest,
-    stats: &[PreGraspStats],
-    model: Option<&Model>,
-) -> Result<(), PickError> {
+/// Checks a request before anything is simulated (all but the model:
+/// [`check_model`]).
+pub fn check(req: &PickRequest, stats: &[PreGraspStats]) -> Result<(), PickError> {
     let bad = |s: String| Err(PickError::Bad(s));
     if req.goal == 0 {
         return bad(format!(
@@ -335,6 +316,17 @@ pub fn check(
             req.settings.min_trials
         ));
     }
+    let cfg = req.config.with_pile(req.objects, pile);
+    cfg.validate()?;
+    SimWorld::check_fits(&cfg.bin, &cfg.pile)?;
+    SensorProfile::by_name(&req.profile)?;
+    Ok(())
+}
+
+/// Checks the model the estimate-driven policies of `req` read in this
+/// process.
+pub fn check_model(req: &PickRequest, model: Option<&Model>) -> Result<(), PickError> {
+    let bad = |s: String| Err(PickError::Bad(s));
     let needs_model = req.policies.iter().any(|p| p.needs_model());
     match model {
         None if needs_model => {
@@ -360,10 +352,6 @@ pub fn check(
         }
         _ => {}
     }
-    let cfg = req.config.with_pile(req.objects, pile);
-    cfg.validate()?;
-    SimWorld::check_fits(&cfg.bin, &cfg.pile)?;
-    SensorProfile::by_name(&req.profile)?;
     Ok(())
 }
 
@@ -375,7 +363,8 @@ pub fn run_pick(
     model: Option<&Model>,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<PickReport, PickError> {
-    check(req, stats, model)?;
+    check(req, stats)?;
+    check_model(req, model)?;
     let wall = std::time::Instant::now();
     let cfg = req.config.with_pile(req.objects, req.pile_count());
     let sim = Simulator::new(cfg.clone());
@@ -410,24 +399,27 @@ pub fn run_pick(
                         SimWorld::drop_pile(cfg.bin, cfg.pile, cfg.physics, piles.drop_seed(t))?;
                     let mut per_policy = Vec::with_capacity(req.policies.len());
                     for (k, &name) in req.policies.iter().enumerate() {
-                        let mut logs = Vec::new();
-                        let at = Trial {
-                            t,
-                            policy: k,
-                            pile: piles.name(t),
+                        let mut stage = InProcess {
+                            first_id: (t * req.policies.len() as u64 + k as u64)
+                                * req.max_rounds() as u64,
+                            seed: req.seed,
+                            model: model.filter(|_| name.needs_model()),
+                            settings: &req.settings,
+                            messages: recording.then(TrialMessages::default),
+                            logs: Vec::new(),
+                            none: NullSink,
                         };
-                        let r = run_trial(
-                            req,
-                            sim,
-                            profile,
-                            to,
-                            stats,
-                            model,
-                            name,
-                            &at,
-                            &pile,
-                            recording.then_some(&mut logs),
-                        )?;
+                        let r =
+                            run_trial(req, sim, profile, to, stats, name, t, &pile, &mut stage)?;
+                        let logs = stage
+                            .logs
+                            .into_iter()
+                            .map(|(id, messages)| RoundLog {
+                                id,
+                                pile: piles.name(t),
+                                messages,
+                            })
+                            .collect();
                         per_policy.push((r, logs));
                         progress(done.fetch_add(1, Ordering::Relaxed) + 1, total);
                     }
@@ -458,7 +450,7 @@ pub fn run_pick(
                 let mut row = Vec::with_capacity(per_policy.len());
                 for (k, (r, logs)) in per_policy.into_iter().enumerate() {
                     if let Some((w, path)) = writers.get_mut(k) {
-                        if let Err(e) = write_rounds(w, req, &r, logs) {
+                        if let Err(e) = write_rounds(w, logs) {
                             first_error.get_or_insert(PickError::Record {
                                 path: path.clone(),
                                 error: e.to_string(),
@@ -497,7 +489,7 @@ pub fn run_pick(
     Ok(PickReport {
         protocol: req.protocol,
         goal: req.goal,
-        per_round: req.protocol.carries().then_some(req.per_round),
+        per_round: carries(req.protocol).then_some(req.per_round),
         objects: req.objects,
         trials: req.trials,
         seed: req.seed,
@@ -511,14 +503,14 @@ pub fn run_pick(
 }
 
 /// Objects the first round wants.
-fn first_want(req: &PickRequest) -> u32 {
+pub(crate) fn first_want(req: &PickRequest) -> u32 {
     match req.protocol {
         Protocol::Opo => req.goal,
         _ => req.per_round.min(req.goal),
     }
 }
 
-fn summarise(goal: u32, trials: &[&TrialResult], pre_grasp: [f64; 4]) -> PolicyResult {
+pub(crate) fn summarise(goal: u32, trials: &[&TrialResult], pre_grasp: [f64; 4]) -> PolicyResult {
     let n = trials.len() as u64;
     let successes = trials.iter().filter(|t| t.success).count() as u64;
     let se: f64 = trials
@@ -530,7 +522,7 @@ fn summarise(goal: u32, trials: &[&TrialResult], pre_grasp: [f64; 4]) -> PolicyR
     for t in trials {
         *counts.entry(t.count).or_insert(0) += 1;
         if let Some(why) = t.stopped {
-            *stopped.entry(why.to_string()).or_insert(0) += 1;
+            *stopped.entry(why.name().to_string()).or_insert(0) += 1;
         }
     }
     PolicyResult {
@@ -547,24 +539,17 @@ fn summarise(goal: u32, trials: &[&TrialResult], pre_grasp: [f64; 4]) -> PolicyR
         counts,
         lost: trials.iter().map(|t| t.lost as u64).sum(),
         stopped,
+        aborted: trials.iter().map(|t| t.aborted as u64).sum(),
+        late_decisions: trials.iter().map(|t| t.late as u64).sum(),
         pre_grasp,
     }
 }
 
-/// Which trial of the run, for which policy (its index in the request),
-/// in which pile.
-struct Trial {
-    t: u64,
-    policy: usize,
-    pile: String,
-}
-
-/// One round's messages and what the round came to, for the recording.
+/// One round's messages (its pick round last), for the recording.
 struct RoundLog {
     id: u64,
     pile: String,
     messages: Vec<AnyMessage>,
-    meta: BTreeMap<String, String>,
 }
 
 /// A trial log being written to a file.
@@ -596,33 +581,15 @@ fn open_writers(
     Ok(out)
 }
 
-/// Writes one trial's rounds, each with its `handful.pick` record.
-fn write_rounds(
-    w: &mut FileLog,
-    req: &PickRequest,
-    r: &TrialResult,
-    logs: Vec<RoundLog>,
-) -> Result<(), WriteError> {
+/// Writes one trial's rounds as a recorder would: each round's messages,
+/// its pick round (with its `handful.pick` record) last.
+fn write_rounds(w: &mut FileLog, logs: Vec<RoundLog>) -> Result<(), WriteError> {
     let robot: handful_core::topic::RobotName = "sim".parse().expect("valid");
     for log in logs {
         w.name_pile(&robot, log.id, &log.pile);
         for m in &log.messages {
             w.record(&robot, m)?;
         }
-        let mut meta = log.meta;
-        for (k, v) in [
-            ("protocol", req.protocol.name().to_string()),
-            ("goal", req.goal.to_string()),
-            ("per_round", req.per_round.to_string()),
-            ("policy", r.policy.to_string()),
-            ("trial", r.trial.to_string()),
-            ("trial_count", r.count.to_string()),
-            ("trial_success", r.success.to_string()),
-            ("trial_stopped", r.stopped.unwrap_or("").to_string()),
-        ] {
-            meta.insert(k.to_string(), v);
-        }
-        w.write_metadata(PICK_METADATA, meta)?;
     }
     Ok(())
 }
@@ -630,23 +597,75 @@ fn write_rounds(
 /// Simulated time between the starts of consecutive rounds.
 const ROUND_SPACING_NS: u64 = 10_000_000_000;
 
-/// One trial of the protocol (all its rounds) for one policy, on `pile`;
-/// every round's messages go to `sink` (round `r` of trial `t` is trial
-/// id `t * max_rounds + r`).
+/// Where a trial's rounds run: their trial ids and clocks, the counts
+/// their policy reads, and where their messages go (in this process:
+/// [`InProcess`]; on the bus: `crate::live`).
+pub(crate) trait Stage<'c> {
+    /// The trial id, seed and clock of round `r` of the trial.
+    fn start(&mut self, r: u32) -> TrialStart;
+    /// The counts the round's policy `name` reads.
+    fn counts(&mut self, name: PolicyName) -> Rc<RefCell<dyn Counts + 'c>>;
+    /// Where the round's messages go, its pick round last.
+    fn sink(&mut self) -> &mut dyn MessageSink;
+    /// The round started at `start` ended `sim_seconds` later.
+    fn ended(&mut self, start: &TrialStart, sim_seconds: f64);
+}
+
+/// The rounds of one policy's trial in this process: ids in blocks of
+/// the most rounds a trial may take, clocks spaced by
+/// [`ROUND_SPACING_NS`], a model's counts, messages kept per round for
+/// the recording (if any).
+struct InProcess<'m, 's> {
+    first_id: u64,
+    seed: u64,
+    model: Option<&'m Model>,
+    settings: &'s PolicySettings,
+    messages: Option<TrialMessages>,
+    logs: Vec<(u64, Vec<AnyMessage>)>,
+    none: NullSink,
+}
+
+impl<'m> Stage<'m> for InProcess<'m, '_> {
+    fn start(&mut self, r: u32) -> TrialStart {
+        let id = self.first_id + r as u64;
+        TrialStart::new(id, self.seed.wrapping_add(id), id * ROUND_SPACING_NS)
+    }
+    fn counts(&mut self, _name: PolicyName) -> Rc<RefCell<dyn Counts + 'm>> {
+        match self.model {
+            Some(m) => Rc::new(RefCell::new(ModelCounts::new(m, self.settings))),
+            None => Rc::new(RefCell::new(NoCounts)),
+        }
+    }
+    fn sink(&mut self) -> &mut dyn MessageSink {
+        match &mut self.messages {
+            Some(m) => m,
+            None => &mut self.none,
+        }
+    }
+    fn ended(&mut self, start: &TrialStart, _sim_seconds: f64) {
+        if let Some(m) = &mut self.messages {
+            m.thin_scenes();
+            self.logs
+                .push((start.trial_id, std::mem::take(&mut m.messages)));
+        }
+    }
+}
+
+/// One trial of the protocol (all its rounds) for policy `name`, trial
+/// `t` of the run, on `pile`; every round's messages and its pick round
+/// go to the stage's sink.
 #[allow(clippy::too_many_arguments)]
-fn run_trial(
+pub(crate) fn run_trial<'c>(
     req: &PickRequest,
     sim: &Simulator,
     profile: &SensorProfile,
     to: &BinSpec,
     stats: &[PreGraspStats],
-    model: Option<&Model>,
     name: PolicyName,
-    at: &Trial,
+    t: u64,
     pile: &PileSnapshot,
-    mut logs: Option<&mut Vec<RoundLog>>,
+    stage: &mut dyn Stage<'c>,
 ) -> Result<TrialResult, PickError> {
-    let t = at.t;
     let max_rounds = req.max_rounds();
     let mut pile = pile.clone();
     let mut out = TrialResult {
@@ -655,23 +674,20 @@ fn run_trial(
         ..TrialResult::default()
     };
     let spec = RoundSpec {
-        transfer_to: req.protocol.carries().then_some(*to),
-        keep_pile: req.protocol.carries(),
+        transfer_to: carries(req.protocol).then_some(*to),
+        keep_pile: carries(req.protocol),
     };
     let policy_err = |why: String| PickError::Policy {
         policy: name.name(),
         why,
     };
+    let want_of = |count: u32, left: usize| match req.protocol {
+        Protocol::Opo => req.goal,
+        Protocol::Apt => req.per_round.min(req.goal - count),
+        Protocol::Pta => req.per_round.min(left as u32),
+    };
     for r in 0..max_rounds {
-        let want = match req.protocol {
-            Protocol::Opo => req.goal,
-            Protocol::Apt => req.per_round.min(req.goal - out.count),
-            Protocol::Pta => req.per_round.min(pile.objects.len() as u32),
-        };
-        if req.protocol == Protocol::Apt && pile.objects.len() < want as usize {
-            out.stopped = Some("pile empty");
-            break;
-        }
+        let want = want_of(out.count, pile.objects.len());
         let shape =
             policy::choose(name, stats, want, req.settings.min_trials).ok_or_else(|| {
                 policy_err(format!(
@@ -680,80 +696,92 @@ fn run_trial(
                 ))
             })?;
         let plan = aim(req.aim, sim, shape, &pile);
-        let (mut brain, mut watch) =
-            policy::RoundBrain::new(name, &req.settings, want, model, req.objects)
-                .map_err(policy_err)?;
-        let id = (t * req.policies.len() as u64 + at.policy as u64) * max_rounds as u64 + r as u64;
-        let start = TrialStart::new(id, req.seed.wrapping_add(id), id * ROUND_SPACING_NS);
-        let mut messages = TrialMessages::default();
-        let mut none = NullSink;
-        let mut tee = Tee {
-            a: if logs.is_some() {
-                &mut messages
-            } else {
-                &mut none
-            },
-            b: &mut watch,
+        let counts = stage.counts(name);
+        let (mut brain, mut watch) = policy::RoundBrain::new(name, &req.settings, want, counts);
+        let start = stage.start(r);
+        let round = {
+            let mut tee = Tee {
+                a: stage.sink(),
+                b: &mut watch,
+            };
+            sim.run_round(&pile, &plan, profile, start, &mut tee, &mut brain, &spec)?
         };
-        let round = sim.run_round(&pile, &plan, profile, start, &mut tee, &mut brain, &spec)?;
         if let Some(why) = brain.failure() {
             return Err(policy_err(format!("its estimator: {why}")));
         }
-        out.lifts += 1;
+        let aborted = round.trial.aborted;
+        out.lifts += u32::from(!aborted);
+        out.aborted += u32::from(aborted);
+        out.late += brain.late;
         out.sim_seconds += round.trial.sim_seconds;
         out.regrasps += round.trial.regrasps;
         out.releases += round.trial.releases;
-        if let Some(logs) = logs.as_mut() {
-            messages.thin_scenes();
-            let d = round.delivery.clone().unwrap_or_default();
-            let meta = [
-                ("round", r.to_string()),
-                ("trial_id", id.to_string()),
-                ("pile", at.pile.clone()),
-                ("want", want.to_string()),
-                ("held", round.trial.label.to_string()),
-                ("carried", d.carried.to_string()),
-                ("transferred", d.transferred.len().to_string()),
-                ("lost", d.lost.len().to_string()),
-                ("regrasps", round.trial.regrasps.to_string()),
-                ("releases", round.trial.releases.to_string()),
-            ];
-            logs.push(RoundLog {
-                id,
-                pile: at.pile.clone(),
-                messages: messages.messages,
-                meta: meta.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
-            });
-        }
+        let d = round.delivery.clone().unwrap_or_default();
         match req.protocol {
-            Protocol::Opo => {
-                out.count = round.trial.label;
-                break;
-            }
+            Protocol::Opo => out.count = round.trial.label,
             _ => {
-                let d = round.delivery.expect("a carrying round delivers");
                 out.transfers += u32::from(d.carried);
                 out.count += d.transferred.len() as u32;
                 out.lost += d.lost.len() as u32;
-                pile = round.left.expect("a carrying round keeps the pile");
-                let finished = match req.protocol {
-                    Protocol::Apt => out.count >= req.goal,
-                    _ => pile.objects.is_empty(),
-                };
-                if finished {
-                    break;
-                }
-                if r + 1 == max_rounds {
-                    out.stopped = Some("rounds");
-                }
+                pile = round.left.clone().expect("a carrying round keeps the pile");
             }
         }
+        // Whether the trial goes on, and why not.
+        let met = match req.protocol {
+            Protocol::Opo => true,
+            Protocol::Apt => out.count >= req.goal,
+            Protocol::Pta => pile.objects.is_empty(),
+        };
+        if aborted {
+            out.stopped = Some(PickStop::NoDecision);
+        } else if !met && r + 1 == max_rounds {
+            out.stopped = Some(PickStop::Rounds);
+        } else if !met
+            && req.protocol == Protocol::Apt
+            && pile.objects.len() < want_of(out.count, pile.objects.len()) as usize
+        {
+            out.stopped = Some(PickStop::PileEmpty);
+        }
+        let done = met || out.stopped.is_some();
+        out.success = done && success(req, &out);
+        let report = PickRound {
+            stamp_ns: start.epoch_ns + (round.trial.sim_seconds * 1e9) as u64,
+            trial_id: start.trial_id,
+            protocol: req.protocol,
+            goal: req.goal,
+            per_round: req.per_round,
+            policy: handful_core::fixed::FixedStr::new(name.name()).expect("policy names fit"),
+            trial: t,
+            round: r,
+            want,
+            held: round.trial.label,
+            carried: d.carried,
+            transferred: d.transferred.len() as u32,
+            lost: d.lost.len() as u32,
+            regrasps: round.trial.regrasps,
+            releases: round.trial.releases,
+            late_decisions: brain.late,
+            aborted,
+            trial_count: out.count,
+            trial_done: done,
+            trial_success: out.success,
+            trial_stopped: out.stopped.unwrap_or_default(),
+        };
+        stage.sink().pick_round(&report);
+        stage.ended(&start, round.trial.sim_seconds);
+        if done {
+            break;
+        }
     }
-    out.success = match req.protocol {
+    Ok(out)
+}
+
+/// Whether a finished trial met its protocol's goal.
+fn success(req: &PickRequest, out: &TrialResult) -> bool {
+    match req.protocol {
         Protocol::Opo | Protocol::Apt => out.count == req.goal,
         Protocol::Pta => out.count == req.goal && out.lost == 0,
-    };
-    Ok(out)
+    }
 }
 
 impl std::fmt::Display for PickReport {

@@ -172,9 +172,40 @@ pub fn plan_of(shape: [f64; 4], x: f64, y: f64) -> GraspPlan {
     }
 }
 
-/// What the policy knows of the round so far, from the hand's messages.
-struct Seen {
+/// Where a round's policy gets its counts: it sees the hand's messages
+/// (the sink side) and answers the policy's three questions. In one
+/// process a trained model answers ([`ModelCounts`]); live, the estimator
+/// process does, over the bus (`crate::live`).
+pub trait Counts: MessageSink {
+    /// The decision estimate's count for the grasp that just closed:
+    /// `Ok(None)` when the estimate said it could not tell, `Err(Late)`
+    /// when none came in time.
+    fn decision(&mut self) -> Result<Option<u32>, Late>;
+    /// The tracking method's count on the latest hand state, if any.
+    fn tracked(&mut self) -> Option<u32>;
+    /// The latest hand state seen.
+    fn latest_hand(&self) -> Option<HandState>;
+    /// Why estimating stopped, if it did.
+    fn failure(&self) -> Option<String>;
+}
+
+/// A decision that did not come in time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Late;
+
+/// The class a method's estimate says (the count, or the rounded expected
+/// count of a regression method); None when it is not valid.
+pub fn class_of(method: &str, e: &CountEstimate) -> Option<u32> {
+    e.valid
+        .then(|| handful_estimator::class_of(handful_estimator::evaluate::point(method, e)) as u32)
+}
+
+/// The counts of a trained model in this process, on the messages seen.
+pub struct ModelCounts<'m> {
     tracker: Tracker,
+    model: &'m Model,
+    decide_with: &'static str,
+    track_with: &'static str,
     /// The decision estimate of this round's latest grasp.
     decided: Option<CountEstimate>,
     /// The latest frame, to track on.
@@ -182,49 +213,122 @@ struct Seen {
     error: Option<String>,
 }
 
-/// Feeds the hand's messages to the policy (the sink side of a round).
-pub struct Watch<'m> {
-    seen: Rc<RefCell<Seen>>,
-    model: Option<&'m Model>,
-    decide_with: &'static str,
+impl<'m> ModelCounts<'m> {
+    pub fn new(model: &'m Model, settings: &PolicySettings) -> Self {
+        ModelCounts {
+            tracker: Tracker::new("pick", model.card.object_kind, 1)
+                .for_methods(&[settings.decide_with, settings.track_with]),
+            model,
+            decide_with: settings.decide_with,
+            track_with: settings.track_with,
+            decided: None,
+            latest: None,
+            error: None,
+        }
+    }
 }
 
-impl MessageSink for Watch<'_> {
+impl MessageSink for ModelCounts<'_> {
     fn hand_state(&mut self, m: &HandState) {
-        let mut s = self.seen.borrow_mut();
-        if let Some(w) = s.tracker.hand(m) {
-            s.latest = Some(w);
+        if let Some(w) = self.tracker.hand(m) {
+            self.latest = Some(w);
         }
     }
     fn arm_state(&mut self, m: &ArmState) {
-        self.seen.borrow_mut().tracker.arm(m);
+        self.tracker.arm(m);
     }
     fn trial_event(&mut self, m: &TrialEvent) {
-        let mut s = self.seen.borrow_mut();
-        match s.tracker.event(m) {
+        match self.tracker.event(m) {
             Ok(Some(w)) if w.decision => {
-                if let Some(model) = self.model {
-                    match estimate(model, std::slice::from_ref(&w), &[self.decide_with]) {
-                        Ok(e) => s.decided = e.first().copied(),
-                        Err(e) => s.error = Some(e.to_string()),
-                    }
+                match estimate(self.model, std::slice::from_ref(&w), &[self.decide_with]) {
+                    Ok(e) => self.decided = e.first().copied(),
+                    Err(e) => self.error = Some(e.to_string()),
                 }
             }
             Ok(_) => {}
-            Err(e) => s.error = Some(e.to_string()),
+            Err(e) => self.error = Some(e.to_string()),
         }
+    }
+}
+
+impl Counts for ModelCounts<'_> {
+    fn decision(&mut self) -> Result<Option<u32>, Late> {
+        Ok(self.decided.and_then(|e| class_of(self.decide_with, &e)))
+    }
+
+    fn tracked(&mut self) -> Option<u32> {
+        let mut work = self.latest.clone()?;
+        // The after-lift force line reads the frame as an after-lift one.
+        if self.track_with == AFTER_LIFT_FORCE {
+            work.sample.after = Some(work.sample.before);
+        }
+        match estimate(self.model, std::slice::from_ref(&work), &[self.track_with]) {
+            Ok(e) => e.first().and_then(|e| class_of(self.track_with, e)),
+            Err(e) => {
+                self.error = Some(e.to_string());
+                None
+            }
+        }
+    }
+
+    fn latest_hand(&self) -> Option<HandState> {
+        self.latest.as_ref().map(|w| w.sample.before.0)
+    }
+
+    fn failure(&self) -> Option<String> {
+        self.error.clone()
+    }
+}
+
+/// No counts at all: what the policies that read no estimate get.
+pub struct NoCounts;
+
+impl MessageSink for NoCounts {}
+
+impl Counts for NoCounts {
+    fn decision(&mut self) -> Result<Option<u32>, Late> {
+        Ok(None)
+    }
+    fn tracked(&mut self) -> Option<u32> {
+        None
+    }
+    fn latest_hand(&self) -> Option<HandState> {
+        None
+    }
+    fn failure(&self) -> Option<String> {
+        None
+    }
+}
+
+/// Feeds the hand's messages to a round's counts (the sink side of a
+/// round; the policy holds the other).
+pub struct Watch<'c>(Rc<RefCell<dyn Counts + 'c>>);
+
+impl MessageSink for Watch<'_> {
+    fn hand_state(&mut self, m: &HandState) {
+        self.0.borrow_mut().hand_state(m);
+    }
+    fn arm_state(&mut self, m: &ArmState) {
+        self.0.borrow_mut().arm_state(m);
+    }
+    fn trial_event(&mut self, m: &TrialEvent) {
+        self.0.borrow_mut().trial_event(m);
     }
     fn count_estimate(&mut self, _m: &CountEstimate) {}
     fn scene_state(&mut self, _m: &SceneState) {}
 }
 
+/// Late decisions a round takes before it is aborted: the first is
+/// retried (the hand grasps again where it is, so that a new decision is
+/// asked for), the second aborts.
+pub const LATE_DECISIONS_PER_ROUND: u32 = 2;
+
 /// One round's policy inside the trial.
-pub struct RoundBrain<'m> {
+pub struct RoundBrain<'c> {
     name: PolicyName,
     settings: PolicySettings,
     want: u32,
-    seen: Rc<RefCell<Seen>>,
-    model: Option<&'m Model>,
+    counts: Rc<RefCell<dyn Counts + 'c>>,
     /// The present grasp's depth change from the planned one, m, and
     /// which place round the first it is at.
     deeper: f64,
@@ -233,87 +337,51 @@ pub struct RoundBrain<'m> {
     calls: u32,
     /// The last tracked count while lifting.
     pub tracked: Option<u32>,
+    /// Decisions that did not come in time, and whether the last one
+    /// stops the round from lifting.
+    pub late: u32,
+    abort: bool,
     /// Whether the round may carry only on a tracked count of `want`.
     carry_on_goal_only: bool,
 }
 
-impl<'m> RoundBrain<'m> {
+impl<'c> RoundBrain<'c> {
     /// The policy `name` for a round wanting `want` objects (1 to 4 for
-    /// the estimate-driven ones), and the sink it watches the hand through.
+    /// the estimate-driven ones), with its counts from `counts`, and the
+    /// sink it watches the hand through.
     pub fn new(
         name: PolicyName,
         settings: &PolicySettings,
         want: u32,
-        model: Option<&'m Model>,
-        kind: handful_core::msg::ObjectKind,
-    ) -> Result<(RoundBrain<'m>, Watch<'m>), String> {
-        let seen = Rc::new(RefCell::new(Seen {
-            tracker: Tracker::new("pick", kind, 1)
-                .for_methods(&[settings.decide_with, settings.track_with]),
-            decided: None,
-            latest: None,
-            error: None,
-        }));
-        if name.needs_model() && model.is_none() {
-            return Err(format!(
-                "policy {} needs a model (--model DIR)",
-                name.name()
-            ));
-        }
-        Ok((
+        counts: Rc<RefCell<dyn Counts + 'c>>,
+    ) -> (RoundBrain<'c>, Watch<'c>) {
+        (
             RoundBrain {
                 name,
                 settings: settings.clone(),
                 want,
-                seen: seen.clone(),
-                model,
+                counts: counts.clone(),
                 deeper: 0.0,
                 place: 0,
                 releases: 0,
                 calls: 0,
                 tracked: None,
+                late: 0,
+                abort: false,
                 carry_on_goal_only: name == PolicyName::ClosedLoop,
             },
-            Watch {
-                seen,
-                model: if name.needs_model() { model } else { None },
-                decide_with: settings.decide_with,
-            },
-        ))
+            Watch(counts),
+        )
     }
 
     /// Why estimating stopped, if it did.
     pub fn failure(&self) -> Option<String> {
-        self.seen.borrow().error.clone()
-    }
-
-    fn class(method: &str, e: &CountEstimate) -> Option<u32> {
-        e.valid.then(|| {
-            handful_estimator::class_of(handful_estimator::evaluate::point(method, e)) as u32
-        })
+        self.counts.borrow().failure()
     }
 
     /// The count the tracking method gives the latest frame.
     fn track(&mut self) -> Option<u32> {
-        let model = self.model?;
-        let mut work = self.seen.borrow().latest.clone()?;
-        // The after-lift force line reads the frame as an after-lift one.
-        if self.settings.track_with == AFTER_LIFT_FORCE {
-            work.sample.after = Some(work.sample.before);
-        }
-        match estimate(
-            model,
-            std::slice::from_ref(&work),
-            &[self.settings.track_with],
-        ) {
-            Ok(e) => e
-                .first()
-                .and_then(|e| Self::class(self.settings.track_with, e)),
-            Err(e) => {
-                self.seen.borrow_mut().error = Some(e.to_string());
-                None
-            }
-        }
+        self.counts.borrow_mut().tracked()
     }
 }
 
@@ -340,11 +408,25 @@ impl TrialPolicy for RoundBrain<'_> {
             self.deeper = 0.0;
             self.place = 0;
         }
-        let count = self
-            .seen
-            .borrow()
-            .decided
-            .and_then(|e| Self::class(self.settings.decide_with, &e))?;
+        let decided = self.counts.borrow_mut().decision();
+        let count = match decided {
+            Ok(count) => count?,
+            Err(Late) => {
+                // The hand holds; no lift without a decision. Once more
+                // where it is (a new closed phase asks again), then the
+                // round is aborted.
+                self.late += 1;
+                tracing::warn!(late = self.late, "the decision did not come in time");
+                if self.late >= LATE_DECISIONS_PER_ROUND {
+                    self.abort = true;
+                    return None;
+                }
+                return Some(Regrasp {
+                    deeper: self.deeper,
+                    shift: [0.0; 2],
+                });
+            }
+        };
         if count == self.want || attempt >= self.settings.max_regrasps {
             return None;
         }
@@ -363,12 +445,15 @@ impl TrialPolicy for RoundBrain<'_> {
         let from = places[self.place % places.len()];
         self.place += 1;
         let to = places[self.place % places.len()];
-        let deeper = -self.deeper;
         self.deeper = 0.0;
         Some(Regrasp {
-            deeper,
+            deeper: 0.0,
             shift: [to[0] - from[0], to[1] - from[1]],
         })
+    }
+
+    fn may_lift(&mut self, _trial_id: u64) -> bool {
+        !self.abort
     }
 
     fn while_lifting(&mut self, _trial_id: u64, rise: f64) -> Option<(Finger, f64)> {
@@ -389,7 +474,7 @@ impl TrialPolicy for RoundBrain<'_> {
         {
             return None;
         }
-        let hand = self.seen.borrow().latest.as_ref()?.sample.before.0;
+        let hand = self.counts.borrow().latest_hand()?;
         self.releases += 1;
         Some((loosest_finger(&hand), self.settings.release_step))
     }

@@ -8,7 +8,7 @@ use handful_collect::PreGraspStats;
 use handful_core::msg::ObjectKind;
 use handful_estimator::model::Model;
 use handful_pick::policy::choose;
-use handful_pick::{aim, check, run_pick, Aim, PickRequest, PolicyName, Protocol};
+use handful_pick::{aim, check, check_model, run_pick, Aim, PickRequest, PolicyName, Protocol};
 
 /// A first pass of three pre-grasps: one that most often held something
 /// (mostly three), one that most often held exactly one, one with a
@@ -245,7 +245,9 @@ fn goals_policies_and_models_that_cannot_work_are_refused_by_name() {
         ),
     ];
     for (req, model, stats, says) in cases {
-        let err = check(&req, stats, model).expect_err("refused");
+        let err = check(&req, stats)
+            .and_then(|_| check_model(&req, model))
+            .expect_err("refused");
         assert!(err.to_string().contains(says), "{err} (wanted {says:?})");
     }
     let err = "grab".parse::<PolicyName>().expect_err("unknown");

@@ -282,7 +282,7 @@ pub fn read_trials(
                     }
                     true
                 }
-                Topic::EstimateCount | Topic::SimScene => true,
+                Topic::EstimateCount | Topic::SimScene | Topic::PickRound => true,
             }
         })?;
         stats.files += 1;

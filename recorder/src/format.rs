@@ -6,7 +6,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use handful_core::msg::{LabelSource, ObjectKind, PreGrasp, TrialEvent};
+use handful_core::msg::{LabelSource, ObjectKind, PickRound, PreGrasp, TrialEvent};
 use handful_core::topic::RobotName;
 
 /// Bumped on any change a reader must know about; readers accept every
@@ -24,8 +24,45 @@ pub const SESSION_METADATA: &str = "handful.session";
 pub const TRIAL_METADATA: &str = "handful.trial";
 /// One per run of messages the recorder knows it did not get.
 pub const GAP_METADATA: &str = "handful.gap";
-/// One per round of a pick protocol (`handful pick --record`).
+/// One per round of a pick protocol ([`pick_metadata`]).
 pub const PICK_METADATA: &str = "handful.pick";
+
+/// The `handful.pick` record of a pick round, with the pile its trial
+/// grasped in where known: every field of the message by name (numbers
+/// and `true`/`false` as text), the protocol and the trial's stop by name.
+pub fn pick_metadata(
+    r: &PickRound,
+    robot: &RobotName,
+    pile: Option<&str>,
+) -> BTreeMap<String, String> {
+    let mut m = BTreeMap::new();
+    let mut put = |k: &str, v: String| {
+        m.insert(k.to_string(), v);
+    };
+    put("robot", robot.to_string());
+    put("protocol", r.protocol.name().to_string());
+    put("goal", r.goal.to_string());
+    put("per_round", r.per_round.to_string());
+    put("policy", r.policy.to_string());
+    put("trial", r.trial.to_string());
+    put("round", r.round.to_string());
+    put("trial_id", r.trial_id.to_string());
+    put("pile", pile.unwrap_or("").to_string());
+    put("want", r.want.to_string());
+    put("held", r.held.to_string());
+    put("carried", r.carried.to_string());
+    put("transferred", r.transferred.to_string());
+    put("lost", r.lost.to_string());
+    put("regrasps", r.regrasps.to_string());
+    put("releases", r.releases.to_string());
+    put("late_decisions", r.late_decisions.to_string());
+    put("aborted", r.aborted.to_string());
+    put("trial_count", r.trial_count.to_string());
+    put("trial_done", r.trial_done.to_string());
+    put("trial_success", r.trial_success.to_string());
+    put("trial_stopped", r.trial_stopped.name().to_string());
+    m
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {

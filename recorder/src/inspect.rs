@@ -30,6 +30,9 @@ pub struct FileReport {
     pub trials: Vec<TrialSummary>,
     /// Runs of messages the recorder marked as lost on the way.
     pub gaps: Vec<crate::format::Gap>,
+    /// The `handful.pick` records (one per round of a pick protocol), in
+    /// file order.
+    pub picks: Vec<std::collections::BTreeMap<String, String>>,
     /// Trials labelled 0, 1, 2, 3 and >= 4.
     pub label_histogram: [u64; 5],
     pub unlabelled: u64,
@@ -76,6 +79,7 @@ pub fn inspect_file(path: &Path) -> Result<FileReport, ReadError> {
         },
         trials,
         gaps: scan.gaps,
+        picks: scan.picks,
         label_histogram: hist,
         unlabelled,
         complete: scan.complete,
@@ -136,6 +140,22 @@ impl fmt::Display for FileReport {
                 f,
                 "    ... {} more (--json lists all)",
                 self.trials.len() - 20
+            )?;
+        }
+        if !self.picks.is_empty() {
+            let is = |k: &str| {
+                self.picks
+                    .iter()
+                    .filter(|m| m.get(k).is_some_and(|v| v == "true"))
+                    .count()
+            };
+            writeln!(
+                f,
+                "  pick rounds: {} ({} aborted); trials ended {}, goal met in {}",
+                self.picks.len(),
+                is("aborted"),
+                is("trial_done"),
+                is("trial_success")
             )?;
         }
         for g in &self.gaps {

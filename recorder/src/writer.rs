@@ -271,15 +271,22 @@ impl<W: Write + Seek> TrialLogWriter<W> {
             AnyMessage::Event(m) => self.write(robot, m),
             AnyMessage::Estimate(m) => self.write(robot, m),
             AnyMessage::Scene(m) => self.write(robot, m.as_ref()),
+            AnyMessage::Pick(m) => self.write(robot, m),
         }
     }
 
     /// Writes a message as a recording does: an event through
-    /// [`Self::write_event`] (its trial's record kept up to date), any
-    /// other as it is.
+    /// [`Self::write_event`] (its trial's record kept up to date), a pick
+    /// round with its `handful.pick` record, any other as it is.
     pub fn record(&mut self, robot: &RobotName, m: &AnyMessage) -> Result<(), WriteError> {
         match m {
             AnyMessage::Event(e) => self.write_event(robot, e),
+            AnyMessage::Pick(r) => {
+                self.write(robot, r)?;
+                let pile = self.piles.get(&(robot.clone(), r.trial_id)).cloned();
+                let meta = crate::format::pick_metadata(r, robot, pile.as_deref());
+                self.write_metadata(crate::format::PICK_METADATA, meta)
+            }
             other => self.write_any(robot, other),
         }
     }

@@ -35,6 +35,40 @@ pub(super) enum BenchCommand {
     /// Training time per epoch in candle beside PyTorch on the same data,
     /// and a model's per-frame inference latency.
     Estimator(BenchEstimatorArgs),
+    /// Every pick protocol and goal (OPO n = 1 to 4 per object kind; APT
+    /// N = 10 with K = 2 and 3, PTA, on balls), every policy beside the
+    /// `lift` baseline on the same fresh piles: a report with plots.
+    Pick(BenchPickArgs),
+}
+
+#[derive(Args)]
+pub(super) struct BenchPickArgs {
+    /// Object kinds, comma-separated.
+    #[arg(long, value_delimiter = ',', value_parser = super::object_kind, default_value = "ball,cube")]
+    objects: Vec<ObjectKind>,
+    /// Protocols, comma-separated (opo, apt, pta).
+    #[arg(long, value_delimiter = ',', value_parser = protocol, default_value = "opo,apt,pta")]
+    protocols: Vec<handful_pick::Protocol>,
+    /// Trials per case, each on a fresh pile.
+    #[arg(long, default_value_t = 200)]
+    trials: u64,
+    /// Each case runs on the piles of this seed plus its own offset (keep
+    /// it apart from the seeds the models and first passes came from).
+    #[arg(long, default_value_t = 1000)]
+    seed: u64,
+    /// The directory holding a model per object kind (ball/, cube/), each
+    /// with its first-pass.json.
+    #[arg(long, default_value = "models")]
+    models: PathBuf,
+    /// Where the report, its JSON and the plots go.
+    #[arg(long, default_value = "reports/pick")]
+    out: PathBuf,
+    /// Worker threads (default: every core).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -331,5 +365,37 @@ pub(super) fn cmd_bench(command: BenchCommand) -> anyhow::Result<()> {
             };
             print(&handful_bench::estimator::bench_estimator(&req)?, a.json)
         }
+        BenchCommand::Pick(a) => {
+            let req = handful_bench::pick::PickBenchRequest {
+                objects: a.objects,
+                protocols: a.protocols,
+                trials: a.trials,
+                seed: a.seed,
+                models: a.models,
+                out: a.out,
+                jobs: a
+                    .jobs
+                    .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+            };
+            let bar = indicatif::ProgressBar::new(0);
+            if a.json {
+                bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+            }
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} {elapsed}")
+                    .expect("a valid template"),
+            );
+            let report = handful_bench::pick::bench_pick(&req, &|case, done, total| {
+                bar.set_message(case.to_string());
+                bar.set_length(total);
+                bar.set_position(done);
+            })?;
+            bar.finish_and_clear();
+            print(&report, a.json)
+        }
     }
+}
+
+fn protocol(s: &str) -> Result<handful_pick::Protocol, String> {
+    s.parse()
 }

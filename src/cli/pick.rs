@@ -10,9 +10,13 @@ use handful_collect::{pre_grasp_stats, PreGraspStats};
 use handful_core::msg::ObjectKind;
 use handful_estimator::evaluate::METHODS;
 use handful_estimator::model::Model;
+use handful_pick::live::{run_live, LiveSpec};
 use handful_pick::{run_pick, Aim, PickRequest, PolicyName, PolicySettings, Protocol};
 
-use super::{object_kind, print, sim_config};
+use super::{join, object_kind, print, sim_config, stop_flag, Rate};
+
+/// How long a live run asks the bus for the trials it already knows.
+const LIVE_ASK: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// The file of first-pass statistics a model directory may carry.
 pub(super) const FIRST_PASS_FILE: &str = "first-pass.json";
@@ -82,6 +86,25 @@ pub(super) struct PickArgs {
     /// Worker threads (default: every core).
     #[arg(long)]
     jobs: Option<usize>,
+    /// Run live on the bus instead, one policy: this process is the sim
+    /// bridge of the protocol's rounds (each round's pick/round published
+    /// with them), and the estimator process (`handful estimator`, with
+    /// the --decide-with and --track-with methods and --every 1) decides
+    /// (docs/pick.md). No model is loaded here: --model only locates the
+    /// first pass.
+    #[arg(long, conflicts_with_all = ["record", "jobs", "save_stats"])]
+    live: bool,
+    #[command(flatten)]
+    bus: handful_bus::BusArgs,
+    /// Live: realtime paces simulated time to wall time; max runs as fast
+    /// as the subscribers and the estimator keep up.
+    #[arg(long, value_enum, default_value_t = Rate::Realtime, requires = "live")]
+    rate: Rate,
+    /// Live: how long the closed hand waits for its decision (and the
+    /// rising hand for an estimate), s. A decision late twice in a round
+    /// aborts it: the hand opens and rises out empty.
+    #[arg(long, default_value_t = handful_pick::live::DEFAULT_DECISION_TIMEOUT, requires = "live")]
+    decision_timeout: f64,
     /// Print the report as one JSON object.
     #[arg(long)]
     json: bool,
@@ -125,10 +148,10 @@ pub(super) fn load_stats(path: &Path) -> anyhow::Result<Vec<PreGraspStats>> {
 
 pub(super) fn cmd_pick(a: PickArgs) -> anyhow::Result<()> {
     let model = match &a.model {
-        Some(dir) => Some(
+        Some(dir) if !a.live => Some(
             Model::load(dir, a.objects).with_context(|| format!("--model {}", dir.display()))?,
         ),
-        None => None,
+        _ => None,
     };
     let from = match (&a.from, &a.model) {
         (Some(p), _) => p.clone(),
@@ -176,10 +199,39 @@ pub(super) fn cmd_pick(a: PickArgs) -> anyhow::Result<()> {
     if a.json {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let report = run_pick(&req, &stats, model.as_ref(), &|done, total| {
+    let progress = |done, total| {
         bar.set_length(total);
         bar.set_position(done);
-    })?;
+    };
+    let report = if a.live {
+        anyhow::ensure!(
+            a.decision_timeout > 0.0 && a.decision_timeout.is_finite(),
+            "--decision-timeout {}: give a time in seconds above 0",
+            a.decision_timeout
+        );
+        let stop = stop_flag()?;
+        let bus = join(&a.bus, "pick")?;
+        // Trial ids go on after the last one this robot's bus knows of (a
+        // recorder's or a bridge's), so that runs into one recording never
+        // share one.
+        let known = handful_bus::trials::ask(&bus.session, &a.bus.robot, LIVE_ASK)?;
+        let spec = LiveSpec {
+            robot: a.bus.robot.clone(),
+            rate: a.rate,
+            timeout: std::time::Duration::from_secs_f64(a.decision_timeout),
+            first_trial: known.keys().next_back().map_or(0, |last| last + 1),
+        };
+        run_live(
+            &req,
+            &stats,
+            &spec,
+            &stop,
+            &mut || tracing::info!(robot = %spec.robot, "pick live publishing"),
+            &progress,
+        )?
+    } else {
+        run_pick(&req, &stats, model.as_ref(), &progress)?
+    };
     bar.finish_and_clear();
     print(&report, a.json)
 }

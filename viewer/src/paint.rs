@@ -16,8 +16,8 @@ use serde::{Deserialize, Serialize};
 use handful_core::arm::ArmModel;
 use handful_core::hand::{joint, Finger, HandModel, LinkBody, Pad};
 use handful_core::msg::{
-    ArmState, CountEstimate, HandState, Method, SceneState, TrialEvent, TrialPhase, CELLS_PER_PAD,
-    COUNT_CLASSES,
+    ArmState, CountEstimate, HandState, Method, PickProtocol, PickRound, SceneState, TrialEvent,
+    TrialPhase, CELLS_PER_PAD, COUNT_CLASSES,
 };
 
 use crate::colour;
@@ -475,48 +475,54 @@ impl Painter {
         Ok(())
     }
 
-    /// A round of a pick protocol (its `handful.pick` record), noted on
-    /// the log at its trial's end (`end_ns`).
-    pub fn pick_round(
-        &mut self,
-        end_ns: u64,
-        m: &BTreeMap<String, String>,
-    ) -> Result<(), PaintError> {
-        let get = |k: &str| m.get(k).map(String::as_str).unwrap_or("?");
-        let Ok(trial_id) = get("trial_id").parse::<u64>() else {
-            return Ok(());
-        };
+    /// A round of a pick protocol, noted on the log at its trial's end.
+    pub fn pick_round(&mut self, r: &PickRound) -> Result<(), PaintError> {
         self.counts.pick_rounds += 1;
-        self.at_trial(end_ns, trial_id);
-        let whither = match (get("protocol"), get("carried")) {
-            ("opo", _) => String::new(),
-            (_, "true") => format!(
+        self.at_trial(r.stamp_ns, r.trial_id);
+        let whither = match (r.protocol, r.carried) {
+            (PickProtocol::Opo, _) => String::new(),
+            (_, true) => format!(
                 ", carried: {} in the second bin, {} lost",
-                get("transferred"),
-                get("lost")
+                r.transferred, r.lost
             ),
             _ => ", let go over the first bin".into(),
         };
-        let outcome = match get("trial_success") {
-            "true" => "met",
-            _ => "missed",
+        let how = if r.aborted {
+            format!(
+                "aborted ({} decisions late), nothing lifted",
+                r.late_decisions
+            )
+        } else {
+            format!("held {}{whither}", r.held)
+        };
+        let trial = if r.trial_done {
+            let outcome = if r.trial_success { "met" } else { "missed" };
+            let why = match r.trial_stopped.name() {
+                "" => String::new(),
+                w => format!(", stopped: {w}"),
+            };
+            format!("the trial ended at {} ({outcome}{why})", r.trial_count)
+        } else {
+            format!("{} so far", r.trial_count)
         };
         let text = format!(
-            "{} goal {} ({}): trial {} round {}: wanted {}, held {}{whither}; re-grasps {}, releases {}; the trial ended at {} ({outcome})",
-            get("protocol").to_uppercase(),
-            get("goal"),
-            get("policy"),
-            get("trial"),
-            get("round"),
-            get("want"),
-            get("held"),
-            get("regrasps"),
-            get("releases"),
-            get("trial_count"),
+            "{} goal {} ({}): trial {} round {}: wanted {}, {how}; re-grasps {}, releases {}; {trial}",
+            r.protocol.name().to_uppercase(),
+            r.goal,
+            r.policy,
+            r.trial,
+            r.round,
+            r.want,
+            r.regrasps,
+            r.releases,
         );
         self.log(
             format!("{}/pick", path::LOG),
-            &rerun::TextLog::new(text).with_level(rerun::TextLogLevel::INFO),
+            &rerun::TextLog::new(text).with_level(if r.aborted {
+                rerun::TextLogLevel::WARN
+            } else {
+                rerun::TextLogLevel::INFO
+            }),
         )?;
         Ok(())
     }

@@ -122,6 +122,7 @@ fn paint(p: &mut Painter, robot: &RobotName, r: &Record) -> Result<bool, PaintEr
         AnyMessage::Event(m) => p.trial_event(m)?,
         AnyMessage::Estimate(m) => p.estimate(m)?,
         AnyMessage::Scene(m) => p.scene(m)?,
+        AnyMessage::Pick(m) => p.pick_round(m)?,
     }
     Ok(true)
 }
@@ -175,17 +176,6 @@ pub fn view_files(inputs: &[PathBuf], req: &ViewRequest) -> Result<ViewReport, V
         })?;
         if let Some(e) = failed {
             return Err(e.into());
-        }
-        // Rounds of a pick protocol, each at its trial's end.
-        for m in &scan.picks {
-            let end = m
-                .get("trial_id")
-                .and_then(|id| id.parse::<u64>().ok())
-                .and_then(|id| scan.trials.get(&(req.robot.to_string(), id)))
-                .map(|t| t.end_ns);
-            if let Some(end) = end {
-                painter.pick_round(end, m)?;
-            }
         }
         if !scan.complete || !scan.problems.is_empty() {
             let mut w = format!(

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use handful_core::msg::{
-    ArmState, CountEstimate, HandState, Message, ObjectKind, SceneState, TrialEvent,
+    ArmState, CountEstimate, HandState, Message, ObjectKind, PickRound, SceneState, TrialEvent,
 };
 use handful_core::sink::MessageSink;
 
@@ -76,8 +76,9 @@ pub fn rates(config: &mut SimConfig, hand_hz: f64, arm_hz: f64) -> Result<(), Si
 }
 
 /// Paces messages to wall time by their stamps (realtime), and stops
-/// passing them on once `stop` is set.
-struct Paced<'a> {
+/// passing them on once `stop` is set (trial events and pick rounds still
+/// pass: a stopped run tells how far it got).
+pub struct Paced<'a> {
     inner: &'a mut dyn MessageSink,
     rate: Rate,
     start: Instant,
@@ -90,7 +91,24 @@ struct Paced<'a> {
     seqs: [u64; 3],
 }
 
-impl Paced<'_> {
+impl<'a> Paced<'a> {
+    pub fn new(inner: &'a mut dyn MessageSink, rate: Rate, stop: &'a AtomicBool) -> Self {
+        Paced {
+            inner,
+            rate,
+            start: Instant::now(),
+            first_ns: None,
+            stop,
+            sent: 0,
+            seqs: [0; 3],
+        }
+    }
+
+    /// Messages passed on so far.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+
     fn next_seq(&mut self, topic: usize) -> u64 {
         let s = self.seqs[topic];
         self.seqs[topic] += 1;
@@ -159,6 +177,11 @@ impl MessageSink for Paced<'_> {
             self.inner.scene_state(&m)
         }
     }
+    fn pick_round(&mut self, m: &PickRound) {
+        self.wait(m.stamp_ns());
+        self.sent += 1;
+        self.inner.pick_round(m)
+    }
 }
 
 /// Runs trials into `sink` until `trials` are done or `stop` is set
@@ -196,15 +219,7 @@ pub fn run_live_with(
         .map_or(0, |d| d.as_nanos() as u64);
     let started = Instant::now();
     let mut report = LiveReport::default();
-    let mut paced = Paced {
-        inner: sink,
-        rate: req.rate,
-        start: Instant::now(),
-        first_ns: None,
-        stop,
-        sent: 0,
-        seqs: [0; 3],
-    };
+    let mut paced = Paced::new(sink, req.rate, stop);
     let mut i = req.first_trial;
     while req.trials.is_none_or(|n| i < n) && !stop.load(Ordering::Relaxed) {
         let shape = shapes[i as usize % shapes.len()];

@@ -92,6 +92,9 @@ pub struct TrialOutcome {
     pub regrasps: u32,
     /// Finger openings a policy asked for while lifting.
     pub releases: u32,
+    /// The policy would not lift (no decision came): the hand opened and
+    /// rose out empty, the trial has no label.
+    pub aborted: bool,
     /// Objects touching the hand in the before-lift frame.
     pub in_contact_before_lift: u32,
     /// Where they press in that frame: each object on each link face.
@@ -502,6 +505,11 @@ impl Simulator {
             (before, in_contact, contacts) = run.grasp(&now, &mut z, at_z)?;
         }
         let plan = &now;
+        if !policy.may_lift(trial_id) {
+            return run.abort(
+                pile, plan, z, start_z, &joints, spec, before, in_contact, contacts, regrasps, wall,
+            );
+        }
         let lift_z = lift_z + (at_z - bottom_z);
         let joints_before_lift = run.hand.joints;
 
@@ -590,6 +598,7 @@ impl Simulator {
             label,
             regrasps,
             releases,
+            aborted: false,
             in_contact_before_lift: in_contact,
             contacts_before_lift: contacts,
             held_after_lift,
@@ -622,6 +631,12 @@ pub trait TrialPolicy {
     /// again (Some), or lift (None).
     fn at_closed(&mut self, _trial_id: u64, _attempt: u32) -> Option<Regrasp> {
         None
+    }
+    /// Once no re-grasp is asked for: whether to lift (true) or to abort
+    /// the round, the hand opening and rising out of the pile without a
+    /// lift (a policy whose decision did not come must not lift blind).
+    fn may_lift(&mut self, _trial_id: u64) -> bool {
+        true
     }
     /// At each step of the lift and of the first half of the hold, the
     /// hand `rise` m above its grasp, once any earlier opening is done: a
@@ -917,6 +932,12 @@ impl Run<'_> {
             self.step_to(pose)?;
         }
         self.hand.hold();
+        Ok(self.whereabouts(to))
+    }
+
+    /// Where the objects are: in the second bin `to` (if any), in the
+    /// first, or outside both.
+    fn whereabouts(&self, to: Option<&BinSpec>) -> Delivery {
         let mut delivery = Delivery {
             carried: to.is_some(),
             ..Delivery::default()
@@ -926,11 +947,85 @@ impl Run<'_> {
             let p = self.world.object_pose(i).translation.vector;
             if to.is_some_and(|b| b.holds(p.into(), size)) {
                 delivery.transferred.push(i as u32);
-            } else if !cfg.bin.holds(p.into(), size) {
+            } else if !self.sim.config.bin.holds(p.into(), size) {
                 delivery.lost.push(i as u32);
             }
         }
-        Ok(delivery)
+        delivery
+    }
+
+    /// A round its policy will not lift: the hand opens to its pre-shape
+    /// where it closed and rises out of the pile empty; the trial ends
+    /// without a label (nothing was lifted to count).
+    #[allow(clippy::too_many_arguments)]
+    fn abort(
+        mut self,
+        pile: &PileSnapshot,
+        plan: &GraspPlan,
+        mut z: f64,
+        start_z: f64,
+        joints: &[f64; HAND_JOINTS],
+        spec: &RoundSpec,
+        before: Frame,
+        in_contact: u32,
+        contacts: Vec<LinkContact>,
+        regrasps: u32,
+        wall: Instant,
+    ) -> Result<RoundOutcome, SimError> {
+        let sim = self.sim;
+        let dt = sim.config.physics.dt;
+        let joints_before_lift = self.hand.joints;
+        self.hand.open_to(joints);
+        self.phase = 0;
+        while z < start_z || !self.hand.opened() {
+            z = (z + sim.config.protocol.lift_speed * dt).min(start_z);
+            self.step_to(sim.hand_pose(plan.x, plan.y, z, plan.yaw))?;
+        }
+        self.hand.hold();
+        // What the rising hand may have dragged out comes to rest.
+        let top = self.hand.pose;
+        for _ in 0..(LET_GO_TIME / dt).ceil() as u64 {
+            self.step_to(top)?;
+        }
+        let after = self.publish();
+        self.event(TrialPhase::End, None);
+        self.scene();
+        let delivery = (spec.transfer_to.is_some() || spec.keep_pile).then(|| Delivery {
+            carried: false,
+            ..self.whereabouts(None)
+        });
+        let left = match (&delivery, spec.keep_pile) {
+            (Some(d), true) => Some(self.pile_left(pile, d)),
+            _ => None,
+        };
+        let trial = TrialOutcome {
+            trial_id: self.trial_id,
+            label: 0,
+            regrasps,
+            releases: 0,
+            aborted: true,
+            in_contact_before_lift: in_contact,
+            contacts_before_lift: contacts,
+            held_after_lift: Vec::new(),
+            before_lift: before,
+            after_lift: after,
+            joints_before_lift,
+            joints_after_lift: self.hand.joints,
+            support_after_lift: 0.0,
+            held_weight: 0.0,
+            sim_seconds: self.step as f64 * dt,
+            wall_seconds: wall.elapsed().as_secs_f64(),
+            physics_seconds: self.physics_seconds,
+            phases: self.phases,
+            steps: self.step,
+            live_objects: 0,
+            pile_count: pile.objects.len() as u32,
+        };
+        Ok(RoundOutcome {
+            trial,
+            delivery,
+            left,
+        })
     }
 
     /// The first bin's objects (neither carried off nor lost), settled

@@ -66,6 +66,26 @@ fn count_estimate() -> CountEstimate {
     }
 }
 
+fn pick_round() -> PickRound {
+    PickRound {
+        stamp_ns: 1_700_000_009_000_000_000,
+        trial_id: 12,
+        protocol: PickProtocol::Apt,
+        goal: 10,
+        per_round: 2,
+        policy: FixedStr::new("closed-loop").unwrap(),
+        trial: 3,
+        round: 2,
+        want: 2,
+        held: 3,
+        carried: false,
+        regrasps: 1,
+        releases: 2,
+        trial_count: 6,
+        ..PickRound::default()
+    }
+}
+
 fn scene_state() -> SceneState {
     let objects: Vec<SceneObject> = (0..3)
         .map(|i| SceneObject {
@@ -234,7 +254,7 @@ fn every_topic_has_exactly_one_message_type() {
     let mut names: Vec<_> = messages().iter().map(|m| m.schema_name).collect();
     names.sort();
     names.dedup();
-    assert_eq!(names.len(), 5);
+    assert_eq!(names.len(), MESSAGE_TYPES);
 }
 
 #[test]
@@ -245,6 +265,7 @@ fn any_message_knows_its_topic_and_stamp_and_round_trips_as_json() {
         trial_event().into(),
         count_estimate().into(),
         scene_state().into(),
+        pick_round().into(),
     ];
     assert_eq!(all.len(), MESSAGE_TYPES);
     let topics: Vec<Topic> = all.iter().map(AnyMessage::topic).collect();
@@ -319,6 +340,7 @@ fn schema_keys_are_the_serialised_keys() {
     keys::<TrialEvent>();
     keys::<CountEstimate>();
     keys::<SceneState>();
+    keys::<PickRound>();
 }
 
 /// The zero-copy layouts are a contract between processes built at
@@ -381,6 +403,15 @@ fn zero_copy_layouts_are_pinned() {
     );
     assert_eq!(offset_of!(SceneState, objects), 72);
 
+    assert_eq!((size_of::<PickRound>(), align_of::<PickRound>()), (112, 8));
+    assert_eq!(offset_of!(PickRound, protocol), 16);
+    assert_eq!(offset_of!(PickRound, policy), 28);
+    assert_eq!(offset_of!(PickRound, trial), 48);
+    assert_eq!(offset_of!(PickRound, carried), 68);
+    assert_eq!(offset_of!(PickRound, aborted), 92);
+    assert_eq!(offset_of!(PickRound, trial_count), 96);
+    assert_eq!(offset_of!(PickRound, trial_stopped), 104);
+
     // MessageInfo reports the same figures the transport will use.
     let hand = MessageInfo::for_topic(Topic::HandState);
     assert_eq!((hand.size, hand.align), (864, 8));
@@ -419,13 +450,23 @@ fn enum_discriminants_are_pinned() {
         .unwrap_err()
         .contains("sphere"));
     assert_eq!(LabelSource::Operator as u32, 1);
+    assert_eq!(PickProtocol::Pta as u32, 2);
+    assert_eq!(PickStop::NoDecision as u32, 3);
+    for p in PickProtocol::ALL {
+        assert_eq!(p.name().parse::<PickProtocol>(), Ok(p));
+        assert_eq!(
+            serde_json::to_value(p).unwrap(),
+            serde_json::json!(p.name())
+        );
+    }
+    assert!("opp".parse::<PickProtocol>().unwrap_err().contains("apt"));
 }
 
 #[test]
 fn schemas_are_written_one_file_per_message() {
     let dir = std::env::temp_dir().join(format!("handful-schemas-{}", std::process::id()));
     let files = write_json_schemas(&dir).unwrap();
-    assert_eq!(files.len(), 5);
+    assert_eq!(files.len(), MESSAGE_TYPES);
     let hand: Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join("handful.HandState.schema.json")).unwrap(),
     )
