@@ -13,20 +13,7 @@ use common::*;
 const READ: &str = include_str!("py/barrett_pucks_read.py");
 
 fn record_run(host: &str, robot: &str, file: &std::path::Path, pucks: bool) {
-    let rec = start_ready(
-        handful_on(
-            host,
-            &[
-                "record",
-                "--robot",
-                robot,
-                "--out",
-                file.to_str().unwrap(),
-                "--json",
-            ],
-        ),
-        Some("recording"),
-    );
+    let rec = recorder_on(host, robot, file);
     let mut args = vec![
         "bridge", "sim", "--robot", robot, "--trials", "1", "--rate", "max", "--count", "30",
         "--seed", "11",

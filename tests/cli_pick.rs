@@ -259,13 +259,7 @@ fn bench_pick_writes_a_report_with_plots_and_refuses_what_it_lacks() {
     let labels: Vec<&str> = cases.iter().map(|c| c["label"].as_str().unwrap()).collect();
     assert_eq!(
         labels,
-        [
-            "OPO 1 ball",
-            "OPO 2 ball",
-            "OPO 3 ball",
-            "OPO 4 ball",
-            "PTA 20/3 ball"
-        ]
+        ["OPO 1 ball", "OPO 2 ball", "OPO 3 ball", "OPO 4 ball"]
     );
     for c in cases {
         let policies = c["report"]["policies"].as_object().unwrap();

@@ -5,20 +5,13 @@
 //! model for the wrong objects refused.
 
 mod common;
-use common::{
-    finish, handful, handful_on, ok_json, python, refused, signal, start_ready, tmp, Guard,
-};
+use common::{finish, handful, ok_json, python, refused, signal, start_on as start, strings, tmp};
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 
 fn model(name: &str) -> String {
     format!("{}/models/{name}", env!("CARGO_MANIFEST_DIR"))
-}
-
-/// `handful args` on `host`, once its log says `ready`.
-fn start(host: &str, args: &[&str], ready: &str) -> Guard {
-    start_ready(handful_on(host, args), Some(ready))
 }
 
 /// `handful reestimate` of `file` with the ball model into `out`; its
@@ -241,22 +234,21 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
     let host = format!("lr{}", std::process::id());
     let robot = format!("lr{}", std::process::id());
     let file = dir.join("run.mcap");
-    let est_args = |extra: &[&str]| -> Vec<String> {
-        let mut v: Vec<String> = [
-            "estimator",
-            "--robot",
-            &robot,
-            "--model",
-            &model("ball"),
-            "--methods",
-            "ensemble",
-            "--json",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        v.extend(extra.iter().map(|s| s.to_string()));
-        v
+    let ball = model("ball");
+    let est_args = |extra: &[&str]| {
+        strings(
+            &[
+                "estimator",
+                "--robot",
+                &robot,
+                "--model",
+                &ball,
+                "--methods",
+                "ensemble",
+                "--json",
+            ],
+            extra,
+        )
     };
     let rec = start(
         &host,

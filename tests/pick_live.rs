@@ -5,32 +5,13 @@
 //! and aborts the round, recorded as such; the refusals.
 
 mod common;
-use common::{finish, handful, handful_on, python, refused, start_ready, tmp, Guard};
+use common::{finish, handful, handful_on, python, recorder_on, refused, start_on, strings, tmp};
 
 fn model(name: &str) -> String {
     format!("{}/models/{name}", env!("CARGO_MANIFEST_DIR"))
 }
 
 const ROUNDS: &str = include_str!("py/pick_live_rounds.py");
-
-fn start(host: &str, args: &[&str], ready: &str) -> Guard {
-    start_ready(handful_on(host, args), Some(ready))
-}
-
-fn recorder(host: &str, robot: &str, file: &std::path::Path) -> Guard {
-    start(
-        host,
-        &[
-            "record",
-            "--robot",
-            robot,
-            "--out",
-            file.to_str().unwrap(),
-            "--json",
-        ],
-        "recording",
-    )
-}
 
 /// `handful pick` (live on `host`'s bus when `live` names the robot).
 fn pick(host: &str, live: Option<&str>, args: &[&str]) -> serde_json::Value {
@@ -79,9 +60,9 @@ fn live_the_estimator_process_decides_as_the_model_does_in_one_process_and_every
     let host = format!("pl{}", std::process::id());
     let robot = format!("pl{}", std::process::id());
     let file = dir.join("live.mcap");
-    let rec = recorder(&host, &robot, &file);
+    let rec = recorder_on(&host, &robot, &file);
     let ball = model("ball");
-    let est = start(
+    let est = start_on(
         &host,
         &[
             "estimator",
@@ -155,7 +136,7 @@ fn a_decision_that_never_comes_holds_the_hand_and_aborts_the_round_recorded_as_s
     let host = format!("pk{}", std::process::id());
     let robot = format!("pk{}", std::process::id());
     let file = dir.join("late.mcap");
-    let rec = recorder(&host, &robot, &file);
+    let rec = recorder_on(&host, &robot, &file);
     let late = [
         "--protocol",
         "opo",
@@ -222,24 +203,22 @@ fn a_decision_that_never_comes_holds_the_hand_and_aborts_the_round_recorded_as_s
 #[test]
 fn live_refuses_what_it_cannot_run() {
     let ball = model("ball");
-    let base = |extra: &[&str]| -> Vec<String> {
-        let mut v: Vec<String> = [
-            "pick",
-            "--live",
-            "--protocol",
-            "opo",
-            "--goal",
-            "1",
-            "--model",
-            &ball,
-            "--trials",
-            "1",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        v.extend(extra.iter().map(|s| s.to_string()));
-        v
+    let base = |extra: &[&str]| {
+        strings(
+            &[
+                "pick",
+                "--live",
+                "--protocol",
+                "opo",
+                "--goal",
+                "1",
+                "--model",
+                &ball,
+                "--trials",
+                "1",
+            ],
+            extra,
+        )
     };
     for (extra, says) in [
         (vec![], "one policy"),

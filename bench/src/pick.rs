@@ -279,51 +279,69 @@ fn label_cases(root: &Area<'_>, chart: &Chart<'_, '_>, cases: &[CaseResult]) -> 
     Ok(())
 }
 
-/// Success rate per case and policy, with its 95 % interval as a whisker.
-fn success_plot(path: &Path, cases: &[CaseResult]) -> Result<(), String> {
+/// A bar's height and, if it has one, its interval.
+type Bar = (f64, Option<[f64; 2]>);
+
+/// One group of bars per case, one bar per policy, an interval as a
+/// whisker, a reference line if given.
+fn grouped_bars(
+    path: &Path,
+    caption: &str,
+    y_desc: &str,
+    top: f64,
+    cases: &[CaseResult],
+    value: &dyn Fn(&CaseResult, &str) -> Option<Bar>,
+    line: Option<(f64, &str)>,
+) -> Result<(), String> {
     ensure_font()?;
     let names = policy_names();
     let root = BitMapBackend::new(path, (1400, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(e2s)?;
     let n = cases.len().max(1) as f64;
     let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "success rate per protocol and goal, 95 % interval",
-            ("sans-serif", 24),
-        )
+        .caption(caption, ("sans-serif", 24))
         .margin(16)
         .x_label_area_size(60)
         .y_label_area_size(60)
-        .build_cartesian_2d(0.0..n, 0.0..100.0)
+        .build_cartesian_2d(0.0..n, 0.0..top)
         .map_err(e2s)?;
     chart
         .configure_mesh()
         .disable_x_mesh()
         .x_labels(0)
-        .y_desc("trials meeting the goal, %")
+        .y_desc(y_desc)
         .draw()
         .map_err(e2s)?;
     label_cases(&root, &chart, cases)?;
+    if let Some((y, name)) = line {
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(0.0, y), (n, y)],
+                BLACK.stroke_width(1),
+            )))
+            .map_err(e2s)?
+            .label(name)
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 10, y)], BLACK));
+    }
     let width = 0.8 / names.len() as f64;
     for (k, name) in names.iter().enumerate() {
         let colour = COLOURS[k % COLOURS.len()];
         let mut bars = Vec::new();
         let mut whiskers = Vec::new();
         for (i, c) in cases.iter().enumerate() {
-            let Some(p) = c.report.policies.get(*name) else {
+            let Some((height, interval)) = value(c, name) else {
                 continue;
             };
             let x0 = i as f64 + 0.1 + k as f64 * width;
             let x1 = x0 + width * 0.9;
-            bars.push(Rectangle::new(
-                [(x0, 0.0), (x1, 100.0 * p.success_rate)],
-                colour.filled(),
-            ));
-            let xm = (x0 + x1) / 2.0;
-            whiskers.push(PathElement::new(
-                vec![(xm, 100.0 * p.ci95[0]), (xm, 100.0 * p.ci95[1])],
-                BLACK.stroke_width(2),
-            ));
+            bars.push(Rectangle::new([(x0, 0.0), (x1, height)], colour.filled()));
+            if let Some([lo, hi]) = interval {
+                let xm = (x0 + x1) / 2.0;
+                whiskers.push(PathElement::new(
+                    vec![(xm, lo), (xm, hi)],
+                    BLACK.stroke_width(2),
+                ));
+            }
         }
         chart
             .draw_series(bars)
@@ -342,12 +360,27 @@ fn success_plot(path: &Path, cases: &[CaseResult]) -> Result<(), String> {
     root.present().map_err(e2s)
 }
 
+/// Success rate per case and policy, with its 95 % interval.
+fn success_plot(path: &Path, cases: &[CaseResult]) -> Result<(), String> {
+    grouped_bars(
+        path,
+        "success rate per protocol and goal, 95 % interval",
+        "trials meeting the goal, %",
+        100.0,
+        cases,
+        &|c, name| {
+            let p = c.report.policies.get(name)?;
+            Some((
+                100.0 * p.success_rate,
+                Some([100.0 * p.ci95[0], 100.0 * p.ci95[1]]),
+            ))
+        },
+        None,
+    )
+}
+
 /// Lifts per trial over the ideal number, per case and policy.
 fn lifts_plot(path: &Path, cases: &[CaseResult]) -> Result<(), String> {
-    ensure_font()?;
-    let names = policy_names();
-    let root = BitMapBackend::new(path, (1400, 600)).into_drawing_area();
-    root.fill(&WHITE).map_err(e2s)?;
     let ratio = |c: &CaseResult, name: &str| {
         c.report
             .policies
@@ -356,65 +389,18 @@ fn lifts_plot(path: &Path, cases: &[CaseResult]) -> Result<(), String> {
     };
     let top = cases
         .iter()
-        .flat_map(|c| names.iter().filter_map(|n| ratio(c, n)))
+        .flat_map(|c| policy_names().into_iter().filter_map(|n| ratio(c, n)))
         .fold(1.5_f64, f64::max)
         * 1.1;
-    let n = cases.len().max(1) as f64;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "lifts per trial / ideal lifts (ceil(N / K))",
-            ("sans-serif", 24),
-        )
-        .margin(16)
-        .x_label_area_size(60)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..n, 0.0..top)
-        .map_err(e2s)?;
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(0)
-        .y_desc("lifts per trial / ideal")
-        .draw()
-        .map_err(e2s)?;
-    label_cases(&root, &chart, cases)?;
-    chart
-        .draw_series(std::iter::once(PathElement::new(
-            vec![(0.0, 1.2), (n, 1.2)],
-            BLACK.stroke_width(1),
-        )))
-        .map_err(e2s)?
-        .label("target 1.2")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 10, y)], BLACK));
-    let width = 0.8 / names.len() as f64;
-    for (k, name) in names.iter().enumerate() {
-        let colour = COLOURS[k % COLOURS.len()];
-        let bars: Vec<_> = cases
-            .iter()
-            .enumerate()
-            .filter_map(|(i, c)| {
-                let r = ratio(c, name)?;
-                let x0 = i as f64 + 0.1 + k as f64 * width;
-                Some(Rectangle::new(
-                    [(x0, 0.0), (x0 + width * 0.9, r)],
-                    colour.filled(),
-                ))
-            })
-            .collect();
-        chart
-            .draw_series(bars)
-            .map_err(e2s)?
-            .label(*name)
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 10, y + 5)], colour.filled()));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()
-        .map_err(e2s)?;
-    root.present().map_err(e2s)
+    grouped_bars(
+        path,
+        "lifts per trial / ideal lifts (ceil(N / K))",
+        "lifts per trial / ideal",
+        top,
+        cases,
+        &|c, name| ratio(c, name).map(|r| (r, None)),
+        Some((1.2, "target 1.2")),
+    )
 }
 
 impl std::fmt::Display for PickBench {

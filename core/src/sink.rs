@@ -15,6 +15,51 @@ pub trait MessageSink {
     fn pick_round(&mut self, _m: &PickRound) {}
 }
 
+/// Every message to the sink borrowed.
+impl<T: MessageSink + ?Sized> MessageSink for &mut T {
+    fn hand_state(&mut self, m: &HandState) {
+        (**self).hand_state(m)
+    }
+    fn arm_state(&mut self, m: &ArmState) {
+        (**self).arm_state(m)
+    }
+    fn trial_event(&mut self, m: &TrialEvent) {
+        (**self).trial_event(m)
+    }
+    fn count_estimate(&mut self, m: &CountEstimate) {
+        (**self).count_estimate(m)
+    }
+    fn scene_state(&mut self, m: &SceneState) {
+        (**self).scene_state(m)
+    }
+    fn pick_round(&mut self, m: &PickRound) {
+        (**self).pick_round(m)
+    }
+}
+
+/// A sink shared with whoever else holds it (a policy that asks it
+/// questions while a trial feeds it): every message to the one inside.
+impl<T: MessageSink + ?Sized> MessageSink for std::rc::Rc<std::cell::RefCell<T>> {
+    fn hand_state(&mut self, m: &HandState) {
+        self.borrow_mut().hand_state(m)
+    }
+    fn arm_state(&mut self, m: &ArmState) {
+        self.borrow_mut().arm_state(m)
+    }
+    fn trial_event(&mut self, m: &TrialEvent) {
+        self.borrow_mut().trial_event(m)
+    }
+    fn count_estimate(&mut self, m: &CountEstimate) {
+        self.borrow_mut().count_estimate(m)
+    }
+    fn scene_state(&mut self, m: &SceneState) {
+        self.borrow_mut().scene_state(m)
+    }
+    fn pick_round(&mut self, m: &PickRound) {
+        self.borrow_mut().pick_round(m)
+    }
+}
+
 /// Keeps nothing.
 pub struct NullSink;
 impl MessageSink for NullSink {}

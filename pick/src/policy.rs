@@ -32,7 +32,7 @@ use handful_bridge::sim::trial::{Regrasp, TrialPolicy};
 use handful_bridge::sim::GraspPlan;
 use handful_collect::{rank_pre_grasps, success_rate, PreGraspStats};
 use handful_core::hand::Finger;
-use handful_core::msg::{ArmState, CountEstimate, HandState, SceneState, TrialEvent};
+use handful_core::msg::{ArmState, CountEstimate, HandState, TrialEvent};
 use handful_core::sink::MessageSink;
 use handful_estimator::live::{estimate, Tracker, Work};
 use handful_estimator::model::Model;
@@ -302,21 +302,7 @@ impl Counts for NoCounts {
 
 /// Feeds the hand's messages to a round's counts (the sink side of a
 /// round; the policy holds the other).
-pub struct Watch<'c>(Rc<RefCell<dyn Counts + 'c>>);
-
-impl MessageSink for Watch<'_> {
-    fn hand_state(&mut self, m: &HandState) {
-        self.0.borrow_mut().hand_state(m);
-    }
-    fn arm_state(&mut self, m: &ArmState) {
-        self.0.borrow_mut().arm_state(m);
-    }
-    fn trial_event(&mut self, m: &TrialEvent) {
-        self.0.borrow_mut().trial_event(m);
-    }
-    fn count_estimate(&mut self, _m: &CountEstimate) {}
-    fn scene_state(&mut self, _m: &SceneState) {}
-}
+pub type Watch<'c> = Rc<RefCell<dyn Counts + 'c>>;
 
 /// Late decisions a round takes before it is aborted: the first is
 /// retried (the hand grasps again where it is, so that a new decision is
@@ -370,7 +356,7 @@ impl<'c> RoundBrain<'c> {
                 abort: false,
                 carry_on_goal_only: name == PolicyName::ClosedLoop,
             },
-            Watch(counts),
+            counts,
         )
     }
 

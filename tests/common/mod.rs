@@ -238,6 +238,26 @@ pub fn start_ready(mut cmd: Command, ready: Option<&str>) -> Guard {
     Guard(Some(child), Log::of(err))
 }
 
+/// `handful args` on `host`'s bus, once its log says `ready`.
+pub fn start_on(host: &str, args: &[&str], ready: &str) -> Guard {
+    start_ready(handful_on(host, args), Some(ready))
+}
+
+/// A recorder of `robot` on `host`'s bus into `file`, once recording.
+pub fn recorder_on(host: &str, robot: &str, file: &std::path::Path) -> Guard {
+    let file = file.to_str().unwrap();
+    start_on(
+        host,
+        &["record", "--robot", robot, "--out", file, "--json"],
+        "recording",
+    )
+}
+
+/// `base` then `extra`, as owned strings (for argument lists built up).
+pub fn strings(base: &[&str], extra: &[&str]) -> Vec<String> {
+    base.iter().chain(extra).map(|s| s.to_string()).collect()
+}
+
 /// `handful args` with host id `host` (its own iceoryx2 domain).
 pub fn handful_on(host: &str, args: &[&str]) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_handful"));

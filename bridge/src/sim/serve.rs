@@ -6,6 +6,7 @@
 //! goal-seeking grasp ([`crate::sim::goal`]).
 
 use std::cell::RefCell;
+use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -14,7 +15,6 @@ use anyhow::Context;
 
 use handful_bus::ipc::{Delivery, IpcNode, IpcSink, LINGER};
 use handful_bus::trials::{self, Noting, TrialBook};
-use handful_core::msg::{ArmState, HandState, TrialEvent};
 use handful_core::sink::{Decides, MessageSink, NullSink, Tee};
 use handful_core::topic::RobotName;
 
@@ -41,21 +41,6 @@ pub struct GoalSeeking<'a> {
     pub policy: GoalPolicy,
     /// Sees every message the bridge sends, and decides.
     pub decider: &'a mut dyn Decides,
-}
-
-/// The decider, seen by the sinks and asked by the policy in turn.
-struct Watching<'a, 'b>(&'a RefCell<&'b mut dyn Decides>);
-
-impl MessageSink for Watching<'_, '_> {
-    fn hand_state(&mut self, m: &HandState) {
-        self.0.borrow_mut().hand_state(m);
-    }
-    fn arm_state(&mut self, m: &ArmState) {
-        self.0.borrow_mut().arm_state(m);
-    }
-    fn trial_event(&mut self, m: &TrialEvent) {
-        self.0.borrow_mut().trial_event(m);
-    }
 }
 
 /// Runs the bridge of `robot` until its trials are done (then, serving
@@ -132,8 +117,9 @@ pub fn run_sim_bridge(
             mut policy,
             decider,
         }) => {
-            let decider = RefCell::new(decider);
-            let mut watching = Watching(&decider);
+            // Seen by the sinks and asked by the policy in turn.
+            let decider = Rc::new(RefCell::new(decider));
+            let mut watching = decider.clone();
             let mut tee = Tee {
                 a: both,
                 b: &mut watching,
@@ -186,7 +172,7 @@ mod tests {
     use crate::sim::live::Rate;
     use crate::sim::SimConfig;
     use handful_bus::BusArgs;
-    use handful_core::msg::{ObjectKind, TrialPhase};
+    use handful_core::msg::{ObjectKind, TrialEvent, TrialPhase};
 
     /// Says `count` for every trial once its `closed` phase was seen.
     struct Always {
