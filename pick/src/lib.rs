@@ -603,8 +603,8 @@ const ROUND_SPACING_NS: u64 = 10_000_000_000;
 pub(crate) trait Stage<'c> {
     /// The trial id, seed and clock of round `r` of the trial.
     fn start(&mut self, r: u32) -> TrialStart;
-    /// The counts the round's policy `name` reads.
-    fn counts(&mut self, name: PolicyName) -> Rc<RefCell<dyn Counts + 'c>>;
+    /// The counts the round's policy reads.
+    fn counts(&mut self) -> Rc<RefCell<dyn Counts + 'c>>;
     /// Where the round's messages go, its pick round last.
     fn sink(&mut self) -> &mut dyn MessageSink;
     /// The round started at `start` ended `sim_seconds` later.
@@ -630,7 +630,7 @@ impl<'m> Stage<'m> for InProcess<'m, '_> {
         let id = self.first_id + r as u64;
         TrialStart::new(id, self.seed.wrapping_add(id), id * ROUND_SPACING_NS)
     }
-    fn counts(&mut self, _name: PolicyName) -> Rc<RefCell<dyn Counts + 'm>> {
+    fn counts(&mut self) -> Rc<RefCell<dyn Counts + 'm>> {
         match self.model {
             Some(m) => Rc::new(RefCell::new(ModelCounts::new(m, self.settings))),
             None => Rc::new(RefCell::new(NoCounts)),
@@ -696,7 +696,7 @@ pub(crate) fn run_trial<'c>(
                 ))
             })?;
         let plan = aim(req.aim, sim, shape, &pile);
-        let counts = stage.counts(name);
+        let counts = stage.counts();
         let (mut brain, mut watch) = policy::RoundBrain::new(name, &req.settings, want, counts);
         let start = stage.start(r);
         let round = {

@@ -32,7 +32,7 @@ use handful_core::msg::{
 use handful_core::sink::MessageSink;
 use handful_core::topic::RobotName;
 
-use crate::policy::{class_of, Counts, Late, PolicyName};
+use crate::policy::{class_of, Counts, Late};
 use crate::{check, run_trial, summarise, PickError, PickReport, PickRequest, Stage};
 
 /// How long the hand waits for a decision by default, s.
@@ -216,7 +216,7 @@ impl<'a> Stage<'a> for OnTheBus<'a> {
         self.next_id += 1;
         TrialStart::new(id, self.seed.wrapping_add(id), self.epoch_ns)
     }
-    fn counts(&mut self, _name: PolicyName) -> Rc<RefCell<dyn Counts + 'a>> {
+    fn counts(&mut self) -> Rc<RefCell<dyn Counts + 'a>> {
         self.counts.clone()
     }
     fn sink(&mut self) -> &mut dyn MessageSink {
