@@ -264,3 +264,50 @@ fn a_regrasp_elsewhere_moves_the_hand_over_the_pile_and_a_place_outside_the_bin_
     assert_eq!(outside.trial.regrasps, 1);
     assert!((x(&outside) - x(&stay)).abs() < 1e-3, "stayed in the bin");
 }
+
+/// Will not lift: its decision never came.
+struct NoDecision;
+
+impl TrialPolicy for NoDecision {
+    fn may_lift(&mut self, _: u64) -> bool {
+        false
+    }
+}
+
+#[test]
+fn a_round_that_may_not_lift_opens_rises_out_empty_and_ends_unlabelled() {
+    let (sim, snap) = pile(60, 11);
+    let spec = RoundSpec {
+        transfer_to: Some(sim.config.bin.beside()),
+        keep_pile: true,
+    };
+    let mut seen = CollectSink::default();
+    let out = sim
+        .run_round(
+            &snap,
+            &plan(&sim),
+            &SensorProfile::ideal(),
+            TrialStart::new(0, 1, 0),
+            &mut seen,
+            &mut NoDecision,
+            &spec,
+        )
+        .expect("the round runs");
+    assert!(out.trial.aborted);
+    assert_eq!(out.trial.label, 0);
+    assert!(out.trial.live_objects > 0);
+    let phases: Vec<_> = seen.events.iter().map(|e| e.phase).collect();
+    use handful_core::msg::TrialPhase::*;
+    assert_eq!(phases, [Start, Approach, Closed, End], "no lift");
+    assert!(seen.events.last().unwrap().label.get().is_none());
+    // Nothing carried, nothing made or lost: the pile is all still there
+    // (what the rising hand dragged fell back into the bin).
+    let d = out.delivery.expect("the objects' whereabouts");
+    assert!(!d.carried && d.transferred.is_empty());
+    let left = out.left.expect("the pile left");
+    assert_eq!(left.objects.len() + d.lost.len(), snap.objects.len());
+    // The hand ended where the approach started, or above.
+    let last = seen.arms.last().unwrap();
+    let first = seen.arms.first().unwrap();
+    assert!(last.tcp_pose[2] >= first.tcp_pose[2] - 1e-6);
+}

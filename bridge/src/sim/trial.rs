@@ -506,9 +506,11 @@ impl Simulator {
         }
         let plan = &now;
         if !policy.may_lift(trial_id) {
-            return run.abort(
+            let mut out = run.abort(
                 pile, plan, z, start_z, &joints, spec, before, in_contact, contacts, regrasps, wall,
-            );
+            )?;
+            out.trial.live_objects = live;
+            return Ok(out);
         }
         let lift_z = lift_z + (at_z - bottom_z);
         let joints_before_lift = run.hand.joints;
@@ -1018,6 +1020,7 @@ impl Run<'_> {
             physics_seconds: self.physics_seconds,
             phases: self.phases,
             steps: self.step,
+            // Set by the caller, which froze the pile.
             live_objects: 0,
             pile_count: pile.objects.len() as u32,
         };
