@@ -14,10 +14,9 @@ use handful_collect::PreGraspStats;
 use handful_core::font::ensure_font;
 use handful_core::msg::ObjectKind;
 use handful_estimator::model::Model;
-use handful_pick::{run_pick, PickReport, PickRequest, PolicyName, Protocol};
-
-/// The first-pass statistics file a model directory carries.
-pub const FIRST_PASS_FILE: &str = "first-pass.json";
+use handful_pick::{
+    load_stats, run_pick, PickReport, PickRequest, PolicyName, Protocol, FIRST_PASS_FILE,
+};
 
 /// One protocol and goal of the suite.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -152,16 +151,13 @@ fn load_kind(models: &Path, kind: ObjectKind) -> anyhow::Result<(Model, Vec<PreG
     let model = Model::load(&dir, kind)
         .map_err(|e| anyhow::anyhow!("{}: {e} (the {} model)", dir.display(), kind.name()))?;
     let file = dir.join(FIRST_PASS_FILE);
-    let text = std::fs::read_to_string(&file).map_err(|e| {
+    let stats = load_stats(&file).map_err(|e| {
         anyhow::anyhow!(
-            "{}: {e}: the {} policies choose from a first pass's statistics; collect one (docs/datasets.md) and save them with `handful pick --from DIR --save-stats {}`",
-            file.display(),
+            "{e}: the {} policies choose from a first pass's statistics; collect one (docs/datasets.md) and save them with `handful pick --from DIR --save-stats {}`",
             kind.name(),
             file.display()
         )
     })?;
-    let stats: Vec<PreGraspStats> = serde_json::from_str(&text)
-        .map_err(|e| anyhow::anyhow!("{}: not a list of pre-grasps: {e}", file.display()))?;
     Ok((model, stats))
 }
 

@@ -102,6 +102,21 @@ pub fn aim(
         .unwrap_or(centre)
 }
 
+/// The file of first-pass statistics a model directory may carry.
+pub const FIRST_PASS_FILE: &str = "first-pass.json";
+
+/// A first pass's statistics per pre-grasp, from a collection's directory
+/// or from a file `handful pick --save-stats` wrote.
+pub fn load_stats(path: &std::path::Path) -> Result<Vec<PreGraspStats>, PickError> {
+    if path.is_dir() {
+        return handful_collect::pre_grasp_stats(path).map_err(|e| PickError::Bad(e.to_string()));
+    }
+    let bad =
+        |why: String| PickError::Bad(format!("first-pass statistics {}: {why}", path.display()));
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    serde_json::from_str(&text).map_err(|e| bad(format!("not a JSON list of pre-grasps: {e}")))
+}
+
 /// Rounds a carrying protocol may take, per round it needs at best.
 pub const ROUNDS_PER_IDEAL_ROUND: u32 = 3;
 

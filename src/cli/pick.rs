@@ -1,25 +1,23 @@
 //! `handful pick`: the multi-object grasping benchmark's protocols on the
 //! embedded simulator (handful-pick).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Args;
 
-use handful_collect::{pre_grasp_stats, PreGraspStats};
 use handful_core::msg::ObjectKind;
 use handful_estimator::evaluate::METHODS;
 use handful_estimator::model::Model;
 use handful_pick::live::{run_live, LiveSpec};
-use handful_pick::{run_pick, Aim, PickRequest, PolicyName, PolicySettings, Protocol};
+use handful_pick::{
+    load_stats, run_pick, Aim, PickRequest, PolicyName, PolicySettings, Protocol, FIRST_PASS_FILE,
+};
 
 use super::{join, object_kind, print, sim_config, stop_flag, Rate};
 
 /// How long a live run asks the bus for the trials it already knows.
 const LIVE_ASK: std::time::Duration = std::time::Duration::from_secs(1);
-
-/// The file of first-pass statistics a model directory may carry.
-pub(super) const FIRST_PASS_FILE: &str = "first-pass.json";
 
 #[derive(Args)]
 pub(super) struct PickArgs {
@@ -128,22 +126,6 @@ fn method(s: &str) -> Result<&'static str, String> {
         .find(|m| **m == s)
         .copied()
         .ok_or_else(|| format!("unknown method {s:?} (known: {})", METHODS.join(", ")))
-}
-
-/// The first pass's statistics from a collection directory or a file.
-pub(super) fn load_stats(path: &Path) -> anyhow::Result<Vec<PreGraspStats>> {
-    if path.is_dir() {
-        return Ok(pre_grasp_stats(path)?);
-    }
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("first-pass statistics {}", path.display()))?;
-    let stats: Vec<PreGraspStats> = serde_json::from_str(&text).with_context(|| {
-        format!(
-            "first-pass statistics {}: not a JSON list of pre-grasps",
-            path.display()
-        )
-    })?;
-    Ok(stats)
 }
 
 pub(super) fn cmd_pick(a: PickArgs) -> anyhow::Result<()> {
