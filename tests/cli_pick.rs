@@ -91,13 +91,18 @@ fn pick_reports_every_policy_from_a_collection_or_its_saved_statistics() {
     // The saved statistics choose the same pre-grasps on the same piles.
     let text = std::fs::read_to_string(&stats).unwrap();
     let saved: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(saved["objects"], "ball");
     assert_eq!(
-        saved.as_array().unwrap().len(),
+        saved["pre_grasps"].as_array().unwrap().len(),
         9,
         "the quick grid's nine pre-grasps"
     );
     let b = ok_json(&args(stats_s));
     assert_eq!(a["policies"], b["policies"]);
+    // So does the table the collection wrote beside its manifest.
+    let written = first.join("pre-grasps.json");
+    let c = ok_json(&args(written.to_str().unwrap()));
+    assert_eq!(a["policies"], c["policies"]);
 
     // Every round is a labelled trial of its policy's recording, with
     // its pick record beside the trial record.
@@ -157,7 +162,7 @@ fn pick_refuses_what_cannot_be_run_by_name() {
     let stats = dir.join("stats.json");
     std::fs::write(
         &stats,
-        r#"[{"shape": [0.0, 45.0, 45.0, 45.0], "held": [1, 2, 3]}]"#,
+        r#"{"objects": "ball", "pre_grasps": [{"shape": [0.0, 45.0, 45.0, 45.0], "held": [1, 2, 3]}]}"#,
     )
     .unwrap();
     let s = stats.to_str().unwrap();
@@ -194,7 +199,7 @@ fn pick_refuses_what_cannot_be_run_by_name() {
     let thin = dir.join("thin.json");
     std::fs::write(
         &thin,
-        r#"[{"shape": [0.0, 45.0, 45.0, 45.0], "held": [0, 1, 1]}]"#,
+        r#"{"objects": "ball", "pre_grasps": [{"shape": [0.0, 45.0, 45.0, 45.0], "held": [0, 1, 1]}]}"#,
     )
     .unwrap();
     refused(&opo_one_from(thin.to_str().unwrap()), "3 trials or more");
@@ -210,7 +215,32 @@ fn pick_refuses_what_cannot_be_run_by_name() {
     std::fs::write(&junk, "{\"not\": \"a list\"}").unwrap();
     refused(
         &opo_one_from(junk.to_str().unwrap()),
-        "not a JSON list of pre-grasps",
+        "not a table of pre-grasps",
+    );
+    // A table of cubes for a pile of balls, and a table mixed of both.
+    let cubes = dir.join("cubes.json");
+    std::fs::write(
+        &cubes,
+        r#"{"objects": "cube", "pre_grasps": [{"shape": [0.0, 45.0, 45.0, 45.0], "held": [0, 5, 5]}]}"#,
+    )
+    .unwrap();
+    let cubes = cubes.to_str().unwrap();
+    refused(
+        &opo_one_from(cubes),
+        "the pre-grasps are of cubes, not balls",
+    );
+    refused(
+        &[
+            "pick",
+            "--protocol",
+            "opo",
+            "--goal",
+            "1",
+            "--from",
+            s,
+            cubes,
+        ],
+        "one table is of one object kind",
     );
     refused(
         &[

@@ -240,6 +240,38 @@ fn a_collection_reads_the_same_in_python_as_in_inspect() {
         "2",
     ]);
     assert!(String::from_utf8_lossy(&lone.stderr).contains("--from"));
+    // The first pass's table chooses the same two; a table of balls is no
+    // first pass of cubes.
+    let table = out.join("pre-grasps.json");
+    let third = dir.join("third");
+    let base = |objects: &'static str, to: &std::path::Path| -> Vec<String> {
+        [
+            "collect",
+            "--objects",
+            objects,
+            "--select",
+            "2",
+            "--from",
+            table.to_str().unwrap(),
+            "--repeats",
+            "1",
+            "--count",
+            "60",
+            "--json",
+            "--out",
+            to.to_str().unwrap(),
+        ]
+        .map(String::from)
+        .to_vec()
+    };
+    let args = base("ball", &third);
+    let from_table: Value = ok_json(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(from_table["selected"], sel["selected"]);
+    let args = base("cube", &dir.join("fourth"));
+    common::refused(
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+        "the pre-grasps are of balls, not cubes",
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 

@@ -151,9 +151,9 @@ fn load_kind(models: &Path, kind: ObjectKind) -> anyhow::Result<(Model, Vec<PreG
     let model = Model::load(&dir, kind)
         .map_err(|e| anyhow::anyhow!("{}: {e} (the {} model)", dir.display(), kind.name()))?;
     let file = dir.join(FIRST_PASS_FILE);
-    let stats = load_stats(&file).map_err(|e| {
+    let stats = load_stats(std::slice::from_ref(&file), kind).map_err(|e| {
         anyhow::anyhow!(
-            "{e}: the {} policies choose from a first pass's statistics; collect one (docs/datasets.md) and save them with `handful pick --from DIR --save-stats {}`",
+            "{e}: the {} policies choose from a first pass's table of pre-grasps; collect one (docs/datasets.md) and save its pre-grasps*.json, summed, with `handful pick --from TABLES... --save-stats {}`",
             kind.name(),
             file.display()
         )

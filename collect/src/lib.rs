@@ -1,5 +1,6 @@
 //! `handful collect`: the paper's data collection with the simulator
-//! in-process, on all cores, into rolling MCAP trial logs and a manifest.
+//! in-process, on all cores, into rolling MCAP trial logs, a manifest and
+//! a table of its pre-grasps ([`PreGraspTable`]).
 //!
 //! Trials are numbered over the whole run (pre-grasp by pre-grasp, repeat
 //! by repeat); a shard takes every N-th; workers simulate in parallel and the
@@ -33,32 +34,13 @@ use handful_recorder::writer::TrialLogWriter;
 
 pub use handful_bridge::sim::grid::{Grid, PreShape};
 
-/// One shard of N, numbered from 1.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Shard {
-    pub index: u32,
-    pub count: u32,
-}
-
-impl std::str::FromStr for Shard {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        let bad = || format!("shard {s:?}: write I/N with 1 <= I <= N, e.g. 2/4");
-        let (i, n) = s.split_once('/').ok_or_else(bad)?;
-        let (index, count): (u32, u32) =
-            (i.parse().map_err(|_| bad())?, n.parse().map_err(|_| bad())?);
-        if index == 0 || count == 0 || index > count {
-            return Err(bad());
-        }
-        Ok(Shard { index, count })
-    }
-}
-
-impl Default for Shard {
-    fn default() -> Self {
-        Shard { index: 1, count: 1 }
-    }
-}
+mod merge;
+mod pregrasps;
+mod shard;
+use merge::RunKey;
+pub use merge::{merge, Merged};
+pub use pregrasps::*;
+pub use shard::*;
 
 /// Trials per file before the next one starts, unless told otherwise.
 pub const DEFAULT_PER_FILE: usize = 500;
@@ -82,7 +64,7 @@ pub struct CollectRequest {
     pub compression: Compression,
     pub config: SimConfig,
     /// Pre-grasps to run instead of the grid's (the paper's second pass,
-    /// from [`select_pre_grasps`]).
+    /// from [`PreGraspTable::select`]).
     pub selected: Option<Vec<SelectedPreGrasp>>,
 }
 
@@ -147,6 +129,17 @@ impl PilePlan {
         trial % self.piles
     }
 
+    /// A shard's piles (whole piles: each is dropped on one machine), in
+    /// pile order.
+    pub fn piles_of(&self, shard: Shard) -> impl Iterator<Item = u64> {
+        (shard.index as u64 - 1..self.piles).step_by(shard.count as usize)
+    }
+
+    /// The trials of pile `p` in a run of `total` trials, in order.
+    pub fn trials_of(&self, p: u64, total: u64) -> impl Iterator<Item = u64> {
+        (p..total).step_by(self.piles as usize)
+    }
+
     /// The seed pile `p` is dropped from: a hash of the run's seed and
     /// `p` (SplitMix64), so that no two (seed, pile) pairs share a pile.
     pub fn drop_seed(&self, p: u64) -> u64 {
@@ -166,126 +159,6 @@ fn splitmix64(x: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
-}
-
-/// A pre-grasp chosen for its success rate in an earlier collection.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SelectedPreGrasp {
-    /// Spread, F1, F2, F3, degrees.
-    pub shape: PreShape,
-    pub trials: u64,
-    /// Trials that held one or more objects.
-    pub successes: u64,
-    pub success_rate: f64,
-}
-
-/// What an earlier collection says of one pre-grasp: how many of its
-/// trials held each number of objects after the lift. The statistics a
-/// policy that wants a given count chooses its pre-grasp from.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PreGraspStats {
-    /// Spread, F1, F2, F3, degrees.
-    pub shape: PreShape,
-    /// `held[n]`: trials that held exactly `n` objects (as long as the
-    /// largest count seen).
-    pub held: Vec<u64>,
-}
-
-impl PreGraspStats {
-    pub fn trials(&self) -> u64 {
-        self.held.iter().sum()
-    }
-
-    /// Trials that held one or more objects.
-    pub fn successes(&self) -> u64 {
-        self.held.iter().skip(1).sum()
-    }
-
-    /// Share of the trials that held exactly `n` objects.
-    pub fn share_exactly(&self, n: u32) -> f64 {
-        let trials = self.trials();
-        if trials == 0 {
-            return 0.0;
-        }
-        self.held.get(n as usize).copied().unwrap_or(0) as f64 / trials as f64
-    }
-}
-
-/// Every pre-grasp of an earlier collection (every trial log in `from`)
-/// with the counts its trials held, in the order of their angles.
-pub fn pre_grasp_stats(from: &Path) -> Result<Vec<PreGraspStats>, CollectError> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(from)
-        .map_err(io_err(from))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-        .collect();
-    files.sort();
-    if files.is_empty() {
-        return Err(CollectError::Bad(format!(
-            "{} holds no trial logs to select from",
-            from.display()
-        )));
-    }
-    // Keyed by hundredths of a degree: the angles went through radians.
-    let mut by_shape: BTreeMap<[i64; 4], Vec<u64>> = BTreeMap::new();
-    handful_recorder::dataset::read_trials(&files, Default::default(), &mut |row| {
-        let g = row.pre_grasp;
-        let key = [g.spread, g.fingers[0], g.fingers[1], g.fingers[2]]
-            .map(|a| (a.to_degrees() * 100.0).round() as i64);
-        let held = by_shape.entry(key).or_default();
-        let n = row.label as usize;
-        if held.len() <= n {
-            held.resize(n + 1, 0);
-        }
-        held[n] += 1;
-    })
-    .map_err(|e| CollectError::Bad(e.to_string()))?;
-    Ok(by_shape
-        .into_iter()
-        .map(|(key, held)| PreGraspStats {
-            shape: key.map(|v| v as f64 / 100.0),
-            held,
-        })
-        .collect())
-}
-
-/// `stats` best first by `score`; ties go to the one with more trials,
-/// then to the smaller angles. How the second pass and the pick policies
-/// choose among a first pass's pre-grasps.
-pub fn rank_pre_grasps<'a>(
-    stats: impl IntoIterator<Item = &'a PreGraspStats>,
-    score: impl Fn(&PreGraspStats) -> f64,
-) -> Vec<&'a PreGraspStats> {
-    let mut all: Vec<&PreGraspStats> = stats.into_iter().collect();
-    all.sort_by(|a, b| {
-        score(b)
-            .total_cmp(&score(a))
-            .then(b.trials().cmp(&a.trials()))
-            .then(a.shape.partial_cmp(&b.shape).expect("finite"))
-    });
-    all
-}
-
-/// The share of a pre-grasp's trials that held one or more objects.
-pub fn success_rate(s: &PreGraspStats) -> f64 {
-    s.successes() as f64 / s.trials().max(1) as f64
-}
-
-/// The paper's second pass: the `k` pre-grasps of an earlier collection
-/// (every trial log in `from`) that most often held one or more objects;
-/// ties go to the one with more trials, then to the smaller angles.
-pub fn select_pre_grasps(from: &Path, k: usize) -> Result<Vec<SelectedPreGrasp>, CollectError> {
-    let stats = pre_grasp_stats(from)?;
-    Ok(rank_pre_grasps(&stats, success_rate)
-        .into_iter()
-        .take(k)
-        .map(|p| SelectedPreGrasp {
-            shape: p.shape,
-            trials: p.trials(),
-            successes: p.successes(),
-            success_rate: success_rate(p),
-        })
-        .collect())
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -326,13 +199,17 @@ pub struct Manifest {
     pub selected: Option<Vec<SelectedPreGrasp>>,
     pub wall_seconds: f64,
     pub trials_per_second: f64,
+    /// A manifest `collect --merge` wrote: the number of shards it sums
+    /// (its wall time is theirs summed, its rate their trials over it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub merged_shards: Option<u32>,
 }
 
 impl fmt::Display for Manifest {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "collected {} trials of {} {}s ({} grid, {} pre-grasps x {} repeats on {} piles, shard {}/{}), {} refused, {} resumed",
+            "collected {} trials of {} {}s ({} grid, {} pre-grasps x {} repeats on {} piles, {}), {} refused, {} resumed",
             self.trials,
             self.pile_count,
             self.objects.name(),
@@ -340,8 +217,10 @@ impl fmt::Display for Manifest {
             self.pre_grasps,
             self.repeats,
             self.piles,
-            self.shard.index,
-            self.shard.count,
+            match self.merged_shards {
+                Some(n) => format!("{n} shards merged"),
+                None => format!("shard {}", self.shard),
+            },
             self.refused,
             self.resumed
         )?;
@@ -419,8 +298,22 @@ impl TrialMessages {
 /// Simulated time between the starts of consecutive trials.
 const TRIAL_SPACING_NS: u64 = 10_000_000_000;
 
+/// The file a collection writes its manifest to.
+pub fn manifest_file(shard: Shard) -> String {
+    if shard.count == 1 {
+        "manifest.json".into()
+    } else {
+        format!("manifest-{}of{}.json", shard.index, shard.count)
+    }
+}
+
+/// The start of a shard's trial log names.
+pub(crate) fn file_prefix(shard: Shard) -> String {
+    format!("trials-{}of{}-", shard.index, shard.count)
+}
+
 fn file_name(shard: Shard, k: usize) -> String {
-    format!("trials-{}of{}-{k:04}.mcap", shard.index, shard.count)
+    format!("{}{k:04}.mcap", file_prefix(shard))
 }
 
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> CollectError + '_ {
@@ -473,6 +366,33 @@ pub fn collect(
     std::fs::create_dir_all(&req.out).map_err(io_err(&req.out))?;
     let wall = Instant::now();
 
+    let shapes: Vec<PreShape> = match &req.selected {
+        Some(sel) if sel.is_empty() => {
+            return Err(CollectError::Bad("no pre-grasps selected".into()))
+        }
+        Some(sel) => sel.iter().map(|s| s.shape).collect(),
+        None => req.grid.pre_shapes(),
+    };
+    let total = shapes.len() as u64 * req.repeats as u64;
+    let plan = PilePlan::new(req.seed, total, req.trials_per_pile);
+    // Resume only the same run (a directory holds one).
+    merge::check_same_run(
+        &req.out,
+        &RunKey {
+            objects: req.kind,
+            pile_count: req.count,
+            grid: req.grid,
+            pre_grasps: shapes.len(),
+            repeats: req.repeats,
+            trials_per_pile: req.trials_per_pile,
+            piles: plan.piles,
+            profile: profile.name.clone(),
+            seed: req.seed,
+            shards: req.shard.count,
+            selected: req.selected.clone(),
+        },
+    )?;
+
     // What is already written.
     let mut done: BTreeSet<u64> = BTreeSet::new();
     let mut files: Vec<FileEntry> = Vec::new();
@@ -480,7 +400,7 @@ pub fn collect(
     let mut closed_range = RangeTally::default();
     let limits = JointLimits::default();
     let mut next_file = 0;
-    let prefix = format!("trials-{}of{}-", req.shard.index, req.shard.count);
+    let prefix = file_prefix(req.shard);
     let mut existing: Vec<PathBuf> = std::fs::read_dir(&req.out)
         .map_err(io_err(&req.out))?
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -526,22 +446,13 @@ pub fn collect(
     }
     let resumed = done.len() as u64;
 
-    let shapes: Vec<PreShape> = match &req.selected {
-        Some(sel) if sel.is_empty() => {
-            return Err(CollectError::Bad("no pre-grasps selected".into()))
-        }
-        Some(sel) => sel.iter().map(|s| s.shape).collect(),
-        None => req.grid.pre_shapes(),
-    };
-    let total = shapes.len() as u64 * req.repeats as u64;
-    let plan = PilePlan::new(req.seed, total, req.trials_per_pile);
     // This shard's piles (whole piles: each is dropped on one machine), in
     // pile order, each with its trials not yet written.
-    let groups: Vec<(u64, Vec<u64>)> = (0..plan.piles)
-        .filter(|p| p % req.shard.count as u64 == (req.shard.index - 1) as u64)
+    let groups: Vec<(u64, Vec<u64>)> = plan
+        .piles_of(req.shard)
         .map(|p| {
-            let trials = (p..total)
-                .step_by(plan.piles as usize)
+            let trials = plan
+                .trials_of(p, total)
                 .filter(|i| !done.contains(i))
                 .collect();
             (p, trials)
@@ -668,16 +579,22 @@ pub fn collect(
         selected: req.selected.clone(),
         wall_seconds: seconds,
         trials_per_second: written as f64 / seconds.max(1e-9),
+        merged_shards: None,
     };
-    let path = req.out.join(if req.shard.count == 1 {
-        "manifest.json".to_string()
-    } else {
-        format!("manifest-{}of{}.json", req.shard.index, req.shard.count)
-    });
+    let path = req.out.join(manifest_file(req.shard));
     std::fs::write(
         &path,
         serde_json::to_string_pretty(&manifest).expect("serialises") + "\n",
     )
     .map_err(io_err(&path))?;
+    let table = if manifest.trials == 0 {
+        PreGraspTable {
+            objects: req.kind,
+            pre_grasps: Vec::new(),
+        }
+    } else {
+        PreGraspTable::from_trial_logs(&pregrasps::trial_logs(&req.out, Some(req.shard))?)?
+    };
+    table.write(&req.out.join(pre_grasps_file(req.shard)))?;
     Ok(manifest)
 }

@@ -91,6 +91,26 @@ fn two_shards_together_are_the_whole_run() {
     assert_eq!(s1.trials + s2.trials, 18);
     assert!(split.join("manifest-1of2.json").exists() && split.join("manifest-2of2.json").exists());
     assert_eq!(trials(&whole), trials(&split));
+    // Each shard's table of pre-grasps, summed, is the whole run's; the
+    // trial logs read as one are too.
+    let table = |d: &Path, f: &str| PreGraspTable::read(&d.join(f)).unwrap();
+    let one = table(&whole, "pre-grasps.json");
+    assert_eq!(one.trials(), 18);
+    let (t1, t2) = (
+        table(&split, "pre-grasps-1of2.json"),
+        table(&split, "pre-grasps-2of2.json"),
+    );
+    assert_eq!((t1.trials(), t2.trials()), (s1.trials, s2.trials));
+    let summed = PreGraspTable::load(&[
+        split.join("pre-grasps-1of2.json"),
+        split.join("pre-grasps-2of2.json"),
+    ])
+    .unwrap();
+    assert_eq!(summed, one);
+    assert_eq!(
+        PreGraspTable::load(std::slice::from_ref(&split)).unwrap(),
+        one
+    );
     for d in [whole, split] {
         std::fs::remove_dir_all(d).unwrap();
     }
@@ -149,39 +169,70 @@ fn bad_requests_are_refused() {
 fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
     let (first, second) = (dir("pass1"), dir("pass2"));
     let pass1 = collect(&request(&first, 2, Shard::default()), &|_, _| {}).unwrap();
-    let chosen = select_pre_grasps(&first, 3).unwrap();
+    let table = PreGraspTable::load(std::slice::from_ref(&first)).unwrap();
+    assert_eq!(table.objects, ObjectKind::Ball);
+    let chosen = table.select(3);
     assert_eq!(chosen.len(), 3);
     assert!(chosen
         .windows(2)
         .all(|w| w[0].success_rate >= w[1].success_rate));
     assert!(chosen.iter().all(|c| c.trials == 2));
     // No pre-grasp left out did better than the last one chosen.
-    let all = select_pre_grasps(&first, 100).unwrap();
+    let all = table.select(100);
     assert_eq!(all.len(), 9);
     assert!(all[3..]
         .iter()
         .all(|c| c.success_rate <= chosen[2].success_rate));
     // The statistics behind the choice: every trial counted once, under
     // the count it held (the manifest's histogram, ">= 4" last), and the
-    // choice's figures follow from them.
-    let stats = pre_grasp_stats(&first).unwrap();
+    // choice's figures follow from them; the table the collection wrote
+    // says the same.
+    let stats = &table.pre_grasps;
     assert_eq!(stats.len(), 9);
-    assert_eq!(stats.iter().map(|p| p.trials()).sum::<u64>(), 18);
+    assert_eq!(table.trials(), 18);
     let mut histogram = [0u64; 5];
-    for p in &stats {
+    for p in stats {
         for (n, &c) in p.held.iter().enumerate() {
             histogram[n.min(4)] += c;
         }
     }
     assert_eq!(histogram, pass1.label_histogram);
-    for p in &stats {
+    for p in stats {
         let shares: f64 = (0..p.held.len() as u32).map(|n| p.share_exactly(n)).sum();
         assert!((shares - 1.0).abs() < 1e-12, "{p:?}");
         assert_eq!(p.share_exactly(1000), 0.0);
         let c = all.iter().find(|c| c.shape == p.shape).unwrap();
         assert_eq!((c.trials, c.successes), (p.trials(), p.successes()));
     }
-    assert!(pre_grasp_stats(&second.join("nothing")).is_err());
+    assert_eq!(
+        PreGraspTable::read(&first.join("pre-grasps.json")).unwrap(),
+        table
+    );
+    // What is not a first pass of these objects, refused by name.
+    let err = |r: Result<PreGraspTable, CollectError>| r.unwrap_err().to_string();
+    let nothing = second.join("nothing");
+    assert!(err(PreGraspTable::load(std::slice::from_ref(&nothing))).contains("nothing"));
+    assert!(err(PreGraspTable::load(&[])).contains("no collection"));
+    std::fs::create_dir_all(&second).unwrap();
+    let list = second.join("list.json");
+    std::fs::write(&list, r#"[{"shape": [0, 30, 30, 30], "held": [1]}]"#).unwrap();
+    assert!(err(PreGraspTable::read(&list)).contains("not a table of pre-grasps"));
+    let cubes = second.join("cubes.json");
+    PreGraspTable {
+        objects: ObjectKind::Cube,
+        pre_grasps: vec![],
+    }
+    .write(&cubes)
+    .unwrap();
+    assert!(err(PreGraspTable::load(&[first.clone(), cubes.clone()]))
+        .contains("one table is of one object kind"));
+    assert!(PreGraspTable::read(&cubes)
+        .unwrap()
+        .expect_objects(ObjectKind::Ball)
+        .unwrap_err()
+        .to_string()
+        .contains("cubes, not balls"));
+    std::fs::remove_dir_all(&second).unwrap();
     let shapes: Vec<PreShape> = Grid::Quick.pre_shapes();
     assert!(
         chosen.iter().all(|c| shapes.contains(&c.shape)),
@@ -193,7 +244,6 @@ fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
     let m = collect(&req, &|_, _| {}).unwrap();
     assert_eq!((m.pre_grasps, m.trials), (3, 3));
     assert_eq!(m.selected.as_ref().unwrap(), &chosen);
-    assert!(select_pre_grasps(&second.join("nothing"), 3).is_err());
     for d in [first, second] {
         std::fs::remove_dir_all(d).unwrap();
     }
@@ -228,5 +278,154 @@ fn a_collections_closed_frames_keep_every_link_within_its_range() {
                 .unwrap();
         assert_eq!(back.closed_range, m.closed_range);
         std::fs::remove_dir_all(out).unwrap();
+    }
+}
+
+#[test]
+fn merged_shards_are_the_whole_run_and_other_runs_are_refused() {
+    let (whole, split, other) = (dir("m-whole"), dir("m-split"), dir("m-other"));
+    // A pile per trial: every shard has six.
+    let req = |d: &Path, s: Shard| CollectRequest {
+        trials_per_pile: 1,
+        ..request(d, 2, s)
+    };
+    let w = collect(&req(&whole, Shard::default()), &|_, _| {}).unwrap();
+    for s in ["1/3", "2/3", "3/3"] {
+        let m = collect(&req(&split, s.parse().unwrap()), &|_, _| {}).unwrap();
+        assert_eq!(m.trials, 6);
+    }
+    let m = merge(&split).unwrap();
+    assert!(m.logs_checked);
+    assert_eq!(m.manifest.merged_shards, Some(3));
+    assert_eq!(
+        (
+            m.manifest.trials,
+            m.manifest.label_histogram,
+            m.manifest.piles
+        ),
+        (w.trials, w.label_histogram, w.piles)
+    );
+    assert_eq!(m.manifest.files.len(), 6, "two files of each shard");
+    assert_eq!(m.manifest.closed_range.frames, w.closed_range.frames);
+    let read = |p: &Path| PreGraspTable::read(p).unwrap();
+    assert_eq!(
+        read(&split.join("pre-grasps.json")),
+        read(&whole.join("pre-grasps.json"))
+    );
+    let written: Manifest =
+        serde_json::from_str(&std::fs::read_to_string(split.join("manifest.json")).unwrap())
+            .unwrap();
+    assert_eq!(written.merged_shards, Some(3));
+    // Merging again is allowed (its own manifest.json is no other run).
+    assert!(merge(&split).is_ok());
+
+    let err = |d: &Path| merge(d).unwrap_err().to_string();
+    let copy = |from: &Path, to: &Path, skip: &[&str]| {
+        let _ = std::fs::remove_dir_all(to);
+        std::fs::create_dir_all(to).unwrap();
+        for e in std::fs::read_dir(from).unwrap() {
+            let p = e.unwrap().path();
+            let name = p.file_name().unwrap().to_str().unwrap().to_string();
+            if !skip.iter().any(|s| name.contains(s)) {
+                std::fs::copy(&p, to.join(&name)).unwrap();
+            }
+        }
+    };
+    // The manifests and tables alone (the logs not kept) still merge.
+    copy(
+        &split,
+        &other,
+        &[".mcap", "manifest.json", "pre-grasps.json"],
+    );
+    let kept = merge(&other).unwrap();
+    assert!(!kept.logs_checked);
+    assert_eq!(kept.manifest.trials, w.trials);
+    // A shard missing, a trial log missing, a table missing.
+    copy(&split, &other, &["manifest-2of3", "manifest.json"]);
+    assert!(
+        err(&other).contains("shard 2/3 is missing"),
+        "{}",
+        err(&other)
+    );
+    copy(&split, &other, &["trials-3of3-0000", "manifest.json"]);
+    assert!(
+        err(&other).contains("trials-3of3-0000.mcap"),
+        "{}",
+        err(&other)
+    );
+    copy(&split, &other, &["pre-grasps-1of3", "manifest.json"]);
+    assert!(
+        err(&other).contains("pre-grasps-1of3.json is missing"),
+        "{}",
+        err(&other)
+    );
+    // A shard of another seed, an unfinished shard, an unsharded run.
+    copy(&split, &other, &["manifest.json"]);
+    let edit = |name: &str, f: &dyn Fn(&mut Manifest)| {
+        let p = other.join(name);
+        let mut m: Manifest = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+        f(&mut m);
+        std::fs::write(&p, serde_json::to_string(&m).unwrap()).unwrap();
+    };
+    edit("manifest-3of3.json", &|m| m.seed = 12);
+    let e = err(&other);
+    assert!(
+        e.contains("manifest-3of3.json has seed 12") && e.contains("different runs"),
+        "{e}"
+    );
+    edit("manifest-3of3.json", &|m| {
+        m.seed = 11;
+        m.trials -= 1;
+        m.files[0].trials -= 1;
+    });
+    assert!(
+        err(&other).contains("an unfinished shard"),
+        "{}",
+        err(&other)
+    );
+    copy(&split, &other, &["manifest.json"]);
+    std::fs::copy(whole.join("manifest.json"), other.join("manifest.json")).unwrap();
+    assert!(err(&other).contains("mixes runs"), "{}", err(&other));
+    assert!(
+        err(&whole).contains("no shard manifests"),
+        "{}",
+        err(&whole)
+    );
+    for d in [whole, split, other] {
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}
+
+#[test]
+fn the_kept_tables_count_their_manifests_trials() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut checked = 0;
+    for d in std::fs::read_dir(root.join("datasets")).unwrap() {
+        let d = d.unwrap().path();
+        if !d.is_dir() {
+            continue;
+        }
+        for f in std::fs::read_dir(&d).unwrap() {
+            let f = f.unwrap().path();
+            let name = f.file_name().unwrap().to_str().unwrap().to_string();
+            if !name.starts_with("manifest") {
+                continue;
+            }
+            let m: Manifest = serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
+            let t = PreGraspTable::read(&d.join(pre_grasps_file(m.shard))).unwrap();
+            assert_eq!((t.objects, t.trials()), (m.objects, m.trials), "{name}");
+            checked += 1;
+        }
+    }
+    assert!(
+        checked > 0,
+        "datasets/ keeps at least one collection's record"
+    );
+    // A model's first pass is a table of its own kind.
+    for (dir, kind) in [("ball", ObjectKind::Ball)] {
+        let t =
+            PreGraspTable::read(&root.join("models").join(dir).join("first-pass.json")).unwrap();
+        assert_eq!(t.objects, kind);
+        assert!(t.trials() > 0);
     }
 }

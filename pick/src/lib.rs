@@ -33,7 +33,7 @@ use handful_bridge::sim::trial::RoundSpec;
 use handful_bridge::sim::{
     NullSink, PileSnapshot, SensorProfile, SimConfig, SimError, SimWorld, Simulator, TrialStart,
 };
-use handful_collect::{PilePlan, PreGraspStats, TrialMessages};
+use handful_collect::{PilePlan, PreGraspStats, PreGraspTable, TrialMessages};
 use handful_core::msg::{AnyMessage, ObjectKind, PickRound, PickStop};
 use handful_core::report::wilson95;
 use handful_core::sink::MessageSink;
@@ -105,16 +105,17 @@ pub fn aim(
 /// The file of first-pass statistics a model directory may carry.
 pub const FIRST_PASS_FILE: &str = "first-pass.json";
 
-/// A first pass's statistics per pre-grasp, from a collection's directory
-/// or from a file `handful pick --save-stats` wrote.
-pub fn load_stats(path: &std::path::Path) -> Result<Vec<PreGraspStats>, PickError> {
-    if path.is_dir() {
-        return handful_collect::pre_grasp_stats(path).map_err(|e| PickError::Bad(e.to_string()));
-    }
-    let bad =
-        |why: String| PickError::Bad(format!("first-pass statistics {}: {why}", path.display()));
-    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
-    serde_json::from_str(&text).map_err(|e| bad(format!("not a JSON list of pre-grasps: {e}")))
+/// A first pass's statistics per pre-grasp, of `objects`: from
+/// collections' directories and pre-grasp tables (summed, as
+/// [`PreGraspTable::load`]).
+pub fn load_stats(
+    sources: &[PathBuf],
+    objects: ObjectKind,
+) -> Result<Vec<PreGraspStats>, PickError> {
+    let bad = |e: handful_collect::CollectError| PickError::Bad(e.to_string());
+    let table = PreGraspTable::load(sources).map_err(bad)?;
+    table.expect_objects(objects).map_err(bad)?;
+    Ok(table.pre_grasps)
 }
 
 /// Rounds a carrying protocol may take, per round it needs at best.

@@ -8,8 +8,8 @@ pub(super) struct CollectArgs {
     #[command(flatten)]
     sim: PileArgs,
     /// Output directory (created; an existing run there is resumed).
-    #[arg(long, value_name = "DIR")]
-    out: PathBuf,
+    #[arg(long, value_name = "DIR", required_unless_present = "merge")]
+    out: Option<PathBuf>,
     /// paper (7,260 pre-grasps, docs/datasets.md) or quick (9).
     #[arg(long, value_parser = grid, default_value = "paper")]
     grid: Grid,
@@ -28,9 +28,19 @@ pub(super) struct CollectArgs {
     /// Worker threads (default: every core).
     #[arg(long)]
     jobs: Option<usize>,
-    /// This machine's part of the work, I/N.
-    #[arg(long, value_parser = shard, default_value = "1/1")]
-    shard: Shard,
+    /// This machine's part of the work, I/N [default: a job array's task
+    /// (SLURM_ARRAY_TASK_ID, or JOB_COMPLETION_INDEX with --shards), else
+    /// the whole run].
+    #[arg(long, value_parser = shard)]
+    shard: Option<Shard>,
+    /// The number of shards a cluster's job array runs (needed with a
+    /// Kubernetes Indexed Job; checked against a Slurm array).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u32).range(1..))]
+    shards: Option<u32>,
+    /// Check that the shards in DIR (their manifest-IofN.json) are the
+    /// whole of one run, and write its manifest.json and pre-grasps.json.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["out", "select", "shard", "shards"])]
+    merge: Option<PathBuf>,
     /// Trials per file before the next file starts.
     #[arg(long, default_value_t = handful_collect::DEFAULT_PER_FILE)]
     per_file: usize,
@@ -38,12 +48,14 @@ pub(super) struct CollectArgs {
     #[arg(long, default_value = "zstd")]
     compression: Compression,
     /// The paper's second pass: collect on the K pre-grasps of the
-    /// collection in --from that most often held something.
+    /// first pass in --from that most often held something.
     #[arg(long, value_name = "K", requires = "from")]
     select: Option<usize>,
-    /// The earlier collection --select chooses from.
-    #[arg(long, value_name = "DIR", requires = "select")]
-    from: Option<PathBuf>,
+    /// The first pass --select chooses from: collections' directories
+    /// (their trial logs) or their pre-grasp tables (pre-grasps*.json),
+    /// summed; the shards of one pass, say.
+    #[arg(long, value_name = "PATH", num_args = 1.., requires = "select")]
+    from: Vec<PathBuf>,
     /// Print the manifest as JSON.
     #[arg(long)]
     json: bool,
@@ -165,7 +177,31 @@ pub(super) struct ReestimateArgs {
 }
 
 pub(super) fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {
-    let defaults = CollectRequest::new(a.sim.objects, a.sim.count, a.out);
+    if let Some(dir) = &a.merge {
+        let merged = handful_collect::merge(dir)?;
+        if a.json {
+            return print(&merged.manifest, true);
+        }
+        let logs = if merged.logs_checked {
+            "every trial log present"
+        } else {
+            "no trial logs here: the manifests and tables merged, the logs not checked"
+        };
+        let written: Vec<String> = merged
+            .written
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect();
+        return out(&format!(
+            "{}  {logs}\n  wrote {}\n",
+            merged.manifest,
+            written.join(", ")
+        ));
+    }
+    let shard = handful_collect::shard_from_env(a.shard, a.shards, |k| std::env::var(k).ok())
+        .map_err(|e| anyhow::anyhow!(e))?;
+    let out_dir = a.out.expect("clap requires --out without --merge");
+    let defaults = CollectRequest::new(a.sim.objects, a.sim.count, out_dir);
     let req = CollectRequest {
         grid: a.grid,
         repeats: a.repeats.unwrap_or(defaults.repeats),
@@ -173,13 +209,17 @@ pub(super) fn cmd_collect(a: CollectArgs) -> anyhow::Result<()> {
         profile: a.profile,
         seed: a.seed,
         jobs: a.jobs.unwrap_or(defaults.jobs),
-        shard: a.shard,
+        shard,
         per_file: a.per_file,
         compression: a.compression,
         config: sim_config(&a.sim.sim_config)?,
-        selected: match (a.select, &a.from) {
-            (Some(k), Some(from)) => Some(select_pre_grasps(from, k)?),
-            _ => None,
+        selected: match a.select {
+            Some(k) => {
+                let table = PreGraspTable::load(&a.from)?;
+                table.expect_objects(a.sim.objects)?;
+                Some(table.select(k))
+            }
+            None => None,
         },
         ..defaults
     };

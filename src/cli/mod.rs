@@ -17,7 +17,7 @@ use handful_bus::presence::{join, status};
 use handful_bus::signals::stop_flag;
 use handful_bus::tools::{echo, hz, label, EchoFormat};
 use handful_bus::BusArgs;
-use handful_collect::{collect, select_pre_grasps, CollectRequest, Grid, Shard};
+use handful_collect::{collect, CollectRequest, Grid, PreGraspTable, Shard};
 use handful_core::arm::{ArmModel, UrPose};
 use handful_core::config::load_json;
 use handful_core::hand::HandModel;

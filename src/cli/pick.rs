@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
+use handful_collect::PreGraspTable;
 use handful_core::msg::ObjectKind;
 use handful_estimator::evaluate::METHODS;
 use handful_estimator::model::Model;
@@ -49,12 +50,13 @@ pub(super) struct PickArgs {
     /// The trained model the estimate-driven policies read.
     #[arg(long, value_name = "DIR")]
     model: Option<PathBuf>,
-    /// The first pass the pre-grasps are chosen from: a collection's
-    /// directory, or a statistics file (--save-stats) [default: the
-    /// model's first-pass.json].
-    #[arg(long, value_name = "PATH")]
-    from: Option<PathBuf>,
-    /// Write the first pass's statistics per pre-grasp to FILE (JSON).
+    /// The first pass the pre-grasps are chosen from: collections'
+    /// directories (their trial logs) or their pre-grasp tables
+    /// (pre-grasps*.json), summed [default: the model's first-pass.json].
+    #[arg(long, value_name = "PATH", num_args = 1..)]
+    from: Vec<PathBuf>,
+    /// Write the first pass's table (--from's, summed) to FILE: a model's
+    /// first-pass.json.
     #[arg(long, value_name = "FILE")]
     save_stats: Option<PathBuf>,
     /// The method whose decision at the `closed` phase the re-grasping
@@ -135,16 +137,23 @@ pub(super) fn cmd_pick(a: PickArgs) -> anyhow::Result<()> {
         ),
         _ => None,
     };
-    let from = match (&a.from, &a.model) {
-        (Some(p), _) => p.clone(),
-        (None, Some(dir)) => dir.join(FIRST_PASS_FILE),
-        (None, None) => {
+    let from = match (&a.from[..], &a.model) {
+        ([], Some(dir)) => vec![dir.join(FIRST_PASS_FILE)],
+        ([], None) => {
             anyhow::bail!("give --from (a first pass) or --model (with its first-pass.json)")
         }
+        (from, _) => from.to_vec(),
     };
-    let stats = load_stats(&from).with_context(|| format!("--from {}", from.display()))?;
+    let shown: Vec<String> = from.iter().map(|p| p.display().to_string()).collect();
+    let stats =
+        load_stats(&from, a.objects).with_context(|| format!("--from {}", shown.join(" ")))?;
     if let Some(out) = &a.save_stats {
-        std::fs::write(out, serde_json::to_string_pretty(&stats)? + "\n")
+        let table = PreGraspTable {
+            objects: a.objects,
+            pre_grasps: stats.clone(),
+        };
+        table
+            .write(out)
             .with_context(|| format!("--save-stats {}", out.display()))?;
     }
     let defaults = PickRequest::new(a.protocol, a.goal);

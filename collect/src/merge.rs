@@ -1,0 +1,289 @@
+//! `collect --merge DIR`: the shards of one run, written into one
+//! directory (by several machines, a cluster's job array, or one machine
+//! on several days), checked to add up to the whole run and summed into
+//! one manifest and one table of pre-grasps.
+
+use std::path::{Path, PathBuf};
+
+use handful_core::hand::RangeTally;
+
+use handful_core::msg::ObjectKind;
+
+use crate::{
+    io_err, manifest_file, pre_grasps_file, CollectError, Grid, Manifest, PilePlan, PreGraspTable,
+    SelectedPreGrasp, Shard,
+};
+
+/// What makes manifests those of one run (its shards, or the run resumed):
+/// what it collected and how, all but how far it got.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct RunKey {
+    pub objects: ObjectKind,
+    pub pile_count: usize,
+    pub grid: Grid,
+    pub pre_grasps: usize,
+    pub repeats: u32,
+    pub trials_per_pile: u32,
+    pub piles: u64,
+    pub profile: String,
+    pub seed: u64,
+    pub shards: u32,
+    pub selected: Option<Vec<SelectedPreGrasp>>,
+}
+
+impl RunKey {
+    pub fn of(m: &Manifest) -> RunKey {
+        RunKey {
+            objects: m.objects,
+            pile_count: m.pile_count,
+            grid: m.grid,
+            pre_grasps: m.pre_grasps,
+            repeats: m.repeats,
+            trials_per_pile: m.trials_per_pile,
+            piles: m.piles,
+            profile: m.profile.clone(),
+            seed: m.seed,
+            shards: m.merged_shards.unwrap_or(m.shard.count),
+            selected: m.selected.clone(),
+        }
+    }
+
+    fn fields(&self) -> [(&'static str, String); 11] {
+        [
+            ("objects", self.objects.name().to_string()),
+            ("pile_count", self.pile_count.to_string()),
+            ("grid", format!("{:?}", self.grid).to_lowercase()),
+            ("pre_grasps", self.pre_grasps.to_string()),
+            ("repeats", self.repeats.to_string()),
+            ("trials_per_pile", self.trials_per_pile.to_string()),
+            ("piles", self.piles.to_string()),
+            ("profile", self.profile.clone()),
+            ("seed", self.seed.to_string()),
+            ("shards", self.shards.to_string()),
+            (
+                "selected",
+                serde_json::to_string(&self.selected).expect("serializes"),
+            ),
+        ]
+    }
+
+    /// The first field in which `other` differs: its name, this key's
+    /// value and `other`'s.
+    pub fn first_difference(&self, other: &RunKey) -> Option<(&'static str, String, String)> {
+        self.fields()
+            .into_iter()
+            .zip(other.fields())
+            .find(|((_, a), (_, b))| a != b)
+            .map(|((field, a), (_, b))| (field, a, b))
+    }
+}
+
+/// Refuses to add `key`'s run to a directory whose manifests (any shard's,
+/// or a merged one) are another run's, naming the field.
+pub(crate) fn check_same_run(dir: &Path, key: &RunKey) -> Result<(), CollectError> {
+    for (name, m) in manifests(dir)? {
+        if let Some((field, mine, theirs)) = key.first_difference(&RunKey::of(&m)) {
+            return Err(bad(format!(
+                "{} holds another run ({name}: {field} {theirs}, this run's {mine}): resume it with the same flags, or give another --out",
+                dir.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// What [`merge`] found and wrote.
+#[derive(Clone, Debug)]
+pub struct Merged {
+    pub manifest: Manifest,
+    pub table: PreGraspTable,
+    /// Whether every trial log the shards' manifests list was found in the
+    /// directory; false when it holds none at all (the logs were not kept:
+    /// only the manifests and tables were merged).
+    pub logs_checked: bool,
+    /// The files written: `manifest.json`, `pre-grasps.json`.
+    pub written: Vec<PathBuf>,
+}
+
+fn bad(msg: String) -> CollectError {
+    CollectError::Bad(msg)
+}
+
+/// Every manifest in `dir` (`manifest.json`, `manifest-IofN.json`), by
+/// name.
+fn manifests(dir: &Path) -> Result<Vec<(String, Manifest)>, CollectError> {
+    let mut found = Vec::new();
+    for e in std::fs::read_dir(dir).map_err(io_err(dir))? {
+        let path = e.map_err(io_err(dir))?.path();
+        let Some(name) = path.file_name().and_then(|n| n.to_str()).map(str::to_owned) else {
+            continue;
+        };
+        if !(name.starts_with("manifest") && name.ends_with(".json")) {
+            continue;
+        }
+        let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+        let m: Manifest = serde_json::from_str(&text).map_err(|e| {
+            bad(format!(
+                "{}: not a collection's manifest: {e}",
+                path.display()
+            ))
+        })?;
+        if manifest_file(m.shard) != name {
+            return Err(bad(format!(
+                "{}: its manifest says shard {}, its name another",
+                path.display(),
+                m.shard
+            )));
+        }
+        found.push((name, m));
+    }
+    found.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(found)
+}
+
+/// Checks that the shard manifests in `dir` are all the shards of one run
+/// (same objects, pile, grid, repeats, piles, profile, seed and
+/// selection; every shard once; each with every trial of its piles, run
+/// or refused), that their trial logs are there (when any are) and their
+/// tables sum to their trials; then writes the whole run's
+/// `manifest.json` and `pre-grasps.json` beside them.
+pub fn merge(dir: &Path) -> Result<Merged, CollectError> {
+    let (whole, mut shards): (Vec<_>, Vec<_>) = manifests(dir)?
+        .into_iter()
+        .partition(|(_, m)| m.shard.count == 1);
+    shards.sort_by_key(|(_, m)| m.shard.index);
+    let Some((first_name, first)) = shards.first() else {
+        return Err(bad(format!(
+            "{} holds no shard manifests (manifest-IofN.json) to merge",
+            dir.display()
+        )));
+    };
+    if let Some((name, _)) = whole.iter().find(|(_, m)| m.merged_shards.is_none()) {
+        return Err(bad(format!(
+            "{name} in {} is an unsharded run's manifest: the directory mixes runs",
+            dir.display()
+        )));
+    }
+    let count = first.shard.count;
+    let want = RunKey::of(first);
+    for (name, m) in &shards[1..] {
+        if let Some((field, a, b)) = want.first_difference(&RunKey::of(m)) {
+            return Err(bad(format!(
+                "{name} has {field} {b}, {first_name} {a}: shards of different runs"
+            )));
+        }
+    }
+    if let Some(index) = (1..=count).find(|&i| !shards.iter().any(|(_, m)| m.shard.index == i)) {
+        return Err(bad(format!(
+            "shard {index}/{count} is missing (no {} in {})",
+            manifest_file(Shard { index, count }),
+            dir.display()
+        )));
+    }
+    let total = first.pre_grasps as u64 * first.repeats as u64;
+    let plan = PilePlan::new(first.seed, total, first.trials_per_pile);
+    if plan.piles != first.piles {
+        return Err(bad(format!(
+            "{first_name}: {} piles, but {total} trials at {} per pile make {}",
+            first.piles, first.trials_per_pile, plan.piles
+        )));
+    }
+    for (name, m) in &shards {
+        let expected: u64 = plan
+            .piles_of(m.shard)
+            .map(|p| plan.trials_of(p, total).count() as u64)
+            .sum();
+        if m.trials + m.refused != expected {
+            return Err(bad(format!(
+                "{name}: {} trials and {} refused, but shard {} has {expected}: an unfinished shard (run it again: it resumes)",
+                m.trials, m.refused, m.shard
+            )));
+        }
+        let listed: u64 = m.files.iter().map(|f| f.trials).sum();
+        if listed != m.trials {
+            return Err(bad(format!(
+                "{name}: its files hold {listed} trials, it says {}",
+                m.trials
+            )));
+        }
+    }
+
+    // The trial logs, where kept.
+    let any_logs = std::fs::read_dir(dir)
+        .map_err(io_err(dir))?
+        .filter_map(|e| e.ok())
+        .any(|e| e.path().extension().is_some_and(|x| x == "mcap"));
+    if any_logs {
+        for (name, m) in &shards {
+            if let Some(f) = m.files.iter().find(|f| !dir.join(&f.name).is_file()) {
+                return Err(bad(format!(
+                    "{} (listed in {name}) is not in {}",
+                    f.name,
+                    dir.display()
+                )));
+            }
+        }
+    }
+
+    // The tables, summed; they must count the manifests' trials.
+    let tables: Vec<PathBuf> = shards
+        .iter()
+        .map(|(_, m)| dir.join(pre_grasps_file(m.shard)))
+        .collect();
+    if let Some(t) = tables.iter().find(|t| !t.is_file()) {
+        return Err(bad(format!(
+            "{} is missing: run that shard's collect again (it resumes and writes its table)",
+            t.display()
+        )));
+    }
+    let table = PreGraspTable::load(&tables)?;
+    table.expect_objects(first.objects)?;
+    let trials: u64 = shards.iter().map(|(_, m)| m.trials).sum();
+    if table.trials() != trials {
+        return Err(bad(format!(
+            "the shards' tables count {} trials, their manifests {trials}",
+            table.trials()
+        )));
+    }
+
+    let mut range = RangeTally::default();
+    let mut histogram = [0u64; 5];
+    for (_, m) in &shards {
+        range.merge(&m.closed_range);
+        for (h, x) in histogram.iter_mut().zip(m.label_histogram) {
+            *h += x;
+        }
+    }
+    let sum = |f: fn(&Manifest) -> u64| shards.iter().map(|(_, m)| f(m)).sum::<u64>();
+    let wall: f64 = shards.iter().map(|(_, m)| m.wall_seconds).sum();
+    let mut files: Vec<_> = shards.iter().flat_map(|(_, m)| m.files.clone()).collect();
+    files.sort_by(|a, b| a.name.cmp(&b.name));
+    let resumed = sum(|m| m.resumed);
+    let manifest = Manifest {
+        shard: Shard::default(),
+        files,
+        trials,
+        refused: sum(|m| m.refused),
+        label_histogram: histogram,
+        closed_range: range,
+        resumed,
+        wall_seconds: wall,
+        trials_per_second: (trials - resumed) as f64 / wall.max(1e-9),
+        merged_shards: Some(count),
+        ..first.clone()
+    };
+    let whole = dir.join(manifest_file(Shard::default()));
+    let table_path = dir.join(pre_grasps_file(Shard::default()));
+    std::fs::write(
+        &whole,
+        serde_json::to_string_pretty(&manifest).expect("serialises") + "\n",
+    )
+    .map_err(io_err(&whole))?;
+    table.write(&table_path)?;
+    Ok(Merged {
+        manifest,
+        table,
+        logs_checked: any_logs,
+        written: vec![whole, table_path],
+    })
+}
