@@ -421,11 +421,25 @@ fn the_kept_tables_count_their_manifests_trials() {
         checked > 0,
         "datasets/ keeps at least one collection's record"
     );
-    // A model's first pass is a table of its own kind.
-    for (dir, kind) in [("ball", ObjectKind::Ball)] {
-        let t =
-            PreGraspTable::read(&root.join("models").join(dir).join("first-pass.json")).unwrap();
-        assert_eq!(t.objects, kind);
+    // A model's first pass is a table of the model's kind.
+    let mut models = 0;
+    for d in std::fs::read_dir(root.join("models")).unwrap() {
+        let d = d.unwrap().path();
+        let first = d.join("first-pass.json");
+        if !first.exists() {
+            continue;
+        }
+        let card: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("card.json")).unwrap()).unwrap();
+        let t = PreGraspTable::read(&first).unwrap();
+        assert_eq!(
+            serde_json::to_value(t.objects).unwrap(),
+            card["object_kind"],
+            "{}",
+            d.display()
+        );
         assert!(t.trials() > 0);
+        models += 1;
     }
+    assert!(models > 0, "the ball model carries its first pass");
 }
