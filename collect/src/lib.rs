@@ -37,7 +37,6 @@ pub use handful_bridge::sim::grid::{Grid, PreShape};
 mod merge;
 mod pregrasps;
 mod shard;
-use merge::RunKey;
 pub use merge::{merge, Merged};
 pub use pregrasps::*;
 pub use shard::*;
@@ -167,9 +166,10 @@ pub struct FileEntry {
     pub trials: u64,
 }
 
-/// What a collection holds; `manifest.json` in the output directory.
+/// What a run collects and how: what makes manifests those of one run
+/// (its shards, or the run resumed), all but how far it got.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Manifest {
+pub struct Run {
     pub objects: ObjectKind,
     pub pile_count: usize,
     pub grid: Grid,
@@ -180,6 +180,34 @@ pub struct Manifest {
     pub piles: u64,
     pub profile: String,
     pub seed: u64,
+    /// The pre-grasps of a second pass, with their first-pass success.
+    pub selected: Option<Vec<SelectedPreGrasp>>,
+}
+
+impl Run {
+    /// The first field in which `other` differs: its name, this run's
+    /// value and `other`'s.
+    pub fn first_difference(&self, other: &Run) -> Option<(String, String, String)> {
+        let show = |v: &serde_json::Value| match v {
+            serde_json::Value::String(s) => s.clone(),
+            v => v.to_string(),
+        };
+        let (a, b) = (
+            serde_json::to_value(self).expect("a run serializes"),
+            serde_json::to_value(other).expect("a run serializes"),
+        );
+        let (a, b) = (a.as_object()?, b.as_object()?);
+        a.iter()
+            .find(|(k, v)| b.get(*k) != Some(v))
+            .map(|(k, v)| (k.clone(), show(v), b.get(k).map(show).unwrap_or_default()))
+    }
+}
+
+/// What a collection holds; `manifest.json` in the output directory.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    #[serde(flatten)]
+    pub run: Run,
     pub shard: Shard,
     pub files: Vec<FileEntry>,
     pub trials: u64,
@@ -195,8 +223,6 @@ pub struct Manifest {
     pub closed_range: RangeTally,
     /// Trials found already written (a resumed run).
     pub resumed: u64,
-    /// The pre-grasps of a second pass, with their first-pass success.
-    pub selected: Option<Vec<SelectedPreGrasp>>,
     pub wall_seconds: f64,
     pub trials_per_second: f64,
     /// A manifest `collect --merge` wrote: the number of shards it sums
@@ -205,18 +231,25 @@ pub struct Manifest {
     pub merged_shards: Option<u32>,
 }
 
+impl Manifest {
+    /// The number of shards of its run.
+    pub fn shards(&self) -> u32 {
+        self.merged_shards.unwrap_or(self.shard.count)
+    }
+}
+
 impl fmt::Display for Manifest {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
             "collected {} trials of {} {}s ({} grid, {} pre-grasps x {} repeats on {} piles, {}), {} refused, {} resumed",
             self.trials,
-            self.pile_count,
-            self.objects.name(),
-            serde_json::to_value(self.grid).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
-            self.pre_grasps,
-            self.repeats,
-            self.piles,
+            self.run.pile_count,
+            self.run.objects.name(),
+            serde_json::to_value(self.run.grid).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(),
+            self.run.pre_grasps,
+            self.run.repeats,
+            self.run.piles,
             match self.merged_shards {
                 Some(n) => format!("{n} shards merged"),
                 None => format!("shard {}", self.shard),
@@ -375,23 +408,20 @@ pub fn collect(
     };
     let total = shapes.len() as u64 * req.repeats as u64;
     let plan = PilePlan::new(req.seed, total, req.trials_per_pile);
+    let run = Run {
+        objects: req.kind,
+        pile_count: req.count,
+        grid: req.grid,
+        pre_grasps: shapes.len(),
+        repeats: req.repeats,
+        trials_per_pile: req.trials_per_pile,
+        piles: plan.piles,
+        profile: profile.name.clone(),
+        seed: req.seed,
+        selected: req.selected.clone(),
+    };
     // Resume only the same run (a directory holds one).
-    merge::check_same_run(
-        &req.out,
-        &RunKey {
-            objects: req.kind,
-            pile_count: req.count,
-            grid: req.grid,
-            pre_grasps: shapes.len(),
-            repeats: req.repeats,
-            trials_per_pile: req.trials_per_pile,
-            piles: plan.piles,
-            profile: profile.name.clone(),
-            seed: req.seed,
-            shards: req.shard.count,
-            selected: req.selected.clone(),
-        },
-    )?;
+    merge::check_same_run(&req.out, &run, req.shard.count)?;
 
     // What is already written.
     let mut done: BTreeSet<u64> = BTreeSet::new();
@@ -560,15 +590,7 @@ pub fn collect(
     files.sort_by(|a, b| a.name.cmp(&b.name));
     let seconds = wall.elapsed().as_secs_f64();
     let manifest = Manifest {
-        objects: req.kind,
-        pile_count: req.count,
-        grid: req.grid,
-        pre_grasps: shapes.len(),
-        repeats: req.repeats,
-        trials_per_pile: req.trials_per_pile,
-        piles: plan.piles,
-        profile: profile.name.clone(),
-        seed: req.seed,
+        run,
         shard: req.shard,
         trials: resumed + written,
         files,
@@ -576,7 +598,6 @@ pub fn collect(
         label_histogram: hist,
         closed_range,
         resumed,
-        selected: req.selected.clone(),
         wall_seconds: seconds,
         trials_per_second: written as f64 / seconds.max(1e-9),
         merged_shards: None,

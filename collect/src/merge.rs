@@ -7,82 +7,21 @@ use std::path::{Path, PathBuf};
 
 use handful_core::hand::RangeTally;
 
-use handful_core::msg::ObjectKind;
-
 use crate::{
-    io_err, manifest_file, pre_grasps_file, CollectError, Grid, Manifest, PilePlan, PreGraspTable,
-    SelectedPreGrasp, Shard,
+    io_err, manifest_file, pre_grasps_file, CollectError, Manifest, PilePlan, PreGraspTable, Run,
+    Shard,
 };
 
-/// What makes manifests those of one run (its shards, or the run resumed):
-/// what it collected and how, all but how far it got.
-#[derive(Clone, Debug, PartialEq)]
-pub(crate) struct RunKey {
-    pub objects: ObjectKind,
-    pub pile_count: usize,
-    pub grid: Grid,
-    pub pre_grasps: usize,
-    pub repeats: u32,
-    pub trials_per_pile: u32,
-    pub piles: u64,
-    pub profile: String,
-    pub seed: u64,
-    pub shards: u32,
-    pub selected: Option<Vec<SelectedPreGrasp>>,
-}
-
-impl RunKey {
-    pub fn of(m: &Manifest) -> RunKey {
-        RunKey {
-            objects: m.objects,
-            pile_count: m.pile_count,
-            grid: m.grid,
-            pre_grasps: m.pre_grasps,
-            repeats: m.repeats,
-            trials_per_pile: m.trials_per_pile,
-            piles: m.piles,
-            profile: m.profile.clone(),
-            seed: m.seed,
-            shards: m.merged_shards.unwrap_or(m.shard.count),
-            selected: m.selected.clone(),
-        }
-    }
-
-    fn fields(&self) -> [(&'static str, String); 11] {
-        [
-            ("objects", self.objects.name().to_string()),
-            ("pile_count", self.pile_count.to_string()),
-            ("grid", format!("{:?}", self.grid).to_lowercase()),
-            ("pre_grasps", self.pre_grasps.to_string()),
-            ("repeats", self.repeats.to_string()),
-            ("trials_per_pile", self.trials_per_pile.to_string()),
-            ("piles", self.piles.to_string()),
-            ("profile", self.profile.clone()),
-            ("seed", self.seed.to_string()),
-            ("shards", self.shards.to_string()),
-            (
-                "selected",
-                serde_json::to_string(&self.selected).expect("serializes"),
-            ),
-        ]
-    }
-
-    /// The first field in which `other` differs: its name, this key's
-    /// value and `other`'s.
-    pub fn first_difference(&self, other: &RunKey) -> Option<(&'static str, String, String)> {
-        self.fields()
-            .into_iter()
-            .zip(other.fields())
-            .find(|((_, a), (_, b))| a != b)
-            .map(|((field, a), (_, b))| (field, a, b))
-    }
-}
-
-/// Refuses to add `key`'s run to a directory whose manifests (any shard's,
-/// or a merged one) are another run's, naming the field.
-pub(crate) fn check_same_run(dir: &Path, key: &RunKey) -> Result<(), CollectError> {
+/// Refuses to add a shard of `run` (of `shards`) to a directory whose
+/// manifests (any shard's, or a merged one) are another run's, naming the
+/// field.
+pub(crate) fn check_same_run(dir: &Path, run: &Run, shards: u32) -> Result<(), CollectError> {
     for (name, m) in manifests(dir)? {
-        if let Some((field, mine, theirs)) = key.first_difference(&RunKey::of(&m)) {
+        let differs = run.first_difference(&m.run).or_else(|| {
+            (m.shards() != shards)
+                .then(|| ("shards".into(), shards.to_string(), m.shards().to_string()))
+        });
+        if let Some((field, mine, theirs)) = differs {
             return Err(bad(format!(
                 "{} holds another run ({name}: {field} {theirs}, this run's {mine}): resume it with the same flags, or give another --out",
                 dir.display()
@@ -165,9 +104,17 @@ pub fn merge(dir: &Path) -> Result<Merged, CollectError> {
         )));
     }
     let count = first.shard.count;
-    let want = RunKey::of(first);
     for (name, m) in &shards[1..] {
-        if let Some((field, a, b)) = want.first_difference(&RunKey::of(m)) {
+        let differs = first.run.first_difference(&m.run).or_else(|| {
+            (m.shard.count != count).then(|| {
+                (
+                    "shards".into(),
+                    count.to_string(),
+                    m.shard.count.to_string(),
+                )
+            })
+        });
+        if let Some((field, a, b)) = differs {
             return Err(bad(format!(
                 "{name} has {field} {b}, {first_name} {a}: shards of different runs"
             )));
@@ -180,12 +127,12 @@ pub fn merge(dir: &Path) -> Result<Merged, CollectError> {
             dir.display()
         )));
     }
-    let total = first.pre_grasps as u64 * first.repeats as u64;
-    let plan = PilePlan::new(first.seed, total, first.trials_per_pile);
-    if plan.piles != first.piles {
+    let total = first.run.pre_grasps as u64 * first.run.repeats as u64;
+    let plan = PilePlan::new(first.run.seed, total, first.run.trials_per_pile);
+    if plan.piles != first.run.piles {
         return Err(bad(format!(
             "{first_name}: {} piles, but {total} trials at {} per pile make {}",
-            first.piles, first.trials_per_pile, plan.piles
+            first.run.piles, first.run.trials_per_pile, plan.piles
         )));
     }
     for (name, m) in &shards {
@@ -237,7 +184,7 @@ pub fn merge(dir: &Path) -> Result<Merged, CollectError> {
         )));
     }
     let table = PreGraspTable::load(&tables)?;
-    table.expect_objects(first.objects)?;
+    table.expect_objects(first.run.objects)?;
     let trials: u64 = shards.iter().map(|(_, m)| m.trials).sum();
     if table.trials() != trials {
         return Err(bad(format!(

@@ -242,8 +242,8 @@ fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
     req.selected = Some(chosen.clone());
     req.repeats = 1;
     let m = collect(&req, &|_, _| {}).unwrap();
-    assert_eq!((m.pre_grasps, m.trials), (3, 3));
-    assert_eq!(m.selected.as_ref().unwrap(), &chosen);
+    assert_eq!((m.run.pre_grasps, m.trials), (3, 3));
+    assert_eq!(m.run.selected.as_ref().unwrap(), &chosen);
     for d in [first, second] {
         std::fs::remove_dir_all(d).unwrap();
     }
@@ -264,7 +264,7 @@ fn a_collections_closed_frames_keep_every_link_within_its_range() {
             ..CollectRequest::new(kind, count, out.clone())
         };
         let m = collect(&req, &|_, _| {}).unwrap();
-        assert_eq!(m.piles, 9);
+        assert_eq!(m.run.piles, 9);
         assert_eq!(m.closed_range.frames, m.trials, "{kind:?}");
         assert!(m.trials >= 16, "{kind:?}: {}", m.trials);
         assert!(
@@ -301,9 +301,9 @@ fn merged_shards_are_the_whole_run_and_other_runs_are_refused() {
         (
             m.manifest.trials,
             m.manifest.label_histogram,
-            m.manifest.piles
+            m.manifest.run.piles
         ),
-        (w.trials, w.label_histogram, w.piles)
+        (w.trials, w.label_histogram, w.run.piles)
     );
     assert_eq!(m.manifest.files.len(), 6, "two files of each shard");
     assert_eq!(m.manifest.closed_range.frames, w.closed_range.frames);
@@ -367,14 +367,14 @@ fn merged_shards_are_the_whole_run_and_other_runs_are_refused() {
         f(&mut m);
         std::fs::write(&p, serde_json::to_string(&m).unwrap()).unwrap();
     };
-    edit("manifest-3of3.json", &|m| m.seed = 12);
+    edit("manifest-3of3.json", &|m| m.run.seed = 12);
     let e = err(&other);
     assert!(
         e.contains("manifest-3of3.json has seed 12") && e.contains("different runs"),
         "{e}"
     );
     edit("manifest-3of3.json", &|m| {
-        m.seed = 11;
+        m.run.seed = 11;
         m.trials -= 1;
         m.files[0].trials -= 1;
     });
@@ -413,7 +413,7 @@ fn the_kept_tables_count_their_manifests_trials() {
             }
             let m: Manifest = serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
             let t = PreGraspTable::read(&d.join(pre_grasps_file(m.shard))).unwrap();
-            assert_eq!((t.objects, t.trials()), (m.objects, m.trials), "{name}");
+            assert_eq!((t.objects, t.trials()), (m.run.objects, m.trials), "{name}");
             checked += 1;
         }
     }

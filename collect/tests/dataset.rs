@@ -137,7 +137,7 @@ fn trials_name_their_piles_and_no_pile_is_in_two_splits() {
             ..CollectRequest::new(ObjectKind::Ball, 60, out.clone())
         };
         let m = collect(&req, &|_, _| {}).unwrap();
-        assert_eq!((m.trials, m.piles), (27, 14));
+        assert_eq!((m.trials, m.run.piles), (27, 14));
         let files: Vec<PathBuf> = m.files.iter().map(|f| out.join(&f.name)).collect();
         let mut rows = Vec::new();
         read_trials(&files, DatasetOptions::default(), &mut |r| rows.push(r)).unwrap();
