@@ -10,18 +10,24 @@ use std::process::Command;
 
 use serde_json::Value;
 
-/// A small run: the quick grid once, a pile per trial (nine piles).
+/// What makes a run small: the quick grid once, a pile per trial (nine
+/// piles).
+const SMALL: [&str; 8] = [
+    "--grid",
+    "quick",
+    "--count",
+    "30",
+    "--repeats",
+    "1",
+    "--trials-per-pile",
+    "1",
+];
+
+/// A small run into `out`.
 fn run(out: &Path) -> Vec<String> {
-    [
-        "collect",
-        "--grid",
-        "quick",
-        "--count",
-        "30",
-        "--repeats",
-        "1",
-        "--trials-per-pile",
-        "1",
+    let mut args = vec!["collect"];
+    args.extend(SMALL);
+    args.extend([
         "--seed",
         "4",
         "--jobs",
@@ -29,9 +35,8 @@ fn run(out: &Path) -> Vec<String> {
         "--json",
         "--out",
         out.to_str().unwrap(),
-    ]
-    .map(String::from)
-    .to_vec()
+    ]);
+    args.into_iter().map(String::from).collect()
 }
 
 /// `handful args` with these environment variables only (none inherited
@@ -165,18 +170,6 @@ fn a_job_arrays_shards_merge_into_the_whole_run() {
     );
     std::fs::remove_dir_all(dir).unwrap();
 }
-
-/// The flags a small run adds to a shipped job's own.
-const SMALL: [&str; 8] = [
-    "--grid",
-    "quick",
-    "--count",
-    "30",
-    "--repeats",
-    "1",
-    "--trials-per-pile",
-    "1",
-];
 
 #[test]
 fn the_shipped_job_definitions_run_their_shards_and_merge() {
