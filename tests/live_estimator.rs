@@ -282,12 +282,12 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
     );
     assert!(resumed["decisions"].as_u64().unwrap() >= 3, "{resumed}");
 
-    // A slow estimator (5 ms per frame: 200 frames/s against a bridge at
-    // full speed) drops frames rather than hold anyone up, and still
-    // gives every trial's decision.
+    // A slow estimator (100 ms per frame: 10 frames/s against a bridge at
+    // full speed, which even a loaded machine outruns) drops frames rather
+    // than hold anyone up, and still gives every trial's decision.
     let slow = start(
         &host,
-        &as_str(&est_args(&["--extra-delay-us", "5000", "--queue", "64"])),
+        &as_str(&est_args(&["--extra-delay-us", "100000", "--queue", "16"])),
         "estimating",
     );
     let b2 = bridge(&host, &robot, "2", "max");

@@ -11,7 +11,7 @@
 //! [`BusReader::wait`] itself.
 
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use handful_core::msg::{
     AnyMessage, ArmState, CountEstimate, HandState, PickRound, SceneState, TrialEvent,
@@ -56,16 +56,18 @@ impl BusReader {
                 .then(|| node.subscriber())
                 .transpose()
         }
+        let hand = wanted(&node, topics)?;
+        let arm = wanted(&node, topics)?;
         Ok(BusReader {
             robot: robot.clone(),
-            hand: wanted(&node, topics)?,
-            arm: wanted(&node, topics)?,
+            order: StampOrder::for_readings(hand.is_some(), arm.is_some()),
+            hand,
+            arm,
             event: wanted(&node, topics)?,
             estimate: wanted(&node, topics)?,
             scene: wanted(&node, topics)?,
             pick: wanted(&node, topics)?,
             wake: Some(node.wake()?),
-            order: StampOrder::new(),
             _node: node,
         })
     }
@@ -89,19 +91,23 @@ impl BusReader {
             }
             Ok(n)
         }
+        let began = Instant::now();
         let order = &mut self.order;
         // Events before and after the readings: see crate::order.
-        Ok(take(&self.event, order)?
+        let n = take(&self.event, order)?
             + take(&self.hand, order)?
             + take(&self.arm, order)?
             + take(&self.estimate, order)?
             + take(&self.scene, order)?
             + take(&self.event, order)?
-            + take(&self.pick, order)?)
+            + take(&self.pick, order)?;
+        order.checked(began);
+        Ok(n)
     }
 
     /// The next message in order, once nothing still unseen can come
-    /// before it (or it has waited [`StampOrder::MAX_WAIT`]).
+    /// before it (or it has waited [`StampOrder::MAX_WAIT`] for a topic
+    /// that went silent).
     pub fn next_placed(&mut self) -> Option<AnyMessage> {
         self.order.pop()
     }
