@@ -16,6 +16,7 @@ pub mod font;
 pub mod hand;
 pub mod msg;
 pub mod report;
+pub mod ros2;
 pub mod sink;
 pub mod topic;
 

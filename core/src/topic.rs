@@ -73,6 +73,22 @@ impl Topic {
         let topic = Topic::ALL.into_iter().find(|t| t.path() == path)?;
         Some((robot.parse().ok()?, topic))
     }
+
+    /// Like [`Topic::parse_key`], also taking a key with a suffix after the
+    /// topic (`.../estimate/count/<model version>`, the channel a
+    /// re-estimation writes): robot, topic and the suffix if any.
+    pub fn parse_key_with_suffix(key: &str) -> Option<(RobotName, Topic, Option<String>)> {
+        if let Some((robot, topic)) = Topic::parse_key(key) {
+            return Some((robot, topic, None));
+        }
+        let rest = key.strip_prefix(PREFIX)?.strip_prefix('/')?;
+        let (robot, path) = rest.split_once('/')?;
+        let (topic, suffix) = Topic::ALL.into_iter().find_map(|t| {
+            let s = path.strip_prefix(t.path())?.strip_prefix('/')?;
+            (!s.is_empty()).then(|| (t, s.to_string()))
+        })?;
+        Some((robot.parse().ok()?, topic, Some(suffix)))
+    }
 }
 
 impl FromStr for Topic {
@@ -193,6 +209,23 @@ mod tests {
         }
         assert_eq!(Topic::parse_key("handful/r/hand/other"), None);
         assert_eq!(Topic::parse_key("other/r/hand/state"), None);
+        // A re-estimation's channel: the topic and its model version.
+        let key = format!("{}/ball@5ca3e700", Topic::EstimateCount.key(&r));
+        assert_eq!(Topic::parse_key(&key), None);
+        assert_eq!(
+            Topic::parse_key_with_suffix(&key),
+            Some((
+                r.clone(),
+                Topic::EstimateCount,
+                Some("ball@5ca3e700".into())
+            ))
+        );
+        assert_eq!(
+            Topic::parse_key_with_suffix(&Topic::HandState.key(&r)),
+            Some((r.clone(), Topic::HandState, None))
+        );
+        assert_eq!(Topic::parse_key_with_suffix("handful/r/hand/state/"), None);
+        assert_eq!(Topic::parse_key_with_suffix("handful/r/hand/other/x"), None);
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod live;
 pub mod parts;
 pub mod reader;
 pub mod recover;
+pub mod ros2bag;
 pub mod writer;
 
 pub use format::{Compression, SessionInfo, TrialRecord};

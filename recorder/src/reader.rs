@@ -67,6 +67,9 @@ pub struct LogScan {
 struct Channel {
     /// None for a channel whose topic is not one of handful's.
     topic: Option<(RobotName, Topic)>,
+    /// The suffix of a channel after its topic (a re-estimation's model
+    /// version), when the scan takes such channels.
+    suffix: Option<String>,
 }
 
 /// Streams `path` and scans it.
@@ -89,7 +92,23 @@ pub fn scan_file_raw(
     path: &Path,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
 ) -> Result<LogScan, ReadError> {
-    scan_records(open(path)?, &path.display().to_string(), on_raw, true)
+    scan_records(
+        open(path)?,
+        &path.display().to_string(),
+        on_raw,
+        true,
+        false,
+    )
+}
+
+/// Like [`scan_file_raw`], also giving the messages of channels with a
+/// suffix after their topic (a re-estimation's `estimate/count/<model
+/// version>`), the suffix in [`RawMessage::suffix`].
+pub fn scan_file_raw_suffixed(
+    path: &Path,
+    on_raw: &mut dyn FnMut(RawMessage) -> bool,
+) -> Result<LogScan, ReadError> {
+    scan_records(open(path)?, &path.display().to_string(), on_raw, true, true)
 }
 
 fn open(path: &Path) -> Result<BufReader<File>, ReadError> {
@@ -164,6 +183,8 @@ fn decoding<'a>(
 pub struct RawMessage<'a> {
     pub robot: &'a RobotName,
     pub topic: Topic,
+    /// The channel's suffix after the topic ([`scan_file_raw_suffixed`]).
+    pub suffix: Option<&'a str>,
     pub log_time: u64,
     pub data: &'a [u8],
 }
@@ -213,7 +234,7 @@ pub fn scan_raw_from(
     name: &str,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
 ) -> Result<LogScan, ReadError> {
-    scan_records(input, name, on_raw, true)
+    scan_records(input, name, on_raw, true, false)
 }
 
 /// The session record of the trial log at `path`, read without opening
@@ -223,7 +244,7 @@ pub fn scan_raw_from(
 /// The last one if there are several, as [`scan_file`] gives it.
 pub fn read_session(path: &Path) -> Result<Option<SessionInfo>, ReadError> {
     let name = path.display().to_string();
-    Ok(scan_records(open(path)?, &name, &mut |_| true, false)?.session)
+    Ok(scan_records(open(path)?, &name, &mut |_| true, false, false)?.session)
 }
 
 /// The scan behind [`scan_raw_from`]; `open_chunks` false skips the
@@ -233,7 +254,12 @@ fn scan_records(
     name: &str,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
     open_chunks: bool,
+    suffixed: bool,
 ) -> Result<LogScan, ReadError> {
+    // Channels with a suffix only for the scans that take them.
+    let mut only_plain = |m: RawMessage| m.suffix.is_some() || on_raw(m);
+    let on_raw: &mut dyn FnMut(RawMessage) -> bool =
+        if suffixed { on_raw } else { &mut only_plain };
     let open_err = |error| ReadError::Open {
         path: name.to_string(),
         error,
@@ -429,8 +455,15 @@ fn handle(
             );
             channels.insert(
                 c.id,
-                Channel {
-                    topic: Topic::parse_key(&c.topic),
+                match Topic::parse_key_with_suffix(&c.topic) {
+                    Some((robot, topic, suffix)) => Channel {
+                        topic: Some((robot, topic)),
+                        suffix,
+                    },
+                    None => Channel {
+                        topic: None,
+                        suffix: None,
+                    },
                 },
             );
         }
@@ -449,7 +482,7 @@ fn handle(
             }
             let Some(Channel {
                 topic: Some((robot, topic)),
-                ..
+                suffix,
             }) = channels.get(&header.channel_id)
             else {
                 return;
@@ -457,6 +490,7 @@ fn handle(
             let raw = RawMessage {
                 robot,
                 topic: *topic,
+                suffix: suffix.as_deref(),
                 log_time: header.log_time,
                 data: &data,
             };

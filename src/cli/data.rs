@@ -86,17 +86,34 @@ pub(super) struct InspectArgs {
     json: bool,
 }
 
+/// What `handful export` writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub(super) enum ExportFormat {
+    /// One row per labelled trial: split, label, the paper's 106 inputs,
+    /// the wrist, the closing phase (needs --objects).
+    Csv,
+    /// Each trial log as a rosbag2 bag (MCAP, CDR, ROS 2 message types;
+    /// docs/ros2.md): --out is a directory, one bag per log in it.
+    Ros2bag,
+}
+
 #[derive(Args)]
 pub(super) struct ExportArgs {
-    /// Object kind of the trials: ball, cube or foam-cube.
-    #[arg(long)]
-    objects: ObjectKind,
+    /// What to write.
+    #[arg(long, value_enum, default_value_t = ExportFormat::Csv)]
+    format: ExportFormat,
+    /// Object kind of the trials: ball, cube or foam-cube (csv).
+    #[arg(long, required_if_eq("format", "csv"))]
+    objects: Option<ObjectKind>,
     /// Trial logs (.mcap files, or directories of them).
     #[arg(long, num_args = 1.., required = true)]
     data: Vec<PathBuf>,
-    /// The CSV file to write.
+    /// The CSV file to write, or the directory of the bags.
     #[arg(long)]
     out: PathBuf,
+    /// The bags written as JSON (ros2bag).
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -262,11 +279,40 @@ pub(super) fn cmd_inspect(a: InspectArgs) -> anyhow::Result<()> {
 }
 
 pub(super) fn cmd_export(a: ExportArgs) -> anyhow::Result<()> {
-    use handful_estimator::samples::{load_samples, write_csv};
-    let loaded = load_samples(&a.data, a.objects, &mut |_, _, _| {})?;
+    use handful_estimator::samples::{load_samples, trial_logs, write_csv};
+    let objects = match (a.format, a.objects) {
+        (ExportFormat::Ros2bag, _) => {
+            let files = trial_logs(&a.data)?;
+            let bags = handful_recorder::ros2bag::export_ros2bags(&files, &a.out)?;
+            if a.json {
+                return out(&format!("{}\n", serde_json::to_string_pretty(&bags)?));
+            }
+            let mut text = String::new();
+            for b in &bags {
+                for p in &b.problems {
+                    tracing::warn!(log = %b.input, "{p}");
+                }
+                text.push_str(&format!(
+                    "{}: {} ROS 2 messages on {} topics from {} of ours ({} without a ROS 2 type)\n",
+                    b.bag,
+                    b.messages,
+                    b.topics.len(),
+                    b.read,
+                    b.left_out
+                ));
+            }
+            return out(&text);
+        }
+        (ExportFormat::Csv, Some(k)) => k,
+        (ExportFormat::Csv, None) => anyhow::bail!("--format csv needs --objects"),
+    };
+    if a.json {
+        anyhow::bail!("--json is for --format ros2bag");
+    }
+    let loaded = load_samples(&a.data, objects, &mut |_, _, _| {})?;
     let volume = handful_estimator::volume::VolumeBound::new(
-        a.objects,
-        a.objects.volume_of(a.objects.nominal_size()),
+        objects,
+        objects.volume_of(objects.nominal_size()),
     );
     write_csv(
         &a.out,

@@ -121,8 +121,9 @@ enum Command {
     /// Score a model's methods on labelled trial logs: the paper's tables,
     /// confusion matrices, a Markdown report.
     Evaluate(data::EvaluateArgs),
-    /// Write labelled trials as CSV (one row per trial: split, label, the
-    /// paper's 106 inputs, the wrist, the closing phase) for other tools.
+    /// Write trials for other tools: labelled trials as CSV (one row per
+    /// trial: split, label, the paper's 106 inputs, the wrist, the closing
+    /// phase), or trial logs as rosbag2 bags for ROS 2.
     Export(data::ExportArgs),
     /// Write a Rerun recording (.rrd, no window): live from this host's
     /// bus until Ctrl-C or --trials, or offline from trial logs (--from).
