@@ -16,10 +16,11 @@
 //! source's first reading came (the first hand state waits for the first
 //! arm state). A message not placed is released anyway, in order, once it
 //! and the reading topic it waits for have both been silent for
-//! [`StampOrder::MAX_WAIT`] (a source that stopped, a hand bridge without an
-//! arm bridge, an operator's label with no readings around it). Silence is judged by the drains themselves
-//! ([`StampOrder::checked`]): a consumer that was slow to look again has
-//! not heard silence, so how fast it runs cannot change the order. Nothing
+//! [`StampOrder::MAX_WAIT`] (a source that stopped, a hand bridge without
+//! an arm bridge, an operator's label with no readings around it). Silence
+//! is judged by the drains themselves ([`StampOrder::checked`]): a
+//! consumer that was slow to look again has not heard silence, so how fast
+//! it runs cannot change the order. Nothing
 //! is held longer than [`StampOrder::MAX_HOLD`] (readings of two clocks
 //! that disagree would otherwise hold one topic for as long as they
 //! differ).
