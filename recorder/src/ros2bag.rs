@@ -28,6 +28,12 @@ const METADATA_VERSION: u32 = 5;
 pub enum BagError {
     #[error("{0} exists: a bag is written into a new directory")]
     Exists(String),
+    #[error("{first} and {second} would both be the bag {bag}: logs of one export need distinct file names")]
+    SameName {
+        first: String,
+        second: String,
+        bag: String,
+    },
     #[error(transparent)]
     Read(#[from] ReadError),
     #[error("{path}: {why}")]
@@ -280,7 +286,14 @@ pub fn export_ros2bags(files: &[PathBuf], out: &Path) -> Result<Vec<BagReport>, 
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
         let bag = out.join(&stem);
-        if bag.exists() || bags.contains(&bag) {
+        if let Some(k) = bags.iter().position(|b| *b == bag) {
+            return Err(BagError::SameName {
+                first: files[k].display().to_string(),
+                second: f.display().to_string(),
+                bag: bag.display().to_string(),
+            });
+        }
+        if bag.exists() {
             return Err(BagError::Exists(bag.display().to_string()));
         }
         bags.push(bag);
@@ -295,6 +308,15 @@ pub fn export_ros2bags(files: &[PathBuf], out: &Path) -> Result<Vec<BagReport>, 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn two_logs_of_one_name_are_refused_before_anything_is_written() {
+        let dir = std::env::temp_dir().join(format!("ros2bag-names-{}", std::process::id()));
+        let files = [PathBuf::from("a/run.mcap"), PathBuf::from("b/run.mcap")];
+        let e = export_ros2bags(&files, &dir).unwrap_err().to_string();
+        assert!(e.contains("a/run.mcap") && e.contains("b/run.mcap"), "{e}");
+        assert!(!dir.exists(), "nothing written");
+    }
 
     #[test]
     fn the_metadata_names_every_topic_and_file() {
