@@ -95,12 +95,17 @@ impl Cdr {
         self.u32(n as u32)
     }
 
-    pub fn f64s(&mut self, v: &[f64]) -> &mut Self {
-        self.len(v.len());
-        v.iter().for_each(|x| {
+    /// A fixed-size array (`float64[N]`): the elements alone.
+    pub fn f64_array(&mut self, v: &[f64]) -> &mut Self {
+        for x in v {
             self.f64(*x);
-        });
+        }
         self
+    }
+
+    /// A sequence (`float64[]`): its length, then the elements.
+    pub fn f64s(&mut self, v: &[f64]) -> &mut Self {
+        self.len(v.len()).f64_array(v)
     }
 
     pub fn strings(&mut self, v: &[&str]) -> &mut Self {
@@ -266,11 +271,7 @@ pub const ARM_JOINT_NAMES: [&str; 6] = [
 ];
 
 fn wrench(c: &mut Cdr, stamp_ns: u64, frame: &str, w: [f64; 6]) -> Vec<u8> {
-    c.header(stamp_ns, frame);
-    w.iter().for_each(|x| {
-        c.f64(*x);
-    });
-    c.finish()
+    c.header(stamp_ns, frame).f64_array(&w).finish()
 }
 
 fn name_of<T: serde::Serialize>(v: &T) -> String {
@@ -376,14 +377,10 @@ fn event(e: &TrialEvent, c: &mut Cdr) -> Vec<u8> {
         .bool(e.label.get().is_some())
         .u32(e.label.get().unwrap_or(0))
         .string(&name_of(&e.source))
-        .f64(e.pre_grasp.spread);
-    e.pre_grasp.fingers.iter().for_each(|x| {
-        c.f64(*x);
-    });
-    e.pre_grasp.wrist_pose.iter().for_each(|x| {
-        c.f64(*x);
-    });
-    c.finish()
+        .f64(e.pre_grasp.spread)
+        .f64_array(&e.pre_grasp.fingers)
+        .f64_array(&e.pre_grasp.wrist_pose)
+        .finish()
 }
 
 fn estimate(e: &CountEstimate, c: &mut Cdr) -> Vec<u8> {
@@ -391,18 +388,16 @@ fn estimate(e: &CountEstimate, c: &mut Cdr) -> Vec<u8> {
         .u64(e.trial_id)
         .u64(e.hand_seq)
         .string(e.method.name())
-        .string(e.model.as_str());
-    e.probs.iter().for_each(|x| {
-        c.f64(*x);
-    });
-    c.u32(e.count)
+        .string(e.model.as_str())
+        .f64_array(&e.probs)
+        .u32(e.count)
         .f64(e.expected)
         .bool(e.volume_bound.get().is_some())
         .f64(e.volume_bound.get().unwrap_or(0.0))
         .u64(e.latency_ns)
         .bool(e.valid)
-        .bool(e.decision);
-    c.finish()
+        .bool(e.decision)
+        .finish()
 }
 
 #[cfg(test)]
