@@ -1,6 +1,6 @@
 //! handful-bus: how handful processes meet. iceoryx2 services on one host
 //! ([`ipc`]), Zenoh across hosts ([`net`]), the gateway between them
-//! ([`gateway`]), who is alive ([`presence`]), the trial history a late
+//! ([`gateway`]), a robot's topics as a ROS 2 node on Zenoh ([`ros2`]), who is alive ([`presence`]), the trial history a late
 //! reader asks for ([`trials`]), one way onto the bus for readers
 //! ([`reader`]) in one message order ([`order`]), starting and supervising
 //! a set of processes ([`launch`]), the signals a process stops on
@@ -28,6 +28,7 @@ pub mod order;
 pub mod pace;
 pub mod presence;
 pub mod reader;
+pub mod ros2;
 pub mod signals;
 pub mod stats;
 pub mod tools;

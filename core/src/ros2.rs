@@ -1,5 +1,6 @@
 //! Our messages as ROS 2 messages: the one mapping that a rosbag2 export
-//! writes (and that ROS 2 tools decode), defined once.
+//! writes and the live ROS 2 mirror publishes (and that ROS 2 tools
+//! decode), defined once.
 //!
 //! Each bus message becomes one or more ROS 2 messages, CDR encoded (plain
 //! little-endian CDR, the encoding rmw implementations put on the wire and
@@ -190,6 +191,20 @@ pub const COUNT_ESTIMATE: RosType = RosType {
     uses: &[&TIME],
 };
 
+/// Every topic of ours, relative to a robot's [`namespace`], with its
+/// type: what [`messages`] makes, and what a live mirror declares.
+pub const TOPICS: [(&str, &RosType); 9] = [
+    ("hand/joint_states", &JOINT_STATE),
+    ("hand/f1/strain", &WRENCH_STAMPED),
+    ("hand/f2/strain", &WRENCH_STAMPED),
+    ("hand/f3/strain", &WRENCH_STAMPED),
+    ("hand/tactile", &IMAGE),
+    ("arm/joint_states", &JOINT_STATE),
+    ("arm/wrench", &WRENCH_STAMPED),
+    ("trial/event", &TRIAL_EVENT),
+    ("estimate/count", &COUNT_ESTIMATE),
+];
+
 /// Every type a ROS 2 message of ours has.
 pub const TYPES: [&RosType; 5] = [
     &JOINT_STATE,
@@ -210,6 +225,18 @@ impl RosType {
     /// bag's schemas (`ros2msg`): each one once, after a line of `=` and
     /// `MSG: package/Name`.
     pub fn full_definition(&self) -> String {
+        let mut out = self.definition.to_string();
+        for u in self.used() {
+            out.push_str(&"=".repeat(80));
+            out.push_str(&format!("\nMSG: {}\n", u.short_name()));
+            out.push_str(u.definition);
+        }
+        out
+    }
+
+    /// Every type this one uses, directly or through another, each once,
+    /// depth first.
+    pub fn used(&self) -> Vec<&'static RosType> {
         fn collect(t: &'static RosType, seen: &mut Vec<&'static RosType>) {
             for u in t.uses {
                 if !seen.contains(u) {
@@ -225,14 +252,134 @@ impl RosType {
                 collect(u, &mut seen);
             }
         }
-        let mut out = self.definition.to_string();
-        for u in seen {
-            out.push_str(&"=".repeat(80));
-            out.push_str(&format!("\nMSG: {}\n", u.short_name()));
-            out.push_str(u.definition);
-        }
-        out
+        seen
     }
+
+    /// The name DDS and rmw_zenoh give the type on the wire
+    /// (`sensor_msgs::msg::dds_::JointState_`).
+    pub fn dds_name(&self) -> String {
+        let mut parts = self.name.split('/');
+        let (pkg, kind, name) = (
+            parts.next().unwrap_or_default(),
+            parts.next().unwrap_or_default(),
+            parts.next().unwrap_or_default(),
+        );
+        format!("{pkg}::{kind}::dds_::{name}_")
+    }
+
+    /// The type's hash as ROS 2 (REP 2016, since Iron) names it:
+    /// `RIHS01_` and the SHA-256 of its type description in JSON, the
+    /// fields of it and of every type it uses, which rmw_zenoh puts in
+    /// each topic's key expression.
+    pub fn rihs01(&self) -> String {
+        use sha2::Digest;
+        let mut referenced: Vec<&RosType> = self.used();
+        referenced.sort_by_key(|t| t.name);
+        let described: Vec<String> = referenced.iter().map(|t| t.description_json()).collect();
+        let json = format!(
+            "{{\"type_description\": {}, \"referenced_type_descriptions\": [{}]}}",
+            self.description_json(),
+            described.join(", ")
+        );
+        let digest = sha2::Sha256::digest(json.as_bytes());
+        let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
+        format!("RIHS01_{hex}")
+    }
+
+    /// `{"type_name": ..., "fields": [...]}` as the hash takes it: the
+    /// spacing of Python's `json.dumps`, which rosidl hashes.
+    fn description_json(&self) -> String {
+        let fields: Vec<String> = fields(self.definition)
+            .iter()
+            .map(|f| {
+                format!(
+                    "{{\"name\": \"{}\", \"type\": {{\"type_id\": {}, \"capacity\": {}, \"string_capacity\": {}, \"nested_type_name\": \"{}\"}}}}",
+                    f.name, f.type_id, f.capacity, f.string_capacity, f.nested
+                )
+            })
+            .collect();
+        format!(
+            "{{\"type_name\": \"{}\", \"fields\": [{}]}}",
+            self.name,
+            fields.join(", ")
+        )
+    }
+}
+
+/// One field of a `.msg` definition as a type description has it.
+#[derive(Debug, PartialEq, Eq)]
+struct Field {
+    name: String,
+    /// rosidl's field type id: the element's, plus 48 for a fixed
+    /// array, 96 for a bounded and 144 for an unbounded sequence.
+    type_id: u32,
+    capacity: u64,
+    string_capacity: u64,
+    /// `package/msg/Name` of a nested type, else empty.
+    nested: String,
+}
+
+/// The fields of a `.msg` definition (comments and constants left out, as
+/// a type description leaves them out).
+fn fields(definition: &str) -> Vec<Field> {
+    let mut out = Vec::new();
+    for line in definition.lines() {
+        let line = line.split('#').next().unwrap_or_default().trim();
+        let mut words = line.split_whitespace();
+        let (Some(ty), Some(name)) = (words.next(), words.next()) else {
+            continue;
+        };
+        if name.contains('=') || line.contains('=') && !ty.contains("<=") {
+            continue;
+        }
+        let (element, increment, capacity) = match ty.split_once('[') {
+            None => (ty, 0, 0),
+            Some((e, rest)) => {
+                let inside = rest.trim_end_matches(']');
+                if inside.is_empty() {
+                    (e, 144, 0)
+                } else if let Some(n) = inside.strip_prefix("<=") {
+                    (e, 96, n.parse().unwrap_or(0))
+                } else {
+                    (e, 48, inside.parse().unwrap_or(0))
+                }
+            }
+        };
+        let (element, string_capacity) = match element.split_once("<=") {
+            Some((e, n)) => (e, n.parse().unwrap_or(0)),
+            None => (element, 0),
+        };
+        let primitive = match element {
+            "int8" => Some(2),
+            "uint8" => Some(3),
+            "int16" => Some(4),
+            "uint16" => Some(5),
+            "int32" => Some(6),
+            "uint32" => Some(7),
+            "int64" => Some(8),
+            "uint64" => Some(9),
+            "float32" => Some(10),
+            "float64" => Some(11),
+            "char" => Some(13),
+            "bool" => Some(15),
+            "byte" => Some(16),
+            "string" if string_capacity > 0 => Some(21),
+            "string" => Some(17),
+            _ => None,
+        };
+        let (type_id, nested) = match primitive {
+            Some(id) => (id, String::new()),
+            None => (1, element.replacen('/', "/msg/", 1)),
+        };
+        out.push(Field {
+            name: name.to_string(),
+            type_id: type_id + increment,
+            capacity,
+            string_capacity,
+            nested,
+        });
+    }
+    out
 }
 
 /// One ROS 2 message: topic, type, stamp and CDR bytes.
@@ -432,6 +579,61 @@ mod tests {
             assert_eq!(d.matches(&format!("MSG: {t}\n")).count(), 1, "{t} in {d}");
         }
         assert!(d.starts_with(WRENCH_STAMPED.definition));
+    }
+
+    #[test]
+    fn type_hashes_are_the_ones_ros_2_publishes() {
+        // std_msgs/msg/String's hash as ROS 2 Jazzy's rosidl writes it
+        // (and as every rmw_zenoh key expression of a String topic shows).
+        const STRING: RosType = RosType {
+            name: "std_msgs/msg/String",
+            definition: "string data\n",
+            uses: &[],
+        };
+        assert_eq!(
+            STRING.rihs01(),
+            "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+        );
+        assert_eq!(STRING.dds_name(), "std_msgs::msg::dds_::String_");
+        // Comments and constants are not fields.
+        let f = fields("# a\nuint8 A=1\nfloat64[5] p # probs\nstring<=8 s\nb/C[<=3] c\n");
+        assert_eq!(f.len(), 3);
+        assert_eq!((f[0].type_id, f[0].capacity), (59, 5));
+        assert_eq!((f[1].type_id, f[1].string_capacity), (21, 8));
+        assert_eq!(
+            (f[2].type_id, f[2].capacity, f[2].nested.as_str()),
+            (97, 3, "b/msg/C")
+        );
+    }
+
+    #[test]
+    fn every_message_goes_to_a_listed_topic_of_its_type() {
+        let r: RobotName = "sim".parse().unwrap();
+        let ns = namespace(&r);
+        let all = [
+            AnyMessage::Hand(HandState::default()),
+            AnyMessage::Arm(ArmState::default()),
+            AnyMessage::Event(TrialEvent::default()),
+            AnyMessage::Estimate(CountEstimate::default()),
+        ];
+        let mut seen = Vec::new();
+        for m in &all {
+            for out in messages(&r, m) {
+                let rel = out
+                    .topic
+                    .strip_prefix(&format!("{ns}/"))
+                    .unwrap()
+                    .to_string();
+                let listed = TOPICS.iter().find(|(t, _)| *t == rel).expect(&rel);
+                assert_eq!(listed.1, out.ty, "{rel}");
+                seen.push(rel);
+            }
+        }
+        assert_eq!(
+            seen.len(),
+            TOPICS.len(),
+            "every listed topic made: {seen:?}"
+        );
     }
 
     #[test]

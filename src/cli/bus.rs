@@ -24,6 +24,20 @@ pub(super) struct GatewayArgs {
 }
 
 #[derive(Args)]
+pub(super) struct Ros2Args {
+    /// The Zenoh session rmw_zenoh's nodes meet on: give its router,
+    /// e.g. `-e tcp/localhost:7447` (rmw_zenoh's default).
+    #[command(flatten)]
+    bus: BusArgs,
+    /// The ROS 2 domain ID, 0 to 232 (default: ROS_DOMAIN_ID, else 0).
+    #[arg(long, env = "ROS_DOMAIN_ID", default_value = "0", value_name = "ID")]
+    ros_domain: RosDomain,
+    /// Print what was published per topic as JSON at the end.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
 pub(super) struct UpArgs {
     /// The launch file (TOML: [[process]] name, args, wait).
     file: PathBuf,
@@ -180,6 +194,20 @@ pub(super) fn cmd_gateway(a: GatewayArgs) -> anyhow::Result<()> {
             .collect();
         out(&(lines.join("\n") + "\n"))
     }
+}
+
+pub(super) fn cmd_ros2(a: Ros2Args) -> anyhow::Result<()> {
+    a.bus.validate()?;
+    let stop = stop_flag()?;
+    let bus = join(&a.bus, "ros2")?;
+    let report = mirror_until(
+        &bus.session,
+        &a.bus.robot,
+        a.ros_domain,
+        &stop,
+        &mut |r| tracing::info!(robot = %r.robot, domain = %r.domain, node = %r.node, "mirroring"),
+    )?;
+    print(&report, a.json)
 }
 
 pub(super) fn cmd_up(a: UpArgs) -> anyhow::Result<()> {

@@ -14,6 +14,7 @@ use handful_bus::ipc::{Delivery, IpcNode, IpcSink};
 use handful_bus::logging::LogArgs;
 use handful_bus::net::open_session;
 use handful_bus::presence::{join, status};
+use handful_bus::ros2::{mirror_until, RosDomain};
 use handful_bus::signals::stop_flag;
 use handful_bus::tools::{echo, hz, label, EchoFormat};
 use handful_bus::BusArgs;
@@ -96,6 +97,11 @@ enum Command {
     /// Bridge this host's iceoryx2 topics and Zenoh, both ways, with loop
     /// prevention (one per host and robot).
     Gateway(bus::GatewayArgs),
+    /// Mirror this host's hand and arm onto ROS 2 topics over Zenoh, as
+    /// rmw_zenoh publishes them (JointState, WrenchStamped, the tactile
+    /// image, trial events and estimates): a ROS 2 node on rmw_zenoh sees
+    /// them as a node's topics (docs/ros2.md).
+    Ros2(bus::Ros2Args),
     /// Start the processes a launch file lists, and this host's gateway;
     /// forward their logs; stop them all on Ctrl-C; report one that dies.
     Up(bus::UpArgs),
@@ -257,6 +263,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bridge(c) => bridge::cmd_bridge(c),
         Command::Record(c) => bus::cmd_record(c),
         Command::Gateway(c) => bus::cmd_gateway(c),
+        Command::Ros2(c) => bus::cmd_ros2(c),
         Command::Up(c) => bus::cmd_up(c),
         Command::Echo(c) => bus::cmd_echo(c),
         Command::Hz(c) => bus::cmd_hz(c),
