@@ -29,9 +29,14 @@ fn collection(name: &str) -> (PathBuf, Manifest, Vec<PathBuf>) {
 fn every_labelled_trial_becomes_a_row_with_the_papers_inputs() {
     let (dir, manifest, files) = collection("rows");
     let mut rows = Vec::new();
-    let stats = read_trials(&files, DatasetOptions { closing: true }, &mut |r| {
-        rows.push(r)
-    })
+    let stats = read_trials(
+        &files,
+        DatasetOptions {
+            closing: true,
+            ..Default::default()
+        },
+        &mut |r| rows.push(r),
+    )
     .unwrap();
     assert_eq!(stats.rows, manifest.trials);
     assert_eq!(stats.skipped, 0);

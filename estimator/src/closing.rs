@@ -123,16 +123,7 @@ pub fn closing_inputs(
 
 /// The name of each of the [`CLOSING_INPUTS`], in order.
 pub fn input_names() -> Vec<String> {
-    let mut n: Vec<String> = [
-        "spread", "f1_inner", "f1_outer", "f2_inner", "f2_outer", "f3_inner", "f3_outer",
-    ]
-    .map(String::from)
-    .to_vec();
-    for pad in ["palm", "f1", "f2", "f3"] {
-        n.extend((0..24).map(|k| format!("{pad}_{k}")));
-    }
-    n.extend(["strain_f1", "strain_f2", "strain_f3"].map(String::from));
-    n.extend(["fx", "fy", "fz", "tx", "ty", "tz"].map(|w| format!("wrist_{w}")));
+    let mut n = handful_recorder::dataset::observation_names();
     n.push("wrist_z".into());
     n.push("ln1p_volume_bound".into());
     for seg in 0..SEGMENTS {

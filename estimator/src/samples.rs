@@ -169,7 +169,10 @@ pub fn load_samples(
         let before = samples.len();
         let stats = read_trials(
             std::slice::from_ref(log),
-            DatasetOptions { closing: true },
+            DatasetOptions {
+                closing: true,
+                ..Default::default()
+            },
             &mut |row| {
                 if row.object_kind != kind {
                     wrong.get_or_insert((row.trial_id, row.object_kind));

@@ -16,7 +16,7 @@ use crate::reader::{scan_file_raw, ReadError};
 use handful_core::topic::Topic;
 
 /// The hand and arm state at one moment.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Frame {
     pub hand: HandState,
     pub arm: ArmState,
@@ -43,6 +43,67 @@ pub struct TrialRow {
     /// `approach` event to the `closed` one (the hand going down and
     /// closing).
     pub closing: Vec<HandState>,
+    /// With [`DatasetOptions::frames`]: every hand state from the `start`
+    /// event to the `end` one, with the wrist as last read.
+    #[serde(skip)]
+    pub frames: Vec<Observation>,
+}
+
+/// Values per observation: the paper's 106 inputs, then the wrist wrench.
+pub const OBSERVATION_LEN: usize = PAPER_INPUTS + 6;
+
+/// One hand state of a trial and the wrist wrench of the arm state last
+/// read before it (zero before the first), as [`observation_names`]
+/// orders them.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observation {
+    pub stamp_ns: u64,
+    pub state: [f32; OBSERVATION_LEN],
+}
+
+/// The names of the paper's inputs (joints, the palm's and each finger's
+/// 24 cells, the strain gauges) and then the wrist wrench's: the one
+/// column order of every table of them.
+pub fn observation_names() -> Vec<String> {
+    let mut n: Vec<String> = handful_core::hand::joint::NAMES
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    for pad in ["palm", "f1", "f2", "f3"] {
+        n.extend((0..CELLS_PER_PAD).map(|k| format!("{pad}_{k}")));
+    }
+    n.extend(["strain_f1", "strain_f2", "strain_f3"].map(String::from));
+    n.extend(["fx", "fy", "fz", "tx", "ty", "tz"].map(|w| format!("wrist_{w}")));
+    n
+}
+
+/// The paper's 106 inputs of a hand state: joints, tactile (palm, F1,
+/// F2, F3), strain.
+pub fn paper_inputs_of(h: &HandState) -> [f64; PAPER_INPUTS] {
+    let mut out = [0.0; PAPER_INPUTS];
+    out[..7].copy_from_slice(&h.joints);
+    let t = &h.tactile;
+    for (k, pad) in [&t.palm, &t.f1, &t.f2, &t.f3].iter().enumerate() {
+        out[7 + k * CELLS_PER_PAD..7 + (k + 1) * CELLS_PER_PAD].copy_from_slice(&pad[..]);
+    }
+    out[PAPER_INPUTS - 3..].copy_from_slice(&h.strain);
+    out
+}
+
+impl Observation {
+    pub fn of(hand: &HandState, wrench: [f64; 6]) -> Self {
+        let mut state = [0.0f32; OBSERVATION_LEN];
+        for (o, v) in state
+            .iter_mut()
+            .zip(paper_inputs_of(hand).iter().chain(&wrench))
+        {
+            *o = *v as f32;
+        }
+        Observation {
+            stamp_ns: hand.stamp_ns,
+            state,
+        }
+    }
 }
 
 /// Values per paper row: 7 joints, 96 tactile cells, 3 strain gauges.
@@ -52,15 +113,7 @@ impl TrialRow {
     /// The paper's 106 inputs before the lift: joints, tactile (palm, F1,
     /// F2, F3), strain.
     pub fn paper_inputs(&self) -> [f64; PAPER_INPUTS] {
-        let h = &self.before_lift.hand;
-        let mut out = [0.0; PAPER_INPUTS];
-        out[..7].copy_from_slice(&h.joints);
-        let t = &h.tactile;
-        for (k, pad) in [&t.palm, &t.f1, &t.f2, &t.f3].iter().enumerate() {
-            out[7 + k * CELLS_PER_PAD..7 + (k + 1) * CELLS_PER_PAD].copy_from_slice(&pad[..]);
-        }
-        out[PAPER_INPUTS - 3..].copy_from_slice(&h.strain);
-        out
+        paper_inputs_of(&self.before_lift.hand)
     }
 
     /// The paper's data point: the 106 inputs and the label.
@@ -80,6 +133,8 @@ impl TrialRow {
 pub struct DatasetOptions {
     /// Keep the closing phase's hand states in each row.
     pub closing: bool,
+    /// Keep every hand state of each trial, with the wrist.
+    pub frames: bool,
 }
 
 /// What a read found besides the rows.
@@ -205,6 +260,9 @@ struct Partial {
     after: Option<Frame>,
     closing: Vec<HandState>,
     in_closing: bool,
+    frames: Vec<Observation>,
+    /// Between the `start` and `end` events.
+    open: bool,
 }
 
 /// Reads `files` (in path order) and hands every labelled trial to
@@ -230,6 +288,24 @@ pub fn read_trials(
                     let latest = last.entry(robot.clone()).or_default();
                     latest.hand.clear();
                     latest.hand.extend_from_slice(m.data);
+                    if opts.frames {
+                        let trial = latest.trial;
+                        let wrench = if latest.arm.is_empty() {
+                            Some([0.0; 6])
+                        } else {
+                            serde_json::from_slice::<ArmState>(&latest.arm)
+                                .ok()
+                                .map(|a| a.wrench)
+                        };
+                        if let Some(p) = trial.and_then(|id| trials.get_mut(&(robot.clone(), id))) {
+                            if p.open {
+                                match (serde_json::from_slice::<HandState>(m.data), wrench) {
+                                    (Ok(h), Some(w)) => p.frames.push(Observation::of(&h, w)),
+                                    _ => return false,
+                                }
+                            }
+                        }
+                    }
                     if opts.closing {
                         if let Some(p) = latest.trial.and_then(|id| trials.get_mut(&(robot, id))) {
                             if p.in_closing {
@@ -263,6 +339,10 @@ pub fn read_trials(
                         p.label = e.label.get();
                     }
                     match e.phase {
+                        TrialPhase::Start => {
+                            p.open = true;
+                            p.frames.clear();
+                        }
                         TrialPhase::Approach => {
                             // A re-grasp approaches again: its closing
                             // phase starts over (as the live tracker's).
@@ -275,6 +355,7 @@ pub fn read_trials(
                         }
                         TrialPhase::Settled => p.after = latest.frame(),
                         TrialPhase::End => {
+                            p.open = false;
                             p.order = ended;
                             ended += 1;
                         }
@@ -321,6 +402,7 @@ pub fn read_trials(
                         before_lift,
                         after_lift: p.after,
                         closing: p.closing,
+                        frames: p.frames,
                     },
                 )),
                 _ => stats.skipped += 1,

@@ -9,6 +9,7 @@ pub mod dataset;
 pub mod format;
 pub mod foxglove;
 pub mod inspect;
+pub mod lerobot;
 pub mod live;
 pub mod parts;
 pub mod reader;

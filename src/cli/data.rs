@@ -95,6 +95,10 @@ pub(super) enum ExportFormat {
     /// Each trial log as a rosbag2 bag (MCAP, CDR, ROS 2 message types;
     /// docs/ros2.md): --out is a directory, one bag per log in it.
     Ros2bag,
+    /// A LeRobot dataset (v3.0, Parquet): one episode per labelled trial,
+    /// every hand state a frame; --out is a new directory (needs
+    /// --objects; docs/datasets.md).
+    Lerobot,
 }
 
 #[derive(Args)]
@@ -102,16 +106,16 @@ pub(super) struct ExportArgs {
     /// What to write.
     #[arg(long, value_enum, default_value_t = ExportFormat::Csv)]
     format: ExportFormat,
-    /// Object kind of the trials: ball, cube or foam-cube (csv).
-    #[arg(long, required_if_eq("format", "csv"))]
+    /// Object kind of the trials: ball, cube or foam-cube (csv, lerobot).
+    #[arg(long, required_if_eq_any([("format", "csv"), ("format", "lerobot")]))]
     objects: Option<ObjectKind>,
     /// Trial logs (.mcap files, or directories of them).
     #[arg(long, num_args = 1.., required = true)]
     data: Vec<PathBuf>,
-    /// The CSV file to write, or the directory of the bags.
+    /// The CSV file to write, or the directory of the bags or the dataset.
     #[arg(long)]
     out: PathBuf,
-    /// The bags written as JSON (ros2bag).
+    /// What was written as JSON (ros2bag, lerobot).
     #[arg(long)]
     json: bool,
 }
@@ -303,11 +307,32 @@ pub(super) fn cmd_export(a: ExportArgs) -> anyhow::Result<()> {
             }
             return out(&text);
         }
+        (ExportFormat::Lerobot, Some(k)) => {
+            let files = trial_logs(&a.data)?;
+            let r = handful_recorder::lerobot::export_lerobot(&files, k, &a.out)?;
+            for p in &r.problems {
+                tracing::warn!("{p}");
+            }
+            if a.json {
+                return out(&format!("{}\n", serde_json::to_string_pretty(&r)?));
+            }
+            let splits: Vec<String> = r.splits.iter().map(|(s, n)| format!("{n} {s}")).collect();
+            return out(&format!(
+                "{}: {} episodes ({}) of {} frames at {} Hz from {} piles, in {} data files\n",
+                r.out,
+                r.episodes,
+                splits.join(", "),
+                r.frames,
+                r.fps,
+                r.piles,
+                r.data_files
+            ));
+        }
         (ExportFormat::Csv, Some(k)) => k,
-        (ExportFormat::Csv, None) => anyhow::bail!("--format csv needs --objects"),
+        (_, None) => anyhow::bail!("--format csv and lerobot need --objects"),
     };
     if a.json {
-        anyhow::bail!("--json is for --format ros2bag");
+        anyhow::bail!("--json is for --format ros2bag and lerobot");
     }
     let loaded = load_samples(&a.data, objects, &mut |_, _, _| {})?;
     let volume = handful_estimator::volume::VolumeBound::new(
