@@ -10,6 +10,20 @@ use common::{handful, ok_json, python, refused, tmp};
 
 const CHECK: &str = include_str!("py/lerobot_check.py");
 
+/// `handful export --format FORMAT --data DATA --out OUT [--objects K]`.
+fn export<'a>(
+    format: &'a str,
+    objects: Option<&'a str>,
+    data: &'a str,
+    out: &'a str,
+) -> Vec<&'a str> {
+    let mut a = vec!["export", "--format", format, "--data", data, "--out", out];
+    if let Some(k) = objects {
+        a.extend(["--objects", k]);
+    }
+    a
+}
+
 #[test]
 fn a_collection_exports_as_a_lerobot_dataset_frame_for_frame() {
     let dir = tmp("lerobot");
@@ -37,18 +51,9 @@ fn a_collection_exports_as_a_lerobot_dataset_frame_for_frame() {
     ]);
     let ds = dir.join("ds");
     let ds_s = ds.to_str().unwrap();
-    let r = ok_json(&[
-        "export",
-        "--format",
-        "lerobot",
-        "--objects",
-        "ball",
-        "--data",
-        data_s,
-        "--out",
-        ds_s,
-        "--json",
-    ]);
+    let mut args = export("lerobot", Some("ball"), data_s, ds_s);
+    args.push("--json");
+    let r = ok_json(&args);
     // The quick grid twice, each trial on its own pile.
     assert_eq!(r["episodes"], 18, "{r}");
     assert_eq!(r["piles"], 18);
@@ -91,72 +96,29 @@ fn a_collection_exports_as_a_lerobot_dataset_frame_for_frame() {
 
     // Refused by name, nothing written or left behind.
     refused(
-        &[
-            "export",
-            "--format",
-            "lerobot",
-            "--objects",
-            "ball",
-            "--data",
-            data_s,
-            "--out",
-            ds_s,
-        ],
+        &export("lerobot", Some("ball"), data_s, ds_s),
         "exists: a dataset is written into a new directory",
     );
     let other = dir.join("cubes");
+    let other_s = other.to_str().unwrap();
     refused(
-        &[
-            "export",
-            "--format",
-            "lerobot",
-            "--objects",
-            "cube",
-            "--data",
-            data_s,
-            "--out",
-            other.to_str().unwrap(),
-        ],
+        &export("lerobot", Some("cube"), data_s, other_s),
         "is of ball, not cube (--objects)",
     );
     assert!(!other.exists(), "a failed export leaves no directory");
+    refused(&export("lerobot", None, data_s, other_s), "--objects");
     refused(
-        &[
-            "export",
-            "--format",
-            "lerobot",
-            "--data",
-            data_s,
-            "--out",
-            other.to_str().unwrap(),
-        ],
-        "--objects",
-    );
-    refused(
-        &[
-            "export",
-            "--format",
-            "parquet",
-            "--data",
-            data_s,
-            "--out",
-            other.to_str().unwrap(),
-        ],
+        &export("parquet", None, data_s, other_s),
         "invalid value 'parquet' for '--format",
     );
     let junk = dir.join("junk.mcap");
     std::fs::write(&junk, b"not a trial log").unwrap();
-    let out = handful(&[
-        "export",
-        "--format",
+    let out = handful(&export(
         "lerobot",
-        "--objects",
-        "ball",
-        "--data",
+        Some("ball"),
         junk.to_str().unwrap(),
-        "--out",
-        other.to_str().unwrap(),
-    ]);
+        other_s,
+    ));
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("junk.mcap"), "{err}");
