@@ -289,20 +289,23 @@ pub fn read_trials(
                     latest.hand.clear();
                     latest.hand.extend_from_slice(m.data);
                     if opts.frames {
-                        let trial = latest.trial;
-                        let wrench = if latest.arm.is_empty() {
-                            Some([0.0; 6])
-                        } else {
-                            serde_json::from_slice::<ArmState>(&latest.arm)
-                                .ok()
-                                .map(|a| a.wrench)
-                        };
-                        if let Some(p) = trial.and_then(|id| trials.get_mut(&(robot.clone(), id))) {
-                            if p.open {
-                                match (serde_json::from_slice::<HandState>(m.data), wrench) {
-                                    (Ok(h), Some(w)) => p.frames.push(Observation::of(&h, w)),
-                                    _ => return false,
-                                }
+                        let open = latest
+                            .trial
+                            .and_then(|id| trials.get_mut(&(robot.clone(), id)))
+                            .filter(|p| p.open);
+                        if let Some(p) = open {
+                            // The arm state is decoded only for a frame
+                            // kept: most are replaced unread.
+                            let wrench = if latest.arm.is_empty() {
+                                Some([0.0; 6])
+                            } else {
+                                serde_json::from_slice::<ArmState>(&latest.arm)
+                                    .ok()
+                                    .map(|a| a.wrench)
+                            };
+                            match (serde_json::from_slice::<HandState>(m.data), wrench) {
+                                (Ok(h), Some(w)) => p.frames.push(Observation::of(&h, w)),
+                                _ => return false,
                             }
                         }
                     }
