@@ -232,9 +232,11 @@ impl PreGraspTable {
         self.pre_grasps = by_shape.into_values().collect();
     }
 
-    /// Refuses a table of another object kind than `objects`.
+    /// Refuses a table of another object kind than `objects` (or than the
+    /// kind whose first pass chooses its pre-grasps: cubes for foam
+    /// cubes, [`ObjectKind::first_pass_kind`]).
     pub fn expect_objects(&self, objects: ObjectKind) -> Result<(), CollectError> {
-        if self.objects != objects {
+        if self.objects != objects && self.objects != objects.first_pass_kind() {
             return Err(CollectError::Bad(format!(
                 "the pre-grasps are of {}s, not {}s",
                 self.objects.name(),

@@ -232,6 +232,19 @@ fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
         .unwrap_err()
         .to_string()
         .contains("cubes, not balls"));
+    // Foam cubes take the simulated cubes' selection; cubes not a foam
+    // table's.
+    let table = PreGraspTable::read(&cubes).unwrap();
+    table.expect_objects(ObjectKind::FoamCube).unwrap();
+    let foam = PreGraspTable {
+        objects: ObjectKind::FoamCube,
+        pre_grasps: vec![],
+    };
+    assert!(foam
+        .expect_objects(ObjectKind::Cube)
+        .unwrap_err()
+        .to_string()
+        .contains("foam-cubes, not cubes"));
     std::fs::remove_dir_all(&second).unwrap();
     let shapes: Vec<PreShape> = Grid::Quick.pre_shapes();
     assert!(

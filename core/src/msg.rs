@@ -609,6 +609,17 @@ impl ObjectKind {
         }
     }
 
+    /// The kind whose simulated first pass chooses this kind's
+    /// pre-grasps: itself, except foam cubes, which take the simulated
+    /// cubes' (as the paper's real system took the pre-grasps its
+    /// simulated cube pass selected).
+    pub fn first_pass_kind(self) -> ObjectKind {
+        match self {
+            ObjectKind::FoamCube => ObjectKind::Cube,
+            k => k,
+        }
+    }
+
     /// Whether the object is a sphere (else a cube).
     pub fn is_sphere(self) -> bool {
         self == ObjectKind::Ball

@@ -329,7 +329,8 @@ pub(super) fn cmd_export(a: ExportArgs) -> anyhow::Result<()> {
             ));
         }
         (ExportFormat::Csv, Some(k)) => k,
-        (_, None) => anyhow::bail!("--format csv and lerobot need --objects"),
+        (ExportFormat::Lerobot, None) => anyhow::bail!("--format lerobot needs --objects"),
+        (ExportFormat::Csv, None) => anyhow::bail!("--format csv needs --objects"),
     };
     if a.json {
         anyhow::bail!("--json is for --format ros2bag and lerobot");
