@@ -25,8 +25,9 @@ pub(super) enum BridgeCommand {
 pub(super) struct BridgeBarrettArgs {
     #[command(flatten)]
     bus: BusArgs,
-    /// The SocketCAN interface, up at 1 Mbit/s.
-    #[arg(long, value_name = "IFACE")]
+    /// The SocketCAN interface, up at 1 Mbit/s, or HOST:PORT of virtual
+    /// pucks (`bridge sim --pucks-listen`).
+    #[arg(long, value_name = "IFACE|ADDR")]
     can: String,
     /// Readings per second.
     #[arg(long, default_value_t = 250.0)]
@@ -115,6 +116,17 @@ pub(super) struct BridgeSimArgs {
     /// carries encoder counts, 12-bit cells and strain counts.
     #[arg(long)]
     barrett_pucks: bool,
+    /// Run the cell as commanded from outside, as the real arm and hand
+    /// are (no trials of its own): serve the hand's virtual Barrett pucks
+    /// on this TCP address (CAN frames as SocketCAN's can_frame; `handful
+    /// hand --can ADDR` and `bridge barrett --can ADDR` connect to it),
+    /// take URScript on --script-listen and serve RTDE on --rtde-listen.
+    #[arg(long, value_name = "ADDR", requires_all = ["script_listen", "rtde_listen"], conflicts_with_all = ["goal", "trials", "barrett_pucks", "resume"])]
+    pucks_listen: Option<String>,
+    /// With --pucks-listen: take URScript programs on this address, as a
+    /// UR controller's secondary interface does (port 30002 on a real one).
+    #[arg(long, value_name = "ADDR", requires = "pucks_listen")]
+    script_listen: Option<String>,
     /// Go on from a bridge of this robot that stopped (killed, restarted
     /// by `handful up`): ask the bus which trials were run and start after
     /// the last (a trial it was cut in stays unfinished: aborted).
@@ -126,8 +138,9 @@ pub(super) struct BridgeSimArgs {
 pub(super) struct HandCommandArgs {
     #[command(subcommand)]
     command: HandAction,
-    /// The SocketCAN interface, up at 1 Mbit/s.
-    #[arg(long, value_name = "IFACE", default_value = "can0", global = true)]
+    /// The SocketCAN interface, up at 1 Mbit/s, or HOST:PORT of virtual
+    /// pucks (`bridge sim --pucks-listen`).
+    #[arg(long, value_name = "IFACE|ADDR", default_value = "can0", global = true)]
     can: String,
 }
 
@@ -171,7 +184,7 @@ pub(super) fn cmd_bridge(command: BridgeCommand) -> anyhow::Result<()> {
                 a.strain_counts_per_nm.is_finite() && a.strain_counts_per_nm != 0.0,
                 "--strain-counts-per-nm must be a non-zero number"
             );
-            let can = handful_bridge::barrett::can::SocketCanBus::open(&a.can)?;
+            let can = handful_bridge::barrett::tcp::open_bus(&a.can)?;
             let stop = stop_flag()?;
             let _bus = join(&a.bus, "bridge-barrett")?;
             let node = IpcNode::new(&a.bus.robot, "bridge-barrett")?;
@@ -244,6 +257,8 @@ pub(super) fn cmd_bridge(command: BridgeCommand) -> anyhow::Result<()> {
                 },
                 rtde_listen: a.rtde_listen,
                 barrett_pucks: a.barrett_pucks,
+                script_listen: a.script_listen,
+                pucks_listen: a.pucks_listen,
                 resume: a.resume,
                 resume_ask: RESUME_ASK,
             };
@@ -301,7 +316,7 @@ pub(super) fn cmd_hand(a: HandCommandArgs) -> anyhow::Result<()> {
         HandAction::Preshape { spread, fingers } => HandCommand::preshape_deg(spread, fingers)?,
         HandAction::Tare => HandCommand::Tare,
     };
-    let mut can = bcan::SocketCanBus::open(&a.can)?;
+    let mut can = handful_bridge::barrett::tcp::open_bus(&a.can)?;
     bcan::command(
         &mut can,
         &cmd,

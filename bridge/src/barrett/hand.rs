@@ -59,6 +59,15 @@ pub trait CanBus: Send {
     fn recv(&mut self, timeout: Duration) -> std::io::Result<Option<Frame>>;
 }
 
+impl CanBus for Box<dyn CanBus> {
+    fn send(&mut self, f: &Frame) -> std::io::Result<()> {
+        (**self).send(f)
+    }
+    fn recv(&mut self, timeout: Duration) -> std::io::Result<Option<Frame>> {
+        (**self).recv(timeout)
+    }
+}
+
 /// One end of an in-process CAN bus with two ends.
 pub struct BusEnd {
     tx: Sender<Frame>,
@@ -206,14 +215,23 @@ pub struct VirtualPucks {
 
 impl VirtualPucks {
     pub fn start(
-        mut bus: BusEnd,
+        bus: impl CanBus + 'static,
         first: PuckReadings,
         scales: Scales,
         drive: FingerDrive,
     ) -> VirtualPucks {
-        let state = Arc::new(Mutex::new(first));
-        let commands = Arc::new(Mutex::new(Vec::new()));
-        let (st, cmds) = (state.clone(), commands.clone());
+        let pucks = VirtualPucks {
+            state: Arc::new(Mutex::new(first)),
+            commands: Arc::new(Mutex::new(Vec::new())),
+        };
+        pucks.answer_on(bus, scales, drive);
+        pucks
+    }
+
+    /// Answers on one more bus end (another host's connection), from the
+    /// same readings, recording into the same commands.
+    pub fn answer_on(&self, mut bus: impl CanBus + 'static, scales: Scales, drive: FingerDrive) {
+        let (st, cmds) = (self.state.clone(), self.commands.clone());
         let table = &super::props::MOTOR_FW_145;
         std::thread::spawn(move || {
             let id = |n: &str| table.get(n).map(|p| p.id()).unwrap_or(0xFF);
@@ -329,7 +347,11 @@ impl VirtualPucks {
                 }
             }
         });
-        VirtualPucks { state, commands }
+    }
+
+    /// Takes the commands received since the last call.
+    pub fn take_commands(&self) -> Vec<PuckCommand> {
+        std::mem::take(&mut *self.commands.lock().unwrap_or_else(|e| e.into_inner()))
     }
 
     /// The hand state the pucks report from now on.

@@ -567,6 +567,71 @@ impl SimHand {
         self.mode = DriveMode::Open(to);
     }
 
+    /// Closes the fingers marked in `fingers` until each stalls (from the
+    /// next step), their clutches engaged; a finger already closing goes
+    /// on, the others hold where their worms stand. What a puck's CMD
+    /// CLOSE does, one finger at a time.
+    pub fn close_fingers(&mut self, fingers: [bool; 3]) {
+        if self.mode != DriveMode::Close {
+            self.motors = [FingerMotor::engaged(); 3];
+            for m in &mut self.motors {
+                m.stalled = true;
+            }
+            self.mode = DriveMode::Close;
+        }
+        for (m, on) in self.motors.iter_mut().zip(fingers) {
+            if on {
+                *m = FingerMotor::engaged();
+            }
+        }
+    }
+
+    /// Opens the fingers marked in `fingers` to their open stops at the
+    /// motors' speed (from the next step); a finger already opening goes
+    /// on to its target, the others hold where their worms stand. What a
+    /// puck's CMD OPEN does, one finger at a time.
+    pub fn open_fingers(&mut self, fingers: [bool; 3]) {
+        let lim = self.model.limits;
+        let mut to = match self.mode {
+            DriveMode::Open(to) => to,
+            _ => {
+                let mut to = self.joints;
+                for f in Finger::ALL {
+                    let (ii, oi) = f.joint_indices();
+                    [to[ii], to[oi]] = self.worms[f.index()];
+                }
+                to
+            }
+        };
+        for f in Finger::ALL {
+            if fingers[f.index()] {
+                let (ii, oi) = f.joint_indices();
+                to[ii] = lim.inner.min;
+                to[oi] = lim.outer.min;
+            }
+        }
+        self.motors = [FingerMotor::engaged(); 3];
+        self.mode = DriveMode::Open(to);
+    }
+
+    /// Whether every finger has stopped: closing, each stalled; opening,
+    /// each at its target or blocked; holding, always.
+    pub fn at_rest(&self) -> bool {
+        match self.mode {
+            DriveMode::Close => self.all_stalled(),
+            _ => self.opened(),
+        }
+    }
+
+    /// Takes the hand out of the world (its bodies, colliders and joints).
+    pub fn remove(self, world: &mut SimWorld) {
+        // Outer links first: the tree comes apart from its leaves.
+        for b in self.bodies.iter().rev() {
+            world.world.remove_body(*b);
+        }
+        world.world.remove_body(self.mount);
+    }
+
     /// Whether an opening has reached its pre-shape (or every link that
     /// still lags it is blocked).
     pub fn opened(&self) -> bool {

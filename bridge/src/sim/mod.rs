@@ -2,6 +2,7 @@
 //! of ping-pong balls or cubes (rapier3d), running the paper's trial
 //! protocol. See docs/simulator.md.
 
+pub mod cell;
 pub mod config;
 pub mod goal;
 pub mod grid;

@@ -18,8 +18,15 @@ use handful_bus::trials::{self, Noting, TrialBook};
 use handful_core::sink::{Decides, MessageSink, NullSink, Tee};
 use handful_core::topic::RobotName;
 
+use handful_core::hand::FingerDrive;
+
+use crate::barrett::hand::{PuckCommand, PuckReadings, Scales};
+use crate::barrett::tcp::PuckServer;
+use crate::sim::cell::{HandOrder, SimCell};
 use crate::sim::goal::GoalPolicy;
-use crate::sim::live::{run_live_with, LiveReport, LiveRequest};
+use crate::sim::live::{run_live_with, LiveReport, LiveRequest, Paced, Rate};
+use crate::sim::SensorProfile;
+use crate::ur::script_port::ScriptPort;
 
 #[derive(Clone, Debug)]
 pub struct SimBridgeRequest {
@@ -29,6 +36,12 @@ pub struct SimBridgeRequest {
     pub rtde_listen: Option<String>,
     /// Read the simulated hand through virtual Barrett pucks.
     pub barrett_pucks: bool,
+    /// Serve URScript on this address (the controller's secondary
+    /// interface) and the hand's virtual pucks on `pucks_listen`: the cell
+    /// then runs no trials of its own and moves only as commanded
+    /// ([`crate::sim::cell`]).
+    pub script_listen: Option<String>,
+    pub pucks_listen: Option<String>,
     /// Go on after the last trial the bus knows of this robot (its
     /// `first_trial` is then asked, not taken from `live`).
     pub resume: bool,
@@ -96,6 +109,21 @@ pub fn run_sim_bridge(
         a: &mut sink,
         b: &mut to_book,
     };
+    if let Some(pucks) = &req.pucks_listen {
+        let script = req.script_listen.as_deref().context(
+            "--pucks-listen needs --script-listen (and --rtde-listen): a commanded cell needs its arm's interfaces too",
+        )?;
+        if controller.is_none() {
+            anyhow::bail!(
+                "--pucks-listen needs --rtde-listen: the commander reads the arm back over RTDE"
+            );
+        }
+        let report = run_commanded(&live, pucks, script, &mut both, stop, on_ready)?;
+        std::thread::sleep(LINGER);
+        labels_done.store(true, Ordering::Relaxed);
+        let _ = labels.join();
+        return Ok(report);
+    }
     let mut relay = None;
     let both: &mut dyn MessageSink = if req.barrett_pucks {
         let r = crate::barrett::relay::PuckRelay::start(
@@ -167,10 +195,101 @@ pub fn run_sim_bridge(
     Ok(report)
 }
 
+/// Passes hand states on to the virtual pucks (what they report next).
+struct PuckFeed<'a>(&'a crate::barrett::hand::VirtualPucks);
+
+impl MessageSink for PuckFeed<'_> {
+    fn hand_state(&mut self, h: &handful_core::msg::HandState) {
+        let (s, d) = (Scales::default(), FingerDrive::default());
+        self.0.update(PuckReadings::of(h, &d, &s));
+    }
+}
+
+/// What a puck's command asks of the simulated hand, if it moves it (CMD
+/// CLOSE and OPEN, M); other sets (a TARE) are the pucks' own.
+pub fn hand_order_of(c: &PuckCommand, scales: &Scales, drive: &FingerDrive) -> Option<HandOrder> {
+    use crate::barrett::props::cmd;
+    use crate::barrett::puck::{F1, SPREAD};
+    let finger = (F1..F1 + 3)
+        .contains(&c.puck)
+        .then(|| (c.puck - F1) as usize);
+    match (c.property, finger) {
+        ("CMD", Some(f)) if c.value == cmd::CLOSE as i64 => Some(HandOrder::Close(f)),
+        ("CMD", Some(f)) if c.value == cmd::OPEN as i64 => Some(HandOrder::Open(f)),
+        ("M", Some(f)) => Some(HandOrder::Inner(
+            f,
+            c.value as f64 / scales.motor_counts_per_rad / drive.inner_ratio,
+        )),
+        ("M", None) if c.puck == SPREAD => Some(HandOrder::Spread(
+            c.value as f64 / scales.spread_counts_per_rad,
+        )),
+        _ => None,
+    }
+}
+
+/// The commanded cell: its arm over RTDE (already serving, in `sink`) and
+/// the script port, its hand through virtual pucks on a socket, the
+/// physics at real time until `stop`.
+fn run_commanded(
+    live: &LiveRequest,
+    pucks_addr: &str,
+    script_addr: &str,
+    sink: &mut dyn MessageSink,
+    stop: &AtomicBool,
+    on_ready: &mut dyn FnMut(),
+) -> anyhow::Result<LiveReport> {
+    if live.rate != Rate::Realtime {
+        anyhow::bail!("--rate max: a commanded cell runs at real time (its commander waits on the arm and hand as on real ones)");
+    }
+    let profile = SensorProfile::by_name(&live.profile)?;
+    let config = live.config.with_pile(live.objects, live.count);
+    let epoch_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    let mut cell = SimCell::new(config, profile, live.seed, epoch_ns)?;
+    let (scales, drive) = (Scales::default(), FingerDrive::default());
+    let first = PuckReadings::of(&handful_core::msg::HandState::default(), &drive, &scales);
+    let pucks = PuckServer::bind(pucks_addr, first, scales, drive)
+        .with_context(|| format!("--pucks-listen {pucks_addr}"))?;
+    let script =
+        ScriptPort::bind(script_addr).with_context(|| format!("--script-listen {script_addr}"))?;
+    tracing::info!(
+        pucks = %pucks.local_addr(),
+        script = %script.local_addr(),
+        "commanded cell: the arm takes URScript, the hand its pucks' commands"
+    );
+    let started = std::time::Instant::now();
+    let mut feed = PuckFeed(&pucks.pucks);
+    let mut out = Tee {
+        a: sink,
+        b: &mut feed,
+    };
+    let mut paced = Paced::new(&mut out, Rate::Realtime, stop);
+    on_ready();
+    while !stop.load(Ordering::Relaxed) {
+        for p in script.take() {
+            cell.run_program(p);
+        }
+        for c in pucks.pucks.take_commands() {
+            if let Some(order) = hand_order_of(&c, &scales, &drive) {
+                if let Err(e) = cell.hand_order(order) {
+                    tracing::warn!("hand command not taken: {e}");
+                }
+            }
+        }
+        cell.step(&mut paced);
+    }
+    Ok(LiveReport {
+        messages: paced.sent(),
+        sim_seconds: cell.time(),
+        wall_seconds: started.elapsed().as_secs_f64(),
+        ..LiveReport::default()
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::live::Rate;
     use crate::sim::SimConfig;
     use handful_bus::BusArgs;
     use handful_core::msg::{ObjectKind, TrialEvent, TrialPhase};
@@ -213,6 +332,8 @@ mod tests {
             },
             rtde_listen: None,
             barrett_pucks: false,
+            script_listen: None,
+            pucks_listen: None,
             resume: false,
             resume_ask: Duration::from_millis(200),
         }

@@ -203,7 +203,7 @@ impl Simulator {
     }
 
     /// The TCP pose the arm must reach for a hand pose.
-    fn tcp_for_hand(&self, hand: &Isometry3<f64>) -> Isometry3<f64> {
+    pub(crate) fn tcp_for_hand(&self, hand: &Isometry3<f64>) -> Isometry3<f64> {
         hand * self.arm.mount_iso().inverse() * self.arm.tcp_iso()
     }
 
@@ -439,12 +439,7 @@ impl Simulator {
             .arm
             .inverse_nearest(&self.tcp_for_hand(&start), &cfg.arm_home)
             .map_err(|e| SimError::Unreachable(e.to_string()))?;
-        let mut areas = [[0.0; CELLS_PER_PAD]; 4];
-        for pad in Pad::ALL {
-            for (i, c) in self.hand.tactile.pad(pad).iter().enumerate() {
-                areas[pad.index()][i] = c.area_cm2();
-            }
-        }
+        let areas = pad_areas(&self.hand);
         let wrist = self.tcp_for_hand(&self.hand_pose(plan.x, plan.y, bottom_z, plan.yaw));
         let pre_grasp = PreGrasp {
             spread: plan.spread,
@@ -1071,69 +1066,103 @@ impl Run<'_> {
         w.snapshot(pile.seed, pile.settle_seconds + t)
     }
 
-    /// Objects supported by the hand: touching it, or resting on an object
-    /// that is, and so on.
+    /// Objects supported by the hand now.
     fn held(&self) -> Vec<usize> {
-        let colliders = &self.world.world.colliders;
-        let n = self.world.objects.len();
-        let mut held = vec![false; n];
-        let mut queue: Vec<usize> = self.readout.touching.clone();
-        for &i in &queue {
-            held[i] = true;
-        }
-        while let Some(i) = queue.pop() {
-            let ch = self.world.objects[i].collider;
-            for pair in self.world.world.narrow_phase.contact_pairs_with(ch) {
-                let other = if pair.collider1 == ch {
-                    pair.collider2
-                } else {
-                    pair.collider1
-                };
-                let Tag::Object(j) = Tag::decode(colliders[other].user_data) else {
-                    continue;
-                };
-                if held[j] {
-                    continue;
-                }
-                let pressing = pair
-                    .manifolds()
-                    .iter()
-                    .any(|m| m.points.iter().any(|p| p.data.impulse > 0.0));
-                if pressing {
-                    held[j] = true;
-                    queue.push(j);
-                }
-            }
-        }
-        (0..n).filter(|&i| held[i]).collect()
+        held_objects(&self.world, &self.readout.touching)
     }
 
     fn scene(&mut self) {
         let held = self.held();
-        let o = self.world.pile.object;
-        let mut objects = BoundedVec::new();
-        for i in 0..self.world.objects.len() {
-            let iso = self.world.object_pose(i);
-            let q = iso.rotation.quaternion();
-            let _ = objects.push(SceneObject {
-                id: i as u32,
-                kind: o.kind,
-                held: held.contains(&i),
-                size: o.size,
-                position: iso.translation.vector.into(),
-                orientation: [q.i, q.j, q.k, q.w],
-            });
-        }
-        let bin = self.world.bin;
-        let s = SceneState {
-            stamp_ns: self.stamp(),
-            seq: self.scene_seq,
-            trial_id: self.trial_id,
-            bin_size: bin.inner,
-            bin_origin: bin.origin,
-            objects,
-        };
+        let s = scene_of(
+            &self.world,
+            &held,
+            self.stamp(),
+            self.scene_seq,
+            self.trial_id,
+        );
         self.scene_seq += 1;
         self.sink.scene_state(&s);
+    }
+}
+
+/// Each pad's cell areas, cm^2 (the sensors turn forces into pressures
+/// with them).
+pub(super) fn pad_areas(hand: &HandModel) -> [[f64; CELLS_PER_PAD]; 4] {
+    let mut areas = [[0.0; CELLS_PER_PAD]; 4];
+    for pad in Pad::ALL {
+        for (i, c) in hand.tactile.pad(pad).iter().enumerate() {
+            areas[pad.index()][i] = c.area_cm2();
+        }
+    }
+    areas
+}
+
+/// Objects supported by the hand: touching it (`touching`, as the readout
+/// found them), or pressed on by an object that is, and so on.
+pub(super) fn held_objects(world: &SimWorld, touching: &[usize]) -> Vec<usize> {
+    let colliders = &world.world.colliders;
+    let n = world.objects.len();
+    let mut held = vec![false; n];
+    let mut queue: Vec<usize> = touching.to_vec();
+    for &i in &queue {
+        held[i] = true;
+    }
+    while let Some(i) = queue.pop() {
+        let ch = world.objects[i].collider;
+        for pair in world.world.narrow_phase.contact_pairs_with(ch) {
+            let other = if pair.collider1 == ch {
+                pair.collider2
+            } else {
+                pair.collider1
+            };
+            let Tag::Object(j) = Tag::decode(colliders[other].user_data) else {
+                continue;
+            };
+            if held[j] {
+                continue;
+            }
+            let pressing = pair
+                .manifolds()
+                .iter()
+                .any(|m| m.points.iter().any(|p| p.data.impulse > 0.0));
+            if pressing {
+                held[j] = true;
+                queue.push(j);
+            }
+        }
+    }
+    (0..n).filter(|&i| held[i]).collect()
+}
+
+/// The scene: the bin and every object, `held` marked.
+pub(super) fn scene_of(
+    world: &SimWorld,
+    held: &[usize],
+    stamp_ns: u64,
+    seq: u64,
+    trial_id: u64,
+) -> SceneState {
+    let o = world.pile.object;
+    let mut objects = BoundedVec::new();
+    for i in 0..world.objects.len() {
+        let iso = world.object_pose(i);
+        let q = iso.rotation.quaternion();
+        let _ = objects.push(SceneObject {
+            id: i as u32,
+            kind: o.kind,
+            held: held.contains(&i),
+            size: o.size,
+            position: iso.translation.vector.into(),
+            orientation: [q.i, q.j, q.k, q.w],
+        });
+    }
+    let bin = world.bin;
+    SceneState {
+        stamp_ns,
+        seq,
+        trial_id,
+        bin_size: bin.inner,
+        bin_origin: bin.origin,
+        objects,
     }
 }
