@@ -16,6 +16,14 @@ use std::f64::consts::{FRAC_PI_2, PI, TAU};
 use crate::msg::ARM_JOINTS;
 use crate::GRAVITY;
 
+/// The hand frame over a point of the table, palm facing down, turned
+/// `yaw` rad about the vertical: how every grasp holds the hand.
+pub fn hand_down(x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
+    let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), PI);
+    Isometry3::from_parts(Translation3::new(x, y, z), rot)
+}
+
 /// A pose as UR reports it: x, y, z in m and a rotation vector in rad.
 pub type UrPose = [f64; 6];
 
@@ -122,6 +130,11 @@ impl ArmModel {
 
     pub fn tcp_iso(&self) -> Isometry3<f64> {
         pose_to_iso(&self.tcp)
+    }
+
+    /// The TCP pose that puts the hand frame at `hand`.
+    pub fn tcp_for_hand(&self, hand: &Isometry3<f64>) -> Isometry3<f64> {
+        hand * self.mount_iso().inverse() * self.tcp_iso()
     }
 
     /// Forward kinematics: every link frame, the flange, TCP and hand.

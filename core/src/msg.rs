@@ -196,6 +196,10 @@ payload! {
         #[default]
         Sim,
         Operator,
+        /// A weighing: the wrist's vertical force before and after the
+        /// lift over the object's weight (`handful trials run --label
+        /// weigh`).
+        Weighed,
     }
 }
 

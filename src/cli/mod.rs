@@ -45,6 +45,7 @@ mod data;
 mod model;
 mod pick;
 mod sim;
+mod trials;
 mod view;
 
 /// How many objects will a Barrett hand hold after the lift? Sensing,
@@ -137,6 +138,10 @@ enum Command {
     /// Move or tare a real Barrett hand over CAN, e.g. between collected
     /// trials.
     Hand(bridge::HandCommandArgs),
+    /// Trials on a real arm and hand (or the simulated commanded cell):
+    /// the paper's protocol through URScript, RTDE and the pucks.
+    #[command(subcommand)]
+    Trials(trials::TrialsCommand),
     /// Pictures (PNG) of recorded data.
     #[command(subcommand)]
     Plot(view::PlotCommand),
@@ -276,6 +281,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Export(c) => data::cmd_export(c),
         Command::View(c) => view::cmd_view(c),
         Command::Hand(c) => bridge::cmd_hand(c),
+        Command::Trials(c) => trials::cmd_trials(c),
         Command::Plot(c) => view::cmd_plot(c),
         Command::Bench(c) => bench::cmd_bench(c),
     }

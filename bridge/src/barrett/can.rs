@@ -162,7 +162,7 @@ impl HandCommand {
 
 /// Wakes the pucks a command addresses and sends it; returns the frames
 /// sent.
-pub fn command<B: CanBus>(
+pub fn command<B: CanBus + ?Sized>(
     bus: &mut B,
     cmd: &HandCommand,
     scales: &Scales,

@@ -4,7 +4,7 @@
 
 use std::time::Instant;
 
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3};
 use serde::Serialize;
 
 use handful_core::arm::{iso_to_pose, ArmModel};
@@ -197,14 +197,12 @@ impl Simulator {
     /// The hand frame for an axis position, yaw and height: palm facing
     /// down.
     pub fn hand_pose(&self, x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
-        let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
-            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI);
-        Isometry3::from_parts(Translation3::new(x, y, z), rot)
+        handful_core::arm::hand_down(x, y, z, yaw)
     }
 
     /// The TCP pose the arm must reach for a hand pose.
     pub(crate) fn tcp_for_hand(&self, hand: &Isometry3<f64>) -> Isometry3<f64> {
-        hand * self.arm.mount_iso().inverse() * self.arm.tcp_iso()
+        self.arm.tcp_for_hand(hand)
     }
 
     /// Checks a plan against the hand's ranges, the bin, the pile and the

@@ -8,7 +8,8 @@
 
 use std::io::{ErrorKind, Read, Write};
 use std::net::{TcpStream, ToSocketAddrs};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant, SystemTime};
 
 use serde::Serialize;
@@ -43,6 +44,70 @@ pub struct UrRequest {
     pub data_timeout: Duration,
     /// Longest pause between reconnection attempts.
     pub max_backoff: Duration,
+    /// Where the stream's robot and safety modes are kept, for a client
+    /// that must stop when the arm does.
+    pub modes: Arc<ControllerModes>,
+}
+
+/// The controller's `robot_mode` and `safety_mode` as its data stream last
+/// gave them.
+#[derive(Debug, Default)]
+pub struct ControllerModes {
+    robot: AtomicI32,
+    safety: AtomicI32,
+    seen: AtomicBool,
+}
+
+impl ControllerModes {
+    /// (robot_mode, safety_mode), once a data package has come.
+    pub fn get(&self) -> Option<(i32, i32)> {
+        self.seen.load(Ordering::Acquire).then(|| {
+            (
+                self.robot.load(Ordering::Relaxed),
+                self.safety.load(Ordering::Relaxed),
+            )
+        })
+    }
+
+    fn set(&self, robot: i32, safety: i32) {
+        self.robot.store(robot, Ordering::Relaxed);
+        self.safety.store(safety, Ordering::Relaxed);
+        self.seen.store(true, Ordering::Release);
+    }
+}
+
+impl ControllerModes {
+    /// Why the arm is not moving as told, if the modes say so: not running
+    /// (powered off, idle, booting, in backdrive) or not in normal safety
+    /// (a protective stop, an emergency stop, a fault, a violation).
+    pub fn halted(&self) -> Option<String> {
+        use super::outputs::constants::{ROBOT_MODE_RUNNING, SAFETY_NORMAL};
+        let (robot, safety) = self.get()?;
+        let safety_name = match safety {
+            SAFETY_NORMAL => None,
+            2 => Some("reduced"),
+            3 => Some("protective stop"),
+            4 => Some("recovery"),
+            5 => Some("safeguard stop"),
+            6 => Some("system emergency stop"),
+            7 => Some("robot emergency stop"),
+            8 => Some("violation"),
+            9 => Some("fault"),
+            10 => Some("validate joint id"),
+            11 => Some("undefined"),
+            12 => Some("automatic mode safeguard stop"),
+            13 => Some("three-position enabling stop"),
+            _ => Some("not a safety mode of the RTDE guide"),
+        };
+        match (robot, safety_name) {
+            // Reduced mode still moves, slower: not a stop.
+            (ROBOT_MODE_RUNNING, None | Some("reduced")) => None,
+            (ROBOT_MODE_RUNNING, Some(name)) => Some(format!("safety_mode {safety} ({name})")),
+            (r, _) => Some(format!(
+                "robot_mode {r} (not running), safety_mode {safety}"
+            )),
+        }
+    }
 }
 
 impl UrRequest {
@@ -54,6 +119,7 @@ impl UrRequest {
             reply_timeout: Duration::from_secs(2),
             data_timeout: Duration::from_secs(5),
             max_backoff: Duration::from_secs(8),
+            modes: Arc::default(),
         }
     }
 }
@@ -321,6 +387,9 @@ fn session(
                     let values = decode_fields(&field_types, &payload)
                         .map_err(|e| SessionEnd::Link(format!("data package: {e}")))?;
                     let modes = (values.get(5).copied(), values.get(6).copied());
+                    if let (Some(Value::Int32(r)), Some(Value::Int32(s))) = modes {
+                        req.modes.set(r, s);
+                    }
                     if last_modes != Some(modes) {
                         tracing::info!(robot_mode = ?modes.0, safety_mode = ?modes.1, "controller modes");
                         last_modes = Some(modes);

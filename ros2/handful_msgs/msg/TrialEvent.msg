@@ -9,7 +9,7 @@ uint32 pile_count
 # Objects that stayed in the hand: set on end and label.
 bool labelled
 uint32 label
-# Who gave the label: sim or operator
+# Who gave the label: sim, operator or weighed
 string source
 # The pre-grasp: spread and F1..F3 inner-link targets (rad), wrist pose (m, rotation vector in rad).
 float64 spread

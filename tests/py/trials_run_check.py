@@ -1,0 +1,31 @@
+# A trial log of `handful trials run` against the commanded cell, read with
+# the Python mcap reader: each trial's metadata (label, its source, the
+# pile count), its events in the protocol's order, and the simulated
+# ground truth of the scene at the end of the hold (how many objects the
+# hand held) beside the label.
+import json, sys
+from mcap.reader import make_reader
+
+path, robot = sys.argv[1], sys.argv[2]
+trials, events, scenes = {}, {}, []
+with open(path, "rb") as f:
+    reader = make_reader(f)
+    for m in reader.iter_metadata():
+        if m.name == "handful.trial":
+            trials[m.metadata["trial_id"]] = dict(m.metadata)
+    for schema, channel, message in reader.iter_messages():
+        if channel.topic == "handful/%s/trial/event" % robot:
+            e = json.loads(message.data)
+            events.setdefault(str(e["trial_id"]), []).append(e)
+        elif channel.topic == "handful/%s/sim/scene" % robot:
+            s = json.loads(message.data)
+            scenes.append((s["stamp_ns"], sum(1 for o in s["objects"] if o["held"])))
+out = {"trials": trials, "phases": {}, "held_at_settled": {}, "sources": {}}
+for t, es in events.items():
+    out["phases"][t] = [e["phase"] for e in es]
+    out["sources"][t] = [e["source"] for e in es if e["phase"] == "end"]
+    settled = [e["stamp_ns"] for e in es if e["phase"] == "settled"]
+    if settled:
+        before = [h for (st, h) in scenes if st <= settled[0]]
+        out["held_at_settled"][t] = before[-1] if before else None
+print(json.dumps(out))

@@ -1,0 +1,250 @@
+//! `handful trials run` against the simulated commanded cell: the runner
+//! drives the arm by URScript and reads it over RTDE, drives the hand by
+//! its pucks on the socket and watches it on the bus, labels by weighing;
+//! the recorder writes the trials (checked with the Python mcap reader,
+//! labels against the simulation's ground truth); a resumed run goes on
+//! after the last trial; every refusal named.
+
+mod common;
+
+use common::*;
+
+const CHECK: &str = include_str!("py/trials_run_check.py");
+
+/// The cell's RTDE and script ports are fixed (ur_rtde and the manuals'
+/// ports): one cell at a time.
+static CELL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn cell(host: &str, pucks: &str) -> Guard {
+    start_ready(
+        handful_on(
+            host,
+            &[
+                "bridge",
+                "sim",
+                "--robot",
+                host,
+                "--rtde-listen",
+                "127.0.0.1:30004",
+                "--script-listen",
+                "127.0.0.1:30002",
+                "--pucks-listen",
+                pucks,
+            ],
+        ),
+        Some("commanded cell"),
+    )
+}
+
+fn run_args<'a>(host: &'a str, pucks: &'a str, repeats: &'a str) -> Vec<&'a str> {
+    vec![
+        "trials",
+        "run",
+        "--robot",
+        host,
+        "--arm",
+        "127.0.0.1",
+        "--hand",
+        pucks,
+        "--objects",
+        "ball",
+        "--count",
+        "150",
+        "--pre-grasp",
+        "40,60,60,60",
+        "--repeats",
+        repeats,
+        "--label",
+        "weigh",
+        "--json",
+    ]
+}
+
+#[test]
+fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
+    let _one = CELL.lock().unwrap_or_else(|e| e.into_inner());
+    let host = format!("trun{}", std::process::id());
+    let pucks = format!("127.0.0.1:{}", free_port());
+    let dir = tmp("trials-run");
+    let file = dir.join("real.mcap");
+    let rec = recorder_on(&host, &host, &file);
+    let cell = cell(&host, &pucks);
+
+    let out = handful_on(&host, &run_args(&host, &pucks, "2"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let first: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(first["trials"].as_array().unwrap().len(), 2, "{first}");
+    assert!(first["stopped"].is_null());
+
+    // Resumed with one more repeat: only trial 2 runs.
+    let mut args = run_args(&host, &pucks, "3");
+    args.push("--resume");
+    let out = handful_on(&host, &args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let second: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let ids: Vec<u64> = second["trials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["trial_id"].as_u64().unwrap())
+        .collect();
+    assert_eq!(ids, vec![2], "{second}");
+
+    rec.wait_trial("trial recorded", 2);
+    finish(rec);
+    let _ = finish_output(cell);
+    let v = python(CHECK, &[file.to_str().unwrap(), &host]);
+    let done: Vec<&serde_json::Value> = first["trials"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .chain(second["trials"].as_array().unwrap())
+        .collect();
+    for t in done {
+        let id = t["trial_id"].to_string();
+        let meta = &v["trials"][&id];
+        assert_eq!(meta["label"], t["label"].to_string(), "trial {id}: {v}");
+        assert_eq!(meta["label_source"], "weighed", "trial {id}: {v}");
+        assert_eq!(meta["pile_count"], "150", "trial {id}: {v}");
+        assert_eq!(
+            v["phases"][&id],
+            serde_json::json!(["start", "approach", "closed", "lift", "settled", "end"]),
+            "trial {id}: {v}"
+        );
+        // The weighing counts what the simulation says the hand held.
+        assert_eq!(v["held_at_settled"][&id], t["label"], "trial {id}: {v}");
+    }
+}
+
+#[test]
+fn a_stop_request_halts_the_arm_and_keeps_the_trials_done() {
+    let _one = CELL.lock().unwrap_or_else(|e| e.into_inner());
+    let host = format!("tstop{}", std::process::id());
+    let pucks = format!("127.0.0.1:{}", free_port());
+    let dir = tmp("trials-stop");
+    let file = dir.join("cut.mcap");
+    let rec = recorder_on(&host, &host, &file);
+    let cell = cell(&host, &pucks);
+    let mut run = start_ready(
+        handful_on(&host, &run_args(&host, &pucks, "3")),
+        Some("running trials"),
+    );
+    run.wait_line(&["trial labelled", "trial=0"]);
+    let child = run.take();
+    signal(child.id(), 2);
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success(), "a stopped run exits non-zero");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["trials"].as_array().unwrap().len(), 1, "{report}");
+    assert!(
+        report["stopped"]
+            .as_str()
+            .unwrap()
+            .contains("trial 1: stopped"),
+        "{report}"
+    );
+    rec.wait_trial("trial recorded", 0);
+    finish(rec);
+    let _ = finish_output(cell);
+    let v = python(CHECK, &[file.to_str().unwrap(), &host]);
+    assert_eq!(
+        v["trials"]["0"]["label"],
+        report["trials"][0]["label"].to_string(),
+        "{v}"
+    );
+    // Trial 1 was cut: started, never ended, no label.
+    let phases = v["phases"]["1"].as_array().cloned().unwrap_or_default();
+    assert!(!phases.contains(&serde_json::json!("end")), "{v}");
+}
+
+#[test]
+fn a_dry_run_prints_every_motion_and_sends_nothing() {
+    let out = handful(&[
+        "trials",
+        "run",
+        "--objects",
+        "ball",
+        "--count",
+        "150",
+        "--pre-grasp",
+        "40,60,60,60",
+        "--pre-grasp",
+        "0,30,66,90",
+        "--repeats",
+        "2",
+        "--dry-run",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(text.matches("movej(").count(), 4, "{text}");
+    assert_eq!(text.matches("movel(p[").count(), 12, "{text}");
+    assert!(text.contains("trial 3: pre-grasp 0,30,66,90"), "{text}");
+}
+
+#[test]
+fn bad_requests_are_refused_naming_what_is_wrong() {
+    let base = [
+        "trials",
+        "run",
+        "--objects",
+        "ball",
+        "--count",
+        "150",
+        "--dry-run",
+    ];
+    let refused = |extra: &[&str], want: &str| {
+        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+        let out = handful(&args);
+        assert!(!out.status.success(), "{args:?} was taken");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(want), "{args:?}: {err}");
+    };
+    refused(&["--pre-grasp", "40,160,60,60"], "f1_inner");
+    refused(&["--pre-grasp", "40,60"], "four numbers");
+    refused(&[], "--select");
+    refused(
+        &["--pre-grasp", "40,60,60,60", "--bin", "0.1,-0.5,0"],
+        "five numbers",
+    );
+    refused(&["--pre-grasp", "40,60,60,60", "--speed", "2"], "--speed 2");
+    refused(
+        &["--select", "datasets/ball-pass1/manifest.json"],
+        "no `selected` list",
+    );
+    // A bin the pre-shaped hand does not fit in.
+    refused(
+        &[
+            "--pre-grasp",
+            "40,60,60,60",
+            "--bin",
+            "0.1,-0.5,0,0.08,0.08",
+        ],
+        "outside the bin's walls",
+    );
+    // Nothing on the hand's socket: named, before anything moves.
+    let _one = CELL.lock().unwrap_or_else(|e| e.into_inner());
+    let host = format!("tbad{}", std::process::id());
+    let cell = cell(&host, &format!("127.0.0.1:{}", free_port()));
+    let gone = format!("127.0.0.1:{}", free_port());
+    let out = handful_on(&host, &run_args(&host, &gone, "1"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--pucks-listen"), "{err}");
+    let _ = finish_output(cell);
+}

@@ -1,0 +1,443 @@
+//! What one trial does, worked out before anything moves: the bin, the
+//! pre-grasp, the wrist poses of the paper's protocol (above the bin,
+//! down to the grasp, the lift), the URScript motions between them, each
+//! checked against the safety envelope ([`SafetyLimits`]). `--dry-run`
+//! prints this and nothing else.
+
+use std::fmt;
+
+use nalgebra::Isometry3;
+use serde::Serialize;
+
+use handful_bridge::barrett::can::HandCommand;
+use handful_bridge::sim::config::{BinSpec, ProtocolSpec};
+use handful_bridge::sim::hand::{preshape, SimHand};
+use handful_bridge::ur::script::{Motion, SafetyError, SafetyLimits, Workspace, JOINT_SPEED_MAX};
+use handful_core::arm::{hand_down, iso_to_pose, ArmModel, UrPose};
+use handful_core::hand::HandModel;
+
+/// The bin the trials grasp in: the centre of its floor, its inner size and
+/// wall height, m, in the arm's base frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Bin {
+    pub centre: [f64; 3],
+    pub inner: [f64; 2],
+    pub height: f64,
+}
+
+impl Bin {
+    /// The simulator's bin (what a commanded cell grasps in).
+    pub fn of_sim(b: &BinSpec) -> Bin {
+        Bin {
+            centre: b.origin,
+            inner: [b.inner[0], b.inner[1]],
+            height: b.inner[2],
+        }
+    }
+
+    /// `X,Y,Z,W,D`: the floor's centre, the inner width (x) and depth (y);
+    /// the wall height is `height`'s.
+    pub fn parse(text: &str, height: f64) -> Result<Bin, PlanError> {
+        let v: Vec<f64> = text
+            .split(',')
+            .map(|s| s.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| PlanError::Bin(format!("{text:?} is not five numbers X,Y,Z,W,D (m)")))?;
+        if v.len() != 5 || v.iter().any(|x| !x.is_finite()) {
+            return Err(PlanError::Bin(format!(
+                "{text:?}: give five numbers X,Y,Z,W,D (m): the floor's centre, inner width and depth"
+            )));
+        }
+        if v[3] <= 0.0 || v[4] <= 0.0 {
+            return Err(PlanError::Bin(format!(
+                "{text:?}: width and depth must be positive"
+            )));
+        }
+        Ok(Bin {
+            centre: [v[0], v[1], v[2]],
+            inner: [v[3], v[4]],
+            height,
+        })
+    }
+
+    pub fn rim_z(&self) -> f64 {
+        self.centre[2] + self.height
+    }
+}
+
+/// A pre-grasp: spread and the inner-link angles of F1, F2, F3, degrees.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PreGraspDeg {
+    pub spread: f64,
+    pub fingers: [f64; 3],
+}
+
+impl PreGraspDeg {
+    /// `S,A,B,C` in degrees, checked against the hand's joint ranges.
+    pub fn parse(text: &str) -> Result<PreGraspDeg, PlanError> {
+        let v: Vec<f64> = text
+            .split(',')
+            .map(|s| s.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|_| {
+                PlanError::PreGrasp(format!("{text:?} is not four numbers S,A,B,C (deg)"))
+            })?;
+        let [spread, a, b, c] = v[..] else {
+            return Err(PlanError::PreGrasp(format!(
+                "{text:?}: give four numbers S,A,B,C (deg): spread and F1, F2, F3's inner links"
+            )));
+        };
+        let p = PreGraspDeg {
+            spread,
+            fingers: [a, b, c],
+        };
+        p.command()?;
+        Ok(p)
+    }
+
+    /// The pucks' pre-shape command (checked against the joint ranges).
+    pub fn command(&self) -> Result<HandCommand, PlanError> {
+        HandCommand::preshape_deg(self.spread, self.fingers)
+            .map_err(|e| PlanError::PreGrasp(e.to_string()))
+    }
+
+    fn joints(&self, hand: &HandModel) -> [f64; 7] {
+        preshape(
+            hand,
+            self.spread.to_radians(),
+            self.fingers.map(f64::to_radians),
+        )
+    }
+}
+
+impl fmt::Display for PreGraspDeg {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{},{},{},{}",
+            self.spread, self.fingers[0], self.fingers[1], self.fingers[2]
+        )
+    }
+}
+
+/// How the arm moves through a trial: the protocol's speeds and heights
+/// (the simulator's, so that a commanded cell's trials are its trials),
+/// accelerations, and the safety caps.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Moves {
+    /// Above the bin: the hand's lowest point this far over the rim, m.
+    pub above_rim: f64,
+    pub descend_speed: f64,
+    pub lift_height: f64,
+    pub lift_speed: f64,
+    pub hold_time: f64,
+    /// The hand's lowest point at the grasp, above the floor, m.
+    pub floor_clearance: f64,
+    /// movel acceleration, m/s^2; movej speed and acceleration, rad/s(^2).
+    pub tcp_acc: f64,
+    pub joint_speed: f64,
+    pub joint_acc: f64,
+    /// Caps every motion is checked against before it is sent.
+    pub max_tcp_speed: f64,
+    pub max_tcp_acc: f64,
+    pub max_joint_speed: f64,
+    pub max_joint_acc: f64,
+    /// The workspace: the bin's box widened by this much on every side
+    /// and up to this much over the highest pose, m.
+    pub margin: f64,
+}
+
+impl Default for Moves {
+    fn default() -> Self {
+        let p = ProtocolSpec::default();
+        Moves {
+            above_rim: 0.03,
+            descend_speed: p.descend_speed,
+            lift_height: p.lift_height,
+            lift_speed: p.lift_speed,
+            hold_time: p.hold_time,
+            floor_clearance: p.floor_clearance,
+            tcp_acc: 1.2,
+            joint_speed: 1.05,
+            joint_acc: 1.4,
+            max_tcp_speed: 0.5,
+            max_tcp_acc: 2.0,
+            max_joint_speed: JOINT_SPEED_MAX / 2.0,
+            max_joint_acc: 2.0,
+            margin: 0.1,
+        }
+    }
+}
+
+impl Moves {
+    /// Scales every speed (and the caps stay): a first run on a real arm
+    /// goes at a fraction of the protocol's speeds.
+    pub fn scaled(mut self, factor: f64) -> Result<Moves, PlanError> {
+        if !(factor > 0.0 && factor <= 1.0) {
+            return Err(PlanError::Speed(factor));
+        }
+        self.descend_speed *= factor;
+        self.lift_speed *= factor;
+        self.joint_speed *= factor;
+        Ok(self)
+    }
+}
+
+/// One trial's poses and motions.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TrialPlan {
+    pub pre_grasp: PreGraspDeg,
+    /// TCP poses: above the bin (the trial starts and ends here), at the
+    /// grasp, at the top of the lift.
+    pub above: UrPose,
+    pub grasp: UrPose,
+    pub top: UrPose,
+    /// The joints of the pose above the bin (the movej's target).
+    pub above_q: [f64; 6],
+}
+
+/// Why a trial cannot be planned.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("--bin {0}")]
+    Bin(String),
+    #[error("pre-grasp {0}")]
+    PreGrasp(String),
+    #[error("--speed {0}: give a fraction in (0, 1]")]
+    Speed(f64),
+    #[error("pre-grasp {pre_grasp}: the {what} pose is out of the arm's reach: {why}")]
+    Unreachable {
+        pre_grasp: String,
+        what: &'static str,
+        why: String,
+    },
+    #[error(
+        "pre-grasp {pre_grasp}: the pre-shaped hand at the grasp reaches outside the bin's walls"
+    )]
+    OutsideBin { pre_grasp: String },
+    #[error(transparent)]
+    Safety(#[from] SafetyError),
+}
+
+/// Works out a trial of `pre_grasp` in `bin`, the arm starting from `from`
+/// (joints), and checks every motion of it against the caps and the
+/// workspace before anything is sent.
+pub fn plan_trial(
+    arm: &ArmModel,
+    hand: &HandModel,
+    bin: &Bin,
+    moves: &Moves,
+    pre_grasp: PreGraspDeg,
+    from: &[f64; 6],
+) -> Result<TrialPlan, PlanError> {
+    pre_grasp.command()?;
+    let joints = pre_grasp.joints(hand);
+    let [x, y, floor] = bin.centre;
+    // How far the pre-shaped hand reaches below its own frame.
+    let probe = SimHand::probe_clearance(hand, &hand_down(x, y, 0.0, 0.0), &joints);
+    let above_z = bin.rim_z() + moves.above_rim - probe;
+    let grasp_z = floor + moves.floor_clearance - probe;
+    let top_z = grasp_z + moves.lift_height;
+    let spec = BinSpec {
+        inner: [bin.inner[0], bin.inner[1], bin.height],
+        origin: bin.centre,
+        ..BinSpec::default()
+    };
+    if SimHand::clearance_of(hand, &hand_down(x, y, grasp_z, 0.0), &joints, &spec).1 {
+        return Err(PlanError::OutsideBin {
+            pre_grasp: pre_grasp.to_string(),
+        });
+    }
+    let tcp = |z: f64| arm.tcp_for_hand(&hand_down(x, y, z, 0.0));
+    let ik = |what: &'static str, t: &Isometry3<f64>, seed: &[f64; 6]| {
+        arm.inverse_nearest(t, seed)
+            .map_err(|e| PlanError::Unreachable {
+                pre_grasp: pre_grasp.to_string(),
+                what,
+                why: e.to_string(),
+            })
+    };
+    let above_q = ik("above-bin", &tcp(above_z), from)?;
+    let grasp_q = ik("grasp", &tcp(grasp_z), &above_q)?;
+    ik("lift", &tcp(top_z), &grasp_q)?;
+    let plan = TrialPlan {
+        pre_grasp,
+        above: iso_to_pose(&tcp(above_z)),
+        grasp: iso_to_pose(&tcp(grasp_z)),
+        top: iso_to_pose(&tcp(top_z)),
+        above_q,
+    };
+    let limits = safety(bin, moves, &plan);
+    let mut q = *from;
+    for (m, to) in motions(&plan, moves).iter().zip([
+        above_q,
+        grasp_q,
+        ik("lift", &tcp(top_z), &grasp_q)?,
+        ik("above-bin", &tcp(above_z), &grasp_q)?,
+    ]) {
+        limits.check(arm, &q, m)?;
+        q = to;
+    }
+    Ok(plan)
+}
+
+/// The safety envelope of a plan: the bin's box and the highest pose,
+/// widened by the margin; the caps of `moves`.
+pub fn safety(bin: &Bin, moves: &Moves, plan: &TrialPlan) -> SafetyLimits {
+    let m = moves.margin;
+    let top = plan.top[2].max(plan.above[2]);
+    SafetyLimits {
+        workspace: Workspace {
+            min: [
+                bin.centre[0] - bin.inner[0] / 2.0 - m,
+                bin.centre[1] - bin.inner[1] / 2.0 - m,
+                bin.centre[2],
+            ],
+            max: [
+                bin.centre[0] + bin.inner[0] / 2.0 + m,
+                bin.centre[1] + bin.inner[1] / 2.0 + m,
+                top + m,
+            ],
+        },
+        joint_speed: moves.max_joint_speed,
+        joint_acc: moves.max_joint_acc,
+        tcp_speed: moves.max_tcp_speed,
+        tcp_acc: moves.max_tcp_acc,
+    }
+}
+
+/// The trial's four arm motions, in order: to the pose above the bin (a
+/// movej), down to the grasp, the lift, back over the bin (movels).
+pub fn motions(plan: &TrialPlan, moves: &Moves) -> [Motion; 4] {
+    [
+        Motion::MoveJ {
+            q: plan.above_q,
+            a: moves.joint_acc,
+            v: moves.joint_speed,
+        },
+        Motion::MoveL {
+            pose: plan.grasp,
+            a: moves.tcp_acc,
+            v: moves.descend_speed,
+        },
+        Motion::MoveL {
+            pose: plan.top,
+            a: moves.tcp_acc,
+            v: moves.lift_speed,
+        },
+        Motion::MoveL {
+            pose: plan.above,
+            a: moves.tcp_acc,
+            v: moves.lift_speed,
+        },
+    ]
+}
+
+/// What `--dry-run` prints of one trial: every arm motion as the URScript
+/// line sent, every hand command, every wait, in order.
+pub fn dry_run_lines(trial_id: u64, plan: &TrialPlan, moves: &Moves) -> Vec<String> {
+    let [to_above, down, lift, back] = motions(plan, moves);
+    vec![
+        format!("trial {trial_id}: pre-grasp {}", plan.pre_grasp),
+        format!("  arm:  {to_above}"),
+        "  hand: open (CMD OPEN on F1, F2, F3), wait until still".into(),
+        format!(
+            "  hand: pre-shape (M: spread {} deg, inner links {}/{}/{} deg), wait until still",
+            plan.pre_grasp.spread,
+            plan.pre_grasp.fingers[0],
+            plan.pre_grasp.fingers[1],
+            plan.pre_grasp.fingers[2]
+        ),
+        "  weigh: the wrist's vertical force, hand empty".into(),
+        "  event: start, approach".into(),
+        format!("  arm:  {down}"),
+        "  hand: close (CMD CLOSE on F1, F2, F3), wait until every finger stalls".into(),
+        "  event: closed".into(),
+        "  event: lift".into(),
+        format!("  arm:  {lift}"),
+        format!("  hold: {} s", moves.hold_time),
+        "  event: settled; weigh; label".into(),
+        "  event: end".into(),
+        format!("  arm:  {back}"),
+        "  hand: open (CMD OPEN on F1, F2, F3): what it holds falls back into the bin".into(),
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sim_bin() -> Bin {
+        Bin::of_sim(&BinSpec::default())
+    }
+
+    fn home() -> [f64; 6] {
+        handful_bridge::sim::SimConfig::default().arm_home
+    }
+
+    #[test]
+    fn a_trial_goes_over_the_bin_down_to_the_floor_clearance_and_up_the_lift_height() {
+        let (arm, hand) = (ArmModel::default(), HandModel::default());
+        let pre = PreGraspDeg::parse("40,60,60,60").unwrap();
+        let m = Moves::default();
+        let p = plan_trial(&arm, &hand, &sim_bin(), &m, pre, &home()).unwrap();
+        assert!((p.top[2] - p.grasp[2] - m.lift_height).abs() < 1e-9);
+        assert!(p.above[2] > p.grasp[2]);
+        for pose in [p.above, p.grasp, p.top] {
+            assert!((pose[0] - sim_bin().centre[0]).abs() < 1e-9);
+            assert!((pose[1] - sim_bin().centre[1]).abs() < 1e-9);
+        }
+        let lines = dry_run_lines(4, &p, &m);
+        assert!(lines[1].contains("movej("), "{lines:?}");
+        assert_eq!(lines.iter().filter(|l| l.contains("movel(p[")).count(), 3);
+    }
+
+    #[test]
+    fn bad_bins_pre_grasps_and_speeds_are_named() {
+        assert!(Bin::parse("0.1,-0.5,0", 0.15)
+            .unwrap_err()
+            .to_string()
+            .contains("five numbers"));
+        assert!(Bin::parse("0.1,-0.5,0,0,0.3", 0.15)
+            .unwrap_err()
+            .to_string()
+            .contains("positive"));
+        assert!(PreGraspDeg::parse("40,60,60")
+            .unwrap_err()
+            .to_string()
+            .contains("four numbers"));
+        let e = PreGraspDeg::parse("40,160,60,60").unwrap_err().to_string();
+        assert!(e.contains("f1_inner"), "{e}");
+        assert!(Moves::default().scaled(1.5).is_err());
+    }
+
+    #[test]
+    fn a_motion_over_the_caps_or_out_of_the_workspace_is_refused_before_it_is_sent() {
+        let (arm, hand) = (ArmModel::default(), HandModel::default());
+        let pre = PreGraspDeg::parse("40,60,60,60").unwrap();
+        let fast = Moves {
+            lift_speed: 0.8,
+            ..Moves::default()
+        };
+        let e = plan_trial(&arm, &hand, &sim_bin(), &fast, pre, &home()).unwrap_err();
+        assert!(
+            matches!(e, PlanError::Safety(SafetyError::OverCap { .. })),
+            "{e}"
+        );
+        // A start far from the bin: the first movej's path leaves the box.
+        let mut away = home();
+        away[0] += 1.5;
+        let e = plan_trial(&arm, &hand, &sim_bin(), &Moves::default(), pre, &away).unwrap_err();
+        assert!(
+            matches!(e, PlanError::Safety(SafetyError::OutOfWorkspace { .. })),
+            "{e}"
+        );
+        // A pre-shape too wide for the bin at the grasp depth.
+        let narrow = Bin {
+            inner: [0.08, 0.08],
+            ..sim_bin()
+        };
+        let e = plan_trial(&arm, &hand, &narrow, &Moves::default(), pre, &home()).unwrap_err();
+        assert!(matches!(e, PlanError::OutsideBin { .. }), "{e}");
+    }
+}
