@@ -53,6 +53,7 @@ fn help_lists_only_working_commands() {
             "export",
             "view",
             "hand",
+            "trials",
             "plot",
             "bench",
             "help"
@@ -93,6 +94,7 @@ fn help_lists_only_working_commands() {
         &["hand", "open"],
         &["hand", "preshape"],
         &["hand", "tare"],
+        &["trials", "run"],
         &["plot", "trial"],
         &["bench", "trial-log"],
         &["bench", "estimator"],
