@@ -67,7 +67,24 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
     let pucks = format!("127.0.0.1:{}", free_port());
     let dir = tmp("trials-run");
     let file = dir.join("real.mcap");
-    let rec = recorder_on(&host, &host, &file);
+    // The resumed run learns the history from the recorder: over a
+    // known endpoint, not multicast scouting.
+    let listen = format!("tcp/127.0.0.1:{}", free_port());
+    let rec = start_on(
+        &host,
+        &[
+            "record",
+            "--robot",
+            &host,
+            "--out",
+            file.to_str().unwrap(),
+            "--no-multicast-scouting",
+            "-l",
+            &listen,
+            "--json",
+        ],
+        "recording",
+    );
     let cell = cell(&host, &pucks);
 
     let out = handful_on(&host, &run_args(&host, &pucks, "2"))
@@ -84,7 +101,7 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
 
     // Resumed with one more repeat: only trial 2 runs.
     let mut args = run_args(&host, &pucks, "3");
-    args.push("--resume");
+    args.extend(["--resume", "--no-multicast-scouting", "-e", &listen]);
     let out = handful_on(&host, &args).output().unwrap();
     assert!(
         out.status.success(),
@@ -165,6 +182,27 @@ fn a_stop_request_halts_the_arm_and_keeps_the_trials_done() {
     // Trial 1 was cut: started, never ended, no label.
     let phases = v["phases"]["1"].as_array().cloned().unwrap_or_default();
     assert!(!phases.contains(&serde_json::json!("end")), "{v}");
+}
+
+#[test]
+fn a_bin_given_too_low_ends_in_a_protective_stop_and_the_run_halts() {
+    let _one = CELL.lock().unwrap_or_else(|e| e.into_inner());
+    let host = format!("tprot{}", std::process::id());
+    let pucks = format!("127.0.0.1:{}", free_port());
+    let cell = cell(&host, &pucks);
+    // The floor declared 3 cm below the real one: the hand is driven into it.
+    let mut args = run_args(&host, &pucks, "2");
+    args.extend(["--bin", "0.1,-0.5,-0.03,0.3,0.3"]);
+    let out = handful_on(&host, &args).output().unwrap();
+    assert!(!out.status.success());
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(report["trials"].as_array().unwrap().is_empty(), "{report}");
+    let why = report["stopped"].as_str().unwrap();
+    assert!(
+        why.contains("trial 0") && why.contains("safety_mode 3 (protective stop)"),
+        "{why}"
+    );
+    let _ = finish_output(cell);
 }
 
 #[test]

@@ -45,6 +45,10 @@ use crate::ur::script::Motion;
 const REST_SPEED: f64 = 0.01;
 /// Steps between two updates of which objects are frozen.
 const FREEZE_EVERY: u64 = 25;
+/// The force at the TCP beyond which the cell's controller makes a
+/// protective stop, N. The e-Series sets its tool force limit from the
+/// installation's risk assessment; this is the cell's, an assumed value.
+pub const PROTECTIVE_STOP_FORCE: f64 = 150.0;
 
 /// A command a puck received, in the hand's terms.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -131,6 +135,8 @@ pub struct SimCell {
     /// A program waiting for the motion under way to brake.
     next: Option<Vec<Motion>>,
     fault: Option<String>,
+    /// A protective stop holds the arm until the next program.
+    protective_stop: bool,
     readout: Readout,
     step: u64,
     epoch_ns: u64,
@@ -167,6 +173,7 @@ impl SimCell {
             program: VecDeque::new(),
             next: None,
             fault: None,
+            protective_stop: false,
             readout: Readout::default(),
             step: 0,
             epoch_ns,
@@ -208,6 +215,12 @@ impl SimCell {
         self.path.is_some() || !self.program.is_empty() || self.next.is_some()
     }
 
+    /// Whether the arm is in a protective stop: the force at the TCP went
+    /// over [`PROTECTIVE_STOP_FORCE`] and the arm stopped where it was.
+    pub fn protective_stop(&self) -> bool {
+        self.protective_stop
+    }
+
     /// Why the last program ended early, if it did.
     pub fn fault(&self) -> Option<&str> {
         self.fault.as_deref()
@@ -222,6 +235,9 @@ impl SimCell {
     /// motion under way brakes at its own acceleration first).
     pub fn run_program(&mut self, motions: Vec<Motion>) {
         self.fault = None;
+        // Sending a program unlocks a protective stop here (a real
+        // controller needs the pendant or its dashboard server).
+        self.protective_stop = false;
         self.program.clear();
         match &mut self.path {
             Some(p) => {
@@ -288,7 +304,7 @@ impl SimCell {
 
     /// Starts the program's next motion, if no path is under way.
     fn start_next(&mut self) {
-        if self.path.is_some() {
+        if self.path.is_some() || self.protective_stop {
             return;
         }
         if let Some(next) = self.next.take() {
@@ -410,6 +426,19 @@ impl SimCell {
         self.readout = hand.read(&self.world, &fk.tcp);
         if self.step.is_multiple_of(FREEZE_EVERY) {
             self.refreeze();
+        }
+        let w = self.readout.wrench;
+        let force = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+        if force > PROTECTIVE_STOP_FORCE && !self.protective_stop {
+            let why = format!(
+                "protective stop: {force:.0} N at the TCP (limit {PROTECTIVE_STOP_FORCE:.0} N)"
+            );
+            tracing::warn!("{why}");
+            self.fault = Some(why);
+            self.protective_stop = true;
+            self.path = None;
+            self.program.clear();
+            self.next = None;
         }
         // The arm's states between steps, linear in joint space.
         let n = physics.arm_per_step.max(1);

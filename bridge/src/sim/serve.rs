@@ -113,12 +113,12 @@ pub fn run_sim_bridge(
         let script = req.script_listen.as_deref().context(
             "--pucks-listen needs --script-listen (and --rtde-listen): a commanded cell needs its arm's interfaces too",
         )?;
-        if controller.is_none() {
+        let Some(vc) = &controller else {
             anyhow::bail!(
                 "--pucks-listen needs --rtde-listen: the commander reads the arm back over RTDE"
             );
-        }
-        let report = run_commanded(&live, pucks, script, &mut both, stop, on_ready)?;
+        };
+        let report = run_commanded(&live, pucks, script, vc, &mut both, stop, on_ready)?;
         std::thread::sleep(LINGER);
         labels_done.store(true, Ordering::Relaxed);
         let _ = labels.join();
@@ -234,6 +234,7 @@ fn run_commanded(
     live: &LiveRequest,
     pucks_addr: &str,
     script_addr: &str,
+    controller: &crate::ur::server::VirtualController,
     sink: &mut dyn MessageSink,
     stop: &AtomicBool,
     on_ready: &mut dyn FnMut(),
@@ -278,6 +279,12 @@ fn run_commanded(
             }
         }
         cell.step(&mut paced);
+        use crate::ur::outputs::constants::{SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP};
+        controller.set_safety_mode(if cell.protective_stop() {
+            SAFETY_PROTECTIVE_STOP
+        } else {
+            SAFETY_NORMAL
+        });
     }
     Ok(LiveReport {
         messages: paced.sent(),

@@ -162,6 +162,7 @@ pub mod constants {
     /// runtime_state PLAYING, joint_mode and tool_mode RUNNING.
     pub const ROBOT_MODE_RUNNING: i32 = 7;
     pub const SAFETY_NORMAL: i32 = 1;
+    pub const SAFETY_PROTECTIVE_STOP: i32 = 3;
     pub const RUNTIME_PLAYING: u32 = 2;
     pub const JOINT_MODE_RUNNING: i32 = 253;
     /// Power on (bit 0) and program running (bit 1).
@@ -219,6 +220,9 @@ pub struct ControllerState {
     /// How long deriving this state took, ms (the controller's
     /// execution time).
     pub execution_ms: f64,
+    /// The safety system's mode (RTDE's `safety_mode`): normal unless the
+    /// source stopped the arm (a protective stop).
+    pub safety_mode: i32,
 }
 
 fn v3(v: &Vector3<f64>) -> [f64; 3] {
@@ -310,6 +314,7 @@ impl ControllerState {
             energy_consumed: consumed,
             braking_energy: braking,
             execution_ms: started.elapsed().as_secs_f64() * 1e3,
+            safety_mode: prev.map_or(constants::SAFETY_NORMAL, |p| p.safety_mode),
         }
     }
 
@@ -347,10 +352,19 @@ impl ControllerState {
             "robot_mode" => Value::Int32(ROBOT_MODE_RUNNING),
             "joint_mode" => Value::Vector6Int32([JOINT_MODE_RUNNING; 6]),
             "tool_mode" => Value::Uint32(JOINT_MODE_RUNNING as u32),
-            "safety_mode" | "safety_status" => Value::Int32(SAFETY_NORMAL),
+            "safety_mode" | "safety_status" => Value::Int32(self.safety_mode),
             "runtime_state" => Value::Uint32(RUNTIME_PLAYING),
             "robot_status_bits" => Value::Uint32(ROBOT_STATUS_BITS),
-            "safety_status_bits" => Value::Uint32(SAFETY_STATUS_BITS),
+            "safety_status_bits" => Value::Uint32(match self.safety_mode {
+                SAFETY_NORMAL => SAFETY_STATUS_BITS,
+                // The guide's bits: 1 reduced, 2 protective stopped, 3
+                // recovery, 4 safeguard stopped, 5 and 6 the emergency
+                // stops; 8 violation, 9 fault.
+                m @ 2..=7 => 1 << (m - 1),
+                8 => 1 << 8,
+                9 => 1 << 9,
+                _ => 0,
+            }),
             "time_scale_source" => Value::Int32(SPEED_NOT_SCALED),
             "actual_tool_accelerometer" => Value::Vector3d(self.accelerometer),
             "speed_scaling" | "target_speed_fraction" => Value::Double(1.0),

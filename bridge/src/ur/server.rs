@@ -80,6 +80,16 @@ impl VirtualController {
         *latest = Some(next);
     }
 
+    /// The safety mode served from now on (RTDE's `safety_mode`,
+    /// `safety_status` and `safety_status_bits`): a source that stops the
+    /// arm (the commanded cell's protective stop) says so here.
+    pub fn set_safety_mode(&self, mode: i32) {
+        let mut latest = self.shared.latest.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(s) = latest.as_mut() {
+            s.safety_mode = mode;
+        }
+    }
+
     /// Clients served so far and data packages sent.
     pub fn counts(&self) -> (u64, u64) {
         (
