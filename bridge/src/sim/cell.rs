@@ -49,6 +49,10 @@ const FREEZE_EVERY: u64 = 25;
 /// protective stop, N. The e-Series sets its tool force limit from the
 /// installation's risk assessment; this is the cell's, an assumed value.
 pub const PROTECTIVE_STOP_FORCE: f64 = 150.0;
+/// Over how long the force is averaged for that limit, s: UR gives 250 ms
+/// as the worst-case detection time of its TCP force limit, so a contact
+/// spike of a step or two does not stop the arm, a sustained push does.
+pub const FORCE_DETECTION_TIME: f64 = 0.25;
 
 /// A command a puck received, in the hand's terms.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -137,6 +141,8 @@ pub struct SimCell {
     fault: Option<String>,
     /// A protective stop holds the arm until the next program.
     protective_stop: bool,
+    /// The TCP force of the last [`FORCE_DETECTION_TIME`] of steps.
+    forces: VecDeque<f64>,
     readout: Readout,
     step: u64,
     epoch_ns: u64,
@@ -174,6 +180,7 @@ impl SimCell {
             next: None,
             fault: None,
             protective_stop: false,
+            forces: VecDeque::new(),
             readout: Readout::default(),
             step: 0,
             epoch_ns,
@@ -428,10 +435,17 @@ impl SimCell {
             self.refreeze();
         }
         let w = self.readout.wrench;
-        let force = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+        let window = (FORCE_DETECTION_TIME / dt).round().max(1.0) as usize;
+        self.forces
+            .push_back((w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt());
+        if self.forces.len() > window {
+            self.forces.pop_front();
+        }
+        let force = self.forces.iter().sum::<f64>() / window as f64;
         if force > PROTECTIVE_STOP_FORCE && !self.protective_stop {
             let why = format!(
-                "protective stop: {force:.0} N at the TCP (limit {PROTECTIVE_STOP_FORCE:.0} N)"
+                "protective stop: {force:.0} N at the TCP over {:.0} ms (limit {PROTECTIVE_STOP_FORCE:.0} N)",
+                FORCE_DETECTION_TIME * 1e3
             );
             tracing::warn!("{why}");
             self.fault = Some(why);
