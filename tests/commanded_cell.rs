@@ -128,11 +128,15 @@ fn urscript_and_puck_commands_move_the_simulated_cell() {
         );
     }
 
-    // Home again by a def block of one movej.
-    let q0 = serde_json::to_string(&v["q0"]).unwrap();
-    let back = python(ARM, &["home", &q0]);
+    // Back up to where the movel ended, by a def block of one movej (in
+    // free air: lower down, the pre-shaped fingers would meet the bin).
+    let q_at = serde_json::to_string(&v["q_at"]).unwrap();
+    let back = python(ARM, &["back", &q_at]);
     for i in 0..6 {
-        let (a, b) = (back["q"][i].as_f64().unwrap(), v["q0"][i].as_f64().unwrap());
+        let (a, b) = (
+            back["q"][i].as_f64().unwrap(),
+            v["q_at"][i].as_f64().unwrap(),
+        );
         assert!((a - b).abs() < 1e-6, "joint {i}: {back}");
     }
 

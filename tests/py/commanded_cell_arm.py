@@ -44,7 +44,7 @@ if phase == "up":
     while time.time() - t0 < 5 and abs(r.getActualTCPPose()[2] - p0[2]) < 1e-4:
         time.sleep(0.01)
     at, took = still(r.getActualTCPPose)
-    out.update(q0=list(q0), p0=list(p0), target=up, at=list(at), took=took)
+    out.update(q0=list(q0), p0=list(p0), target=up, at=list(at), took=took, q_at=list(r.getActualQ()))
     # Not a motion: refused, nothing moves.
     send("set_digital_out(1, True)\n")
     time.sleep(0.5)
@@ -57,7 +57,7 @@ if phase == "up":
     send("stopl(2.0)\n")
     stopped, _ = still(r.getActualTCPPose)
     out.update(down=down, stopped=list(stopped))
-elif phase == "home":
+elif phase == "back":
     q0 = json.loads(sys.argv[2])
     send("def home():\n  movej([%s], a=1.4, v=1.05)\nend\n" % fmt(q0))
     t0 = time.time()

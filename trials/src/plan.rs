@@ -187,13 +187,16 @@ impl Moves {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct TrialPlan {
     pub pre_grasp: PreGraspDeg,
-    /// TCP poses: above the bin (the trial starts and ends here), at the
-    /// grasp, at the top of the lift.
+    /// TCP poses: clear over the bin (where the hand takes its pre-shape:
+    /// the open hand's lowest point over the rim), just above the bin (the
+    /// pre-shaped hand's lowest point over the rim), at the grasp, at the
+    /// top of the lift (where what is held is let go).
+    pub clear: UrPose,
     pub above: UrPose,
     pub grasp: UrPose,
     pub top: UrPose,
-    /// The joints of the pose above the bin (the movej's target).
-    pub above_q: [f64; 6],
+    /// The joints of the clear pose (the movej's target).
+    pub clear_q: [f64; 6],
 }
 
 /// Why a trial cannot be planned.
@@ -235,6 +238,9 @@ pub fn plan_trial(
     let [x, y, floor] = bin.centre;
     // How far the pre-shaped hand reaches below its own frame.
     let probe = SimHand::probe_clearance(hand, &hand_down(x, y, 0.0, 0.0), &joints);
+    let open = preshape(hand, joints[0], [0.0; 3]);
+    let open_probe = SimHand::probe_clearance(hand, &hand_down(x, y, 0.0, 0.0), &open);
+    let clear_z = bin.rim_z() + moves.above_rim - open_probe.min(probe);
     let above_z = bin.rim_z() + moves.above_rim - probe;
     let grasp_z = floor + moves.floor_clearance - probe;
     let top_z = grasp_z + moves.lift_height;
@@ -257,24 +263,24 @@ pub fn plan_trial(
                 why: e.to_string(),
             })
     };
-    let above_q = ik("above-bin", &tcp(above_z), from)?;
+    let clear_q = ik("clear", &tcp(clear_z), from)?;
+    let above_q = ik("above-bin", &tcp(above_z), &clear_q)?;
     let grasp_q = ik("grasp", &tcp(grasp_z), &above_q)?;
-    ik("lift", &tcp(top_z), &grasp_q)?;
+    let top_q = ik("lift", &tcp(top_z), &grasp_q)?;
     let plan = TrialPlan {
         pre_grasp,
+        clear: iso_to_pose(&tcp(clear_z)),
         above: iso_to_pose(&tcp(above_z)),
         grasp: iso_to_pose(&tcp(grasp_z)),
         top: iso_to_pose(&tcp(top_z)),
-        above_q,
+        clear_q,
     };
     let limits = safety(bin, moves, &plan);
     let mut q = *from;
-    for (m, to) in motions(&plan, moves).iter().zip([
-        above_q,
-        grasp_q,
-        ik("lift", &tcp(top_z), &grasp_q)?,
-        ik("above-bin", &tcp(above_z), &grasp_q)?,
-    ]) {
+    for (m, to) in motions(&plan, moves)
+        .iter()
+        .zip([clear_q, above_q, grasp_q, top_q])
+    {
         limits.check(arm, &q, m)?;
         q = to;
     }
@@ -285,7 +291,7 @@ pub fn plan_trial(
 /// widened by the margin; the caps of `moves`.
 pub fn safety(bin: &Bin, moves: &Moves, plan: &TrialPlan) -> SafetyLimits {
     let m = moves.margin;
-    let top = plan.top[2].max(plan.above[2]);
+    let top = plan.top[2].max(plan.clear[2]);
     SafetyLimits {
         workspace: Workspace {
             min: [
@@ -306,14 +312,19 @@ pub fn safety(bin: &Bin, moves: &Moves, plan: &TrialPlan) -> SafetyLimits {
     }
 }
 
-/// The trial's four arm motions, in order: to the pose above the bin (a
-/// movej), down to the grasp, the lift, back over the bin (movels).
+/// The trial's four arm motions, in order: to the clear pose over the bin
+/// (a movej), down to just above it, down to the grasp, the lift (movels).
 pub fn motions(plan: &TrialPlan, moves: &Moves) -> [Motion; 4] {
     [
         Motion::MoveJ {
-            q: plan.above_q,
+            q: plan.clear_q,
             a: moves.joint_acc,
             v: moves.joint_speed,
+        },
+        Motion::MoveL {
+            pose: plan.above,
+            a: moves.tcp_acc,
+            v: moves.lift_speed,
         },
         Motion::MoveL {
             pose: plan.grasp,
@@ -325,29 +336,23 @@ pub fn motions(plan: &TrialPlan, moves: &Moves) -> [Motion; 4] {
             a: moves.tcp_acc,
             v: moves.lift_speed,
         },
-        Motion::MoveL {
-            pose: plan.above,
-            a: moves.tcp_acc,
-            v: moves.lift_speed,
-        },
     ]
 }
 
 /// What `--dry-run` prints of one trial: every arm motion as the URScript
 /// line sent, every hand command, every wait, in order.
 pub fn dry_run_lines(trial_id: u64, plan: &TrialPlan, moves: &Moves) -> Vec<String> {
-    let [to_above, down, lift, back] = motions(plan, moves);
+    let [to_clear, to_above, down, lift] = motions(plan, moves);
+    let p = &plan.pre_grasp;
+    let preshape = format!(
+        "pre-shape (M: spread {} deg, inner links {}/{}/{} deg)",
+        p.spread, p.fingers[0], p.fingers[1], p.fingers[2]
+    );
     vec![
-        format!("trial {trial_id}: pre-grasp {}", plan.pre_grasp),
+        format!("trial {trial_id}: pre-grasp {p}"),
+        format!("  arm:  {to_clear}"),
+        format!("  hand: {preshape}, wait until still, check it is reached"),
         format!("  arm:  {to_above}"),
-        "  hand: open (CMD OPEN on F1, F2, F3), wait until still".into(),
-        format!(
-            "  hand: pre-shape (M: spread {} deg, inner links {}/{}/{} deg), wait until still",
-            plan.pre_grasp.spread,
-            plan.pre_grasp.fingers[0],
-            plan.pre_grasp.fingers[1],
-            plan.pre_grasp.fingers[2]
-        ),
         "  weigh: the wrist's vertical force, hand empty".into(),
         "  event: start, approach".into(),
         format!("  arm:  {down}"),
@@ -358,8 +363,7 @@ pub fn dry_run_lines(trial_id: u64, plan: &TrialPlan, moves: &Moves) -> Vec<Stri
         format!("  hold: {} s", moves.hold_time),
         "  event: settled; weigh; label".into(),
         "  event: end".into(),
-        format!("  arm:  {back}"),
-        "  hand: open (CMD OPEN on F1, F2, F3): what it holds falls back into the bin".into(),
+        format!("  hand: {preshape} again: what it holds falls back into the bin"),
     ]
 }
 

@@ -81,7 +81,7 @@ pub enum RunError {
     Plan(#[from] PlanError),
     #[error("the arm at {0}: {1}")]
     Arm(String, String),
-    #[error("the arm stopped: {0}")]
+    #[error("the arm stopped: {0} (clear it on the pendant, move the arm clear of the pile, then --resume)")]
     Halted(String),
     #[error("{what} did not end where it should within {secs:.1} s: {why}")]
     Missed {
@@ -239,6 +239,8 @@ const STILL_WINDOW: Duration = Duration::from_millis(300);
 /// Longest a finger motion may take (closing through a pile, opening from
 /// closed).
 const HAND_MOTION_TIME: Duration = Duration::from_secs(6);
+/// How near its pre-shape the hand must stand before it goes down, deg.
+const PRESHAPE_TOLERANCE: f64 = 2.0;
 /// Arm states averaged for a weighing.
 const WEIGH_TIME: Duration = Duration::from_millis(250);
 /// How long what the hand lets go is given to fall back into the bin.
@@ -452,6 +454,31 @@ impl Runner<'_> {
                 .all(|h| (0..7).all(|k| (h.joints[k] - last.joints[k]).abs() < STILL_JOINTS))
     }
 
+    /// Whether the hand stands at the pre-shape asked (within
+    /// [`PRESHAPE_TOLERANCE`]): a finger blocked on the way, or a spread
+    /// that did not move, stops the run before the hand goes down.
+    fn check_preshape(&mut self, pre: &PreGraspDeg) -> Result<(), RunError> {
+        self.bus.poll()?;
+        let Some(h) = self.bus.last_hand() else {
+            return Err(RunError::HandSilent(0.0));
+        };
+        let want = [
+            (0, pre.spread),
+            (1, pre.fingers[0]),
+            (3, pre.fingers[1]),
+            (5, pre.fingers[2]),
+        ];
+        for (k, deg) in want {
+            let at = h.joints[k].to_degrees();
+            if (at - deg).abs() > PRESHAPE_TOLERANCE {
+                return Err(RunError::Hand(format!(
+                    "the pre-shape {pre} was not reached: joint {k} at {at:.1} deg, asked {deg} deg (blocked, or a puck did not move)"
+                )));
+            }
+        }
+        Ok(())
+    }
+
     /// The wrist's vertical force, averaged over [`WEIGH_TIME`] of arm
     /// states, N.
     fn weigh(&mut self) -> Result<f64, RunError> {
@@ -549,13 +576,13 @@ impl Runner<'_> {
         let started = Instant::now();
         let arm_model = ArmModel::default();
         let moves = &self.req.moves;
-        let [to_above, down, lift, back] = motions(plan, moves);
+        let [to_clear, to_above, down, lift] = motions(plan, moves);
         let fingers = vec![F1, F2, F3];
+        let preshape = plan.pre_grasp.command()?;
+        self.move_arm(&to_clear, &arm_model)?;
+        self.move_hand(&preshape)?;
+        self.check_preshape(&plan.pre_grasp)?;
         self.move_arm(&to_above, &arm_model)?;
-        self.move_hand(&HandCommand::Open {
-            fingers: fingers.clone(),
-        })?;
-        self.move_hand(&plan.pre_grasp.command()?)?;
         let force_before = self.weigh()?;
         let pre = PreGrasp {
             spread: plan.pre_grasp.spread.to_radians(),
@@ -565,9 +592,7 @@ impl Runner<'_> {
         self.event(trial_id, TrialPhase::Start, &pre, None)?;
         self.event(trial_id, TrialPhase::Approach, &pre, None)?;
         self.move_arm(&down, &arm_model)?;
-        self.move_hand(&HandCommand::Close {
-            fingers: fingers.clone(),
-        })?;
+        self.move_hand(&HandCommand::Close { fingers })?;
         self.event(trial_id, TrialPhase::Closed, &pre, None)?;
         self.event(trial_id, TrialPhase::Lift, &pre, None)?;
         self.move_arm(&lift, &arm_model)?;
@@ -583,8 +608,9 @@ impl Runner<'_> {
         let weighed = ((force_before - force_after) / weight).round().max(0.0) as u32;
         let (label, source) = self.label(trial_id, weighed)?;
         self.event(trial_id, TrialPhase::End, &pre, Some((label, source)))?;
-        self.move_arm(&back, &arm_model)?;
-        self.move_hand(&HandCommand::Open { fingers })?;
+        // Let go at the top: back to the pre-shape, what was held falls
+        // into the bin.
+        self.move_hand(&preshape)?;
         let t = Instant::now();
         while t.elapsed() < LET_GO_TIME {
             self.tick()?;

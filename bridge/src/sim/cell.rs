@@ -13,11 +13,12 @@
 //!   with the arm where it was ([`SimCell::fault`]).
 //! - The hand runs its pucks' commands ([`HandOrder`]): CMD CLOSE closes a
 //!   finger through its worm drive and clutch until it stalls, CMD OPEN
-//!   opens it to its open stops at the motors' speed, M moves a finger's
-//!   inner link (the outer link coupled) or the spread to a target as a
-//!   free move, taken at once, which is refused while anything touches the
-//!   hand (the real hand's move in free air takes about a second; in
-//!   contact it would be a different motion this cell does not model).
+//!   opens it to its open stops at the motors' speed, M on a finger puck
+//!   drives its inner link (the outer link coupled) to a target at the
+//!   motors' speed, opening or closing, stopping where it meets its torque
+//!   limit; M on the spread puck moves the spread as a free move, taken at
+//!   once (the simulated spread is not driven) and refused while anything
+//!   touches the hand.
 //!
 //! The pile is dropped once, from the seed; what the hand lets go falls
 //! back into the bin and stays there for the next grasp, as on a real
@@ -62,7 +63,7 @@ pub enum HandOrder {
     /// Open finger 0, 1 or 2 to its open stops.
     Open(usize),
     /// Move finger 0, 1 or 2's inner link to this angle, rad (the outer
-    /// link coupled to it), as a free move.
+    /// link coupled to it), driven at the motors' speed.
     Inner(usize, f64),
     /// Move the spread to this angle, rad, as a free move.
     Spread(f64),
@@ -243,7 +244,11 @@ impl SimCell {
     pub fn run_program(&mut self, motions: Vec<Motion>) {
         self.fault = None;
         // Sending a program unlocks a protective stop here (a real
-        // controller needs the pendant or its dashboard server).
+        // controller needs the pendant or its dashboard server), and the
+        // force limit watches afresh.
+        if self.protective_stop {
+            self.forces.clear();
+        }
         self.protective_stop = false;
         self.program.clear();
         match &mut self.path {
@@ -255,8 +260,9 @@ impl SimCell {
         }
     }
 
-    /// Takes a command the hand's pucks received. A free move (M) while
-    /// anything touches the hand is refused, naming why.
+    /// Takes a command the hand's pucks received. A move of the spread
+    /// while anything touches the hand, or a target out of range, is
+    /// refused, naming why.
     pub fn hand_order(&mut self, order: HandOrder) -> Result<(), String> {
         let one = |f: usize| {
             let mut on = [false; 3];
@@ -266,33 +272,36 @@ impl SimCell {
         match order {
             HandOrder::Close(f) => self.hand_mut().close_fingers(one(f)),
             HandOrder::Open(f) => self.hand_mut().open_fingers(one(f)),
-            HandOrder::Inner(..) | HandOrder::Spread(_) => {
+            HandOrder::Inner(f, a) => {
+                if !self.sim.hand.limits.inner.contains(a) {
+                    return Err(format!("{order:?}: outside the hand's joint ranges"));
+                }
+                let mut inner = [None; 3];
+                inner[f.min(2)] = Some(a);
+                self.hand_mut().move_fingers(inner);
+            }
+            HandOrder::Spread(a) => {
+                let lim = self.sim.hand.limits;
+                if !lim.spread.contains(a) {
+                    return Err(format!("{order:?}: outside the hand's joint ranges"));
+                }
+                let spread = handful_core::hand::joint::SPREAD;
+                // Already there: nothing to move.
+                if (self.hand().joints[spread] - a).abs() < 1e-4 {
+                    return Ok(());
+                }
                 if !self.readout.touching.is_empty() {
                     return Err(format!(
-                        "{order:?}: the hand touches {} objects; a free move is taken only in free air",
+                        "{order:?}: the hand touches {} objects; the spread moves only in free air here",
                         self.readout.touching.len()
                     ));
                 }
-                let lim = self.sim.hand.limits;
                 // The links not moved stay where they are, on the right
                 // side of their stops (a link resting on one reads a
                 // hair beyond it).
                 let mut joints: [f64; HAND_JOINTS] =
                     std::array::from_fn(|k| lim.of(k).clamp(self.hand().joints[k]));
-                let ratio = self.sim.hand.drive.inner_ratio / self.sim.hand.drive.outer_ratio;
-                let (k, a) = match order {
-                    HandOrder::Inner(f, a) => {
-                        let (ii, oi) = handful_core::hand::Finger::ALL[f.min(2)].joint_indices();
-                        joints[oi] = lim.outer.clamp(a * ratio);
-                        (ii, a)
-                    }
-                    HandOrder::Spread(a) => (handful_core::hand::joint::SPREAD, a),
-                    _ => unreachable!(),
-                };
-                if !lim.of(k).contains(a) {
-                    return Err(format!("{order:?}: outside the hand's joint ranges"));
-                }
-                joints[k] = a;
+                joints[spread] = a;
                 let pose = self.hand().pose;
                 let old = self.hand.take().expect("the cell always has its hand");
                 old.remove(&mut self.world);
@@ -563,8 +572,9 @@ mod tests {
     fn a_movel_keeps_the_tcp_on_its_line_and_a_stop_brakes_it() {
         let mut c = cell(20);
         let from = c.simulator().arm.forward(&c.q()).tcp;
+        // Up and back down, in free air above the bin.
         let mut to = iso_to_pose(&from);
-        to[2] -= 0.1;
+        to[2] += 0.1;
         let (a, _) = MOVEL_DEFAULT;
         c.run_program(vec![Motion::MoveL {
             pose: to,
@@ -577,7 +587,7 @@ mod tests {
         assert!((end.translation.x - from.translation.x).abs() < 1e-6);
         // A stop halfway: the TCP ends short of the target, at rest.
         let mut back = to;
-        back[2] += 0.1;
+        back[2] -= 0.1;
         c.run_program(vec![Motion::MoveL {
             pose: back,
             a,
@@ -589,14 +599,12 @@ mod tests {
         c.run_program(vec![Motion::StopL { a: 2.0 }]);
         run_until_still(&mut c, 2.0);
         let z = c.simulator().arm.forward(&c.q()).tcp.translation.z;
-        assert!(z > to[2] + 0.01 && z < back[2] - 0.01, "stopped at {z}");
+        assert!(z < to[2] - 0.01 && z > back[2] + 0.01, "stopped at {z}");
         assert!(!c.moving());
     }
 
-    #[test]
-    fn fingers_close_until_they_stall_and_open_again_in_range() {
-        let mut c = cell(20);
-        // Up, clear of the bin's rim, for a close in free air.
+    /// Up, clear of the bin's rim, for the fingers to move in free air.
+    fn raise(c: &mut SimCell) {
         let mut up = iso_to_pose(&c.simulator().arm.forward(&c.q()).tcp);
         up[2] += 0.15;
         c.run_program(vec![Motion::MoveL {
@@ -604,7 +612,13 @@ mod tests {
             a: MOVEL_DEFAULT.0,
             v: MOVEL_DEFAULT.1,
         }]);
-        run_until_still(&mut c, 5.0);
+        run_until_still(c, 5.0);
+    }
+
+    #[test]
+    fn fingers_close_until_they_stall_and_open_again_in_range() {
+        let mut c = cell(20);
+        raise(&mut c);
         for f in 0..3 {
             c.hand_order(HandOrder::Close(f)).unwrap();
         }
@@ -630,17 +644,26 @@ mod tests {
     }
 
     #[test]
-    fn a_free_move_places_the_links_and_is_refused_out_of_range() {
+    fn a_move_drives_the_links_to_their_targets_and_is_refused_out_of_range() {
         let mut c = cell(20);
+        raise(&mut c);
         c.hand_order(HandOrder::Spread(0.5)).unwrap();
         c.hand_order(HandOrder::Inner(0, 0.4)).unwrap();
-        c.step(&mut NullSink);
+        c.hand_order(HandOrder::Inner(2, 1.0)).unwrap();
+        run_until_still(&mut c, 5.0);
         let j = c.joints();
         assert!(
             (j[handful_core::hand::joint::SPREAD] - 0.5).abs() < 1e-3,
             "{j:?}"
         );
-        assert!((j[1] - 0.4).abs() < 1e-2, "{j:?}");
+        assert!(
+            (j[1] - 0.4).abs() < 1e-2 && (j[5] - 1.0).abs() < 1e-2,
+            "{j:?}"
+        );
+        // And back, opening.
+        c.hand_order(HandOrder::Inner(2, 0.2)).unwrap();
+        run_until_still(&mut c, 5.0);
+        assert!((c.joints()[5] - 0.2).abs() < 1e-2, "{:?}", c.joints());
         let e = c.hand_order(HandOrder::Inner(1, 4.0)).unwrap_err();
         assert!(e.contains("joint ranges"), "{e}");
     }
@@ -658,10 +681,12 @@ mod tests {
         let floor = sim.config.bin.floor_z() + sim.config.protocol.floor_clearance;
         let at = |z: f64| iso_to_pose(&sim.tcp_for_hand(&sim.hand_pose(x, y, z, 0.0)));
         let (above, bottom) = (at(sim.config.bin.rim_z() + 0.03 - probe), at(floor - probe));
+        raise(&mut c);
         c.hand_order(HandOrder::Spread(spread)).unwrap();
         for (f, a) in pre.iter().enumerate() {
             c.hand_order(HandOrder::Inner(f, *a)).unwrap();
         }
+        run_until_still(&mut c, 5.0);
         let (a, v) = MOVEL_DEFAULT;
         c.run_program(vec![
             Motion::MoveL { pose: above, a, v },
@@ -709,9 +734,9 @@ mod tests {
             }
         }
         let held = c.held();
-        // This pile and pre-grasp lift one ball here (the simulator's own
-        // trial, approaching from just above the pile, two).
-        assert_eq!(held.len(), 1, "held {held:?}");
+        // This pile and pre-grasp lift two balls here, as the simulator's
+        // own trial does (approaching from just above the pile).
+        assert_eq!(held.len(), 2, "held {held:?}");
         let scene = sink.scenes.last().unwrap();
         let marked = scene.objects.as_slice().iter().filter(|o| o.held).count();
         assert_eq!(held.len(), marked);

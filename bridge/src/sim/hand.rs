@@ -69,6 +69,10 @@ enum DriveMode {
     Close,
     /// Opening towards these joints (a re-grasp's pre-shape).
     Open([f64; HAND_JOINTS]),
+    /// Driving each link towards these joints, opening or closing (a
+    /// puck's move to a position); a link that meets its torque limit
+    /// stops where it is.
+    MoveTo([f64; HAND_JOINTS]),
 }
 
 /// What the sensors see this step, before any sensor profile.
@@ -401,6 +405,21 @@ impl SimHand {
                 Clutch::Engaged => [w, w * ratio],
                 Clutch::BrokenAway { .. } => [0.0, w * (1.0 + ratio)],
             },
+            DriveMode::MoveTo(to) => {
+                let (ii, oi) = f.joint_indices();
+                let fi = f.index();
+                [(ii, w), (oi, w * (1.0 + ratio))].map(|(k, speed)| {
+                    let n = usize::from(k == oi);
+                    let worm = self.worms[fi][n];
+                    if worm > to[k] + OPEN_TOLERANCE {
+                        -speed
+                    } else if worm < to[k] - OPEN_TOLERANCE {
+                        speed
+                    } else {
+                        0.0
+                    }
+                })
+            }
             // Opening, each link runs back at its closing speed.
             DriveMode::Open(to) => {
                 let (ii, oi) = f.joint_indices();
@@ -455,6 +474,13 @@ impl SimHand {
                     if let DriveMode::Open(to) = self.mode {
                         target = target.max(to[j]);
                     }
+                    if let DriveMode::MoveTo(to) = self.mode {
+                        target = if v > 0.0 {
+                            target.min(to[j])
+                        } else {
+                            target.max(to[j])
+                        };
+                    }
                     let at_stop = v > 0.0 && worm >= lim.of(j).max - 1e-9;
                     if at_stop {
                         m.blocked[n] = BLOCKED_STEPS;
@@ -508,7 +534,7 @@ impl SimHand {
                     }
                 }
             }
-            DriveMode::Open(mut to) => {
+            DriveMode::Open(mut to) | DriveMode::MoveTo(mut to) => {
                 for f in Finger::ALL {
                     let fi = f.index();
                     let (ii, oi) = f.joint_indices();
@@ -518,7 +544,10 @@ impl SimHand {
                         }
                     }
                 }
-                self.mode = DriveMode::Open(to);
+                self.mode = match self.mode {
+                    DriveMode::MoveTo(_) => DriveMode::MoveTo(to),
+                    _ => DriveMode::Open(to),
+                };
             }
             DriveMode::Hold => {}
         }
@@ -614,6 +643,36 @@ impl SimHand {
         self.mode = DriveMode::Open(to);
     }
 
+    /// Drives the inner link of each finger given in `inner` to that
+    /// angle (the outer link to its coupled angle), opening or closing at
+    /// the motors' speed from the next step; the other fingers hold where
+    /// their worms stand; a finger already moving so goes on to its
+    /// target. What a puck's M does.
+    pub fn move_fingers(&mut self, inner: [Option<f64>; 3]) {
+        let lim = self.model.limits;
+        let ratio = self.model.drive.inner_ratio / self.model.drive.outer_ratio;
+        let mut to = match self.mode {
+            DriveMode::MoveTo(to) => to,
+            _ => {
+                let mut to = self.joints;
+                for f in Finger::ALL {
+                    let (ii, oi) = f.joint_indices();
+                    [to[ii], to[oi]] = self.worms[f.index()];
+                }
+                to
+            }
+        };
+        for f in Finger::ALL {
+            if let Some(a) = inner[f.index()] {
+                let (ii, oi) = f.joint_indices();
+                to[ii] = lim.inner.clamp(a);
+                to[oi] = lim.outer.clamp(a * ratio);
+            }
+        }
+        self.motors = [FingerMotor::engaged(); 3];
+        self.mode = DriveMode::MoveTo(to);
+    }
+
     /// Whether every finger has stopped: closing, each stalled; opening,
     /// each at its target or blocked; holding, always.
     pub fn at_rest(&self) -> bool {
@@ -636,7 +695,9 @@ impl SimHand {
     /// still lags it is blocked).
     pub fn opened(&self) -> bool {
         match self.mode {
-            DriveMode::Open(_) => Finger::ALL.iter().all(|f| self.speeds(*f) == [0.0, 0.0]),
+            DriveMode::Open(_) | DriveMode::MoveTo(_) => {
+                Finger::ALL.iter().all(|f| self.speeds(*f) == [0.0, 0.0])
+            }
             _ => true,
         }
     }
