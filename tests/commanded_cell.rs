@@ -146,30 +146,24 @@ fn urscript_and_puck_commands_move_the_simulated_cell() {
 
 #[test]
 fn a_commanded_cell_needs_its_arms_interfaces() {
-    let out = handful(&[
-        "bridge",
-        "sim",
-        "--pucks-listen",
-        "127.0.0.1:0",
-        "--rtde-listen",
-        "127.0.0.1:0",
-    ]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("--script-listen"), "{err}");
-    let out = handful(&[
-        "bridge",
-        "sim",
-        "--pucks-listen",
-        "127.0.0.1:0",
-        "--rtde-listen",
-        "127.0.0.1:0",
-        "--script-listen",
-        "127.0.0.1:0",
+    let refused = |extra: &[&str], want: &str| {
+        let mut args = vec![
+            "bridge",
+            "sim",
+            "--pucks-listen",
+            "127.0.0.1:0",
+            "--rtde-listen",
+            "127.0.0.1:0",
+        ];
+        args.extend_from_slice(extra);
+        let out = handful(&args);
+        assert!(!out.status.success(), "{args:?} was taken");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(want), "{args:?}: {err}");
+    };
+    refused(&[], "--script-listen");
+    refused(
+        &["--script-listen", "127.0.0.1:0", "--trials", "3"],
         "--trials",
-        "3",
-    ]);
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("--trials"), "{err}");
+    );
 }

@@ -615,6 +615,17 @@ impl SimHand {
         }
     }
 
+    /// The joints with every finger link where its worm stands: the
+    /// targets of links told to hold.
+    fn at_worms(&self) -> [f64; HAND_JOINTS] {
+        let mut to = self.joints;
+        for f in Finger::ALL {
+            let (ii, oi) = f.joint_indices();
+            [to[ii], to[oi]] = self.worms[f.index()];
+        }
+        to
+    }
+
     /// Opens the fingers marked in `fingers` to their open stops at the
     /// motors' speed (from the next step); a finger already opening goes
     /// on to its target, the others hold where their worms stand. What a
@@ -623,14 +634,7 @@ impl SimHand {
         let lim = self.model.limits;
         let mut to = match self.mode {
             DriveMode::Open(to) => to,
-            _ => {
-                let mut to = self.joints;
-                for f in Finger::ALL {
-                    let (ii, oi) = f.joint_indices();
-                    [to[ii], to[oi]] = self.worms[f.index()];
-                }
-                to
-            }
+            _ => self.at_worms(),
         };
         for f in Finger::ALL {
             if fingers[f.index()] {
@@ -653,14 +657,7 @@ impl SimHand {
         let ratio = self.model.drive.inner_ratio / self.model.drive.outer_ratio;
         let mut to = match self.mode {
             DriveMode::MoveTo(to) => to,
-            _ => {
-                let mut to = self.joints;
-                for f in Finger::ALL {
-                    let (ii, oi) = f.joint_indices();
-                    [to[ii], to[oi]] = self.worms[f.index()];
-                }
-                to
-            }
+            _ => self.at_worms(),
         };
         for f in Finger::ALL {
             if let Some(a) = inner[f.index()] {
