@@ -138,8 +138,11 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
             serde_json::json!(["start", "approach", "closed", "lift", "settled", "end"]),
             "trial {id}: {v}"
         );
-        // The weighing counts what the simulation says the hand held.
-        assert_eq!(v["held_at_settled"][&id], t["label"], "trial {id}: {v}");
+        // The weighing counts what the simulation says the hand held
+        // while it was weighed (a ball resting on the held ones flickers
+        // in and out of the scene's count from step to step).
+        let held = v["held_at_settled"][&id].as_array().unwrap();
+        assert!(!held.is_empty() && held.contains(&t["label"]), "trial {id}: {v}");
     }
 }
 
@@ -182,6 +185,27 @@ fn a_stop_request_halts_the_arm_and_keeps_the_trials_done() {
     // Trial 1 was cut: started, never ended, no label.
     let phases = v["phases"]["1"].as_array().cloned().unwrap_or_default();
     assert!(!phases.contains(&serde_json::json!("end")), "{v}");
+}
+
+#[test]
+fn devices_that_stop_answering_end_the_run_with_what_was_done() {
+    let _one = CELL.lock().unwrap_or_else(|e| e.into_inner());
+    let host = format!("tgone{}", std::process::id());
+    let pucks = format!("127.0.0.1:{}", free_port());
+    let mut cell = cell(&host, &pucks);
+    let mut run = start_ready(handful_on(&host, &run_args(&host, &pucks, "3")), Some("running trials"));
+    run.wait_line(&["trial labelled", "trial=0"]);
+    // The controller and the hand go down together (power lost).
+    let mut gone = cell.take();
+    gone.kill().unwrap();
+    let _ = gone.wait();
+    let child = run.take();
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success());
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(report["trials"].as_array().unwrap().len(), 1, "{report}");
+    let why = report["stopped"].as_str().unwrap();
+    assert!(why.contains("trial 1") && why.contains("stopped answering"), "{why}");
 }
 
 #[test]

@@ -25,7 +25,9 @@ for t, es in events.items():
     out["phases"][t] = [e["phase"] for e in es]
     out["sources"][t] = [e["source"] for e in es if e["phase"] == "end"]
     settled = [e["stamp_ns"] for e in es if e["phase"] == "settled"]
-    if settled:
-        before = [h for (st, h) in scenes if st <= settled[0]]
-        out["held_at_settled"][t] = before[-1] if before else None
+    end = [e["stamp_ns"] for e in es if e["phase"] == "end"]
+    if settled and end:
+        # Every count the scenes show while the wrist is weighed (between
+        # settled and end).
+        out["held_at_settled"][t] = sorted({h for (st, h) in scenes if settled[0] <= st <= end[0]})
 print(json.dumps(out))
