@@ -142,7 +142,10 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
         // while it was weighed (a ball resting on the held ones flickers
         // in and out of the scene's count from step to step).
         let held = v["held_at_settled"][&id].as_array().unwrap();
-        assert!(!held.is_empty() && held.contains(&t["label"]), "trial {id}: {v}");
+        assert!(
+            !held.is_empty() && held.contains(&t["label"]),
+            "trial {id}: {v}"
+        );
     }
 }
 
@@ -193,7 +196,10 @@ fn devices_that_stop_answering_end_the_run_with_what_was_done() {
     let host = format!("tgone{}", std::process::id());
     let pucks = format!("127.0.0.1:{}", free_port());
     let mut cell = cell(&host, &pucks);
-    let mut run = start_ready(handful_on(&host, &run_args(&host, &pucks, "3")), Some("running trials"));
+    let mut run = start_ready(
+        handful_on(&host, &run_args(&host, &pucks, "3")),
+        Some("running trials"),
+    );
     run.wait_line(&["trial labelled", "trial=0"]);
     // The controller and the hand go down together (power lost).
     let mut gone = cell.take();
@@ -205,7 +211,10 @@ fn devices_that_stop_answering_end_the_run_with_what_was_done() {
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["trials"].as_array().unwrap().len(), 1, "{report}");
     let why = report["stopped"].as_str().unwrap();
-    assert!(why.contains("trial 1") && why.contains("stopped answering"), "{why}");
+    assert!(
+        why.contains("trial 1") && why.contains("stopped answering"),
+        "{why}"
+    );
 }
 
 #[test]

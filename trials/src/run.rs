@@ -12,6 +12,7 @@
 //! trials completed so far are on the bus, labelled, and a resumed run
 //! goes on after the last trial the bus knows.
 
+use std::collections::VecDeque;
 use std::io::{BufRead, Write};
 use std::net::TcpStream;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -127,35 +128,59 @@ pub struct RunReport {
 /// script port.
 pub struct UrArm {
     latest: Arc<Mutex<Option<(Instant, ArmState)>>>,
+    forces: Arc<Mutex<VecDeque<(Instant, f64)>>>,
     modes: Arc<ControllerModes>,
     stop: Arc<AtomicBool>,
     script: String,
     host: String,
 }
 
-struct Latest(Arc<Mutex<Option<(Instant, ArmState)>>>);
+/// The latest arm state, and the last second's wrist forces (each state's
+/// arrival and vertical force) for weighing.
+struct Latest {
+    latest: Arc<Mutex<Option<(Instant, ArmState)>>>,
+    forces: Arc<Mutex<VecDeque<(Instant, f64)>>>,
+}
 
 impl MessageSink for Latest {
     fn arm_state(&mut self, m: &ArmState) {
-        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = Some((Instant::now(), *m));
+        let now = Instant::now();
+        *self.latest.lock().unwrap_or_else(|e| e.into_inner()) = Some((now, *m));
+        let mut f = self.forces.lock().unwrap_or_else(|e| e.into_inner());
+        f.push_back((now, m.wrench[2]));
+        while f
+            .front()
+            .is_some_and(|(t, _)| now.duration_since(*t) > Duration::from_secs(1))
+        {
+            f.pop_front();
+        }
     }
 }
 
 impl UrArm {
     /// Connects to the controller's RTDE and waits for its first state.
     pub fn connect(host: &str, rtde_port: u16, script_port: u16) -> Result<UrArm, RunError> {
-        let req = UrRequest::new(host, rtde_port, 125.0);
+        // The e-Series' highest rate: a weighing averages every state (a
+        // pinched object chatters from one 2 ms state to the next; a slower
+        // stream samples the chatter, not its mean).
+        let req = UrRequest::new(host, rtde_port, 500.0);
         let modes = req.modes.clone();
         let latest = Arc::new(Mutex::new(None));
+        let forces = Arc::new(Mutex::new(VecDeque::new()));
         let stop = Arc::new(AtomicBool::new(false));
-        let (l, s) = (latest.clone(), stop.clone());
+        let mut sink = Latest {
+            latest: latest.clone(),
+            forces: forces.clone(),
+        };
+        let s = stop.clone();
         std::thread::spawn(move || {
-            if let Err(e) = run_ur(&req, &mut Latest(l), &s, &mut |_| {}) {
+            if let Err(e) = run_ur(&req, &mut sink, &s, &mut |_| {}) {
                 tracing::error!("RTDE: {e}");
             }
         });
         let arm = UrArm {
             latest,
+            forces,
             modes,
             stop,
             script: format!("{host}:{script_port}"),
@@ -191,10 +216,14 @@ impl UrArm {
 
     /// Sends one program (URScript text) to the script port.
     pub fn send(&self, program: &str) -> Result<(), RunError> {
-        let mut s = TcpStream::connect(&self.script)
-            .map_err(|e| RunError::Arm(self.script.clone(), format!("script port: {e}")))?;
-        s.write_all(program.as_bytes())
-            .map_err(|e| RunError::Arm(self.script.clone(), format!("script port: {e}")))
+        let gone = |e: std::io::Error| {
+            RunError::Arm(
+                self.script.clone(),
+                format!("the controller stopped answering on its script port: {e}"),
+            )
+        };
+        let mut s = TcpStream::connect(&self.script).map_err(gone)?;
+        s.write_all(program.as_bytes()).map_err(gone)
     }
 
     /// Brings the arm to a halt (stopl), best effort.
@@ -242,7 +271,7 @@ const HAND_MOTION_TIME: Duration = Duration::from_secs(6);
 /// How near its pre-shape the hand must stand before it goes down, deg.
 const PRESHAPE_TOLERANCE: f64 = 2.0;
 /// Arm states averaged for a weighing.
-const WEIGH_TIME: Duration = Duration::from_millis(250);
+const WEIGH_TIME: Duration = Duration::from_millis(500);
 /// How long what the hand lets go is given to fall back into the bin.
 const LET_GO_TIME: Duration = Duration::from_millis(1000);
 
@@ -483,18 +512,22 @@ impl Runner<'_> {
     /// states, N.
     fn weigh(&mut self) -> Result<f64, RunError> {
         let t = Instant::now();
-        let (mut sum, mut n, mut last_seq) = (0.0, 0u32, None);
-        while t.elapsed() < WEIGH_TIME || n == 0 {
+        while t.elapsed() < WEIGH_TIME {
             self.tick()?;
-            if let Some(s) = self.arm.state() {
-                if last_seq != Some(s.seq) {
-                    sum += s.wrench[2];
-                    n += 1;
-                    last_seq = Some(s.seq);
-                }
-            }
         }
-        Ok(sum / n as f64)
+        let forces = self.arm.forces.lock().unwrap_or_else(|e| e.into_inner());
+        let taken: Vec<f64> = forces
+            .iter()
+            .filter(|(at, _)| *at >= t)
+            .map(|(_, f)| *f)
+            .collect();
+        if taken.is_empty() {
+            return Err(RunError::Arm(
+                self.arm.host.clone(),
+                "no state while weighing".into(),
+            ));
+        }
+        Ok(taken.iter().sum::<f64>() / taken.len() as f64)
     }
 
     fn event(
