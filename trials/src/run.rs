@@ -30,7 +30,7 @@ use handful_bridge::ur::script::Motion;
 use handful_bus::ipc::{Delivery, IpcNode, IpcPublisher};
 use handful_bus::reader::BusReader;
 use handful_bus::trials::TrialBook;
-use handful_core::arm::{iso_to_pose, pose_to_iso, ArmModel};
+use handful_core::arm::{pose_to_iso, ArmModel};
 use handful_core::fixed::Maybe;
 use handful_core::hand::{FingerDrive, HandModel};
 use handful_core::msg::{
@@ -377,7 +377,7 @@ impl Runner<'_> {
     }
 
     /// Sends `m` and waits until the arm is still where it should end.
-    fn move_arm(&mut self, m: &Motion, arm_model: &ArmModel) -> Result<(), RunError> {
+    fn move_arm(&mut self, m: &Motion) -> Result<(), RunError> {
         let expected = match m {
             Motion::MoveJ { q, a, v } => {
                 let from = self.arm.state().map_or(*q, |s| s.q);
@@ -404,7 +404,8 @@ impl Runner<'_> {
             let there = match m {
                 Motion::MoveJ { q, .. } => (0..6).all(|i| (s.q[i] - q[i]).abs() < AT_JOINTS),
                 Motion::MoveL { pose, .. } => {
-                    let at = arm_model.forward(&s.q).tcp;
+                    // The controller's own TCP, as it reports it.
+                    let at = pose_to_iso(&s.tcp_pose);
                     let want = pose_to_iso(pose);
                     (at.translation.vector - want.translation.vector).norm() < AT_POSITION
                         && at.rotation.angle_to(&want.rotation) < AT_JOINTS
@@ -419,11 +420,7 @@ impl Runner<'_> {
                 return Err(RunError::Missed {
                     what: m.to_string(),
                     secs: budget.as_secs_f64(),
-                    why: format!(
-                        "the arm is at {:?} (TCP), moving: {}",
-                        iso_to_pose(&arm_model.forward(&s.q).tcp),
-                        !still
-                    ),
+                    why: format!("the arm is at {:?} (TCP), moving: {}", s.tcp_pose, !still),
                 });
             }
         }
@@ -607,15 +604,14 @@ impl Runner<'_> {
     /// Runs one trial of `plan`.
     pub fn trial(&mut self, trial_id: u64, plan: &TrialPlan) -> Result<TrialDone, RunError> {
         let started = Instant::now();
-        let arm_model = ArmModel::default();
         let moves = &self.req.moves;
         let [to_clear, to_above, down, lift] = motions(plan, moves);
         let fingers = vec![F1, F2, F3];
         let preshape = plan.pre_grasp.command()?;
-        self.move_arm(&to_clear, &arm_model)?;
+        self.move_arm(&to_clear)?;
         self.move_hand(&preshape)?;
         self.check_preshape(&plan.pre_grasp)?;
-        self.move_arm(&to_above, &arm_model)?;
+        self.move_arm(&to_above)?;
         let force_before = self.weigh()?;
         let pre = PreGrasp {
             spread: plan.pre_grasp.spread.to_radians(),
@@ -624,11 +620,11 @@ impl Runner<'_> {
         };
         self.event(trial_id, TrialPhase::Start, &pre, None)?;
         self.event(trial_id, TrialPhase::Approach, &pre, None)?;
-        self.move_arm(&down, &arm_model)?;
+        self.move_arm(&down)?;
         self.move_hand(&HandCommand::Close { fingers })?;
         self.event(trial_id, TrialPhase::Closed, &pre, None)?;
         self.event(trial_id, TrialPhase::Lift, &pre, None)?;
-        self.move_arm(&lift, &arm_model)?;
+        self.move_arm(&lift)?;
         let hold = Instant::now();
         while hold.elapsed() < Duration::from_secs_f64(moves.hold_time) {
             self.tick()?;
