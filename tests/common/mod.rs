@@ -280,7 +280,13 @@ pub fn finish(mut g: Guard) -> Value {
     let child = g.take();
     signal(child.id(), 2);
     let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "exit {:?}", out.status);
+    g.1.wait_end();
+    assert!(
+        out.status.success(),
+        "exit {:?}; its log:\n{}",
+        out.status,
+        g.1.lines().join("\n")
+    );
     serde_json::from_slice(&out.stdout)
         .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)))
 }
