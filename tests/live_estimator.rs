@@ -280,7 +280,10 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
         resumed["estimated_frames"].as_u64().unwrap() > 100,
         "{resumed}"
     );
-    assert!(resumed["decisions"].as_u64().unwrap() >= 3, "{resumed}");
+    // Trials 2 and 3 at least: trial 1 may have begun before the second
+    // estimator was up (its start, loading the model, takes a moment on a
+    // loaded machine), and a trial is decided only from its start.
+    assert!(resumed["decisions"].as_u64().unwrap() >= 2, "{resumed}");
 
     // A slow estimator (100 ms per frame: 10 frames/s against a bridge at
     // full speed, which even a loaded machine outruns) drops frames rather
