@@ -138,14 +138,32 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
             serde_json::json!(["start", "approach", "closed", "lift", "settled", "end"]),
             "trial {id}: {v}"
         );
-        // The weighing counts what the simulation says the hand held
-        // while it was weighed (a ball resting on the held ones flickers
-        // in and out of the scene's count from step to step).
-        let held = v["held_at_settled"][&id].as_array().unwrap();
-        assert!(
-            !held.is_empty() && held.contains(&t["label"]),
-            "trial {id}: {v}"
+        // The label is the weighing: the wrist's vertical force before the
+        // grasp less after the lift, in objects' weights; the runner's two
+        // forces are the means of what the arm states recorded over its
+        // windows (within half an object, or the readings' own spread: a
+        // pinched ball chatters, and the runner's 0.5 s windows start a
+        // few states from the recorded ones).
+        let weight = handful_bridge::sim::config::ObjectSpec::ball().weight();
+        let (before, after) = (
+            t["force_before"].as_f64().unwrap(),
+            t["force_after"].as_f64().unwrap(),
         );
+        let label = t["label"].as_u64().unwrap();
+        assert_eq!(t["weighed"].as_u64(), Some(label), "trial {id}: {t}");
+        assert_eq!(
+            ((before - after) / weight).round().max(0.0) as u64,
+            label,
+            "trial {id}: {t}"
+        );
+        for (key, runner) in [("before", before), ("after", after)] {
+            let log = &v["force"][&id][key];
+            let (mean, sd) = (log["mean"].as_f64().unwrap(), log["sd"].as_f64().unwrap());
+            assert!(
+                (runner - mean).abs() <= weight / 2.0 + sd,
+                "trial {id}, {key}: runner {runner} N, recorded {mean} +- {sd} N: {v}"
+            );
+        }
     }
 }
 
@@ -169,11 +187,10 @@ fn a_stop_request_halts_the_arm_and_keeps_the_trials_done() {
     assert!(!out.status.success(), "a stopped run exits non-zero");
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(report["trials"].as_array().unwrap().len(), 1, "{report}");
+    // Stopped as trial 0 lets go, or in trial 1.
+    let why = report["stopped"].as_str().unwrap();
     assert!(
-        report["stopped"]
-            .as_str()
-            .unwrap()
-            .contains("trial 1: stopped"),
+        why.contains("after trial 0, letting go: stopped") || why.contains("trial 1: stopped"),
         "{report}"
     );
     rec.wait_trial("trial recorded", 0);
@@ -212,7 +229,8 @@ fn devices_that_stop_answering_end_the_run_with_what_was_done() {
     assert_eq!(report["trials"].as_array().unwrap().len(), 1, "{report}");
     let why = report["stopped"].as_str().unwrap();
     assert!(
-        why.contains("trial 1") && why.contains("stopped answering"),
+        (why.contains("after trial 0, letting go") || why.contains("trial 1"))
+            && why.contains("stopped answering"),
         "{why}"
     );
 }
@@ -261,7 +279,9 @@ fn a_dry_run_prints_every_motion_and_sends_nothing() {
         String::from_utf8_lossy(&out.stderr)
     );
     let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(text.matches("movej(").count(), 4, "{text}");
+    // Each trial: a movej to the clear pose, three movels, a movej back
+    // to it to let go.
+    assert_eq!(text.matches("movej(").count(), 8, "{text}");
     assert_eq!(text.matches("movel(p[").count(), 12, "{text}");
     assert!(text.contains("trial 3: pre-grasp 0,30,66,90"), "{text}");
 }

@@ -21,7 +21,8 @@ enum Label {
     /// Wait for `handful label --trial N --count K` from anywhere.
     Bus,
     /// Take the weighing (the wrist's vertical force before and after,
-    /// over the object's weight): unattended runs.
+    /// over the object's weight): unattended runs on the simulated cell (a
+    /// real UR5e's wrist cannot weigh objects this light).
     Weigh,
 }
 

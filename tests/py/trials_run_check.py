@@ -1,13 +1,14 @@
 # A trial log of `handful trials run` against the commanded cell, read with
 # the Python mcap reader: each trial's metadata (label, its source, the
-# pile count), its events in the protocol's order, and the simulated
-# ground truth of the scene at the end of the hold (how many objects the
-# hand held) beside the label.
-import json, sys
+# pile count), its events in the protocol's order, the wrist's vertical
+# force in the arm states recorded while the runner weighed (the 0.5 s
+# before `start`, the 0.5 s after `settled`), and the simulated ground
+# truth of the scene then (how many objects the hand held).
+import json, statistics, sys
 from mcap.reader import make_reader
 
 path, robot = sys.argv[1], sys.argv[2]
-trials, events, scenes = {}, {}, []
+trials, events, scenes, arm = {}, {}, [], []
 with open(path, "rb") as f:
     reader = make_reader(f)
     for m in reader.iter_metadata():
@@ -17,17 +18,37 @@ with open(path, "rb") as f:
         if channel.topic == "handful/%s/trial/event" % robot:
             e = json.loads(message.data)
             events.setdefault(str(e["trial_id"]), []).append(e)
+        elif channel.topic == "handful/%s/arm/state" % robot:
+            a = json.loads(message.data)
+            arm.append((a["stamp_ns"], a["wrench"][2]))
         elif channel.topic == "handful/%s/sim/scene" % robot:
             s = json.loads(message.data)
             scenes.append((s["stamp_ns"], sum(1 for o in s["objects"] if o["held"])))
-out = {"trials": trials, "phases": {}, "held_at_settled": {}, "sources": {}}
+out = {"trials": trials, "phases": {}, "held_at_settled": {}, "held_before": {}, "sources": {}, "force": {}}
+WINDOW = 500_000_000
+
+
+def force(a, b):
+    f = [z for (st, z) in arm if a <= st <= b]
+    return {"mean": statistics.fmean(f), "sd": statistics.pstdev(f), "n": len(f)} if f else None
+
+
 for t, es in events.items():
     out["phases"][t] = [e["phase"] for e in es]
     out["sources"][t] = [e["source"] for e in es if e["phase"] == "end"]
+    start = [e["stamp_ns"] for e in es if e["phase"] == "start"]
+    if start:
+        # Every count while the wrist is weighed before the grasp (the
+        # 0.5 s before start): what the hand still held from before.
+        out["held_before"][t] = sorted({h for (st, h) in scenes if start[0] - WINDOW <= st <= start[0]})
     settled = [e["stamp_ns"] for e in es if e["phase"] == "settled"]
     end = [e["stamp_ns"] for e in es if e["phase"] == "end"]
     if settled and end:
         # Every count the scenes show while the wrist is weighed (between
         # settled and end).
         out["held_at_settled"][t] = sorted({h for (st, h) in scenes if settled[0] <= st <= end[0]})
+        out["force"][t] = {
+            "before": force(start[0] - WINDOW, start[0]),
+            "after": force(settled[0], settled[0] + WINDOW),
+        }
 print(json.dumps(out))

@@ -127,6 +127,11 @@ impl fmt::Display for PreGraspDeg {
 pub struct Moves {
     /// Above the bin: the hand's lowest point this far over the rim, m.
     pub above_rim: f64,
+    /// The clear pose, where the hand takes its pre-shape and opens fully
+    /// to let go: the open hand's lowest point this far over the rim, m.
+    /// More than an object's size: opening fingers can push what they held
+    /// onto the rim, and a fingertip nearer the rim than that pins it there.
+    pub clear_above_rim: f64,
     pub descend_speed: f64,
     pub lift_height: f64,
     pub lift_speed: f64,
@@ -152,6 +157,9 @@ impl Default for Moves {
         let p = ProtocolSpec::default();
         Moves {
             above_rim: 0.03,
+            // The rim gap above plus the largest object (a 40 mm ball) and
+            // 1 cm.
+            clear_above_rim: 0.08,
             descend_speed: p.descend_speed,
             lift_height: p.lift_height,
             lift_speed: p.lift_speed,
@@ -187,10 +195,11 @@ impl Moves {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct TrialPlan {
     pub pre_grasp: PreGraspDeg,
-    /// TCP poses: clear over the bin (where the hand takes its pre-shape:
-    /// the open hand's lowest point over the rim), just above the bin (the
-    /// pre-shaped hand's lowest point over the rim), at the grasp, at the
-    /// top of the lift (where what is held is let go).
+    /// TCP poses: clear over the bin (where the hand takes its pre-shape,
+    /// is weighed empty and opens fully after a trial: the open hand's
+    /// lowest point [`Moves::clear_above_rim`] over the rim), just above the
+    /// bin (the pre-shaped hand's lowest point over the rim), at the grasp,
+    /// at the top of the lift.
     pub clear: UrPose,
     pub above: UrPose,
     pub grasp: UrPose,
@@ -240,7 +249,7 @@ pub fn plan_trial(
     let probe = SimHand::probe_clearance(hand, &hand_down(x, y, 0.0, 0.0), &joints);
     let open = preshape(hand, joints[0], [0.0; 3]);
     let open_probe = SimHand::probe_clearance(hand, &hand_down(x, y, 0.0, 0.0), &open);
-    let clear_z = bin.rim_z() + moves.above_rim - open_probe.min(probe);
+    let clear_z = bin.rim_z() + moves.clear_above_rim - open_probe.min(probe);
     let above_z = bin.rim_z() + moves.above_rim - probe;
     let grasp_z = floor + moves.floor_clearance - probe;
     let top_z = grasp_z + moves.lift_height;
@@ -279,7 +288,7 @@ pub fn plan_trial(
     let mut q = *from;
     for (m, to) in motions(&plan, moves)
         .iter()
-        .zip([clear_q, above_q, grasp_q, top_q])
+        .zip([clear_q, above_q, grasp_q, top_q, clear_q])
     {
         limits.check(arm, &q, m)?;
         q = to;
@@ -312,15 +321,17 @@ pub fn safety(bin: &Bin, moves: &Moves, plan: &TrialPlan) -> SafetyLimits {
     }
 }
 
-/// The trial's four arm motions, in order: to the clear pose over the bin
-/// (a movej), down to just above it, down to the grasp, the lift (movels).
-pub fn motions(plan: &TrialPlan, moves: &Moves) -> [Motion; 4] {
+/// The trial's five arm motions, in order: to the clear pose over the bin
+/// (a movej), down to just above it, down to the grasp, the lift (movels),
+/// and back to the clear pose to let go (the same movej).
+pub fn motions(plan: &TrialPlan, moves: &Moves) -> [Motion; 5] {
+    let to_clear = Motion::MoveJ {
+        q: plan.clear_q,
+        a: moves.joint_acc,
+        v: moves.joint_speed,
+    };
     [
-        Motion::MoveJ {
-            q: plan.clear_q,
-            a: moves.joint_acc,
-            v: moves.joint_speed,
-        },
+        to_clear,
         Motion::MoveL {
             pose: plan.above,
             a: moves.tcp_acc,
@@ -336,13 +347,14 @@ pub fn motions(plan: &TrialPlan, moves: &Moves) -> [Motion; 4] {
             a: moves.tcp_acc,
             v: moves.lift_speed,
         },
+        to_clear,
     ]
 }
 
 /// What `--dry-run` prints of one trial: every arm motion as the URScript
 /// line sent, every hand command, every wait, in order.
 pub fn dry_run_lines(trial_id: u64, plan: &TrialPlan, moves: &Moves) -> Vec<String> {
-    let [to_clear, to_above, down, lift] = motions(plan, moves);
+    let [to_clear, to_above, down, lift, back] = motions(plan, moves);
     let p = &plan.pre_grasp;
     let preshape = format!(
         "pre-shape (M: spread {} deg, inner links {}/{}/{} deg)",
@@ -352,8 +364,8 @@ pub fn dry_run_lines(trial_id: u64, plan: &TrialPlan, moves: &Moves) -> Vec<Stri
         format!("trial {trial_id}: pre-grasp {p}"),
         format!("  arm:  {to_clear}"),
         format!("  hand: {preshape}, wait until still, check it is reached"),
-        format!("  arm:  {to_above}"),
         "  weigh: the wrist's vertical force, hand empty".into(),
+        format!("  arm:  {to_above}"),
         "  event: start, approach".into(),
         format!("  arm:  {down}"),
         "  hand: close (CMD CLOSE on F1, F2, F3), wait until every finger stalls".into(),
@@ -364,6 +376,8 @@ pub fn dry_run_lines(trial_id: u64, plan: &TrialPlan, moves: &Moves) -> Vec<Stri
         "  event: settled; weigh; label".into(),
         "  event: end".into(),
         format!("  hand: {preshape} again: what it holds falls back into the bin"),
+        format!("  arm:  {back}"),
+        "  hand: open (CMD OPEN on F1, F2, F3): frees what the pre-shape left wedged".into(),
     ]
 }
 
@@ -394,6 +408,8 @@ mod tests {
         let lines = dry_run_lines(4, &p, &m);
         assert!(lines[1].contains("movej("), "{lines:?}");
         assert_eq!(lines.iter().filter(|l| l.contains("movel(p[")).count(), 3);
+        assert_eq!(lines.iter().filter(|l| l.contains("movej(")).count(), 2);
+        assert!(lines.last().unwrap().contains("CMD OPEN"), "{lines:?}");
     }
 
     #[test]

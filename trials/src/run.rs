@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 
 use handful_bridge::barrett::can::{command, HandCommand};
-use handful_bridge::barrett::hand::{CanBus, Scales};
+use handful_bridge::barrett::hand::{CanBus, HandBusError, Scales};
 use handful_bridge::barrett::puck::{F1, F2, F3};
 use handful_bridge::sim::config::ObjectSpec;
 use handful_bridge::ur::client::{run_ur, ControllerModes, UrRequest};
@@ -431,8 +431,12 @@ impl Runner<'_> {
     fn move_hand(&mut self, cmd: &HandCommand) -> Result<(), RunError> {
         self.bus.poll()?;
         let before = self.bus.last_hand().map(|h| h.joints);
-        command(self.hand, cmd, &Scales::default(), &FingerDrive::default())
-            .map_err(|e| RunError::Hand(e.to_string()))?;
+        command(self.hand, cmd, &Scales::default(), &FingerDrive::default()).map_err(|e| {
+            RunError::Hand(match e {
+                HandBusError::Io(e) => format!("its CAN bus stopped answering: {e}"),
+                e => e.to_string(),
+            })
+        })?;
         let sent = Instant::now();
         let mut moved = false;
         loop {
@@ -601,18 +605,39 @@ impl Runner<'_> {
         }
     }
 
-    /// Runs one trial of `plan`.
-    pub fn trial(&mut self, trial_id: u64, plan: &TrialPlan) -> Result<TrialDone, RunError> {
+    /// Runs one trial of `plan`. `empty` is an earlier trial of this run
+    /// and its weighing before the grasp (the hand empty then): with
+    /// `--label weigh`, a hand that weighs at least half an object more
+    /// now still holds something and the trial does not start.
+    pub fn trial(
+        &mut self,
+        trial_id: u64,
+        plan: &TrialPlan,
+        empty: Option<(u64, f64)>,
+    ) -> Result<TrialDone, RunError> {
         let started = Instant::now();
         let moves = &self.req.moves;
-        let [to_clear, to_above, down, lift] = motions(plan, moves);
+        let [to_clear, to_above, down, lift, _] = motions(plan, moves);
         let fingers = vec![F1, F2, F3];
         let preshape = plan.pre_grasp.command()?;
         self.move_arm(&to_clear)?;
         self.move_hand(&preshape)?;
         self.check_preshape(&plan.pre_grasp)?;
-        self.move_arm(&to_above)?;
+        // Weighed in free air, where a hand found holding something can
+        // be opened fully.
         let force_before = self.weigh()?;
+        let weight = ObjectSpec::for_kind(self.req.objects).weight();
+        if let (LabelMode::Weigh, Some((earlier, force))) = (self.req.label, empty) {
+            // The objects held pull the wrist down: its vertical force
+            // falls by their weight.
+            let carried = ((force - force_before) / weight).round();
+            if carried >= 1.0 {
+                return Err(RunError::Hand(format!(
+                    "the hand still holds about {carried} objects before the grasp (weighed against trial {earlier}'s empty hand): take them out (`handful hand open` over the bin), then --resume"
+                )));
+            }
+        }
+        self.move_arm(&to_above)?;
         let pre = PreGrasp {
             spread: plan.pre_grasp.spread.to_radians(),
             fingers: plan.pre_grasp.fingers.map(f64::to_radians),
@@ -631,19 +656,9 @@ impl Runner<'_> {
         }
         self.event(trial_id, TrialPhase::Settled, &pre, None)?;
         let force_after = self.weigh()?;
-        let weight = ObjectSpec::for_kind(self.req.objects).weight();
-        // The objects held pull the wrist down: its vertical force falls
-        // by their weight.
         let weighed = ((force_before - force_after) / weight).round().max(0.0) as u32;
         let (label, source) = self.label(trial_id, weighed)?;
         self.event(trial_id, TrialPhase::End, &pre, Some((label, source)))?;
-        // Let go at the top: back to the pre-shape, what was held falls
-        // into the bin.
-        self.move_hand(&preshape)?;
-        let t = Instant::now();
-        while t.elapsed() < LET_GO_TIME {
-            self.tick()?;
-        }
         tracing::info!(trial = trial_id, label, weighed, "trial done");
         Ok(TrialDone {
             trial_id,
@@ -661,6 +676,29 @@ impl Runner<'_> {
         })
     }
 
+    /// After a trial: at the top of the lift, back to the pre-shape (what
+    /// was held falls into the middle of the bin); then at the clear pose
+    /// open fully, which frees what a pre-shape can leave wedged between a
+    /// finger and the palm.
+    pub fn let_go(&mut self, plan: &TrialPlan) -> Result<(), RunError> {
+        let [.., back] = motions(plan, &self.req.moves);
+        self.move_hand(&plan.pre_grasp.command()?)?;
+        self.wait(LET_GO_TIME)?;
+        self.move_arm(&back)?;
+        self.move_hand(&HandCommand::Open {
+            fingers: vec![F1, F2, F3],
+        })?;
+        self.wait(LET_GO_TIME)
+    }
+
+    fn wait(&mut self, time: Duration) -> Result<(), RunError> {
+        let t = Instant::now();
+        while t.elapsed() < time {
+            self.tick()?;
+        }
+        Ok(())
+    }
+
     /// Every trial of the request from `first_trial` on: trial `i` runs
     /// pre-grasp `i / repeats` of the list. Stops at the first problem,
     /// the arm halted; what was done is in the report.
@@ -669,6 +707,7 @@ impl Runner<'_> {
         let total = self.req.pre_grasps.len() as u64 * self.req.repeats as u64;
         let arm_model = ArmModel::default();
         let hand_model = HandModel::default();
+        let mut empty = None;
         for trial_id in self.req.first_trial..total {
             let pre = self.req.pre_grasps[(trial_id / self.req.repeats as u64) as usize];
             let result = (|| {
@@ -685,19 +724,23 @@ impl Runner<'_> {
                     pre,
                     &from,
                 )?;
-                self.trial(trial_id, &plan)
+                Ok((self.trial(trial_id, &plan, empty)?, plan))
             })();
-            match result {
-                Ok(done) => {
+            // A trial that ended is done, whatever happens as it lets go.
+            let result = result
+                .map_err(|e: RunError| format!("trial {trial_id}: {e}"))
+                .and_then(|(done, plan)| {
+                    empty.get_or_insert((done.trial_id, done.force_before));
                     on_trial(&done);
                     report.trials.push(done);
-                }
-                Err(e) => {
-                    self.arm.halt();
-                    tracing::error!(trial = trial_id, "run stopped, the arm halted: {e}");
-                    report.stopped = Some(format!("trial {trial_id}: {e}"));
-                    break;
-                }
+                    self.let_go(&plan)
+                        .map_err(|e| format!("after trial {trial_id}, letting go: {e}"))
+                });
+            if let Err(why) = result {
+                self.arm.halt();
+                tracing::error!(trial = trial_id, "run stopped, the arm halted: {why}");
+                report.stopped = Some(why);
+                break;
             }
         }
         report

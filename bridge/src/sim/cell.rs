@@ -748,6 +748,122 @@ mod tests {
         }
     }
 
+    /// The wrist's vertical reading (the wrist joint's impulse, as
+    /// published) and Newton's law on the hand and what it holds (their
+    /// masses times acceleration and the gravity they feel, from their
+    /// velocities before and after each step: the step's true mean force
+    /// on them), averaged over 125 steps (0.5 s), N; and how many objects
+    /// the hand holds.
+    fn wrist_and_newton(c: &mut SimCell) -> (f64, f64, usize) {
+        let dt = c.world.physics.dt;
+        let g = crate::sim::config::GRAVITY;
+        let (mut w, mut n) = (0.0, 0.0);
+        let steps = 125;
+        let mut count = 0;
+        for _ in 0..steps {
+            let held = c.held();
+            count = held.len();
+            let mut set: Vec<rapier3d::prelude::RigidBodyHandle> = c.hand().bodies.to_vec();
+            set.extend(held.iter().map(|&i| c.world.objects[i].body));
+            let before: Vec<(f64, f64, f64)> = set
+                .iter()
+                .map(|b| {
+                    let rb = &c.world.world.bodies[*b];
+                    let gravity = g * rb.gravity_scale() as f64;
+                    (rb.mass() as f64, rb.linvel().z as f64, gravity)
+                })
+                .collect();
+            c.step(&mut NullSink);
+            let mut f = 0.0;
+            for (b, (m, v0, gravity)) in set.iter().zip(&before) {
+                let v1 = c.world.world.bodies[*b].linvel().z as f64;
+                f += m * ((v1 - v0) / dt + gravity);
+            }
+            n += f;
+            w += c.readout.wrench[2];
+        }
+        (w / steps as f64, n / steps as f64, count)
+    }
+
+    /// A measurement, not a check (`cargo test -p handful-bridge --lib
+    /// wrist_reading_against_newton -- --ignored --nocapture`): the hand
+    /// weighed by its wrist and by Newton's law before and after lifting
+    /// from a 150-ball pile, for eight pre-shapes. Rapier keeps a joint's
+    /// impulse of the step's last substep only, and a pinched ball that
+    /// chatters from substep to substep in step with the step biases the
+    /// wrist's reading; Newton's figure is the step's mean (docs/simulator.md).
+    #[test]
+    #[ignore = "a measurement; prints its table"]
+    fn wrist_reading_against_newton() {
+        // The wrist weighs by its reading's fall from the empty hand over
+        // the bin; Newton weighs the hand and what it holds at the top.
+        println!("spread fingers held  wrist  newton (ball weights)");
+        let pre_shapes = [
+            (0.0, 40.0),
+            (0.0, 60.0),
+            (40.0, 60.0),
+            (90.0, 60.0),
+            (40.0, 80.0),
+            (90.0, 40.0),
+            (0.0, 80.0),
+            (20.0, 50.0),
+        ];
+        for (spread_deg, fingers) in pre_shapes {
+            let mut c = cell(150);
+            let sim = c.simulator();
+            let (x, y) = (sim.config.bin.origin[0], sim.config.bin.origin[1]);
+            let (spread, pre) = (f64::to_radians(spread_deg), [f64::to_radians(fingers); 3]);
+            let joints = preshape(&sim.hand, spread, pre);
+            let probe =
+                SimHand::probe_clearance(&sim.hand, &sim.hand_pose(x, y, 0.0, 0.0), &joints);
+            let floor = sim.config.bin.floor_z() + sim.config.protocol.floor_clearance;
+            let at = |z: f64| iso_to_pose(&sim.tcp_for_hand(&sim.hand_pose(x, y, z, 0.0)));
+            let (above, bottom) = (at(sim.config.bin.rim_z() + 0.03 - probe), at(floor - probe));
+            raise(&mut c);
+            c.hand_order(HandOrder::Spread(spread)).unwrap();
+            for (f, a) in pre.iter().enumerate() {
+                c.hand_order(HandOrder::Inner(f, *a)).unwrap();
+            }
+            run_until_still(&mut c, 5.0);
+            let (a, v) = MOVEL_DEFAULT;
+            c.run_program(vec![Motion::MoveL { pose: above, a, v }]);
+            run_until_still(&mut c, 10.0);
+            let empty = wrist_and_newton(&mut c);
+            c.run_program(vec![Motion::MoveL {
+                pose: bottom,
+                a,
+                v: 0.4,
+            }]);
+            run_until_still(&mut c, 10.0);
+            for f in 0..3 {
+                c.hand_order(HandOrder::Close(f)).unwrap();
+            }
+            run_until_still(&mut c, 5.0);
+            let mut up = bottom;
+            up[2] += 0.2;
+            c.run_program(vec![Motion::MoveL {
+                pose: up,
+                a,
+                v: 0.5,
+            }]);
+            while c.moving() {
+                c.step(&mut NullSink);
+            }
+            for _ in 0..75 {
+                c.step(&mut NullSink);
+            }
+            let full = wrist_and_newton(&mut c);
+            let w = crate::sim::config::ObjectSpec::ball().weight();
+            // The wrist reads the hand's pull on the flange: negative.
+            println!(
+                "{spread_deg:6.0} {fingers:7.0} {:4} {:6.2} {:7.2}",
+                full.2,
+                (empty.0 - full.0) / w,
+                full.1 / w,
+            );
+        }
+    }
+
     fn sim_rim(c: &SimCell) -> f64 {
         c.simulator().config.bin.rim_z()
     }
