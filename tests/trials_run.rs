@@ -1,9 +1,9 @@
 //! `handful trials run` against the simulated commanded cell: the runner
 //! drives the arm by URScript and reads it over RTDE, drives the hand by
 //! its pucks on the socket and watches it on the bus, labels by weighing;
-//! the recorder writes the trials (checked with the Python mcap reader,
-//! labels against the simulation's ground truth); a resumed run goes on
-//! after the last trial; every refusal named.
+//! the recorder writes the trials (checked with the Python mcap reader:
+//! events, labels, the weighing against the wrist states recorded); a
+//! resumed run goes on after the last trial; every refusal named.
 
 mod common;
 
@@ -15,25 +15,46 @@ const CHECK: &str = include_str!("py/trials_run_check.py");
 /// ports): one cell at a time.
 static CELL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-fn cell(host: &str, pucks: &str) -> Guard {
-    start_ready(
-        handful_on(
+/// A commanded cell of its own robot name (the host's), its pucks on a
+/// free port, held alone until dropped.
+struct Cell {
+    host: String,
+    pucks: String,
+    guard: Guard,
+    // Last: the cell is gone before the next test may start one.
+    _one: std::sync::MutexGuard<'static, ()>,
+}
+
+impl Cell {
+    fn up(tag: &str) -> Cell {
+        let one = CELL.lock().unwrap_or_else(|e| e.into_inner());
+        let host = format!("{tag}{}", std::process::id());
+        let pucks = format!("127.0.0.1:{}", free_port());
+        let guard = start_ready(
+            handful_on(
+                &host,
+                &[
+                    "bridge",
+                    "sim",
+                    "--robot",
+                    &host,
+                    "--rtde-listen",
+                    "127.0.0.1:30004",
+                    "--script-listen",
+                    "127.0.0.1:30002",
+                    "--pucks-listen",
+                    &pucks,
+                ],
+            ),
+            Some("commanded cell"),
+        );
+        Cell {
             host,
-            &[
-                "bridge",
-                "sim",
-                "--robot",
-                host,
-                "--rtde-listen",
-                "127.0.0.1:30004",
-                "--script-listen",
-                "127.0.0.1:30002",
-                "--pucks-listen",
-                pucks,
-            ],
-        ),
-        Some("commanded cell"),
-    )
+            pucks,
+            guard,
+            _one: one,
+        }
+    }
 }
 
 fn run_args<'a>(host: &'a str, pucks: &'a str, repeats: &'a str) -> Vec<&'a str> {
@@ -62,9 +83,8 @@ fn run_args<'a>(host: &'a str, pucks: &'a str, repeats: &'a str) -> Vec<&'a str>
 
 #[test]
 fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
-    let _one = CELL.lock().unwrap_or_else(|e| e.into_inner());
-    let host = format!("trun{}", std::process::id());
-    let pucks = format!("127.0.0.1:{}", free_port());
+    let cell = Cell::up("trun");
+    let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
     let dir = tmp("trials-run");
     let file = dir.join("real.mcap");
     // The resumed run learns the history from the recorder: over a
@@ -85,7 +105,6 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
         ],
         "recording",
     );
-    let cell = cell(&host, &pucks);
 
     let out = handful_on(&host, &run_args(&host, &pucks, "2"))
         .output()
@@ -119,7 +138,7 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
 
     rec.wait_trial("trial recorded", 2);
     finish(rec);
-    let _ = finish_output(cell);
+    let _ = finish_output(cell.guard);
     let v = python(CHECK, &[file.to_str().unwrap(), &host]);
     let done: Vec<&serde_json::Value> = first["trials"]
         .as_array()
@@ -169,13 +188,11 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
 
 #[test]
 fn a_stop_request_halts_the_arm_and_keeps_the_trials_done() {
-    let _one = CELL.lock().unwrap_or_else(|e| e.into_inner());
-    let host = format!("tstop{}", std::process::id());
-    let pucks = format!("127.0.0.1:{}", free_port());
+    let cell = Cell::up("tstop");
+    let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
     let dir = tmp("trials-stop");
     let file = dir.join("cut.mcap");
     let rec = recorder_on(&host, &host, &file);
-    let cell = cell(&host, &pucks);
     let mut run = start_ready(
         handful_on(&host, &run_args(&host, &pucks, "3")),
         Some("running trials"),
@@ -195,7 +212,7 @@ fn a_stop_request_halts_the_arm_and_keeps_the_trials_done() {
     );
     rec.wait_trial("trial recorded", 0);
     finish(rec);
-    let _ = finish_output(cell);
+    let _ = finish_output(cell.guard);
     let v = python(CHECK, &[file.to_str().unwrap(), &host]);
     assert_eq!(
         v["trials"]["0"]["label"],
@@ -209,17 +226,15 @@ fn a_stop_request_halts_the_arm_and_keeps_the_trials_done() {
 
 #[test]
 fn devices_that_stop_answering_end_the_run_with_what_was_done() {
-    let _one = CELL.lock().unwrap_or_else(|e| e.into_inner());
-    let host = format!("tgone{}", std::process::id());
-    let pucks = format!("127.0.0.1:{}", free_port());
-    let mut cell = cell(&host, &pucks);
+    let mut cell = Cell::up("tgone");
+    let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
     let mut run = start_ready(
         handful_on(&host, &run_args(&host, &pucks, "3")),
         Some("running trials"),
     );
     run.wait_line(&["trial labelled", "trial=0"]);
     // The controller and the hand go down together (power lost).
-    let mut gone = cell.take();
+    let mut gone = cell.guard.take();
     gone.kill().unwrap();
     let _ = gone.wait();
     let child = run.take();
@@ -237,10 +252,8 @@ fn devices_that_stop_answering_end_the_run_with_what_was_done() {
 
 #[test]
 fn a_bin_given_too_low_ends_in_a_protective_stop_and_the_run_halts() {
-    let _one = CELL.lock().unwrap_or_else(|e| e.into_inner());
-    let host = format!("tprot{}", std::process::id());
-    let pucks = format!("127.0.0.1:{}", free_port());
-    let cell = cell(&host, &pucks);
+    let cell = Cell::up("tprot");
+    let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
     // The floor declared 3 cm below the real one: the hand is driven into it.
     let mut args = run_args(&host, &pucks, "2");
     args.extend(["--bin", "0.1,-0.5,-0.03,0.3,0.3"]);
@@ -253,7 +266,7 @@ fn a_bin_given_too_low_ends_in_a_protective_stop_and_the_run_halts() {
         why.contains("trial 0") && why.contains("safety_mode 3 (protective stop)"),
         "{why}"
     );
-    let _ = finish_output(cell);
+    let _ = finish_output(cell.guard);
 }
 
 #[test]
@@ -327,9 +340,8 @@ fn bad_requests_are_refused_naming_what_is_wrong() {
         "outside the bin's walls",
     );
     // Nothing on the hand's socket: named, before anything moves.
-    let _one = CELL.lock().unwrap_or_else(|e| e.into_inner());
-    let host = format!("tbad{}", std::process::id());
-    let cell = cell(&host, &format!("127.0.0.1:{}", free_port()));
+    let cell = Cell::up("tbad");
+    let host = cell.host.clone();
     let gone = format!("127.0.0.1:{}", free_port());
     let out = handful_on(&host, &run_args(&host, &gone, "1"))
         .output()
@@ -337,5 +349,5 @@ fn bad_requests_are_refused_naming_what_is_wrong() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("--pucks-listen"), "{err}");
-    let _ = finish_output(cell);
+    let _ = finish_output(cell.guard);
 }
