@@ -668,14 +668,22 @@ mod tests {
         assert!(e.contains("joint ranges"), "{e}");
     }
 
-    #[test]
-    fn a_grasp_in_the_pile_holds_the_stops_and_lifts_what_it_holds() {
+    /// A cell on the 150-ball pile of seed 5, its hand raised and
+    /// pre-shaped (spread and every inner link in degrees) in free air;
+    /// the TCP poses just above the bin (the hand's lowest point 3 cm over
+    /// the rim) and at the grasp (4 mm over the floor).
+    fn preshaped_over_pile(
+        spread_deg: f64,
+        inner_deg: f64,
+    ) -> (
+        SimCell,
+        handful_core::arm::UrPose,
+        handful_core::arm::UrPose,
+    ) {
         let mut c = cell(150);
         let sim = c.simulator();
         let (x, y) = (sim.config.bin.origin[0], sim.config.bin.origin[1]);
-        // A pre-grasp the simulator's own trial on this pile lifts two
-        // balls with (`handful sim trial --seed 5`).
-        let (spread, pre) = (40f64.to_radians(), [60f64.to_radians(); 3]);
+        let (spread, pre) = (spread_deg.to_radians(), [inner_deg.to_radians(); 3]);
         let joints = preshape(&sim.hand, spread, pre);
         let probe = SimHand::probe_clearance(&sim.hand, &sim.hand_pose(x, y, 0.0, 0.0), &joints);
         let floor = sim.config.bin.floor_z() + sim.config.protocol.floor_clearance;
@@ -687,6 +695,14 @@ mod tests {
             c.hand_order(HandOrder::Inner(f, *a)).unwrap();
         }
         run_until_still(&mut c, 5.0);
+        (c, above, bottom)
+    }
+
+    #[test]
+    fn a_grasp_in_the_pile_holds_the_stops_and_lifts_what_it_holds() {
+        // A pre-grasp the simulator's own trial on this pile lifts two
+        // balls with (`handful sim trial --seed 5`).
+        let (mut c, above, bottom) = preshaped_over_pile(40.0, 60.0);
         let (a, v) = MOVEL_DEFAULT;
         c.run_program(vec![
             Motion::MoveL { pose: above, a, v },
@@ -809,22 +825,7 @@ mod tests {
             (20.0, 50.0),
         ];
         for (spread_deg, fingers) in pre_shapes {
-            let mut c = cell(150);
-            let sim = c.simulator();
-            let (x, y) = (sim.config.bin.origin[0], sim.config.bin.origin[1]);
-            let (spread, pre) = (f64::to_radians(spread_deg), [f64::to_radians(fingers); 3]);
-            let joints = preshape(&sim.hand, spread, pre);
-            let probe =
-                SimHand::probe_clearance(&sim.hand, &sim.hand_pose(x, y, 0.0, 0.0), &joints);
-            let floor = sim.config.bin.floor_z() + sim.config.protocol.floor_clearance;
-            let at = |z: f64| iso_to_pose(&sim.tcp_for_hand(&sim.hand_pose(x, y, z, 0.0)));
-            let (above, bottom) = (at(sim.config.bin.rim_z() + 0.03 - probe), at(floor - probe));
-            raise(&mut c);
-            c.hand_order(HandOrder::Spread(spread)).unwrap();
-            for (f, a) in pre.iter().enumerate() {
-                c.hand_order(HandOrder::Inner(f, *a)).unwrap();
-            }
-            run_until_still(&mut c, 5.0);
+            let (mut c, above, bottom) = preshaped_over_pile(spread_deg, fingers);
             let (a, v) = MOVEL_DEFAULT;
             c.run_program(vec![Motion::MoveL { pose: above, a, v }]);
             run_until_still(&mut c, 10.0);
