@@ -15,6 +15,8 @@ use serde::{Deserialize, Serialize};
 
 use handful_core::msg::ObjectKind;
 
+use handful_bridge::sim::grid::paper_neighbours;
+
 use crate::{io_err, CollectError, PreShape, Shard};
 
 /// A pre-grasp chosen for its success rate in an earlier collection.
@@ -306,7 +308,85 @@ pub fn rank_pre_grasps<'a>(
     all
 }
 
+/// Each of `stats` with the trials of its neighbours on the paper's grid
+/// (one step or less in every angle, [`paper_neighbours`]) added to its
+/// own, in the same order. A pre-grasp's share of exactly n in a first
+/// pass of 10 or 6 trials is mostly luck when the best of thousands is
+/// taken; its neighbours grasp nearly alike, and pooled they predict what
+/// the pre-grasp does on other piles better than its own trials do.
+pub fn pooled_with_neighbours(stats: &[PreGraspStats]) -> Vec<PreGraspStats> {
+    let index: std::collections::HashMap<[i64; 4], usize> = stats
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (key(s.shape), i))
+        .collect();
+    stats
+        .iter()
+        .map(|s| {
+            let mut held = s.held.clone();
+            for n in paper_neighbours(s.shape) {
+                if let Some(&j) = index.get(&key(n)) {
+                    let other = &stats[j].held;
+                    if other.len() > held.len() {
+                        held.resize(other.len(), 0);
+                    }
+                    for (h, o) in held.iter_mut().zip(other) {
+                        *h += o;
+                    }
+                }
+            }
+            PreGraspStats {
+                shape: s.shape,
+                held,
+            }
+        })
+        .collect()
+}
+
 /// The share of a pre-grasp's trials that held one or more objects.
 pub fn success_rate(s: &PreGraspStats) -> f64 {
     s.successes() as f64 / s.trials().max(1) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn stats(shape: PreShape, held: &[u64]) -> PreGraspStats {
+        PreGraspStats {
+            shape,
+            held: held.to_vec(),
+        }
+    }
+
+    #[test]
+    fn pooling_adds_the_grid_neighbours_trials_and_no_others() {
+        let table = vec![
+            stats([40.0, 48.0, 60.0, 60.0], &[0, 10]),
+            // One step in the spread and F3: a neighbour.
+            stats([60.0, 48.0, 60.0, 66.0], &[4, 2, 4]),
+            // One step in F2: a neighbour of the first; of the second too
+            // (one step in the spread, F2 and F3).
+            stats([40.0, 48.0, 54.0, 60.0], &[6]),
+            // Two spread steps away: not a neighbour of the first.
+            stats([80.0, 48.0, 60.0, 60.0], &[0, 0, 0, 6]),
+        ];
+        let pooled = pooled_with_neighbours(&table);
+        assert_eq!(pooled.len(), 4);
+        assert_eq!(pooled[0].shape, table[0].shape);
+        assert_eq!(pooled[0].held, vec![10, 12, 4]);
+        assert_eq!(pooled[0].trials(), 26);
+        // The spread-60 one neighbours all three others.
+        assert_eq!(pooled[1].held, vec![10, 12, 4, 6]);
+        assert_eq!(pooled[2].held, vec![10, 12, 4]);
+        assert_eq!(pooled[3].held, vec![4, 2, 4, 6]);
+        // The share of exactly one: the lucky 10 of 10 is pulled down.
+        assert!((pooled[0].share_exactly(1) - 12.0 / 26.0).abs() < 1e-12);
+        // Off the grid's steps nothing pools.
+        let off = vec![
+            stats([0.0, 30.0, 30.0, 30.0], &[4, 5, 1]),
+            stats([40.0, 60.0, 60.0, 60.0], &[0, 2, 3, 5]),
+        ];
+        assert_eq!(pooled_with_neighbours(&off), off);
+    }
 }

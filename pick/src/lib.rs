@@ -41,7 +41,7 @@ use handful_core::sink::Tee;
 use handful_estimator::model::Model;
 use handful_recorder::{Compression, SessionInfo, TrialLogWriter, WriteError};
 
-use policy::{Counts, ModelCounts, NoCounts};
+use policy::{Counts, ModelCounts, NoCounts, PreGraspChoice};
 pub use policy::{PolicyName, PolicySettings};
 
 /// A pick protocol (the message schema's, so that a round's record names
@@ -322,13 +322,9 @@ pub fn check(req: &PickRequest, stats: &[PreGraspStats]) -> Result<(), PickError
     if stats.is_empty() {
         return bad("no first-pass statistics (--from DIR or FILE)".into());
     }
-    if policy::choose(
-        PolicyName::Table,
-        stats,
-        first_want(req),
-        req.settings.min_trials,
-    )
-    .is_none()
+    if PreGraspChoice::new(stats, req.settings.min_trials)
+        .choose(PolicyName::Table, first_want(req))
+        .is_none()
     {
         return bad(format!(
             "no pre-grasp of the first pass has {} trials or more to choose from",
@@ -385,6 +381,7 @@ pub fn run_pick(
     check(req, stats)?;
     check_model(req, model)?;
     let wall = std::time::Instant::now();
+    let choice = PreGraspChoice::new(stats, req.settings.min_trials);
     let cfg = req.config.with_pile(req.objects, req.pile_count());
     let sim = Simulator::new(cfg.clone());
     let profile = SensorProfile::by_name(&req.profile)?;
@@ -406,8 +403,8 @@ pub fn run_pick(
     std::thread::scope(|s| {
         for _ in 0..req.jobs.min(req.trials as usize) {
             let tx = tx.clone();
-            let (next, failed, done, cfg, sim, profile, to) =
-                (&next, &failed, &done, &cfg, &sim, &profile, &to);
+            let (next, failed, done, cfg, sim, profile, to, choice) =
+                (&next, &failed, &done, &cfg, &sim, &profile, &to, &choice);
             s.spawn(move || loop {
                 let t = next.fetch_add(1, Ordering::Relaxed);
                 if t >= req.trials || failed.load(Ordering::Relaxed) {
@@ -429,7 +426,7 @@ pub fn run_pick(
                             none: NullSink,
                         };
                         let r =
-                            run_trial(req, sim, profile, to, stats, name, t, &pile, &mut stage)?;
+                            run_trial(req, sim, profile, to, choice, name, t, &pile, &mut stage)?;
                         let logs = stage
                             .logs
                             .into_iter()
@@ -501,7 +498,8 @@ pub fn run_pick(
     let mut policies = BTreeMap::new();
     for (k, &name) in req.policies.iter().enumerate() {
         let trials: Vec<&TrialResult> = results.iter().map(|r| &r[k]).collect();
-        let first = policy::choose(name, stats, first_want(req), req.settings.min_trials)
+        let first = choice
+            .choose(name, first_want(req))
             .expect("checked by run_trial");
         policies.insert(name.name().to_string(), summarise(req.goal, &trials, first));
     }
@@ -680,7 +678,7 @@ pub(crate) fn run_trial<'c>(
     sim: &Simulator,
     profile: &SensorProfile,
     to: &BinSpec,
-    stats: &[PreGraspStats],
+    choice: &PreGraspChoice,
     name: PolicyName,
     t: u64,
     pile: &PileSnapshot,
@@ -708,13 +706,12 @@ pub(crate) fn run_trial<'c>(
     };
     for r in 0..max_rounds {
         let want = want_of(out.count, pile.objects.len());
-        let shape =
-            policy::choose(name, stats, want, req.settings.min_trials).ok_or_else(|| {
-                policy_err(format!(
-                    "no pre-grasp of the first pass has {} trials or more",
-                    req.settings.min_trials
-                ))
-            })?;
+        let shape = choice.choose(name, want).ok_or_else(|| {
+            policy_err(format!(
+                "no pre-grasp of the first pass has {} trials or more",
+                req.settings.min_trials
+            ))
+        })?;
         let plan = aim(req.aim, sim, shape, &pile);
         let counts = stage.counts();
         let (mut brain, mut watch) = policy::RoundBrain::new(name, &req.settings, want, counts);

@@ -258,6 +258,7 @@ pub fn run_live(
         )));
     };
     let wall = Instant::now();
+    let choice = crate::policy::PreGraspChoice::new(stats, req.settings.min_trials);
     let cfg = req.config.with_pile(req.objects, req.pile_count());
     let sim = Simulator::new(cfg.clone());
     let profile = SensorProfile::by_name(&req.profile)?;
@@ -292,7 +293,9 @@ pub fn run_live(
             break;
         }
         let (_, pile) = SimWorld::drop_pile(cfg.bin, cfg.pile, cfg.physics, piles.drop_seed(t))?;
-        let r = run_trial(req, &sim, &profile, &to, stats, name, t, &pile, &mut stage)?;
+        let r = run_trial(
+            req, &sim, &profile, &to, &choice, name, t, &pile, &mut stage,
+        )?;
         tracing::info!(
             trial = t,
             count = r.count,
@@ -314,7 +317,8 @@ pub fn run_live(
         )));
     }
     let trials: Vec<_> = results.iter().collect();
-    let first = crate::policy::choose(name, stats, crate::first_want(req), req.settings.min_trials)
+    let first = choice
+        .choose(name, crate::first_want(req))
         .expect("checked");
     let mut policies = std::collections::BTreeMap::new();
     policies.insert(name.name().to_string(), summarise(req.goal, &trials, first));

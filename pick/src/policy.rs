@@ -4,8 +4,9 @@
 //!
 //! - `lift`: the pre-grasp that most often held something in the first
 //!   pass, lifted at once (the baseline; it ignores the goal).
-//! - `table`: the pre-grasp whose first-pass trials most often held
-//!   exactly the round's goal, lifted at once.
+//! - `table`: the pre-grasp whose first-pass trials, pooled with its
+//!   neighbours' on the grid, most often held exactly the round's goal,
+//!   lifted at once.
 //! - `regrasp`: `table`'s pre-grasp; at the `closed` phase the decision
 //!   estimate says how many the lift would take, and the hand grasps again
 //!   shallower (too many), or at the planned depth at another place in the
@@ -30,7 +31,7 @@ use std::str::FromStr;
 use handful_bridge::sim::goal::{DEFAULT_MAX_REGRASPS, DEFAULT_REGRASP_STEP};
 use handful_bridge::sim::trial::{Regrasp, TrialPolicy};
 use handful_bridge::sim::GraspPlan;
-use handful_collect::{rank_pre_grasps, success_rate, PreGraspStats};
+use handful_collect::{pooled_with_neighbours, rank_pre_grasps, success_rate, PreGraspStats};
 use handful_core::hand::Finger;
 use handful_core::msg::{ArmState, CountEstimate, HandState, TrialEvent};
 use handful_core::sink::MessageSink;
@@ -143,21 +144,42 @@ impl Default for PolicySettings {
     }
 }
 
-/// The spread and finger angles (degrees) a policy grasps with for a
-/// round wanting `want` objects, from the first pass's statistics: None
-/// when no pre-grasp qualifies.
-pub fn choose(
-    name: PolicyName,
-    stats: &[PreGraspStats],
-    want: u32,
+/// The first pass's statistics as the policies choose from them, pooled
+/// once per run.
+pub struct PreGraspChoice<'s> {
+    raw: &'s [PreGraspStats],
+    /// `raw[i]` with its grid neighbours' trials, [`pooled_with_neighbours`].
+    pooled: Vec<PreGraspStats>,
     min_trials: u64,
-) -> Option<[f64; 4]> {
-    let trusted = stats.iter().filter(|s| s.trials() >= min_trials.max(1));
-    let ranked = match name {
-        PolicyName::Lift => rank_pre_grasps(trusted, success_rate),
-        _ => rank_pre_grasps(trusted, |s| s.share_exactly(want)),
-    };
-    ranked.first().map(|s| s.shape)
+}
+
+impl<'s> PreGraspChoice<'s> {
+    /// `min_trials`: first-pass trials of its own a pre-grasp needs to be
+    /// chosen.
+    pub fn new(stats: &'s [PreGraspStats], min_trials: u64) -> Self {
+        PreGraspChoice {
+            raw: stats,
+            pooled: pooled_with_neighbours(stats),
+            min_trials: min_trials.max(1),
+        }
+    }
+
+    /// The spread and finger angles (degrees) `name` grasps with for a
+    /// round wanting `want` objects: None when no pre-grasp qualifies.
+    /// `lift` takes the best first-pass rate of holding anything, on the
+    /// pre-grasp's own trials (the baseline as defined); the others the
+    /// best share of exactly `want`, on its trials pooled with its grid
+    /// neighbours' (the best of thousands of 10-trial shares is mostly
+    /// luck: docs/pick.md).
+    pub fn choose(&self, name: PolicyName, want: u32) -> Option<[f64; 4]> {
+        let trusted = |i: &usize| self.raw[*i].trials() >= self.min_trials;
+        let ids = (0..self.raw.len()).filter(trusted);
+        let ranked = match name {
+            PolicyName::Lift => rank_pre_grasps(ids.map(|i| &self.raw[i]), success_rate),
+            _ => rank_pre_grasps(ids.map(|i| &self.pooled[i]), |s| s.share_exactly(want)),
+        };
+        ranked.first().map(|s| s.shape)
+    }
 }
 
 /// The grasp plan of a pre-grasp over the bin centre.

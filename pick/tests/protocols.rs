@@ -7,7 +7,7 @@ use handful_bridge::sim::{SimConfig, SimWorld, Simulator};
 use handful_collect::PreGraspStats;
 use handful_core::msg::ObjectKind;
 use handful_estimator::model::Model;
-use handful_pick::policy::choose;
+use handful_pick::policy::PreGraspChoice;
 use handful_pick::{aim, check, check_model, run_pick, Aim, PickRequest, PolicyName, Protocol};
 
 /// A first pass of three pre-grasps: one that most often held something
@@ -50,27 +50,58 @@ fn ball_model() -> Model {
 fn each_policy_chooses_its_pre_grasp_from_the_first_pass() {
     let s = stats();
     assert_eq!(
-        choose(PolicyName::Lift, &s, 1, 3),
+        PreGraspChoice::new(&s, 3).choose(PolicyName::Lift, 1),
         Some([40.0, 60.0, 60.0, 60.0])
     );
     assert_eq!(
-        choose(PolicyName::Table, &s, 1, 3),
+        PreGraspChoice::new(&s, 3).choose(PolicyName::Table, 1),
         Some([0.0, 30.0, 30.0, 30.0])
     );
     assert_eq!(
-        choose(PolicyName::Table, &s, 3, 3),
+        PreGraspChoice::new(&s, 3).choose(PolicyName::Table, 3),
         Some([40.0, 60.0, 60.0, 60.0])
     );
     // The one-trial pre-grasp is trusted only when asked to be.
     assert_eq!(
-        choose(PolicyName::Table, &s, 2, 3),
+        PreGraspChoice::new(&s, 3).choose(PolicyName::Table, 2),
         Some([40.0, 60.0, 60.0, 60.0])
     );
     assert_eq!(
-        choose(PolicyName::Table, &s, 2, 1),
+        PreGraspChoice::new(&s, 1).choose(PolicyName::Table, 2),
         Some([80.0, 90.0, 90.0, 90.0])
     );
-    assert_eq!(choose(PolicyName::Table, &s, 1, 100), None);
+    assert_eq!(
+        PreGraspChoice::new(&s, 100).choose(PolicyName::Table, 1),
+        None
+    );
+}
+
+#[test]
+fn table_ranks_a_pre_grasp_with_its_grid_neighbours_trials() {
+    let at = |shape: [f64; 4], held: &[u64]| PreGraspStats {
+        shape,
+        held: held.to_vec(),
+    };
+    let s = vec![
+        // Ten of ten held exactly one, its neighbours on the grid none.
+        at([60.0, 36.0, 48.0, 84.0], &[0, 10]),
+        at([80.0, 36.0, 48.0, 84.0], &[10]),
+        at([60.0, 42.0, 48.0, 78.0], &[10]),
+        // Eight of ten, and as many round it.
+        at([0.0, 60.0, 60.0, 60.0], &[2, 8]),
+        at([0.0, 60.0, 66.0, 60.0], &[2, 8]),
+        at([20.0, 60.0, 60.0, 60.0], &[3, 7]),
+    ];
+    let choice = PreGraspChoice::new(&s, 3);
+    assert_eq!(
+        choice.choose(PolicyName::Table, 1),
+        Some([0.0, 60.0, 60.0, 60.0])
+    );
+    // The baseline keeps its definition: the best own rate.
+    assert_eq!(
+        choice.choose(PolicyName::Lift, 1),
+        Some([60.0, 36.0, 48.0, 84.0])
+    );
 }
 
 #[test]
