@@ -186,6 +186,166 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
     }
 }
 
+fn goal_args<'a>(host: &'a str, pucks: &'a str, model: &'a str, timeout: &'a str) -> Vec<&'a str> {
+    vec![
+        "trials",
+        "run",
+        "--robot",
+        host,
+        "--arm",
+        "127.0.0.1",
+        "--hand",
+        pucks,
+        "--objects",
+        "ball",
+        "--count",
+        "150",
+        "--goal",
+        "1",
+        "--model",
+        model,
+        "--decision-timeout",
+        timeout,
+        "--repeats",
+        "2",
+        "--label",
+        "weigh",
+        "--json",
+    ]
+}
+
+fn ball_model() -> String {
+    format!("{}/models/ball", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn a_goal_waits_for_each_decision_and_grasps_again_until_it_says_k() {
+    let cell = Cell::up("tgoal");
+    let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
+    let dir = tmp("trials-goal");
+    let file = dir.join("goal.mcap");
+    let rec = recorder_on(&host, &host, &file);
+    let model = ball_model();
+    // Decisions only: a hand state's estimate is asked for once a day.
+    let est = start_on(
+        &host,
+        &[
+            "estimator",
+            "--robot",
+            &host,
+            "--model",
+            &model,
+            "--methods",
+            "closing",
+            "--every",
+            "100000000",
+            "--json",
+        ],
+        "estimating",
+    );
+    let out = handful_on(&host, &goal_args(&host, &pucks, &model, "5"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let trials = report["trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 2, "{report}");
+    rec.wait_trial("trial recorded", 1);
+    finish(rec);
+    finish(est);
+    let _ = finish_output(cell.guard);
+    let v = python(CHECK, &[file.to_str().unwrap(), &host]);
+    for t in trials {
+        let id = t["trial_id"].to_string();
+        let regrasps = t["regrasps"].as_u64().unwrap() as usize;
+        assert!(regrasps <= 3, "{t}");
+        // Every grasp is an approach and a closed phase, then the lift.
+        let mut phases = vec!["start"];
+        for _ in 0..=regrasps {
+            phases.extend(["approach", "closed"]);
+        }
+        phases.extend(["lift", "settled", "end"]);
+        assert_eq!(
+            v["phases"][&id],
+            serde_json::json!(phases),
+            "trial {id}: {v}"
+        );
+        // One decision per grasp, each of a hand state the runner had seen
+        // by that grasp's closed phase and after the one before; the hand
+        // grasped again on every count but the goal, and lifted on the
+        // goal or with the re-grasps used up.
+        let decisions = v["decisions"][&id].as_array().unwrap();
+        assert_eq!(decisions.len(), regrasps + 1, "trial {id}: {v}");
+        let stamps: Vec<u64> = v["event_stamps"][&id]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_u64().unwrap())
+            .collect();
+        let closed: Vec<u64> = phases
+            .iter()
+            .zip(&stamps)
+            .filter(|(p, _)| **p == "closed")
+            .map(|(_, s)| *s)
+            .collect();
+        // `closing` is scored, and acted on, by its expected count.
+        let class = |d: &serde_json::Value| {
+            handful_estimator::class_of(d["expected"].as_f64().unwrap()) as u64
+        };
+        for (k, d) in decisions.iter().enumerate() {
+            let at = d["stamp_ns"].as_u64().unwrap();
+            assert!(at <= closed[k], "trial {id}, grasp {k}: {v}");
+            assert!(k == 0 || at > closed[k - 1], "trial {id}, grasp {k}: {v}");
+            if k < regrasps {
+                assert_ne!(class(d), 1, "trial {id}, grasp {k}: {v}");
+            }
+        }
+        let last = class(&decisions[regrasps]);
+        assert!(last == 1 || regrasps == 3, "trial {id}: {v}");
+        assert_eq!(t["decided"].as_u64(), Some(last), "trial {id}: {t} {v}");
+        assert_eq!(v["trials"][&id]["label"], t["label"].to_string(), "{v}");
+    }
+}
+
+#[test]
+fn a_goal_without_decisions_lifts_nothing_and_stops_the_run() {
+    let cell = Cell::up("tnodec");
+    let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
+    let dir = tmp("trials-nodec");
+    let file = dir.join("nodec.mcap");
+    let rec = recorder_on(&host, &host, &file);
+    let model = ball_model();
+    // No estimator runs.
+    let out = handful_on(&host, &goal_args(&host, &pucks, &model, "0.5"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(report["trials"].as_array().unwrap().is_empty(), "{report}");
+    let why = report["stopped"].as_str().unwrap();
+    assert!(
+        why.contains("trial 0")
+            && why.contains("no decision came")
+            && why.contains("without lifting"),
+        "{why}"
+    );
+    finish(rec);
+    let _ = finish_output(cell.guard);
+    let v = python(CHECK, &[file.to_str().unwrap(), &host]);
+    // The hand grasped once more where it was, then opened and rose: no
+    // lift, no label.
+    assert_eq!(
+        v["phases"]["0"],
+        serde_json::json!(["start", "approach", "closed", "approach", "closed"]),
+        "{v}"
+    );
+    assert!(v["trials"]["0"].is_null(), "{v}");
+}
+
 #[test]
 fn a_stop_request_halts_the_arm_and_keeps_the_trials_done() {
     let cell = Cell::up("tstop");
@@ -297,6 +457,32 @@ fn a_dry_run_prints_every_motion_and_sends_nothing() {
     assert_eq!(text.matches("movej(").count(), 8, "{text}");
     assert_eq!(text.matches("movel(p[").count(), 12, "{text}");
     assert!(text.contains("trial 3: pre-grasp 0,30,66,90"), "{text}");
+
+    // With a goal and no pre-grasp: the model's first pass gives it, and
+    // every trial says what the closed hand waits for.
+    let model = ball_model();
+    let out = handful(&[
+        "trials",
+        "run",
+        "--objects",
+        "ball",
+        "--count",
+        "150",
+        "--goal",
+        "2",
+        "--model",
+        &model,
+        "--dry-run",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.starts_with("trial 0: pre-grasp "), "{text}");
+    assert_eq!(text.matches("  decide: ").count(), 1, "{text}");
+    assert!(text.contains("`closing` decision; 2: lift"), "{text}");
 }
 
 #[test]
@@ -325,6 +511,26 @@ fn bad_requests_are_refused_naming_what_is_wrong() {
         "five numbers",
     );
     refused(&["--pre-grasp", "40,60,60,60", "--speed", "2"], "--speed 2");
+    let model = ball_model();
+    refused(&["--goal", "1"], "--model");
+    refused(&["--goal", "0", "--model", &model], "--goal 0");
+    refused(&["--goal", "5", "--model", &model], "1 to 4");
+    refused(
+        &["--goal", "1", "--model", &model, "--decision-timeout", "0"],
+        "--decision-timeout",
+    );
+    let cube = base.iter().map(|a| if *a == "ball" { "cube" } else { a });
+    let args: Vec<&str> = cube.chain(["--goal", "1", "--model", &model]).collect();
+    let out = handful(&args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("balls, not cubes"),
+        "{err}"
+    );
+    refused(
+        &["--goal", "1", "--model", "datasets/ball-pass2"],
+        "no first-pass.json",
+    );
     refused(
         &["--select", "datasets/ball-pass1/manifest.json"],
         "no `selected` list",

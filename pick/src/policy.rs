@@ -343,7 +343,9 @@ pub struct RoundBrain<'c> {
     place: usize,
     releases: u32,
     calls: u32,
-    /// The last tracked count while lifting.
+    /// The latest decision's count, and the last tracked count while
+    /// lifting.
+    pub decided: Option<u32>,
     pub tracked: Option<u32>,
     /// Decisions that did not come in time, and whether the last one
     /// stops the round from lifting.
@@ -373,6 +375,7 @@ impl<'c> RoundBrain<'c> {
                 place: 0,
                 releases: 0,
                 calls: 0,
+                decided: None,
                 tracked: None,
                 late: 0,
                 abort: false,
@@ -418,7 +421,10 @@ impl TrialPolicy for RoundBrain<'_> {
         }
         let decided = self.counts.borrow_mut().decision();
         let count = match decided {
-            Ok(count) => count?,
+            Ok(count) => {
+                self.decided = count;
+                count?
+            }
             Err(Late) => {
                 // The hand holds; no lift without a decision. Once more
                 // where it is (a new closed phase asks again), then the

@@ -2,9 +2,11 @@
 //! commanded) arm and hand.
 
 use super::*;
+use handful_pick::live::DEFAULT_DECISION_TIMEOUT;
+use handful_pick::PolicySettings;
 use handful_trials::plan::{dry_run_lines, plan_trial, Bin, Moves, PreGraspDeg};
-use handful_trials::run::{BusSide, LabelMode, RunRequest, Runner, UrArm};
-use handful_trials::schedule::selected_pre_grasps;
+use handful_trials::run::{BusSide, Goal, LabelMode, RunRequest, Runner, UrArm};
+use handful_trials::schedule::{goal_pre_grasp, selected_pre_grasps};
 
 #[derive(Subcommand)]
 pub(super) enum TrialsCommand {
@@ -27,7 +29,7 @@ enum Label {
 }
 
 #[derive(Args)]
-#[command(group(ArgGroup::new("which").required(true).args(["select", "pre_grasp"])))]
+#[command(group(ArgGroup::new("which").required(true).multiple(true).args(["select", "pre_grasp", "goal"])))]
 pub(super) struct TrialsRunArgs {
     #[command(flatten)]
     bus: BusArgs,
@@ -52,7 +54,7 @@ pub(super) struct TrialsRunArgs {
     count: u32,
     /// The pre-grasps a second pass selected (its manifest.json, from
     /// `handful collect --select K`).
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with = "pre_grasp")]
     select: Option<PathBuf>,
     /// A pre-grasp: spread and F1, F2, F3's inner links, degrees
     /// (repeatable).
@@ -68,6 +70,19 @@ pub(super) struct TrialsRunArgs {
     /// The bin's wall height, m.
     #[arg(long, default_value_t = handful_bridge::sim::config::BinSpec::default().inner[2])]
     bin_height: f64,
+    /// Pick exactly K: the closed hand waits for the live estimator's
+    /// decision and grasps again (shallower for too many, elsewhere for too
+    /// few) until it says K, as the `regrasp` pick policy does.
+    #[arg(long, value_name = "K", requires = "model")]
+    goal: Option<u32>,
+    /// The model `handful estimator` runs for --goal: without --select or
+    /// --pre-grasp every trial starts from the pre-grasp its
+    /// first-pass.json gives for K.
+    #[arg(long, value_name = "DIR", requires = "goal")]
+    model: Option<PathBuf>,
+    /// How long the closed hand waits for a decision, s (--goal).
+    #[arg(long, default_value_t = DEFAULT_DECISION_TIMEOUT)]
+    decision_timeout: f64,
     /// Where each trial's label comes from.
     #[arg(long, value_enum, default_value_t = Label::Prompt)]
     label: Label,
@@ -100,9 +115,34 @@ fn run(a: TrialsRunArgs) -> anyhow::Result<()> {
         "--count {}: the bin holds no objects",
         a.count
     );
-    let pre_grasps = match &a.select {
-        Some(path) => selected_pre_grasps(path)?,
-        None => a
+    anyhow::ensure!(
+        a.decision_timeout.is_finite() && a.decision_timeout > 0.0,
+        "--decision-timeout {}: give a positive number of seconds",
+        a.decision_timeout
+    );
+    let goal = match a.goal {
+        Some(want) => {
+            anyhow::ensure!(
+                (1..=4).contains(&want) && want <= a.count,
+                "--goal {want}: give 1 to 4 objects (the estimators count up to 4 or more), no more than --count {}",
+                a.count
+            );
+            Some(Goal {
+                want,
+                settings: PolicySettings::default(),
+                timeout: std::time::Duration::from_secs_f64(a.decision_timeout),
+            })
+        }
+        None => None,
+    };
+    let pre_grasps = match (&a.select, &goal, &a.model) {
+        (Some(path), _, _) => selected_pre_grasps(path)?,
+        (None, Some(g), Some(dir)) if a.pre_grasp.is_empty() => {
+            let p = goal_pre_grasp(dir, a.objects, g.want, g.settings.min_trials)?;
+            tracing::info!(pre_grasp = %p, goal = g.want, "the model's first pass gives the pre-grasp");
+            vec![p]
+        }
+        _ => a
             .pre_grasp
             .iter()
             .map(|s| PreGraspDeg::parse(s).map_err(|e| anyhow::anyhow!("--{e}")))
@@ -130,7 +170,8 @@ fn run(a: TrialsRunArgs) -> anyhow::Result<()> {
         for trial_id in 0..total {
             let pre = pre_grasps[(trial_id / a.repeats as u64) as usize];
             let plan = plan_trial(&arm_model, &hand_model, &bin, &moves, pre, &from)?;
-            for line in dry_run_lines(trial_id, &plan, &moves) {
+            let decide = goal.as_ref().map(|g| g.describe());
+            for line in dry_run_lines(trial_id, &plan, &moves, decide.as_deref()) {
                 text.push_str(&line);
                 text.push('\n');
             }
@@ -166,6 +207,7 @@ fn run(a: TrialsRunArgs) -> anyhow::Result<()> {
         },
         first_trial,
         hand_timeout: std::time::Duration::from_secs(1),
+        goal: goal.clone(),
     };
     let stop = stop_flag()?;
     let arm = UrArm::connect(&arm_host, a.rtde_port, a.script_port)?;
@@ -173,6 +215,9 @@ fn run(a: TrialsRunArgs) -> anyhow::Result<()> {
     let book = handful_bus::trials::TrialBook::default();
     let _answering = book.serve(&on_bus.session, &a.bus.robot, "trials")?;
     let mut bus = BusSide::open(&a.bus.robot, book)?;
+    if let Some(g) = &goal {
+        bus = bus.with_decisions(g)?;
+    }
     let (stdin, mut stderr) = (std::io::stdin(), std::io::stderr());
     let mut input = stdin.lock();
     let mut runner = Runner {

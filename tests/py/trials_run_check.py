@@ -3,12 +3,14 @@
 # pile count), its events in the protocol's order, the wrist's vertical
 # force in the arm states recorded while the runner weighed (the 0.5 s
 # before `start`, the 0.5 s after `settled`), and the simulated ground
-# truth of the scene then (how many objects the hand held).
+# truth of the scene then (how many objects the hand held); the live
+# estimator's decisions (method `closing`) per trial, with its events'
+# stamps, for a run with a goal.
 import json, statistics, sys
 from mcap.reader import make_reader
 
 path, robot = sys.argv[1], sys.argv[2]
-trials, events, scenes, arm = {}, {}, [], []
+trials, events, scenes, arm, decisions = {}, {}, [], [], {}
 with open(path, "rb") as f:
     reader = make_reader(f)
     for m in reader.iter_metadata():
@@ -21,10 +23,17 @@ with open(path, "rb") as f:
         elif channel.topic == "handful/%s/arm/state" % robot:
             a = json.loads(message.data)
             arm.append((a["stamp_ns"], a["wrench"][2]))
+        elif channel.topic == "handful/%s/estimate/count" % robot:
+            e = json.loads(message.data)
+            if e["decision"] and e["method"] == "closing":
+                decisions.setdefault(str(e["trial_id"]), []).append(
+                    {"count": e["count"] if e["valid"] else None, "expected": e["expected"],
+                     "stamp_ns": e["stamp_ns"]})
         elif channel.topic == "handful/%s/sim/scene" % robot:
             s = json.loads(message.data)
             scenes.append((s["stamp_ns"], sum(1 for o in s["objects"] if o["held"])))
-out = {"trials": trials, "phases": {}, "held_at_settled": {}, "held_before": {}, "sources": {}, "force": {}}
+out = {"trials": trials, "phases": {}, "held_at_settled": {}, "held_before": {}, "sources": {}, "force": {},
+       "decisions": decisions, "event_stamps": {}}
 WINDOW = 500_000_000
 
 
@@ -35,6 +44,7 @@ def force(a, b):
 
 for t, es in events.items():
     out["phases"][t] = [e["phase"] for e in es]
+    out["event_stamps"][t] = [e["stamp_ns"] for e in es]
     out["sources"][t] = [e["source"] for e in es if e["phase"] == "end"]
     start = [e["stamp_ns"] for e in es if e["phase"] == "start"]
     if start:

@@ -13,7 +13,7 @@ use handful_bridge::barrett::can::HandCommand;
 use handful_bridge::sim::config::{BinSpec, ProtocolSpec};
 use handful_bridge::sim::hand::{preshape, SimHand};
 use handful_bridge::ur::script::{Motion, SafetyError, SafetyLimits, Workspace, JOINT_SPEED_MAX};
-use handful_core::arm::{hand_down, iso_to_pose, ArmModel, UrPose};
+use handful_core::arm::{hand_down, iso_to_pose, pose_to_iso, ArmModel, UrPose};
 use handful_core::hand::HandModel;
 
 /// The bin the trials grasp in: the centre of its floor, its inner size and
@@ -231,6 +231,16 @@ pub enum PlanError {
     Safety(#[from] SafetyError),
 }
 
+/// Where a grasp is made against the planned one (over the bin floor's
+/// centre, down to the floor clearance): moved across the floor by
+/// `shift` (x, y), m, and `deeper` lower (negative: shallower), m. A
+/// re-grasp's place, as the pick policies give it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct GraspAt {
+    pub shift: [f64; 2],
+    pub deeper: f64,
+}
+
 /// Works out a trial of `pre_grasp` in `bin`, the arm starting from `from`
 /// (joints), and checks every motion of it against the caps and the
 /// workspace before anything is sent.
@@ -242,16 +252,36 @@ pub fn plan_trial(
     pre_grasp: PreGraspDeg,
     from: &[f64; 6],
 ) -> Result<TrialPlan, PlanError> {
+    plan_trial_at(arm, hand, bin, moves, pre_grasp, from, GraspAt::default())
+}
+
+/// [`plan_trial`] with the grasp made `at` a place off the planned one;
+/// the clear pose stays over the bin's centre.
+pub fn plan_trial_at(
+    arm: &ArmModel,
+    hand: &HandModel,
+    bin: &Bin,
+    moves: &Moves,
+    pre_grasp: PreGraspDeg,
+    from: &[f64; 6],
+    at: GraspAt,
+) -> Result<TrialPlan, PlanError> {
     pre_grasp.command()?;
+    if !(at.shift.iter().all(|v| v.is_finite()) && at.deeper.is_finite() && at.deeper <= 0.0) {
+        return Err(PlanError::PreGrasp(format!(
+            "{pre_grasp}: a grasp {at:?} off the planned one (it may move across the floor and go shallower, never deeper than the floor clearance)"
+        )));
+    }
     let joints = pre_grasp.joints(hand);
-    let [x, y, floor] = bin.centre;
+    let [cx, cy, floor] = bin.centre;
+    let (x, y) = (cx + at.shift[0], cy + at.shift[1]);
     // How far the pre-shaped hand reaches below its own frame.
     let probe = SimHand::probe_clearance(hand, &hand_down(x, y, 0.0, 0.0), &joints);
     let open = preshape(hand, joints[0], [0.0; 3]);
     let open_probe = SimHand::probe_clearance(hand, &hand_down(x, y, 0.0, 0.0), &open);
     let clear_z = bin.rim_z() + moves.clear_above_rim - open_probe.min(probe);
     let above_z = bin.rim_z() + moves.above_rim - probe;
-    let grasp_z = floor + moves.floor_clearance - probe;
+    let grasp_z = floor + moves.floor_clearance - probe - at.deeper;
     let top_z = grasp_z + moves.lift_height;
     let spec = BinSpec {
         inner: [bin.inner[0], bin.inner[1], bin.height],
@@ -264,6 +294,7 @@ pub fn plan_trial(
         });
     }
     let tcp = |z: f64| arm.tcp_for_hand(&hand_down(x, y, z, 0.0));
+    let clear_tcp = arm.tcp_for_hand(&hand_down(cx, cy, clear_z, 0.0));
     let ik = |what: &'static str, t: &Isometry3<f64>, seed: &[f64; 6]| {
         arm.inverse_nearest(t, seed)
             .map_err(|e| PlanError::Unreachable {
@@ -272,13 +303,13 @@ pub fn plan_trial(
                 why: e.to_string(),
             })
     };
-    let clear_q = ik("clear", &tcp(clear_z), from)?;
+    let clear_q = ik("clear", &clear_tcp, from)?;
     let above_q = ik("above-bin", &tcp(above_z), &clear_q)?;
     let grasp_q = ik("grasp", &tcp(grasp_z), &above_q)?;
     let top_q = ik("lift", &tcp(top_z), &grasp_q)?;
     let plan = TrialPlan {
         pre_grasp,
-        clear: iso_to_pose(&tcp(clear_z)),
+        clear: iso_to_pose(&clear_tcp),
         above: iso_to_pose(&tcp(above_z)),
         grasp: iso_to_pose(&tcp(grasp_z)),
         top: iso_to_pose(&tcp(top_z)),
@@ -294,6 +325,46 @@ pub fn plan_trial(
         q = to;
     }
     Ok(plan)
+}
+
+/// A re-grasp from `from`'s grasp (the hand opened to its pre-shape) to
+/// `to`'s: straight up to `from`'s pose above the bin, across to `to`'s,
+/// down to its grasp (movels), each checked against `to`'s envelope from
+/// the joints `q` the arm is at.
+pub fn regrasp_motions(
+    arm: &ArmModel,
+    bin: &Bin,
+    moves: &Moves,
+    from: &TrialPlan,
+    to: &TrialPlan,
+    q: &[f64; 6],
+) -> Result<[Motion; 3], PlanError> {
+    let movel = |pose: UrPose, v: f64| Motion::MoveL {
+        pose,
+        a: moves.tcp_acc,
+        v,
+    };
+    let out = [
+        movel(from.above, moves.lift_speed),
+        movel(to.above, moves.lift_speed),
+        movel(to.grasp, moves.descend_speed),
+    ];
+    let limits = safety(bin, moves, to);
+    let mut at = *q;
+    for m in &out {
+        limits.check(arm, &at, m)?;
+        let Motion::MoveL { pose, .. } = m else {
+            unreachable!("movels only")
+        };
+        at = arm
+            .inverse_nearest(&pose_to_iso(pose), &at)
+            .map_err(|e| PlanError::Unreachable {
+                pre_grasp: to.pre_grasp.to_string(),
+                what: "re-grasp",
+                why: e.to_string(),
+            })?;
+    }
+    Ok(out)
 }
 
 /// The safety envelope of a plan: the bin's box and the highest pose,
@@ -353,14 +424,20 @@ pub fn motions(plan: &TrialPlan, moves: &Moves) -> [Motion; 5] {
 
 /// What `--dry-run` prints of one trial: every arm motion as the URScript
 /// line sent, every hand command, every wait, in order.
-pub fn dry_run_lines(trial_id: u64, plan: &TrialPlan, moves: &Moves) -> Vec<String> {
+/// `decide`: with a goal, what the closed hand waits for and does.
+pub fn dry_run_lines(
+    trial_id: u64,
+    plan: &TrialPlan,
+    moves: &Moves,
+    decide: Option<&str>,
+) -> Vec<String> {
     let [to_clear, to_above, down, lift, back] = motions(plan, moves);
     let p = &plan.pre_grasp;
     let preshape = format!(
         "pre-shape (M: spread {} deg, inner links {}/{}/{} deg)",
         p.spread, p.fingers[0], p.fingers[1], p.fingers[2]
     );
-    vec![
+    let mut lines = vec![
         format!("trial {trial_id}: pre-grasp {p}"),
         format!("  arm:  {to_clear}"),
         format!("  hand: {preshape}, wait until still, check it is reached"),
@@ -378,7 +455,16 @@ pub fn dry_run_lines(trial_id: u64, plan: &TrialPlan, moves: &Moves) -> Vec<Stri
         format!("  hand: {preshape} again: what it holds falls back into the bin"),
         format!("  arm:  {back}"),
         "  hand: open (CMD OPEN on F1, F2, F3): frees what the pre-shape left wedged".into(),
-    ]
+    ];
+    if let Some(d) = decide {
+        let at = lines
+            .iter()
+            .position(|l| l == "  event: closed")
+            .expect("a closed event")
+            + 1;
+        lines.insert(at, format!("  decide: {d}"));
+    }
+    lines
 }
 
 #[cfg(test)]
@@ -405,11 +491,53 @@ mod tests {
             assert!((pose[0] - sim_bin().centre[0]).abs() < 1e-9);
             assert!((pose[1] - sim_bin().centre[1]).abs() < 1e-9);
         }
-        let lines = dry_run_lines(4, &p, &m);
+        let lines = dry_run_lines(4, &p, &m, None);
         assert!(lines[1].contains("movej("), "{lines:?}");
         assert_eq!(lines.iter().filter(|l| l.contains("movel(p[")).count(), 3);
         assert_eq!(lines.iter().filter(|l| l.contains("movej(")).count(), 2);
         assert!(lines.last().unwrap().contains("CMD OPEN"), "{lines:?}");
+    }
+
+    #[test]
+    fn a_re_grasp_moves_across_the_floor_or_shallower_and_is_checked() {
+        let (arm, hand) = (ArmModel::default(), HandModel::default());
+        let pre = PreGraspDeg::parse("40,60,60,60").unwrap();
+        let (m, bin) = (Moves::default(), sim_bin());
+        let p = plan_trial(&arm, &hand, &bin, &m, pre, &home()).unwrap();
+        let at = GraspAt {
+            shift: [0.04, -0.04],
+            deeper: -0.02,
+        };
+        let r = plan_trial_at(&arm, &hand, &bin, &m, pre, &home(), at).unwrap();
+        // The clear pose stays over the centre; the grasp moves.
+        assert_eq!(r.clear, p.clear);
+        assert!((r.grasp[0] - p.grasp[0] - 0.04).abs() < 1e-9);
+        assert!((r.grasp[1] - p.grasp[1] + 0.04).abs() < 1e-9);
+        assert!((r.grasp[2] - p.grasp[2] - 0.02).abs() < 1e-9);
+        assert!((r.above[2] - p.above[2]).abs() < 1e-9);
+        assert!((r.top[2] - r.grasp[2] - m.lift_height).abs() < 1e-9);
+        // From the first grasp: up, across, down.
+        let q = arm
+            .inverse_nearest(&pose_to_iso(&p.grasp), &p.clear_q)
+            .unwrap();
+        let [up, across, down] = regrasp_motions(&arm, &bin, &m, &p, &r, &q).unwrap();
+        assert!(matches!(up, Motion::MoveL { pose, .. } if pose == p.above));
+        assert!(matches!(across, Motion::MoveL { pose, .. } if pose == r.above));
+        assert!(matches!(down, Motion::MoveL { pose, .. } if pose == r.grasp));
+        // Deeper than the floor clearance, or a place whose hand leaves
+        // the bin, is refused.
+        let deeper = GraspAt {
+            deeper: 0.01,
+            ..GraspAt::default()
+        };
+        let e = plan_trial_at(&arm, &hand, &bin, &m, pre, &home(), deeper).unwrap_err();
+        assert!(e.to_string().contains("never deeper"), "{e}");
+        let out = GraspAt {
+            shift: [bin.inner[0] / 2.0, 0.0],
+            deeper: 0.0,
+        };
+        let e = plan_trial_at(&arm, &hand, &bin, &m, pre, &home(), out).unwrap_err();
+        assert!(matches!(e, PlanError::OutsideBin { .. }), "{e}");
     }
 
     #[test]

@@ -12,9 +12,11 @@
 //! trials completed so far are on the bus, labelled, and a resumed run
 //! goes on after the last trial the bus knows.
 
+use std::cell::RefCell;
 use std::collections::VecDeque;
 use std::io::{BufRead, Write};
 use std::net::TcpStream;
+use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -25,6 +27,7 @@ use handful_bridge::barrett::can::{command, HandCommand};
 use handful_bridge::barrett::hand::{CanBus, HandBusError, Scales};
 use handful_bridge::barrett::puck::{F1, F2, F3};
 use handful_bridge::sim::config::ObjectSpec;
+use handful_bridge::sim::trial::TrialPolicy;
 use handful_bridge::ur::client::{run_ur, ControllerModes, UrRequest};
 use handful_bridge::ur::script::Motion;
 use handful_bus::ipc::{Delivery, IpcNode, IpcPublisher};
@@ -38,8 +41,13 @@ use handful_core::msg::{
 };
 use handful_core::sink::MessageSink;
 use handful_core::topic::{RobotName, Topic};
+use handful_pick::live::BusCounts;
+use handful_pick::policy::{PolicyName, PolicySettings, RoundBrain};
 
-use crate::plan::{motions, plan_trial, Bin, Moves, PlanError, PreGraspDeg, TrialPlan};
+use crate::plan::{
+    motions, plan_trial, plan_trial_at, regrasp_motions, Bin, GraspAt, Moves, PlanError,
+    PreGraspDeg, TrialPlan,
+};
 
 /// Where each trial's label comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -51,6 +59,37 @@ pub enum LabelMode {
     Bus,
     /// The weighing itself (unattended runs).
     Weigh,
+}
+
+/// Picking exactly `want` objects. At every grasp the hand waits, closed,
+/// for the live estimator's decision (on the bus) and the `regrasp`
+/// policy answers as it does in the simulator: lift on `want`; more, grasp
+/// again shallower; fewer, at the planned depth elsewhere in the pile; a
+/// decision that does not come, once more where it is, then the trial
+/// ends without lifting.
+#[derive(Clone, Debug)]
+pub struct Goal {
+    pub want: u32,
+    /// The decision's method, the re-grasp steps and their limit.
+    pub settings: PolicySettings,
+    /// How long the closed hand waits for a decision.
+    pub timeout: Duration,
+}
+
+impl Goal {
+    /// What the closed hand does, as `--dry-run` prints it.
+    pub fn describe(&self) -> String {
+        let s = &self.settings;
+        format!(
+            "wait up to {:.1} s for the live estimator's `{}` decision; {}: lift; more: pre-shape, up to above the bin, again {} cm shallower; fewer: again at the planned depth {} cm aside (+x, -x, +y, -y); at most {} re-grasps; no decision twice: pre-shape, rise, stop the run",
+            self.timeout.as_secs_f64(),
+            s.decide_with,
+            self.want,
+            s.regrasp_step * 100.0,
+            s.shift_step * 100.0,
+            s.max_regrasps
+        )
+    }
 }
 
 /// What a run does.
@@ -73,6 +112,8 @@ pub struct RunRequest {
     pub first_trial: u64,
     /// How long a hand may be silent on the bus before the run stops.
     pub hand_timeout: Duration,
+    /// Pick exactly K (`--goal K --model DIR`).
+    pub goal: Option<Goal>,
 }
 
 /// Why a run stopped early.
@@ -96,6 +137,8 @@ pub enum RunError {
     HandSilent(f64),
     #[error("the label: {0}")]
     Label(String),
+    #[error("the decision: {0}")]
+    Decision(String),
     #[error("the bus: {0}")]
     Bus(String),
     #[error("stopped")]
@@ -115,6 +158,13 @@ pub struct TrialDone {
     pub force_before: f64,
     pub force_after: f64,
     pub seconds: f64,
+    /// With a goal: the grasps made again, and the count the decision the
+    /// lift went on said (none: it could not tell, or re-grasps ran out
+    /// on another count).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub regrasps: Option<u32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub decided: Option<u32>,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
@@ -285,7 +335,10 @@ pub struct BusSide {
     events: IpcPublisher<TrialEvent>,
     hands: Vec<(Instant, HandState)>,
     labels: Vec<TrialEvent>,
-    _node: IpcNode,
+    /// With a goal: the estimator's decisions, fed what the runner sees
+    /// and publishes.
+    counts: Option<Rc<RefCell<BusCounts>>>,
+    node: IpcNode,
 }
 
 impl BusSide {
@@ -303,8 +356,23 @@ impl BusSide {
             events,
             hands: Vec::new(),
             labels: Vec::new(),
-            _node: node,
+            counts: None,
+            node,
         })
+    }
+
+    /// Reads the live estimator's decisions for `goal`.
+    pub fn with_decisions(mut self, goal: &Goal) -> Result<BusSide, RunError> {
+        let counts = BusCounts::new(
+            &self.node,
+            goal.settings.decide_with,
+            goal.settings.track_with,
+            goal.timeout,
+            1,
+        )
+        .map_err(|e| RunError::Decision(e.to_string()))?;
+        self.counts = Some(Rc::new(RefCell::new(counts)));
+        Ok(self)
     }
 
     fn poll(&mut self) -> Result<(), RunError> {
@@ -314,7 +382,12 @@ impl BusSide {
         let now = Instant::now();
         for m in self.reader.flush() {
             match m {
-                AnyMessage::Hand(h) => self.hands.push((now, h)),
+                AnyMessage::Hand(h) => {
+                    if let Some(c) = &self.counts {
+                        c.borrow_mut().hand_state(&h);
+                    }
+                    self.hands.push((now, h))
+                }
                 AnyMessage::Event(e) if e.phase == TrialPhase::Label => self.labels.push(e),
                 _ => {}
             }
@@ -332,6 +405,9 @@ impl BusSide {
 
     fn publish(&self, e: &TrialEvent) -> Result<(), RunError> {
         self.book.note(e);
+        if let Some(c) = &self.counts {
+            c.borrow_mut().trial_event(e);
+        }
         self.events
             .send(e)
             .map(|_| ())
@@ -646,8 +722,18 @@ impl Runner<'_> {
         self.event(trial_id, TrialPhase::Start, &pre, None)?;
         self.event(trial_id, TrialPhase::Approach, &pre, None)?;
         self.move_arm(&down)?;
-        self.move_hand(&HandCommand::Close { fingers })?;
+        self.move_hand(&HandCommand::Close {
+            fingers: fingers.clone(),
+        })?;
         self.event(trial_id, TrialPhase::Closed, &pre, None)?;
+        let (mut regrasps, mut decided) = (None, None);
+        let (mut lift, mut pre) = (lift, pre);
+        if let Some(goal) = &self.req.goal {
+            let (plan_now, n, d) = self.decide(trial_id, plan, goal, pre)?;
+            let [.., to_top, _] = motions(&plan_now, moves);
+            pre.wrist_pose = plan_now.grasp;
+            (regrasps, decided, lift) = (Some(n), d, to_top);
+        }
         self.event(trial_id, TrialPhase::Lift, &pre, None)?;
         self.move_arm(&lift)?;
         let hold = Instant::now();
@@ -673,7 +759,105 @@ impl Runner<'_> {
             force_before,
             force_after,
             seconds: started.elapsed().as_secs_f64(),
+            regrasps,
+            decided,
         })
+    }
+
+    /// With the hand closed at `plan`'s grasp: waits for each decision and
+    /// grasps again as the `regrasp` policy says until it says lift. The
+    /// plan the hand is at then, the re-grasps made and the count the last
+    /// decision said.
+    fn decide(
+        &mut self,
+        trial_id: u64,
+        plan: &TrialPlan,
+        goal: &Goal,
+        pre: PreGrasp,
+    ) -> Result<(TrialPlan, u32, Option<u32>), RunError> {
+        let counts = self
+            .bus
+            .counts
+            .clone()
+            .ok_or_else(|| RunError::Decision("the bus was opened without decisions".into()))?;
+        let (mut brain, _) =
+            RoundBrain::new(PolicyName::Regrasp, &goal.settings, goal.want, counts);
+        let (arm_model, hand_model) = (ArmModel::default(), HandModel::default());
+        let moves = &self.req.moves;
+        let preshape = plan.pre_grasp.command()?;
+        let mut now = plan.clone();
+        let mut at = GraspAt::default();
+        let mut regrasps = 0;
+        loop {
+            self.bus.poll()?;
+            let next = brain.at_closed(trial_id, regrasps);
+            if let Some(why) = brain.failure() {
+                return Err(RunError::Bus(why));
+            }
+            let Some(r) = next else { break };
+            at = GraspAt {
+                shift: [at.shift[0] + r.shift[0], at.shift[1] + r.shift[1]],
+                deeper: r.deeper,
+            };
+            let q = self.joints()?;
+            let mut next_plan = plan_trial_at(
+                &arm_model,
+                &hand_model,
+                &self.req.bin,
+                moves,
+                plan.pre_grasp,
+                &q,
+                at,
+            )?;
+            // Letting go goes back to the trial's own clear pose.
+            (next_plan.clear, next_plan.clear_q) = (plan.clear, plan.clear_q);
+            let [up, across, down] =
+                regrasp_motions(&arm_model, &self.req.bin, moves, &now, &next_plan, &q)?;
+            tracing::info!(
+                trial = trial_id,
+                decided = brain.decided,
+                want = goal.want,
+                shift = ?at.shift,
+                deeper = at.deeper,
+                "grasping again"
+            );
+            self.move_hand(&preshape)?;
+            self.move_arm(&up)?;
+            self.move_arm(&across)?;
+            let pre_now = PreGrasp {
+                wrist_pose: next_plan.grasp,
+                ..pre
+            };
+            self.event(trial_id, TrialPhase::Approach, &pre_now, None)?;
+            self.move_arm(&down)?;
+            self.move_hand(&HandCommand::Close {
+                fingers: vec![F1, F2, F3],
+            })?;
+            self.event(trial_id, TrialPhase::Closed, &pre_now, None)?;
+            now = next_plan;
+            regrasps += 1;
+        }
+        if !brain.may_lift(trial_id) {
+            // Nothing is lifted blind: open and rise out of the pile empty.
+            self.move_hand(&preshape)?;
+            let q = self.joints()?;
+            let [up, ..] = regrasp_motions(&arm_model, &self.req.bin, moves, &now, &now, &q)?;
+            self.move_arm(&up)?;
+            return Err(RunError::Decision(format!(
+                "no decision came from the live estimator within {:.1} s, twice (is `handful estimator --robot {} --model DIR` running, with a model for {}?): the hand opened and rose out of the pile without lifting",
+                goal.timeout.as_secs_f64(),
+                self.req.robot,
+                self.req.objects.name()
+            )));
+        }
+        Ok((now, regrasps, brain.decided))
+    }
+
+    fn joints(&self) -> Result<[f64; 6], RunError> {
+        self.arm
+            .state()
+            .map(|s| s.q)
+            .ok_or_else(|| RunError::Arm(self.arm.host.clone(), "no state".into()))
     }
 
     /// After a trial: at the top of the lift, back to the pre-shape (what

@@ -2,9 +2,14 @@
 //! selection of a second pass (a collection's `manifest.json` from
 //! `handful collect --select K`: its `selected` list), so that the real
 //! hand runs the pre-grasps the simulated first pass chose, as in the
-//! paper.
+//! paper; or, picking exactly K (`--goal K --model DIR`), the pre-grasp
+//! the `regrasp` policy starts from, out of the model's first pass.
 
 use std::path::Path;
+
+use handful_core::msg::ObjectKind;
+use handful_pick::policy::{PolicyName, PreGraspChoice};
+use handful_pick::{load_stats, FIRST_PASS_FILE};
 
 use crate::plan::{PlanError, PreGraspDeg};
 
@@ -12,8 +17,41 @@ use crate::plan::{PlanError, PreGraspDeg};
 pub enum ScheduleError {
     #[error("--select {path}: {why}")]
     Select { path: String, why: String },
+    #[error("--model {path}: {why}")]
+    Model { path: String, why: String },
     #[error(transparent)]
     Plan(#[from] PlanError),
+}
+
+/// The pre-grasp a run picking exactly `want` objects of `objects` starts
+/// every trial from: of the first pass in `model_dir`'s first-pass.json,
+/// the one the pick policies take for `want` (its trials pooled with its
+/// grid neighbours', of those with `min_trials` trials of its own).
+pub fn goal_pre_grasp(
+    model_dir: &Path,
+    objects: ObjectKind,
+    want: u32,
+    min_trials: u64,
+) -> Result<PreGraspDeg, ScheduleError> {
+    let bad = |why: String| ScheduleError::Model {
+        path: model_dir.display().to_string(),
+        why,
+    };
+    let file = model_dir.join(FIRST_PASS_FILE);
+    if !file.is_file() {
+        return Err(bad(format!(
+            "no {FIRST_PASS_FILE} (the first pass's table of pre-grasps a model directory carries)"
+        )));
+    }
+    let stats = load_stats(&[file], objects).map_err(|e| bad(e.to_string()))?;
+    let [s, a, b, c] = PreGraspChoice::new(&stats, min_trials)
+        .choose(PolicyName::Regrasp, want)
+        .ok_or_else(|| {
+            bad(format!(
+                "no pre-grasp of its first pass has {min_trials} trials or more"
+            ))
+        })?;
+    PreGraspDeg::parse(&format!("{s},{a},{b},{c}")).map_err(|e| bad(e.to_string()))
 }
 
 /// The pre-grasps a collection's manifest selected, in its order.
@@ -72,5 +110,26 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("missing.json"), "{e}");
+    }
+
+    #[test]
+    fn a_goal_starts_from_the_models_first_pass_and_bad_models_are_named() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let ball = root.join("models/ball");
+        let p = goal_pre_grasp(&ball, ObjectKind::Ball, 2, 3).unwrap();
+        // The same pre-grasp the pick policies take for two.
+        let stats = load_stats(&[ball.join(FIRST_PASS_FILE)], ObjectKind::Ball).unwrap();
+        let want = PreGraspChoice::new(&stats, 3)
+            .choose(PolicyName::Regrasp, 2)
+            .unwrap();
+        assert_eq!([p.spread, p.fingers[0], p.fingers[1], p.fingers[2]], want);
+        let e = goal_pre_grasp(&ball, ObjectKind::Cube, 2, 3)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--model") && e.contains("cube"), "{e}");
+        let e = goal_pre_grasp(&root.join("datasets"), ObjectKind::Ball, 2, 3)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no first-pass.json"), "{e}");
     }
 }
