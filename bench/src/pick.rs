@@ -10,12 +10,12 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use serde::Serialize;
 
-use handful_collect::PreGraspStats;
+use handful_collect::PreGraspTable;
 use handful_core::font::ensure_font;
 use handful_core::msg::ObjectKind;
 use handful_estimator::model::Model;
 use handful_pick::{
-    load_stats, run_pick, PickReport, PickRequest, PolicyName, Protocol, FIRST_PASS_FILE,
+    load_stats, pile_for, run_pick, PickReport, PickRequest, PolicyName, Protocol, FIRST_PASS_FILE,
 };
 
 /// One protocol and goal of the suite.
@@ -146,7 +146,7 @@ pub struct PickBench {
 }
 
 /// A kind's model and first-pass statistics, or why not.
-fn load_kind(models: &Path, kind: ObjectKind) -> anyhow::Result<(Model, Vec<PreGraspStats>)> {
+fn load_kind(models: &Path, kind: ObjectKind) -> anyhow::Result<(Model, PreGraspTable)> {
     let dir = models.join(kind.name());
     let model = Model::load(&dir, kind)
         .map_err(|e| anyhow::anyhow!("{}: {e} (the {} model)", dir.display(), kind.name()))?;
@@ -180,7 +180,7 @@ pub fn bench_pick(
         "no case to run: APT and PTA run on balls only (--objects ball)"
     );
     // Every kind's model and statistics before anything runs.
-    let kinds: Vec<(ObjectKind, Model, Vec<PreGraspStats>)> = req
+    let kinds: Vec<(ObjectKind, Model, PreGraspTable)> = req
         .objects
         .iter()
         .map(|&k| load_kind(&req.models, k).map(|(m, s)| (k, m, s)))
@@ -188,11 +188,14 @@ pub fn bench_pick(
     let wall = std::time::Instant::now();
     let mut results = Vec::new();
     for case in suite {
-        let (_, model, stats) = kinds
+        let (_, model, table) = kinds
             .iter()
             .find(|(k, _, _)| *k == case.objects)
             .expect("loaded above");
+        // The piles the first pass grasped in (PTA's bin holds its goal).
+        let (count, _) = pile_for(table, None);
         let pick = PickRequest {
+            count,
             per_round: case.per_round,
             objects: case.objects,
             trials: req.trials,
@@ -203,7 +206,7 @@ pub fn bench_pick(
         };
         let label = case.label();
         tracing::info!(case = %label, trials = req.trials, seed = pick.seed, "running");
-        let report = run_pick(&pick, stats, Some(model), &|done, total| {
+        let report = run_pick(&pick, &table.pre_grasps, Some(model), &|done, total| {
             progress(&label, done, total)
         })
         .map_err(|e| anyhow::anyhow!("{label}: {e}"))?;

@@ -615,6 +615,7 @@ pub fn collect(
     let table = if manifest.trials == 0 {
         PreGraspTable {
             objects: req.kind,
+            pile_count: Some(req.count as u32),
             pre_grasps: Vec::new(),
         }
     } else {

@@ -77,6 +77,11 @@ pub fn pre_grasps_file(shard: Shard) -> String {
 #[serde(deny_unknown_fields)]
 pub struct PreGraspTable {
     pub objects: ObjectKind,
+    /// Objects in the pile every trial grasped in: a pre-grasp's shares
+    /// are of piles of this depth. None when not known (a table written
+    /// without it) or when its trials grasped in piles of different sizes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pile_count: Option<u32>,
     pub pre_grasps: Vec<PreGraspStats>,
 }
 
@@ -120,6 +125,15 @@ impl PreGraspTable {
                     all.objects.name()
                 )));
             }
+            if let (Some(a), Some(b)) = (all.pile_count, t.pile_count) {
+                if a != b {
+                    return Err(CollectError::Bad(format!(
+                        "{} grasped in piles of {b} objects but {} in piles of {a}: one table is of one pile size",
+                        source.display(),
+                        first.display(),
+                    )));
+                }
+            }
             all.add(t);
         }
         Ok(all)
@@ -156,8 +170,11 @@ impl PreGraspTable {
             .iter()
             .map(|p| serde_json::to_string(p).expect("a pre-grasp serializes"))
             .collect();
+        let pile = self
+            .pile_count
+            .map_or(String::new(), |n| format!("\"pile_count\": {n}, "));
         let text = format!(
-            "{{\"objects\": {}, \"pre_grasps\": [\n{}\n]}}\n",
+            "{{\"objects\": {}, {pile}\"pre_grasps\": [\n{}\n]}}\n",
             serde_json::to_string(&self.objects).expect("a kind serializes"),
             rows.join(",\n")
         );
@@ -168,9 +185,13 @@ impl PreGraspTable {
     pub fn from_trial_logs(files: &[PathBuf]) -> Result<PreGraspTable, CollectError> {
         let mut by_shape: BTreeMap<[i64; 4], Vec<u64>> = BTreeMap::new();
         let mut kinds: Vec<ObjectKind> = Vec::new();
+        let mut piles: Vec<u32> = Vec::new();
         handful_recorder::dataset::read_trials(files, Default::default(), &mut |row| {
             if !kinds.contains(&row.object_kind) {
                 kinds.push(row.object_kind);
+            }
+            if !piles.contains(&row.pile_count) {
+                piles.push(row.pile_count);
             }
             let g = row.pre_grasp;
             let shape = [g.spread, g.fingers[0], g.fingers[1], g.fingers[2]].map(f64::to_degrees);
@@ -200,6 +221,10 @@ impl PreGraspTable {
         };
         Ok(PreGraspTable {
             objects,
+            pile_count: match piles[..] {
+                [one] => Some(one),
+                _ => None,
+            },
             pre_grasps: by_shape
                 .into_iter()
                 .map(|(key, held)| PreGraspStats {
@@ -210,8 +235,12 @@ impl PreGraspTable {
         })
     }
 
-    /// Adds another table's counts, pre-grasp by pre-grasp.
+    /// Adds another table's counts, pre-grasp by pre-grasp (a pile size
+    /// not known in either is not known in the sum).
     fn add(&mut self, other: &PreGraspTable) {
+        if other.pile_count != self.pile_count {
+            self.pile_count = None;
+        }
         let mut by_shape: BTreeMap<[i64; 4], PreGraspStats> = self
             .pre_grasps
             .drain(..)

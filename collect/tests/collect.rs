@@ -171,6 +171,8 @@ fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
     let pass1 = collect(&request(&first, 2, Shard::default()), &|_, _| {}).unwrap();
     let table = PreGraspTable::load(std::slice::from_ref(&first)).unwrap();
     assert_eq!(table.objects, ObjectKind::Ball);
+    // Its shares are of the collection's 60-ball piles.
+    assert_eq!(table.pile_count, Some(60));
     let chosen = table.select(3);
     assert_eq!(chosen.len(), 3);
     assert!(chosen
@@ -220,10 +222,34 @@ fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
     let cubes = second.join("cubes.json");
     PreGraspTable {
         objects: ObjectKind::Cube,
+        pile_count: Some(250),
         pre_grasps: vec![],
     }
     .write(&cubes)
     .unwrap();
+    // Tables of piles of different sizes are not summed.
+    let deeper = second.join("deeper.json");
+    PreGraspTable {
+        pile_count: Some(150),
+        ..table.clone()
+    }
+    .write(&deeper)
+    .unwrap();
+    let e = err(PreGraspTable::load(&[first.clone(), deeper.clone()]));
+    assert!(
+        e.contains("piles of 150") && e.contains("piles of 60"),
+        "{e}"
+    );
+    // A table that does not say its piles sums to one that does not.
+    let unsaid = second.join("unsaid.json");
+    PreGraspTable {
+        pile_count: None,
+        ..table.clone()
+    }
+    .write(&unsaid)
+    .unwrap();
+    let both = PreGraspTable::load(&[first.clone(), unsaid]).unwrap();
+    assert_eq!((both.pile_count, both.trials()), (None, 36));
     assert!(err(PreGraspTable::load(&[first.clone(), cubes.clone()]))
         .contains("one table is of one object kind"));
     assert!(PreGraspTable::read(&cubes)
@@ -238,6 +264,7 @@ fn the_second_pass_collects_on_the_most_successful_pre_grasps() {
     table.expect_objects(ObjectKind::FoamCube).unwrap();
     let foam = PreGraspTable {
         objects: ObjectKind::FoamCube,
+        pile_count: None,
         pre_grasps: vec![],
     };
     assert!(foam

@@ -105,17 +105,31 @@ pub fn aim(
 /// The file of first-pass statistics a model directory may carry.
 pub const FIRST_PASS_FILE: &str = "first-pass.json";
 
-/// A first pass's statistics per pre-grasp, of `objects`: from
-/// collections' directories and pre-grasp tables (summed, as
-/// [`PreGraspTable::load`]).
-pub fn load_stats(
-    sources: &[PathBuf],
-    objects: ObjectKind,
-) -> Result<Vec<PreGraspStats>, PickError> {
+/// A first pass's table of pre-grasps (its statistics per pre-grasp and
+/// the pile size they are of), of `objects`: from collections'
+/// directories and pre-grasp tables (summed, as [`PreGraspTable::load`]).
+pub fn load_stats(sources: &[PathBuf], objects: ObjectKind) -> Result<PreGraspTable, PickError> {
     let bad = |e: handful_collect::CollectError| PickError::Bad(e.to_string());
     let table = PreGraspTable::load(sources).map_err(bad)?;
     table.expect_objects(objects).map_err(bad)?;
-    Ok(table.pre_grasps)
+    Ok(table)
+}
+
+/// The pile a run on `table` grasps in: `asked` if given, else the
+/// table's own (its shares are of those piles), else the default; and a
+/// warning when the two differ.
+pub fn pile_for(table: &PreGraspTable, asked: Option<usize>) -> (usize, Option<String>) {
+    let own = table.pile_count.map(|n| n as usize);
+    let count = asked
+        .or(own)
+        .unwrap_or(handful_bridge::sim::config::DEFAULT_PILE_COUNT);
+    let warning = match own {
+        Some(n) if n != count => Some(format!(
+            "the first pass grasped in piles of {n} objects, this run in piles of {count}: its shares of each count are of the deeper or shallower pile"
+        )),
+        _ => None,
+    };
+    (count, warning)
 }
 
 /// Rounds a carrying protocol may take, per round it needs at best.

@@ -105,6 +105,24 @@ fn table_ranks_a_pre_grasp_with_its_grid_neighbours_trials() {
 }
 
 #[test]
+fn a_run_grasps_in_the_first_passs_piles_unless_told_otherwise() {
+    let table = |pile_count| handful_collect::PreGraspTable {
+        objects: ObjectKind::Cube,
+        pile_count,
+        pre_grasps: stats(),
+    };
+    assert_eq!(handful_pick::pile_for(&table(Some(250)), None), (250, None));
+    let (count, warning) = handful_pick::pile_for(&table(Some(250)), Some(150));
+    assert_eq!(count, 150);
+    let w = warning.expect("a warning");
+    assert!(w.contains("piles of 250") && w.contains("piles of 150"), "{w}");
+    assert_eq!(
+        handful_pick::pile_for(&table(None), None),
+        (handful_bridge::sim::config::DEFAULT_PILE_COUNT, None)
+    );
+}
+
+#[test]
 fn opo_counts_one_lift_per_trial_on_the_same_piles_for_every_policy() {
     let s = stats();
     let req = request(Protocol::Opo, 3, &[PolicyName::Lift, PolicyName::Table]);

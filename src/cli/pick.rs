@@ -6,13 +6,13 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Args;
 
-use handful_collect::PreGraspTable;
 use handful_core::msg::ObjectKind;
 use handful_estimator::evaluate::METHODS;
 use handful_estimator::model::Model;
 use handful_pick::live::{run_live, LiveSpec};
 use handful_pick::{
-    load_stats, run_pick, Aim, PickRequest, PolicyName, PolicySettings, Protocol, FIRST_PASS_FILE,
+    load_stats, pile_for, run_pick, Aim, PickRequest, PolicyName, PolicySettings, Protocol,
+    FIRST_PASS_FILE,
 };
 
 use super::{join, object_kind, print, sim_config, stop_flag, Rate};
@@ -35,9 +35,10 @@ pub(super) struct PickArgs {
     /// Object kind in the pile: ball, cube or foam-cube.
     #[arg(long, value_parser = object_kind, default_value = "ball")]
     objects: ObjectKind,
-    /// Objects in the pile (OPO, APT; PTA's bin holds --goal).
-    #[arg(long, default_value_t = handful_bridge::sim::config::DEFAULT_PILE_COUNT)]
-    count: usize,
+    /// Objects in the pile (OPO, APT; PTA's bin holds --goal) [default:
+    /// the first pass's piles, as its table says, else 150].
+    #[arg(long)]
+    count: Option<usize>,
     /// Trials, each on a fresh pile (the same piles for every policy).
     #[arg(long, default_value_t = 100)]
     trials: u64,
@@ -149,22 +150,23 @@ pub(super) fn cmd_pick(a: PickArgs) -> anyhow::Result<()> {
         (from, _) => from.to_vec(),
     };
     let shown: Vec<String> = from.iter().map(|p| p.display().to_string()).collect();
-    let stats =
+    let table =
         load_stats(&from, a.objects).with_context(|| format!("--from {}", shown.join(" ")))?;
     if let Some(out) = &a.save_stats {
-        let table = PreGraspTable {
-            objects: a.objects,
-            pre_grasps: stats.clone(),
-        };
         table
             .write(out)
             .with_context(|| format!("--save-stats {}", out.display()))?;
     }
+    let (count, warning) = pile_for(&table, a.count);
+    if let Some(w) = warning {
+        tracing::warn!("--count {count}: {w}");
+    }
+    let stats = table.pre_grasps;
     let defaults = PickRequest::new(a.protocol, a.goal);
     let req = PickRequest {
         per_round: a.per_round,
         objects: a.objects,
-        count: a.count,
+        count,
         trials: a.trials,
         seed: a.seed,
         policies: if a.policies.is_empty() {

@@ -138,7 +138,7 @@ fn run(a: TrialsRunArgs) -> anyhow::Result<()> {
     let pre_grasps = match (&a.select, &goal, &a.model) {
         (Some(path), _, _) => selected_pre_grasps(path)?,
         (None, Some(g), Some(dir)) if a.pre_grasp.is_empty() => {
-            let p = goal_pre_grasp(dir, a.objects, g.want, g.settings.min_trials)?;
+            let p = goal_pre_grasp(dir, a.objects, g.want, g.settings.min_trials, a.count)?;
             tracing::info!(pre_grasp = %p, goal = g.want, "the model's first pass gives the pre-grasp");
             vec![p]
         }

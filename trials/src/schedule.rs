@@ -26,12 +26,14 @@ pub enum ScheduleError {
 /// The pre-grasp a run picking exactly `want` objects of `objects` starts
 /// every trial from: of the first pass in `model_dir`'s first-pass.json,
 /// the one the pick policies take for `want` (its trials pooled with its
-/// grid neighbours', of those with `min_trials` trials of its own).
+/// grid neighbours', of those with `min_trials` trials of its own). A bin
+/// of `count` objects other than the first pass's piles is warned of.
 pub fn goal_pre_grasp(
     model_dir: &Path,
     objects: ObjectKind,
     want: u32,
     min_trials: u64,
+    count: u32,
 ) -> Result<PreGraspDeg, ScheduleError> {
     let bad = |why: String| ScheduleError::Model {
         path: model_dir.display().to_string(),
@@ -43,8 +45,11 @@ pub fn goal_pre_grasp(
             "no {FIRST_PASS_FILE} (the first pass's table of pre-grasps a model directory carries)"
         )));
     }
-    let stats = load_stats(&[file], objects).map_err(|e| bad(e.to_string()))?;
-    let [s, a, b, c] = PreGraspChoice::new(&stats, min_trials)
+    let table = load_stats(&[file], objects).map_err(|e| bad(e.to_string()))?;
+    if let (_, Some(w)) = handful_pick::pile_for(&table, Some(count as usize)) {
+        tracing::warn!("--count {count}: {w}");
+    }
+    let [s, a, b, c] = PreGraspChoice::new(&table.pre_grasps, min_trials)
         .choose(PolicyName::Regrasp, want)
         .ok_or_else(|| {
             bad(format!(
@@ -116,18 +121,18 @@ mod tests {
     fn a_goal_starts_from_the_models_first_pass_and_bad_models_are_named() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         let ball = root.join("models/ball");
-        let p = goal_pre_grasp(&ball, ObjectKind::Ball, 2, 3).unwrap();
+        let p = goal_pre_grasp(&ball, ObjectKind::Ball, 2, 3, 150).unwrap();
         // The same pre-grasp the pick policies take for two.
-        let stats = load_stats(&[ball.join(FIRST_PASS_FILE)], ObjectKind::Ball).unwrap();
-        let want = PreGraspChoice::new(&stats, 3)
+        let table = load_stats(&[ball.join(FIRST_PASS_FILE)], ObjectKind::Ball).unwrap();
+        let want = PreGraspChoice::new(&table.pre_grasps, 3)
             .choose(PolicyName::Regrasp, 2)
             .unwrap();
         assert_eq!([p.spread, p.fingers[0], p.fingers[1], p.fingers[2]], want);
-        let e = goal_pre_grasp(&ball, ObjectKind::Cube, 2, 3)
+        let e = goal_pre_grasp(&ball, ObjectKind::Cube, 2, 3, 150)
             .unwrap_err()
             .to_string();
         assert!(e.contains("--model") && e.contains("cube"), "{e}");
-        let e = goal_pre_grasp(&root.join("datasets"), ObjectKind::Ball, 2, 3)
+        let e = goal_pre_grasp(&root.join("datasets"), ObjectKind::Ball, 2, 3, 150)
             .unwrap_err()
             .to_string();
         assert!(e.contains("no first-pass.json"), "{e}");
