@@ -115,7 +115,10 @@ fn a_run_grasps_in_the_first_passs_piles_unless_told_otherwise() {
     let (count, warning) = handful_pick::pile_for(&table(Some(250)), Some(150));
     assert_eq!(count, 150);
     let w = warning.expect("a warning");
-    assert!(w.contains("piles of 250") && w.contains("piles of 150"), "{w}");
+    assert!(
+        w.contains("piles of 250") && w.contains("piles of 150"),
+        "{w}"
+    );
     assert_eq!(
         handful_pick::pile_for(&table(None), None),
         (handful_bridge::sim::config::DEFAULT_PILE_COUNT, None)

@@ -327,6 +327,36 @@ pub fn plan_trial_at(
     Ok(plan)
 }
 
+/// Where a re-grasp goes from `at` when the policy asks to move by `shift`
+/// and grasp `deeper` than planned: there, or, where the pre-shaped hand
+/// would reach outside the bin's walls, at `at`'s place again (the
+/// simulator's re-grasp does the same). The place and its plan.
+#[allow(clippy::too_many_arguments)]
+pub fn regrasp_place(
+    arm: &ArmModel,
+    hand: &HandModel,
+    bin: &Bin,
+    moves: &Moves,
+    pre_grasp: PreGraspDeg,
+    from: &[f64; 6],
+    at: GraspAt,
+    shift: [f64; 2],
+    deeper: f64,
+) -> Result<(GraspAt, TrialPlan), PlanError> {
+    let moved = GraspAt {
+        shift: [at.shift[0] + shift[0], at.shift[1] + shift[1]],
+        deeper,
+    };
+    match plan_trial_at(arm, hand, bin, moves, pre_grasp, from, moved) {
+        Ok(p) => Ok((moved, p)),
+        Err(PlanError::OutsideBin { .. }) if shift != [0.0; 2] => {
+            let here = GraspAt { deeper, ..at };
+            plan_trial_at(arm, hand, bin, moves, pre_grasp, from, here).map(|p| (here, p))
+        }
+        Err(e) => Err(e),
+    }
+}
+
 /// A re-grasp from `from`'s grasp (the hand opened to its pre-shape) to
 /// `to`'s: straight up to `from`'s pose above the bin, across to `to`'s,
 /// down to its grasp (movels), each checked against `to`'s envelope from
@@ -538,6 +568,16 @@ mod tests {
         };
         let e = plan_trial_at(&arm, &hand, &bin, &m, pre, &home(), out).unwrap_err();
         assert!(matches!(e, PlanError::OutsideBin { .. }), "{e}");
+        // Asked to go there, the re-grasp stays where it is, at the depth
+        // asked; a place that fits is gone to.
+        let (here, plan) =
+            regrasp_place(&arm, &hand, &bin, &m, pre, &home(), at, out.shift, -0.01).unwrap();
+        assert_eq!(here.shift, at.shift);
+        assert_eq!(here.deeper, -0.01);
+        assert!((plan.grasp[0] - r.grasp[0]).abs() < 1e-9);
+        let (there, _) =
+            regrasp_place(&arm, &hand, &bin, &m, pre, &home(), at, [-0.04, 0.0], 0.0).unwrap();
+        assert_eq!(there.shift, [0.0, -0.04]);
     }
 
     #[test]

@@ -45,7 +45,7 @@ use handful_pick::live::BusCounts;
 use handful_pick::policy::{PolicyName, PolicySettings, RoundBrain};
 
 use crate::plan::{
-    motions, plan_trial, plan_trial_at, regrasp_motions, Bin, GraspAt, Moves, PlanError,
+    motions, plan_trial, regrasp_motions, regrasp_place, Bin, GraspAt, Moves, PlanError,
     PreGraspDeg, TrialPlan,
 };
 
@@ -795,12 +795,8 @@ impl Runner<'_> {
                 return Err(RunError::Bus(why));
             }
             let Some(r) = next else { break };
-            at = GraspAt {
-                shift: [at.shift[0] + r.shift[0], at.shift[1] + r.shift[1]],
-                deeper: r.deeper,
-            };
             let q = self.joints()?;
-            let mut next_plan = plan_trial_at(
+            let (place, mut next_plan) = regrasp_place(
                 &arm_model,
                 &hand_model,
                 &self.req.bin,
@@ -808,7 +804,16 @@ impl Runner<'_> {
                 plan.pre_grasp,
                 &q,
                 at,
+                r.shift,
+                r.deeper,
             )?;
+            if place.shift != [at.shift[0] + r.shift[0], at.shift[1] + r.shift[1]] {
+                tracing::info!(
+                    trial = trial_id,
+                    "the place asked is too near a wall for the pre-shaped hand: grasping again here"
+                );
+            }
+            at = place;
             // Letting go goes back to the trial's own clear pose.
             (next_plan.clear, next_plan.clear_q) = (plan.clear, plan.clear_q);
             let [up, across, down] =
