@@ -49,28 +49,8 @@ fn hand(addr: &str, args: &[&str]) {
 
 #[test]
 fn urscript_and_puck_commands_move_the_simulated_cell() {
-    let host = format!("cell{}", std::process::id());
-    let pucks = format!("127.0.0.1:{}", free_port());
-    let bridge = start_ready(
-        handful_on(
-            &host,
-            &[
-                "bridge",
-                "sim",
-                "--robot",
-                &host,
-                "--count",
-                "60",
-                "--rtde-listen",
-                "127.0.0.1:30004",
-                "--script-listen",
-                "127.0.0.1:30002",
-                "--pucks-listen",
-                &pucks,
-            ],
-        ),
-        Some("commanded cell"),
-    );
+    let cell = CommandedCell::up("cell", &["--count", "60"]);
+    let (pucks, bridge) = (cell.pucks.clone(), cell.guard);
 
     // The arm: up 15 cm by movel, a refused line, a descent braked by stopl.
     let v = python(ARM, &["up"]);

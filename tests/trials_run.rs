@@ -11,52 +11,6 @@ use common::*;
 
 const CHECK: &str = include_str!("py/trials_run_check.py");
 
-/// The cell's RTDE and script ports are fixed (ur_rtde and the manuals'
-/// ports): one cell at a time.
-static CELL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-/// A commanded cell of its own robot name (the host's), its pucks on a
-/// free port, held alone until dropped.
-struct Cell {
-    host: String,
-    pucks: String,
-    guard: Guard,
-    // Last: the cell is gone before the next test may start one.
-    _one: std::sync::MutexGuard<'static, ()>,
-}
-
-impl Cell {
-    fn up(tag: &str) -> Cell {
-        let one = CELL.lock().unwrap_or_else(|e| e.into_inner());
-        let host = format!("{tag}{}", std::process::id());
-        let pucks = format!("127.0.0.1:{}", free_port());
-        let guard = start_ready(
-            handful_on(
-                &host,
-                &[
-                    "bridge",
-                    "sim",
-                    "--robot",
-                    &host,
-                    "--rtde-listen",
-                    "127.0.0.1:30004",
-                    "--script-listen",
-                    "127.0.0.1:30002",
-                    "--pucks-listen",
-                    &pucks,
-                ],
-            ),
-            Some("commanded cell"),
-        );
-        Cell {
-            host,
-            pucks,
-            guard,
-            _one: one,
-        }
-    }
-}
-
 fn run_args<'a>(host: &'a str, pucks: &'a str, repeats: &'a str) -> Vec<&'a str> {
     vec![
         "trials",
@@ -83,7 +37,7 @@ fn run_args<'a>(host: &'a str, pucks: &'a str, repeats: &'a str) -> Vec<&'a str>
 
 #[test]
 fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
-    let cell = Cell::up("trun");
+    let cell = CommandedCell::up("trun", &[]);
     let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
     let dir = tmp("trials-run");
     let file = dir.join("real.mcap");
@@ -220,7 +174,7 @@ fn ball_model() -> String {
 
 #[test]
 fn a_goal_waits_for_each_decision_and_grasps_again_until_it_says_k() {
-    let cell = Cell::up("tgoal");
+    let cell = CommandedCell::up("tgoal", &[]);
     let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
     let dir = tmp("trials-goal");
     let file = dir.join("goal.mcap");
@@ -313,7 +267,7 @@ fn a_goal_waits_for_each_decision_and_grasps_again_until_it_says_k() {
 
 #[test]
 fn a_goal_without_decisions_lifts_nothing_and_stops_the_run() {
-    let cell = Cell::up("tnodec");
+    let cell = CommandedCell::up("tnodec", &[]);
     let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
     let dir = tmp("trials-nodec");
     let file = dir.join("nodec.mcap");
@@ -348,7 +302,7 @@ fn a_goal_without_decisions_lifts_nothing_and_stops_the_run() {
 
 #[test]
 fn a_stop_request_halts_the_arm_and_keeps_the_trials_done() {
-    let cell = Cell::up("tstop");
+    let cell = CommandedCell::up("tstop", &[]);
     let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
     let dir = tmp("trials-stop");
     let file = dir.join("cut.mcap");
@@ -386,7 +340,7 @@ fn a_stop_request_halts_the_arm_and_keeps_the_trials_done() {
 
 #[test]
 fn devices_that_stop_answering_end_the_run_with_what_was_done() {
-    let mut cell = Cell::up("tgone");
+    let mut cell = CommandedCell::up("tgone", &[]);
     let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
     let mut run = start_ready(
         handful_on(&host, &run_args(&host, &pucks, "3")),
@@ -412,7 +366,7 @@ fn devices_that_stop_answering_end_the_run_with_what_was_done() {
 
 #[test]
 fn a_bin_given_too_low_ends_in_a_protective_stop_and_the_run_halts() {
-    let cell = Cell::up("tprot");
+    let cell = CommandedCell::up("tprot", &[]);
     let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
     // The floor declared 3 cm below the real one: the hand is driven into it.
     let mut args = run_args(&host, &pucks, "2");
@@ -546,7 +500,7 @@ fn bad_requests_are_refused_naming_what_is_wrong() {
         "outside the bin's walls",
     );
     // Nothing on the hand's socket: named, before anything moves.
-    let cell = Cell::up("tbad");
+    let cell = CommandedCell::up("tbad", &[]);
     let host = cell.host.clone();
     let gone = format!("127.0.0.1:{}", free_port());
     let out = handful_on(&host, &run_args(&host, &gone, "1"))

@@ -324,3 +324,47 @@ pub fn finish_output(mut g: Guard) -> Output {
     signal(child.id(), 2);
     child.wait_with_output().unwrap()
 }
+
+/// A commanded cell's RTDE and script ports are fixed (ur_rtde's and the
+/// manuals' ports): one cell at a time in a test binary.
+static CELL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// The sim bridge as a commanded cell (`bridge sim --rtde-listen
+/// --script-listen --pucks-listen`) of its own robot name (the host's), its
+/// pucks on a free port, held alone until dropped.
+pub struct CommandedCell {
+    pub host: String,
+    pub pucks: String,
+    pub guard: Guard,
+    // Last: the cell is gone before the next test may start one.
+    _one: std::sync::MutexGuard<'static, ()>,
+}
+
+impl CommandedCell {
+    /// `extra`: more `bridge sim` arguments (`--count 60`).
+    pub fn up(tag: &str, extra: &[&str]) -> CommandedCell {
+        let one = CELL.lock().unwrap_or_else(|e| e.into_inner());
+        let host = format!("{tag}{}", std::process::id());
+        let pucks = format!("127.0.0.1:{}", free_port());
+        let mut args = vec![
+            "bridge",
+            "sim",
+            "--robot",
+            &host,
+            "--rtde-listen",
+            "127.0.0.1:30004",
+            "--script-listen",
+            "127.0.0.1:30002",
+            "--pucks-listen",
+            &pucks,
+        ];
+        args.extend_from_slice(extra);
+        let guard = start_ready(handful_on(&host, &args), Some("commanded cell"));
+        CommandedCell {
+            host,
+            pucks,
+            guard,
+            _one: one,
+        }
+    }
+}
