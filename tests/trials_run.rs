@@ -11,7 +11,8 @@ use common::*;
 
 const CHECK: &str = include_str!("py/trials_run_check.py");
 
-fn run_args<'a>(host: &'a str, pucks: &'a str, repeats: &'a str) -> Vec<&'a str> {
+/// A run through the cell's devices, of ball trials in its 150-ball pile.
+fn cell_args<'a>(host: &'a str, pucks: &'a str) -> Vec<&'a str> {
     vec![
         "trials",
         "run",
@@ -25,14 +26,16 @@ fn run_args<'a>(host: &'a str, pucks: &'a str, repeats: &'a str) -> Vec<&'a str>
         "ball",
         "--count",
         "150",
-        "--pre-grasp",
-        "40,60,60,60",
-        "--repeats",
-        repeats,
         "--label",
         "weigh",
         "--json",
     ]
+}
+
+fn run_args<'a>(host: &'a str, pucks: &'a str, repeats: &'a str) -> Vec<&'a str> {
+    let mut args = cell_args(host, pucks);
+    args.extend(["--pre-grasp", "40,60,60,60", "--repeats", repeats]);
+    args
 }
 
 #[test]
@@ -141,19 +144,8 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
 }
 
 fn goal_args<'a>(host: &'a str, pucks: &'a str, model: &'a str, timeout: &'a str) -> Vec<&'a str> {
-    vec![
-        "trials",
-        "run",
-        "--robot",
-        host,
-        "--arm",
-        "127.0.0.1",
-        "--hand",
-        pucks,
-        "--objects",
-        "ball",
-        "--count",
-        "150",
+    let mut args = cell_args(host, pucks);
+    args.extend([
         "--goal",
         "1",
         "--model",
@@ -162,10 +154,8 @@ fn goal_args<'a>(host: &'a str, pucks: &'a str, model: &'a str, timeout: &'a str
         timeout,
         "--repeats",
         "2",
-        "--label",
-        "weigh",
-        "--json",
-    ]
+    ]);
+    args
 }
 
 fn ball_model() -> String {
