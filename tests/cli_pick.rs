@@ -317,6 +317,51 @@ fn bench_pick_writes_a_report_with_plots_and_refuses_what_it_lacks() {
     assert_eq!(json["cases"], v["cases"]);
     // Not over a report.
     refused(&run, "a report is there already");
+    // Resumed: the cases there are kept, only the missing ones run (the
+    // same piles give the same results), the report written again.
+    let report_json = out.join("report.json");
+    let mut part = json.clone();
+    part["cases"]
+        .as_array_mut()
+        .unwrap()
+        .retain(|c| c["label"] == "OPO 1 ball" || c["label"] == "OPO 3 ball");
+    std::fs::write(&report_json, part.to_string()).unwrap();
+    std::fs::remove_file(out.join("report.md")).unwrap();
+    let resume: Vec<&str> = run.iter().copied().chain(["--resume"]).collect();
+    let again = ok_json(&resume);
+    let policies = |v: &serde_json::Value| -> Vec<serde_json::Value> {
+        v["cases"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["report"]["policies"].clone())
+            .collect()
+    };
+    assert_eq!(policies(&again), policies(&v));
+    // The kept ones were not run again: their wall times are the first run's.
+    for (c, first) in again["cases"].as_array().unwrap().iter().zip(cases) {
+        let kept = c["label"] == "OPO 1 ball" || c["label"] == "OPO 3 ball";
+        let same = c["report"]["wall_seconds"] == first["report"]["wall_seconds"];
+        assert_eq!(kept, same, "{}", c["label"]);
+    }
+    assert!(out.join("report.md").exists());
+    // Nothing left to run: the same report.
+    assert_eq!(policies(&ok_json(&resume)), policies(&v));
+    // Run otherwise than the report's cases: refused by name, the report
+    // kept as it was.
+    let before = std::fs::read(&report_json).unwrap();
+    let two: Vec<&str> = resume
+        .iter()
+        .map(|a| if *a == "1" { "2" } else { a })
+        .collect();
+    refused(&two, "OPO 1 ball");
+    refused(&two, "ran with --trials 1");
+    let other_seed: Vec<&str> = resume.iter().copied().chain(["--seed", "7"]).collect();
+    refused(&other_seed, "piles of seed");
+    std::fs::write(&report_json, "{\"cases\": 3}").unwrap();
+    refused(&resume, "not a `handful bench pick` report");
+    assert_eq!(std::fs::read(&report_json).unwrap(), b"{\"cases\": 3}");
+    std::fs::write(&report_json, &before).unwrap();
     // A kind whose model carries no first pass, and a kind with no model.
     let bare = dir.join("models");
     std::fs::create_dir_all(bare.join("ball")).unwrap();

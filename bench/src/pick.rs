@@ -8,18 +8,20 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use handful_collect::PreGraspTable;
 use handful_core::font::ensure_font;
 use handful_core::msg::ObjectKind;
 use handful_estimator::model::Model;
+use handful_pick::policy::PreGraspChoice;
 use handful_pick::{
-    load_stats, pile_for, run_pick, PickReport, PickRequest, PolicyName, Protocol, FIRST_PASS_FILE,
+    load_stats, pile_for, run_pick, PickReport, PickRequest, PolicyName, PolicySettings, Protocol,
+    FIRST_PASS_FILE,
 };
 
 /// One protocol and goal of the suite.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Case {
     pub protocol: Protocol,
     pub goal: u32,
@@ -122,12 +124,16 @@ pub struct PickBenchRequest {
     /// Holds a model directory per object kind (`ball`, `cube`, ...), each
     /// with its `first-pass.json`.
     pub models: PathBuf,
-    /// Where the report goes (created; refused if a report is there).
+    /// Where the report goes (created; refused if a report is there,
+    /// unless `resume`).
     pub out: PathBuf,
     pub jobs: usize,
+    /// Keep the cases of the report in `out` that were run as this run
+    /// would run them, and run only the others.
+    pub resume: bool,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CaseResult {
     pub case: Case,
     pub label: String,
@@ -135,11 +141,13 @@ pub struct CaseResult {
     pub report: PickReport,
 }
 
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct PickBench {
     pub trials: u64,
     pub seed: u64,
     pub cases: Vec<CaseResult>,
+    /// The cases' wall time summed (over the runs that made them, when
+    /// resumed), s.
     pub wall_seconds: f64,
     /// The files written.
     pub files: Vec<String>,
@@ -161,19 +169,150 @@ fn load_kind(models: &Path, kind: ObjectKind) -> anyhow::Result<(Model, PreGrasp
     Ok((model, stats))
 }
 
-/// Runs the suite; `progress(case, done, total)` as each case goes.
+/// The report of an earlier run in `out`, for `--resume`: every case in
+/// it must have been run as this run would run it (the same trials, the
+/// same piles, the same model, in the table's piles), or it is refused by
+/// name rather than mixed in.
+fn earlier_cases(
+    path: &Path,
+    req: &PickBenchRequest,
+    kinds: &[(ObjectKind, Model, PreGraspTable)],
+) -> anyhow::Result<Vec<CaseResult>> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| anyhow::anyhow!("--resume: {}: {e}", path.display()))?;
+    let earlier: PickBench = serde_json::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "--resume: {}: not a `handful bench pick` report ({e})",
+            path.display()
+        )
+    })?;
+    let differs = |label: &str, what: &str, was: String, now: String| {
+        anyhow::anyhow!(
+            "--resume: {label} in {} ran with {what} {was}, this run's is {now}; give another --out",
+            path.display()
+        )
+    };
+    for c in &earlier.cases {
+        let r = &c.report;
+        if r.trials != req.trials {
+            return Err(differs(
+                &c.label,
+                "--trials",
+                r.trials.to_string(),
+                req.trials.to_string(),
+            ));
+        }
+        let seed = req.seed + c.case.seed_offset();
+        if r.seed != seed {
+            return Err(differs(
+                &c.label,
+                "piles of seed",
+                r.seed.to_string(),
+                seed.to_string(),
+            ));
+        }
+        // A case of a kind this run does not load is kept as it is.
+        if let Some((_, model, table)) = kinds.iter().find(|(k, _, _)| *k == c.case.objects) {
+            let version = model.version.clone();
+            if r.model.as_deref() != Some(version.as_str()) {
+                return Err(differs(
+                    &c.label,
+                    "the model",
+                    r.model.clone().unwrap_or_else(|| "none".into()),
+                    version,
+                ));
+            }
+            // The same first-pass table: each policy grasped where it
+            // would grasp now.
+            let choice =
+                PreGraspChoice::new(&table.pre_grasps, PolicySettings::default().min_trials);
+            for (name, p) in &r.policies {
+                let Ok(policy) = name.parse::<PolicyName>() else {
+                    anyhow::bail!(
+                        "--resume: {label} in {}: unknown policy {name:?}",
+                        path.display(),
+                        label = c.label
+                    );
+                };
+                if let Some(now) = choice.choose(policy, c.case.per_round) {
+                    if now != p.pre_grasp {
+                        return Err(differs(
+                            &c.label,
+                            &format!("`{name}` grasping at pre-grasp"),
+                            format!("{:?}", p.pre_grasp),
+                            format!("{now:?} (another first-pass table)"),
+                        ));
+                    }
+                }
+            }
+            let (count, _) = pile_for(table, None);
+            if r.pile_count != count && c.case.protocol != Protocol::Pta {
+                return Err(differs(
+                    &c.label,
+                    "piles of",
+                    r.pile_count.to_string(),
+                    count.to_string(),
+                ));
+            }
+        }
+    }
+    Ok(earlier.cases)
+}
+
+/// Where a case stands in the whole suite's order.
+fn suite_order(c: &Case) -> usize {
+    cases(
+        &ObjectKind::ALL,
+        &[Protocol::Opo, Protocol::Apt, Protocol::Pta],
+    )
+    .iter()
+    .position(|s| s == c)
+    .unwrap_or(usize::MAX)
+}
+
+/// The report's files: the Markdown, its JSON and the two plots. The JSON
+/// goes last and by a rename, so that an interrupted write leaves the
+/// previous complete report for `--resume`.
+fn write_report(out: &Path, bench: &mut PickBench) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out)?;
+    let report_md = out.join("report.md");
+    let json = out.join("report.json");
+    let success = out.join("success.png");
+    let lifts = out.join("lifts.png");
+    success_plot(&success, &bench.cases)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", success.display()))?;
+    lifts_plot(&lifts, &bench.cases).map_err(|e| anyhow::anyhow!("{}: {e}", lifts.display()))?;
+    bench.files = [&report_md, &json, &success, &lifts]
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect();
+    std::fs::write(&report_md, bench.to_string())?;
+    let part = out.join("report.json.part");
+    std::fs::write(&part, serde_json::to_string_pretty(&bench)? + "\n")?;
+    std::fs::rename(&part, &json)?;
+    Ok(())
+}
+
+/// Runs the suite; `progress(case, done, total)` as each case goes. The
+/// report is written again after every case, so that a long run stopped
+/// part way keeps what it finished (`resume` runs the rest).
 pub fn bench_pick(
     req: &PickBenchRequest,
     progress: &(dyn Fn(&str, u64, u64) + Sync),
 ) -> anyhow::Result<PickBench> {
     anyhow::ensure!(req.trials > 0, "--trials must be at least 1");
     anyhow::ensure!(!req.objects.is_empty(), "--objects: give at least one kind");
+    let report_json = req.out.join("report.json");
     let report_md = req.out.join("report.md");
-    anyhow::ensure!(
-        !report_md.exists(),
-        "{}: a report is there already; give another --out",
-        report_md.display()
-    );
+    if !req.resume {
+        for there in [&report_json, &report_md] {
+            anyhow::ensure!(
+                !there.exists(),
+                "{}: a report is there already; give another --out, or --resume to run only the cases it lacks",
+                there.display()
+            );
+        }
+    }
     let suite = cases(&req.objects, &req.protocols);
     anyhow::ensure!(
         !suite.is_empty(),
@@ -185,9 +324,23 @@ pub fn bench_pick(
         .iter()
         .map(|&k| load_kind(&req.models, k).map(|(m, s)| (k, m, s)))
         .collect::<anyhow::Result<_>>()?;
-    let wall = std::time::Instant::now();
-    let mut results = Vec::new();
+    let earlier = if req.resume && report_json.exists() {
+        earlier_cases(&report_json, req, &kinds)?
+    } else {
+        Vec::new()
+    };
+    let mut bench = PickBench {
+        trials: req.trials,
+        seed: req.seed,
+        wall_seconds: earlier.iter().map(|c| c.report.wall_seconds).sum(),
+        cases: earlier,
+        files: Vec::new(),
+    };
     for case in suite {
+        if bench.cases.iter().any(|c| c.case == case) {
+            tracing::info!(case = %case.label(), "in the report already");
+            continue;
+        }
         let (_, model, table) = kinds
             .iter()
             .find(|(k, _, _)| *k == case.objects)
@@ -210,33 +363,19 @@ pub fn bench_pick(
             progress(&label, done, total)
         })
         .map_err(|e| anyhow::anyhow!("{label}: {e}"))?;
-        results.push(CaseResult {
+        bench.wall_seconds += report.wall_seconds;
+        bench.cases.push(CaseResult {
             case,
             label,
             ideal_lifts: case.ideal_lifts(),
             report,
         });
+        bench.cases.sort_by_key(|c| suite_order(&c.case));
+        write_report(&req.out, &mut bench)?;
     }
-    let mut bench = PickBench {
-        trials: req.trials,
-        seed: req.seed,
-        cases: results,
-        wall_seconds: wall.elapsed().as_secs_f64(),
-        files: Vec::new(),
-    };
-    std::fs::create_dir_all(&req.out)?;
-    let success = req.out.join("success.png");
-    success_plot(&success, &bench.cases)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", success.display()))?;
-    let lifts = req.out.join("lifts.png");
-    lifts_plot(&lifts, &bench.cases).map_err(|e| anyhow::anyhow!("{}: {e}", lifts.display()))?;
-    let json = req.out.join("report.json");
-    bench.files = [&report_md, &json, &success, &lifts]
-        .iter()
-        .map(|p| p.display().to_string())
-        .collect();
-    std::fs::write(&json, serde_json::to_string_pretty(&bench)? + "\n")?;
-    std::fs::write(&report_md, bench.to_string())?;
+    // A resumed report with nothing left to run is written again as well
+    // (its tables and plots from its JSON).
+    write_report(&req.out, &mut bench)?;
     Ok(bench)
 }
 

@@ -26,7 +26,7 @@ use std::str::FromStr;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use handful_bridge::sim::config::BinSpec;
 use handful_bridge::sim::trial::RoundSpec;
@@ -218,7 +218,7 @@ pub enum PickError {
 }
 
 /// One policy's results over the run's trials.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PolicyResult {
     pub success_rate: f64,
     /// Wilson 95 % interval of the success rate over trials.
@@ -250,7 +250,7 @@ pub struct PolicyResult {
 }
 
 /// `handful pick --json`: one object.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct PickReport {
     pub protocol: Protocol,
     pub goal: u32,

@@ -60,9 +60,14 @@ pub(super) struct BenchPickArgs {
     /// with its first-pass.json.
     #[arg(long, default_value = "models")]
     models: PathBuf,
-    /// Where the report, its JSON and the plots go.
+    /// Where the report, its JSON and the plots go (written again after
+    /// every case).
     #[arg(long, default_value = "reports/pick")]
     out: PathBuf,
+    /// Keep the cases already in --out's report (run with the same
+    /// trials, seed, models and tables) and run only the others.
+    #[arg(long)]
+    resume: bool,
     /// Worker threads (default: every core).
     #[arg(long)]
     jobs: Option<usize>,
@@ -376,6 +381,7 @@ pub(super) fn cmd_bench(command: BenchCommand) -> anyhow::Result<()> {
                 jobs: a
                     .jobs
                     .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+                resume: a.resume,
             };
             let bar = indicatif::ProgressBar::new(0);
             if a.json {
