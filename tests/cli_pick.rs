@@ -193,6 +193,21 @@ fn pick_refuses_what_cannot_be_run_by_name() {
         "need a model",
     );
     refused(
+        &base(&["--goal", "1", "--regrasp-gate", "always"]),
+        "unknown re-grasp gate \"always\"",
+    );
+    refused(
+        &base(&[
+            "--goal",
+            "1",
+            "--regrasp-gate",
+            "share",
+            "--decide-with",
+            "force_before",
+        ]),
+        "--decide-with force_before gives no probabilities",
+    );
+    refused(
         &base(&["--goal", "1", "--objects", "cube", "--model", "models/ball"]),
         "is for Ball",
     );

@@ -42,7 +42,7 @@ use handful_estimator::model::Model;
 use handful_recorder::{Compression, SessionInfo, TrialLogWriter, WriteError};
 
 use policy::{Counts, ModelCounts, NoCounts, PreGraspChoice};
-pub use policy::{PolicyName, PolicySettings};
+pub use policy::{PolicyName, PolicySettings, RegraspGate};
 
 /// A pick protocol (the message schema's, so that a round's record names
 /// it the same way).
@@ -332,6 +332,15 @@ pub fn check(req: &PickRequest, stats: &[PreGraspStats]) -> Result<(), PickError
             ))
         }
         _ => {}
+    }
+    if req.settings.regrasp_gate == RegraspGate::Share
+        && !handful_estimator::evaluate::PROBABILISTIC.contains(&req.settings.decide_with)
+    {
+        return bad(format!(
+            "--regrasp-gate share: --decide-with {} gives no probabilities to hold against the table's share (decide with one of: {})",
+            req.settings.decide_with,
+            handful_estimator::evaluate::PROBABILISTIC.join(", ")
+        ));
     }
     if stats.is_empty() {
         return bad("no first-pass statistics (--from DIR or FILE)".into());
@@ -728,7 +737,8 @@ pub(crate) fn run_trial<'c>(
         })?;
         let plan = aim(req.aim, sim, shape, &pile);
         let counts = stage.counts();
-        let (mut brain, mut watch) = policy::RoundBrain::new(name, &req.settings, want, counts);
+        let (brain, mut watch) = policy::RoundBrain::new(name, &req.settings, want, counts);
+        let mut brain = brain.with_goal_share(choice.share(name, want));
         let start = stage.start(r);
         let round = {
             let mut tee = Tee {

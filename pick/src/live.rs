@@ -165,15 +165,14 @@ impl MessageSink for BusCounts {
 }
 
 impl Counts for BusCounts {
-    fn decision(&mut self) -> Result<Option<u32>, Late> {
-        let (method, row) = self.decide;
+    fn decision(&mut self) -> Result<Option<CountEstimate>, Late> {
+        let (method, _) = self.decide;
         let (trial, at) = (self.trial, self.closed_at.unwrap_or(0));
-        let e = self
-            .wait_for(|e| {
-                e.decision && e.method == method && Some(e.trial_id) == trial && e.stamp_ns >= at
-            })
-            .ok_or(Late)?;
-        Ok(class_of(row, &e))
+        self.wait_for(|e| {
+            e.decision && e.method == method && Some(e.trial_id) == trial && e.stamp_ns >= at
+        })
+        .map(Some)
+        .ok_or(Late)
     }
 
     fn tracked(&mut self) -> Option<u32> {

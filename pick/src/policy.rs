@@ -97,6 +97,41 @@ impl FromStr for PolicyName {
     }
 }
 
+/// When a decision that is not the goal sends the hand to grasp again.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum RegraspGate {
+    /// Whenever the decided count is not the goal.
+    #[default]
+    Class,
+    /// Only when, besides, the decision gives the goal a lower probability
+    /// than the goal's share in the pre-grasp's first-pass trials (pooled
+    /// with its grid neighbours'): a grasp the estimate rates below a
+    /// typical grasp there is tried again, one it rates above is lifted.
+    /// No threshold of its own to tune: the table gives it.
+    Share,
+}
+
+impl RegraspGate {
+    pub const ALL: [RegraspGate; 2] = [RegraspGate::Class, RegraspGate::Share];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            RegraspGate::Class => "class",
+            RegraspGate::Share => "share",
+        }
+    }
+}
+
+impl FromStr for RegraspGate {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        RegraspGate::ALL
+            .into_iter()
+            .find(|g| g.name() == s)
+            .ok_or_else(|| format!("unknown re-grasp gate {s:?} (known: class, share)"))
+    }
+}
+
 /// The force regression fitted on after-lift frames (its model row name).
 pub const AFTER_LIFT_FORCE: &str = "force_after";
 
@@ -125,6 +160,8 @@ pub struct PolicySettings {
     pub track_every: u32,
     /// First-pass trials a pre-grasp needs before `table` trusts its share.
     pub min_trials: u64,
+    /// When a decision other than the goal re-grasps.
+    pub regrasp_gate: RegraspGate,
 }
 
 impl Default for PolicySettings {
@@ -140,6 +177,7 @@ impl Default for PolicySettings {
             track_from_rise: 0.03,
             track_every: 5,
             min_trials: 3,
+            regrasp_gate: RegraspGate::Class,
         }
     }
 }
@@ -172,13 +210,24 @@ impl<'s> PreGraspChoice<'s> {
     /// neighbours' (the best of thousands of 10-trial shares is mostly
     /// luck: docs/pick.md).
     pub fn choose(&self, name: PolicyName, want: u32) -> Option<[f64; 4]> {
+        self.chosen(name, want).map(|s| s.shape)
+    }
+
+    /// The share of exactly `want` in the first-pass trials the choice of
+    /// `name` for `want` stands on (its own for `lift`, pooled for the
+    /// others).
+    pub fn share(&self, name: PolicyName, want: u32) -> Option<f64> {
+        self.chosen(name, want).map(|s| s.share_exactly(want))
+    }
+
+    fn chosen(&self, name: PolicyName, want: u32) -> Option<&PreGraspStats> {
         let trusted = |i: &usize| self.raw[*i].trials() >= self.min_trials;
         let ids = (0..self.raw.len()).filter(trusted);
         let ranked = match name {
             PolicyName::Lift => rank_pre_grasps(ids.map(|i| &self.raw[i]), success_rate),
             _ => rank_pre_grasps(ids.map(|i| &self.pooled[i]), |s| s.share_exactly(want)),
         };
-        ranked.first().map(|s| s.shape)
+        ranked.first().copied()
     }
 }
 
@@ -199,10 +248,10 @@ pub fn plan_of(shape: [f64; 4], x: f64, y: f64) -> GraspPlan {
 /// process a trained model answers ([`ModelCounts`]); live, the estimator
 /// process does, over the bus (`crate::live`).
 pub trait Counts: MessageSink {
-    /// The decision estimate's count for the grasp that just closed:
-    /// `Ok(None)` when the estimate said it could not tell, `Err(Late)`
-    /// when none came in time.
-    fn decision(&mut self) -> Result<Option<u32>, Late>;
+    /// The decision estimate for the grasp that just closed (its count:
+    /// [`class_of`]; it may say it could not tell): `Ok(None)` when there
+    /// is none to wait for, `Err(Late)` when it did not come in time.
+    fn decision(&mut self) -> Result<Option<CountEstimate>, Late>;
     /// The tracking method's count on the latest hand state, if any.
     fn tracked(&mut self) -> Option<u32>;
     /// The latest hand state seen.
@@ -274,8 +323,8 @@ impl MessageSink for ModelCounts<'_> {
 }
 
 impl Counts for ModelCounts<'_> {
-    fn decision(&mut self) -> Result<Option<u32>, Late> {
-        Ok(self.decided.and_then(|e| class_of(self.decide_with, &e)))
+    fn decision(&mut self) -> Result<Option<CountEstimate>, Late> {
+        Ok(self.decided)
     }
 
     fn tracked(&mut self) -> Option<u32> {
@@ -308,7 +357,7 @@ pub struct NoCounts;
 impl MessageSink for NoCounts {}
 
 impl Counts for NoCounts {
-    fn decision(&mut self) -> Result<Option<u32>, Late> {
+    fn decision(&mut self) -> Result<Option<CountEstimate>, Late> {
         Ok(None)
     }
     fn tracked(&mut self) -> Option<u32> {
@@ -353,6 +402,11 @@ pub struct RoundBrain<'c> {
     abort: bool,
     /// Whether the round may carry only on a tracked count of `want`.
     carry_on_goal_only: bool,
+    /// The goal's share in the first-pass trials of the round's
+    /// pre-grasp, for [`RegraspGate::Share`].
+    goal_share: Option<f64>,
+    /// Decisions other than the goal lifted on by the gate.
+    pub gated: u32,
 }
 
 impl<'c> RoundBrain<'c> {
@@ -380,9 +434,20 @@ impl<'c> RoundBrain<'c> {
                 late: 0,
                 abort: false,
                 carry_on_goal_only: name == PolicyName::ClosedLoop,
+                goal_share: None,
+                gated: 0,
             },
             counts,
         )
+    }
+
+    /// The goal's share in the first-pass trials of the round's
+    /// pre-grasp ([`PreGraspChoice::share`]): what [`RegraspGate::Share`]
+    /// holds a decision against. Without it that gate re-grasps as
+    /// [`RegraspGate::Class`] does.
+    pub fn with_goal_share(mut self, share: Option<f64>) -> Self {
+        self.goal_share = share;
+        self
     }
 
     /// Why estimating stopped, if it did.
@@ -420,10 +485,12 @@ impl TrialPolicy for RoundBrain<'_> {
             self.place = 0;
         }
         let decided = self.counts.borrow_mut().decision();
-        let count = match decided {
-            Ok(count) => {
-                self.decided = count;
-                count?
+        let (count, p_goal) = match decided {
+            Ok(estimate) => {
+                let estimate = estimate?;
+                self.decided = class_of(self.settings.decide_with, &estimate);
+                let goal = (self.want as usize).min(estimate.probs.len() - 1);
+                (self.decided?, estimate.probs[goal])
             }
             Err(Late) => {
                 // The hand holds; no lift without a decision. Once more
@@ -443,6 +510,12 @@ impl TrialPolicy for RoundBrain<'_> {
         };
         if count == self.want || attempt >= self.settings.max_regrasps {
             return None;
+        }
+        if let (RegraspGate::Share, Some(share)) = (self.settings.regrasp_gate, self.goal_share) {
+            if p_goal >= share {
+                self.gated += 1;
+                return None;
+            }
         }
         if count > self.want {
             // Too many: shallower, here.
@@ -504,5 +577,97 @@ impl TrialPolicy for RoundBrain<'_> {
             Some(count) => (1..=self.want).contains(&count),
             None => true,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Counts that give one decision estimate, whatever is asked.
+    struct OneDecision(Option<CountEstimate>);
+
+    impl MessageSink for OneDecision {}
+
+    impl Counts for OneDecision {
+        fn decision(&mut self) -> Result<Option<CountEstimate>, Late> {
+            Ok(self.0)
+        }
+        fn tracked(&mut self) -> Option<u32> {
+            None
+        }
+        fn latest_hand(&self) -> Option<HandState> {
+            None
+        }
+        fn failure(&self) -> Option<String> {
+            None
+        }
+    }
+
+    /// A `closing` decision of `count` with these probabilities.
+    fn decided(count: u32, probs: [f64; 5]) -> CountEstimate {
+        CountEstimate {
+            count,
+            probs,
+            expected: probs.iter().enumerate().map(|(i, p)| i as f64 * p).sum(),
+            valid: true,
+            decision: true,
+            ..CountEstimate::default()
+        }
+    }
+
+    fn at_closed(
+        gate: RegraspGate,
+        share: Option<f64>,
+        e: CountEstimate,
+    ) -> (Option<Regrasp>, u32) {
+        let settings = PolicySettings {
+            regrasp_gate: gate,
+            ..PolicySettings::default()
+        };
+        let counts: Rc<RefCell<dyn Counts>> = Rc::new(RefCell::new(OneDecision(Some(e))));
+        let (brain, _watch) = RoundBrain::new(PolicyName::Regrasp, &settings, 1, counts);
+        let mut brain = brain.with_goal_share(share);
+        let act = brain.at_closed(0, 0);
+        (act, brain.gated)
+    }
+
+    #[test]
+    fn the_share_gate_lifts_a_wrong_decision_that_still_rates_the_goal_above_the_tables_share() {
+        // Says two, but gives one 0.4: above a pre-grasp holding one in
+        // 30 % of its first-pass trials, below one holding it in 60 %.
+        let e = decided(2, [0.05, 0.4, 0.45, 0.1, 0.0]);
+        let (act, gated) = at_closed(RegraspGate::Share, Some(0.3), e);
+        assert_eq!((act, gated), (None, 1), "lifted on the gate");
+        let (act, gated) = at_closed(RegraspGate::Share, Some(0.6), e);
+        assert!(act.is_some_and(|r| r.deeper < 0.0), "too many: shallower");
+        assert_eq!(gated, 0);
+        // The class gate re-grasps on the class alone, and so does the
+        // share gate without a share to hold against.
+        for (gate, share) in [(RegraspGate::Class, Some(0.3)), (RegraspGate::Share, None)] {
+            let (act, gated) = at_closed(gate, share, e);
+            assert!(act.is_some(), "{gate:?} {share:?}");
+            assert_eq!(gated, 0);
+        }
+        // A decision of the goal lifts under every gate.
+        let right = decided(1, [0.1, 0.5, 0.3, 0.1, 0.0]);
+        for gate in RegraspGate::ALL {
+            assert_eq!(at_closed(gate, Some(0.9), right), (None, 0));
+        }
+        // Too few, rated below the share: another place, the planned depth.
+        let few = decided(0, [0.7, 0.2, 0.1, 0.0, 0.0]);
+        let (act, _) = at_closed(RegraspGate::Share, Some(0.5), few);
+        let r = act.expect("re-grasps");
+        assert_eq!(r.deeper, 0.0);
+        assert!(r.shift != [0.0; 2]);
+    }
+
+    #[test]
+    fn a_regrasp_gate_is_named_as_the_flag_takes_it() {
+        for g in RegraspGate::ALL {
+            assert_eq!(g.name().parse::<RegraspGate>(), Ok(g));
+        }
+        let e = "always".parse::<RegraspGate>().unwrap_err();
+        assert!(e.contains("class, share"), "{e}");
     }
 }

@@ -12,7 +12,7 @@ use handful_estimator::model::Model;
 use handful_pick::live::{run_live, LiveSpec};
 use handful_pick::{
     load_stats, pile_for, run_pick, Aim, PickRequest, PolicyName, PolicySettings, Protocol,
-    FIRST_PASS_FILE,
+    RegraspGate, FIRST_PASS_FILE,
 };
 
 use super::{join, object_kind, print, sim_config, stop_flag, Rate};
@@ -69,6 +69,11 @@ pub(super) struct PickArgs {
     /// the after-lift force line on each frame).
     #[arg(long, value_parser = method, default_value = "ensemble")]
     track_with: &'static str,
+    /// When a decision other than the goal re-grasps: class (always), or
+    /// share (only when the decision gives the goal a lower probability
+    /// than the pre-grasp's first-pass share of it).
+    #[arg(long, default_value = "class", value_parser = |s: &str| s.parse::<RegraspGate>())]
+    regrasp_gate: RegraspGate,
     /// Sensor profile: ideal or bh8-real.
     #[arg(long, default_value = handful_bridge::sim::DEFAULT_PROFILE)]
     profile: String,
@@ -183,6 +188,7 @@ pub(super) fn cmd_pick(a: PickArgs) -> anyhow::Result<()> {
         settings: PolicySettings {
             decide_with: a.decide_with,
             track_with: a.track_with,
+            regrasp_gate: a.regrasp_gate,
             ..PolicySettings::default()
         },
         profile: a.profile,
