@@ -194,14 +194,14 @@ fn pick_refuses_what_cannot_be_run_by_name() {
     );
     refused(
         &base(&["--goal", "1", "--regrasp-gate", "always"]),
-        "unknown re-grasp gate \"always\"",
+        "re-grasp gate \"always\": give class, or below:P",
     );
     refused(
         &base(&[
             "--goal",
             "1",
             "--regrasp-gate",
-            "share",
+            "below:0.3",
             "--decide-with",
             "force_before",
         ]),

@@ -287,6 +287,8 @@ pub(crate) struct TrialResult {
     /// Rounds aborted (no decision in time) and decisions late.
     aborted: u32,
     late: u32,
+    /// The probability the first round's first decision gave the goal.
+    first_p_goal: Option<f64>,
 }
 
 /// Checks a request before anything is simulated (all but the model:
@@ -333,11 +335,12 @@ pub fn check(req: &PickRequest, stats: &[PreGraspStats]) -> Result<(), PickError
         }
         _ => {}
     }
-    if req.settings.regrasp_gate == RegraspGate::Share
+    if req.settings.regrasp_gate != RegraspGate::Class
         && !handful_estimator::evaluate::PROBABILISTIC.contains(&req.settings.decide_with)
     {
         return bad(format!(
-            "--regrasp-gate share: --decide-with {} gives no probabilities to hold against the table's share (decide with one of: {})",
+            "--regrasp-gate {}: --decide-with {} gives no probabilities to gate on (decide with one of: {})",
+            req.settings.regrasp_gate.name(),
             req.settings.decide_with,
             handful_estimator::evaluate::PROBABILISTIC.join(", ")
         ));
@@ -450,6 +453,17 @@ pub fn run_pick(
                         };
                         let r =
                             run_trial(req, sim, profile, to, choice, name, t, &pile, &mut stage)?;
+                        tracing::debug!(
+                            policy = name.name(),
+                            trial = t,
+                            count = r.count,
+                            success = r.success,
+                            lifts = r.lifts,
+                            regrasps = r.regrasps,
+                            releases = r.releases,
+                            first_p_goal = r.first_p_goal,
+                            "trial done"
+                        );
                         let logs = stage
                             .logs
                             .into_iter()
@@ -737,8 +751,7 @@ pub(crate) fn run_trial<'c>(
         })?;
         let plan = aim(req.aim, sim, shape, &pile);
         let counts = stage.counts();
-        let (brain, mut watch) = policy::RoundBrain::new(name, &req.settings, want, counts);
-        let mut brain = brain.with_goal_share(choice.share(name, want));
+        let (mut brain, mut watch) = policy::RoundBrain::new(name, &req.settings, want, counts);
         let start = stage.start(r);
         let round = {
             let mut tee = Tee {
@@ -751,6 +764,9 @@ pub(crate) fn run_trial<'c>(
             return Err(policy_err(format!("its estimator: {why}")));
         }
         let aborted = round.trial.aborted;
+        if r == 0 {
+            out.first_p_goal = brain.first_p_goal;
+        }
         out.lifts += u32::from(!aborted);
         out.aborted += u32::from(aborted);
         out.late += brain.late;

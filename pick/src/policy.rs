@@ -98,26 +98,24 @@ impl FromStr for PolicyName {
 }
 
 /// When a decision that is not the goal sends the hand to grasp again.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub enum RegraspGate {
     /// Whenever the decided count is not the goal.
     #[default]
     Class,
-    /// Only when, besides, the decision gives the goal a lower probability
-    /// than the goal's share in the pre-grasp's first-pass trials (pooled
-    /// with its grid neighbours'): a grasp the estimate rates below a
-    /// typical grasp there is tried again, one it rates above is lifted.
-    /// No threshold of its own to tune: the table gives it.
-    Share,
+    /// Only when, besides, the decision gives the goal a probability
+    /// below this: a grasp the estimate still rates likely enough to hold
+    /// the goal is lifted rather than traded for a re-grasp, whose own
+    /// chance is lower than a first grasp's (docs/pick.md).
+    Below(f64),
 }
 
 impl RegraspGate {
-    pub const ALL: [RegraspGate; 2] = [RegraspGate::Class, RegraspGate::Share];
-
-    pub fn name(self) -> &'static str {
+    /// `class`, `below:0.25`.
+    pub fn name(self) -> String {
         match self {
-            RegraspGate::Class => "class",
-            RegraspGate::Share => "share",
+            RegraspGate::Class => "class".into(),
+            RegraspGate::Below(p) => format!("below:{p}"),
         }
     }
 }
@@ -125,10 +123,16 @@ impl RegraspGate {
 impl FromStr for RegraspGate {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        RegraspGate::ALL
-            .into_iter()
-            .find(|g| g.name() == s)
-            .ok_or_else(|| format!("unknown re-grasp gate {s:?} (known: class, share)"))
+        let bad =
+            || format!("re-grasp gate {s:?}: give class, or below:P with P a probability (0 to 1)");
+        match s.split_once(':') {
+            None if s == "class" => Ok(RegraspGate::Class),
+            Some(("below", p)) => match p.parse::<f64>() {
+                Ok(p) if (0.0..=1.0).contains(&p) => Ok(RegraspGate::Below(p)),
+                _ => Err(bad()),
+            },
+            _ => Err(bad()),
+        }
     }
 }
 
@@ -210,24 +214,13 @@ impl<'s> PreGraspChoice<'s> {
     /// neighbours' (the best of thousands of 10-trial shares is mostly
     /// luck: docs/pick.md).
     pub fn choose(&self, name: PolicyName, want: u32) -> Option<[f64; 4]> {
-        self.chosen(name, want).map(|s| s.shape)
-    }
-
-    /// The share of exactly `want` in the first-pass trials the choice of
-    /// `name` for `want` stands on (its own for `lift`, pooled for the
-    /// others).
-    pub fn share(&self, name: PolicyName, want: u32) -> Option<f64> {
-        self.chosen(name, want).map(|s| s.share_exactly(want))
-    }
-
-    fn chosen(&self, name: PolicyName, want: u32) -> Option<&PreGraspStats> {
         let trusted = |i: &usize| self.raw[*i].trials() >= self.min_trials;
         let ids = (0..self.raw.len()).filter(trusted);
         let ranked = match name {
             PolicyName::Lift => rank_pre_grasps(ids.map(|i| &self.raw[i]), success_rate),
             _ => rank_pre_grasps(ids.map(|i| &self.pooled[i]), |s| s.share_exactly(want)),
         };
-        ranked.first().copied()
+        ranked.first().map(|s| s.shape)
     }
 }
 
@@ -402,9 +395,8 @@ pub struct RoundBrain<'c> {
     abort: bool,
     /// Whether the round may carry only on a tracked count of `want`.
     carry_on_goal_only: bool,
-    /// The goal's share in the first-pass trials of the round's
-    /// pre-grasp, for [`RegraspGate::Share`].
-    goal_share: Option<f64>,
+    /// The probability the round's first decision gave the goal.
+    pub first_p_goal: Option<f64>,
     /// Decisions other than the goal lifted on by the gate.
     pub gated: u32,
 }
@@ -434,20 +426,11 @@ impl<'c> RoundBrain<'c> {
                 late: 0,
                 abort: false,
                 carry_on_goal_only: name == PolicyName::ClosedLoop,
-                goal_share: None,
+                first_p_goal: None,
                 gated: 0,
             },
             counts,
         )
-    }
-
-    /// The goal's share in the first-pass trials of the round's
-    /// pre-grasp ([`PreGraspChoice::share`]): what [`RegraspGate::Share`]
-    /// holds a decision against. Without it that gate re-grasps as
-    /// [`RegraspGate::Class`] does.
-    pub fn with_goal_share(mut self, share: Option<f64>) -> Self {
-        self.goal_share = share;
-        self
     }
 
     /// Why estimating stopped, if it did.
@@ -490,6 +473,9 @@ impl TrialPolicy for RoundBrain<'_> {
                 let estimate = estimate?;
                 self.decided = class_of(self.settings.decide_with, &estimate);
                 let goal = (self.want as usize).min(estimate.probs.len() - 1);
+                if attempt == 0 {
+                    self.first_p_goal = Some(estimate.probs[goal]);
+                }
                 (self.decided?, estimate.probs[goal])
             }
             Err(Late) => {
@@ -511,8 +497,8 @@ impl TrialPolicy for RoundBrain<'_> {
         if count == self.want || attempt >= self.settings.max_regrasps {
             return None;
         }
-        if let (RegraspGate::Share, Some(share)) = (self.settings.regrasp_gate, self.goal_share) {
-            if p_goal >= share {
+        if let RegraspGate::Below(p) = self.settings.regrasp_gate {
+            if p_goal >= p {
                 self.gated += 1;
                 return None;
             }
@@ -616,47 +602,38 @@ mod tests {
         }
     }
 
-    fn at_closed(
-        gate: RegraspGate,
-        share: Option<f64>,
-        e: CountEstimate,
-    ) -> (Option<Regrasp>, u32) {
+    fn at_closed(gate: RegraspGate, e: CountEstimate) -> (Option<Regrasp>, u32, Option<f64>) {
         let settings = PolicySettings {
             regrasp_gate: gate,
             ..PolicySettings::default()
         };
         let counts: Rc<RefCell<dyn Counts>> = Rc::new(RefCell::new(OneDecision(Some(e))));
-        let (brain, _watch) = RoundBrain::new(PolicyName::Regrasp, &settings, 1, counts);
-        let mut brain = brain.with_goal_share(share);
+        let (mut brain, _watch) = RoundBrain::new(PolicyName::Regrasp, &settings, 1, counts);
         let act = brain.at_closed(0, 0);
-        (act, brain.gated)
+        (act, brain.gated, brain.first_p_goal)
     }
 
     #[test]
-    fn the_share_gate_lifts_a_wrong_decision_that_still_rates_the_goal_above_the_tables_share() {
-        // Says two, but gives one 0.4: above a pre-grasp holding one in
-        // 30 % of its first-pass trials, below one holding it in 60 %.
+    fn the_gate_lifts_a_wrong_decision_that_still_rates_the_goal_likely_enough() {
+        // Says two, but gives one 0.4.
         let e = decided(2, [0.05, 0.4, 0.45, 0.1, 0.0]);
-        let (act, gated) = at_closed(RegraspGate::Share, Some(0.3), e);
-        assert_eq!((act, gated), (None, 1), "lifted on the gate");
-        let (act, gated) = at_closed(RegraspGate::Share, Some(0.6), e);
+        let (act, gated, p) = at_closed(RegraspGate::Below(0.3), e);
+        assert_eq!((act, gated, p), (None, 1, Some(0.4)), "lifted on the gate");
+        let (act, gated, _) = at_closed(RegraspGate::Below(0.6), e);
         assert!(act.is_some_and(|r| r.deeper < 0.0), "too many: shallower");
         assert_eq!(gated, 0);
-        // The class gate re-grasps on the class alone, and so does the
-        // share gate without a share to hold against.
-        for (gate, share) in [(RegraspGate::Class, Some(0.3)), (RegraspGate::Share, None)] {
-            let (act, gated) = at_closed(gate, share, e);
-            assert!(act.is_some(), "{gate:?} {share:?}");
-            assert_eq!(gated, 0);
-        }
+        // The class gate re-grasps on the class alone.
+        let (act, gated, _) = at_closed(RegraspGate::Class, e);
+        assert!(act.is_some());
+        assert_eq!(gated, 0);
         // A decision of the goal lifts under every gate.
         let right = decided(1, [0.1, 0.5, 0.3, 0.1, 0.0]);
-        for gate in RegraspGate::ALL {
-            assert_eq!(at_closed(gate, Some(0.9), right), (None, 0));
+        for gate in [RegraspGate::Class, RegraspGate::Below(0.9)] {
+            assert_eq!(at_closed(gate, right), (None, 0, Some(0.5)));
         }
-        // Too few, rated below the share: another place, the planned depth.
+        // Too few, rated below the gate: another place, the planned depth.
         let few = decided(0, [0.7, 0.2, 0.1, 0.0, 0.0]);
-        let (act, _) = at_closed(RegraspGate::Share, Some(0.5), few);
+        let (act, _, _) = at_closed(RegraspGate::Below(0.5), few);
         let r = act.expect("re-grasps");
         assert_eq!(r.deeper, 0.0);
         assert!(r.shift != [0.0; 2]);
@@ -664,10 +641,12 @@ mod tests {
 
     #[test]
     fn a_regrasp_gate_is_named_as_the_flag_takes_it() {
-        for g in RegraspGate::ALL {
+        for g in [RegraspGate::Class, RegraspGate::Below(0.25)] {
             assert_eq!(g.name().parse::<RegraspGate>(), Ok(g));
         }
-        let e = "always".parse::<RegraspGate>().unwrap_err();
-        assert!(e.contains("class, share"), "{e}");
+        for bad in ["always", "below:", "below:1.5", "below:x", "class:0.2"] {
+            let e = bad.parse::<RegraspGate>().unwrap_err();
+            assert!(e.contains("give class, or below:P"), "{bad}: {e}");
+        }
     }
 }

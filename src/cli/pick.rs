@@ -70,8 +70,8 @@ pub(super) struct PickArgs {
     #[arg(long, value_parser = method, default_value = "ensemble")]
     track_with: &'static str,
     /// When a decision other than the goal re-grasps: class (always), or
-    /// share (only when the decision gives the goal a lower probability
-    /// than the pre-grasp's first-pass share of it).
+    /// below:P (only when the decision gives the goal a probability below
+    /// P; a probabilistic --decide-with).
     #[arg(long, default_value = "class", value_parser = |s: &str| s.parse::<RegraspGate>())]
     regrasp_gate: RegraspGate,
     /// Sensor profile: ideal or bh8-real.
