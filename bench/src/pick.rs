@@ -492,10 +492,30 @@ fn grouped_bars(
         .configure_series_labels()
         .background_style(WHITE.mix(0.9))
         .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
+        .position(legend_corner(cases, &names, value))
         .draw()
         .map_err(e2s)?;
     root.present().map_err(e2s)
+}
+
+/// The upper corner whose end case has the lower bars (whiskers
+/// included), so that the legend covers none.
+fn legend_corner(
+    cases: &[CaseResult],
+    names: &[&str],
+    value: &dyn Fn(&CaseResult, &str) -> Option<Bar>,
+) -> SeriesLabelPosition {
+    let peak = |c: &CaseResult| {
+        names
+            .iter()
+            .filter_map(|n| value(c, n))
+            .map(|(h, interval)| interval.map_or(h, |[_, hi]| hi.max(h)))
+            .fold(0.0, f64::max)
+    };
+    match (cases.first(), cases.last()) {
+        (Some(first), Some(last)) if peak(first) < peak(last) => SeriesLabelPosition::UpperLeft,
+        _ => SeriesLabelPosition::UpperRight,
+    }
 }
 
 /// Success rate per case and policy, with its 95 % interval.
