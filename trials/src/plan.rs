@@ -277,9 +277,14 @@ pub fn plan_trial_at(
     let (x, y) = (cx + at.shift[0], cy + at.shift[1]);
     // How far the pre-shaped hand reaches below its own frame.
     let probe = SimHand::probe_clearance(hand, &hand_down(x, y, 0.0, 0.0), &joints);
-    let open = preshape(hand, joints[0], [0.0; 3]);
-    let open_probe = SimHand::probe_clearance(hand, &hand_down(x, y, 0.0, 0.0), &open);
-    let clear_z = bin.rim_z() + moves.clear_above_rim - open_probe.min(probe);
+    // The clear pose keeps the hand over the rim opened fully and closed
+    // fully too: a hand found still holding is closed and opened there.
+    let reach = |inner: f64| {
+        let shape = preshape(hand, joints[0], [inner; 3]);
+        SimHand::probe_clearance(hand, &hand_down(x, y, 0.0, 0.0), &shape)
+    };
+    let lowest = probe.min(reach(0.0)).min(reach(hand.limits.inner.max));
+    let clear_z = bin.rim_z() + moves.clear_above_rim - lowest;
     let above_z = bin.rim_z() + moves.above_rim - probe;
     let grasp_z = floor + moves.floor_clearance - probe - at.deeper;
     let top_z = grasp_z + moves.lift_height;
@@ -526,6 +531,32 @@ mod tests {
         assert_eq!(lines.iter().filter(|l| l.contains("movel(p[")).count(), 3);
         assert_eq!(lines.iter().filter(|l| l.contains("movej(")).count(), 2);
         assert!(lines.last().unwrap().contains("CMD OPEN"), "{lines:?}");
+    }
+
+    #[test]
+    fn at_the_clear_pose_the_hand_open_closed_or_pre_shaped_stays_over_the_rim() {
+        let (arm, hand) = (ArmModel::default(), HandModel::default());
+        let (m, bin) = (Moves::default(), sim_bin());
+        for s in ["40,60,60,60", "0,30,30,30", "180,100,100,100"] {
+            let pre = PreGraspDeg::parse(s).unwrap();
+            let p = plan_trial(&arm, &hand, &bin, &m, pre, &home()).unwrap();
+            let at_hand = arm.forward(&p.clear_q).hand;
+            let spread = pre.spread.to_radians();
+            let shapes = [
+                pre.joints(&hand),
+                preshape(&hand, spread, [0.0; 3]),
+                preshape(&hand, spread, [hand.limits.inner.max; 3]),
+            ];
+            let lowest = shapes
+                .iter()
+                .map(|j| SimHand::probe_clearance(&hand, &at_hand, j))
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                (lowest - bin.rim_z() - m.clear_above_rim).abs() < 1e-5,
+                "{s}: the hand's lowest point {lowest} at the clear pose, the rim {}",
+                bin.rim_z()
+            );
+        }
     }
 
     #[test]

@@ -158,6 +158,11 @@ pub struct TrialDone {
     pub force_before: f64,
     pub force_after: f64,
     pub seconds: f64,
+    /// With `--label weigh`: how many times the hand, weighed as still
+    /// holding something before the grasp, was closed and opened again
+    /// over the bin before it weighed empty.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub freed: u32,
     /// With a goal: the grasps made again, and the count the decision the
     /// lift went on said (none: it could not tell, or re-grasps ran out
     /// on another count).
@@ -165,6 +170,10 @@ pub struct TrialDone {
     pub regrasps: Option<u32>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub decided: Option<u32>,
+}
+
+fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
@@ -324,6 +333,9 @@ const PRESHAPE_TOLERANCE: f64 = 2.0;
 const WEIGH_TIME: Duration = Duration::from_millis(500);
 /// How long what the hand lets go is given to fall back into the bin.
 const LET_GO_TIME: Duration = Duration::from_millis(1000);
+/// How many times a hand found still holding before a grasp is closed and
+/// opened again over the bin before the run stops for an operator.
+const FREE_TRIES: u32 = 2;
 
 /// The runner's view of the bus: the hand states the hand's bridge
 /// publishes, operators' labels, and the trial events it publishes.
@@ -701,16 +713,31 @@ impl Runner<'_> {
         self.check_preshape(&plan.pre_grasp)?;
         // Weighed in free air, where a hand found holding something can
         // be opened fully.
-        let force_before = self.weigh()?;
+        let mut force_before = self.weigh()?;
         let weight = ObjectSpec::for_kind(self.req.objects).weight();
+        let mut freed = 0;
         if let (LabelMode::Weigh, Some((earlier, force))) = (self.req.label, empty) {
-            // The objects held pull the wrist down: its vertical force
-            // falls by their weight.
-            let carried = ((force - force_before) / weight).round();
-            if carried >= 1.0 {
-                return Err(RunError::Hand(format!(
-                    "the hand still holds about {carried} objects before the grasp (weighed against trial {earlier}'s empty hand): take them out (`handful hand open` over the bin), then --resume"
-                )));
+            loop {
+                // The objects held pull the wrist down: its vertical force
+                // falls by their weight.
+                let carried = ((force - force_before) / weight).round();
+                if carried < 1.0 {
+                    break;
+                }
+                if freed == FREE_TRIES {
+                    return Err(RunError::Hand(format!(
+                        "the hand still holds about {carried} objects before the grasp (weighed against trial {earlier}'s empty hand), closed and opened {FREE_TRIES} times over the bin: take them out (`handful hand open` over the bin), then --resume"
+                    )));
+                }
+                tracing::warn!(
+                    trial = trial_id,
+                    carried,
+                    "the hand still holds something before the grasp: closing and opening it over the bin"
+                );
+                self.free_hand(&preshape)?;
+                self.check_preshape(&plan.pre_grasp)?;
+                force_before = self.weigh()?;
+                freed += 1;
             }
         }
         self.move_arm(&to_above)?;
@@ -759,6 +786,7 @@ impl Runner<'_> {
             force_before,
             force_after,
             seconds: started.elapsed().as_secs_f64(),
+            freed,
             regrasps,
             decided,
         })
@@ -878,6 +906,20 @@ impl Runner<'_> {
             fingers: vec![F1, F2, F3],
         })?;
         self.wait(LET_GO_TIME)
+    }
+
+    /// At the clear pose, a hand that still holds something after letting
+    /// go: closing sweeps the fingers through what rests on or between
+    /// them, opening fully then drops it over the bin (the closed and the
+    /// open hand both stay over the rim there); then the pre-shape again.
+    fn free_hand(&mut self, preshape: &HandCommand) -> Result<(), RunError> {
+        let fingers = vec![F1, F2, F3];
+        self.move_hand(&HandCommand::Close {
+            fingers: fingers.clone(),
+        })?;
+        self.move_hand(&HandCommand::Open { fingers })?;
+        self.wait(LET_GO_TIME)?;
+        self.move_hand(preshape)
     }
 
     fn wait(&mut self, time: Duration) -> Result<(), RunError> {
