@@ -38,6 +38,7 @@ pub const CLOSING_INPUTS: usize = 106 + 6 + 1 + 1 + CLOSING_FEATURES;
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ClosingTrace {
     frames: Vec<[f32; PER_SEGMENT]>,
+    stamps: Vec<u64>,
     first_ns: Option<u64>,
     last_ns: u64,
 }
@@ -62,8 +63,22 @@ impl ClosingTrace {
             f[4 + k] = h.joints[1 + k] as f32;
         }
         self.frames.push(f);
+        self.stamps.push(h.stamp_ns);
         self.first_ns.get_or_insert(h.stamp_ns);
         self.last_ns = h.stamp_ns;
+    }
+
+    /// Drops the frames stamped after `stamp_ns` (pushed in stamp order):
+    /// a hand state can arrive before an event stamped earlier than it.
+    pub fn keep_until(&mut self, stamp_ns: u64) {
+        while self.stamps.last().is_some_and(|s| *s > stamp_ns) {
+            self.stamps.pop();
+            self.frames.pop();
+        }
+        match self.stamps.last() {
+            Some(s) => self.last_ns = *s,
+            None => (self.first_ns, self.last_ns) = (None, 0),
+        }
     }
 
     pub fn len(&self) -> usize {

@@ -6,7 +6,9 @@
 //!
 //! The tracker's rules only look at stamps and at the order within each
 //! topic, so a live run and a replay of its recording give the same
-//! inputs bit for bit:
+//! inputs bit for bit (a hand state that arrives before an event stamped
+//! earlier than it, as one from another process can, is placed by its
+//! stamp):
 //! - each hand state is estimated with the latest arm state stamped
 //!   strictly before it (a source publishes the arm state of `t - dt`
 //!   before the hand state of `t`; one of the same stamp may come either
@@ -28,6 +30,10 @@ use crate::closing::{ClosingTrace, CLOSING_FEATURES};
 use crate::evaluate::Row;
 use crate::model::Model;
 use crate::samples::Sample;
+
+/// Hand states kept for placing an event among them (at 250 Hz, 0.25 s:
+/// far more than a message from another process arrives late).
+const RECENT_HANDS: usize = 64;
 
 /// The default `--methods`.
 pub const DEFAULT_METHODS: &str = "ensemble,closing,force,volume";
@@ -83,8 +89,10 @@ pub struct Tracker {
     /// each hand state is ever needed).
     arms: VecDeque<ArmState>,
     trial: Option<OpenTrial>,
-    /// The last hand state and the arm state it was paired with.
-    last: Option<(HandState, ArmState)>,
+    /// Recent hand states, oldest first, with the arm state each was
+    /// paired with (none yet for the first ones): enough to find the one
+    /// at an event's stamp when later ones arrived before the event.
+    recent: VecDeque<(HandState, Option<ArmState>)>,
     hands: u64,
     /// Whether samples carry the closing phase's features (only the
     /// `closing` method reads them; computing them costs per frame).
@@ -101,7 +109,7 @@ impl Tracker {
             every: every.max(1),
             arms: VecDeque::new(),
             trial: None,
-            last: None,
+            recent: VecDeque::new(),
             hands: 0,
             closing_features: true,
         }
@@ -157,8 +165,12 @@ impl Tracker {
                 t.trace.push(h);
             }
         }
-        let arm = self.arm_before(h.stamp_ns)?;
-        self.last = Some((*h, arm));
+        let arm = self.arm_before(h.stamp_ns);
+        self.recent.push_back((*h, arm));
+        while self.recent.len() > RECENT_HANDS {
+            self.recent.pop_front();
+        }
+        let arm = arm?;
         self.hands += 1;
         if !(self.hands - 1).is_multiple_of(self.every) {
             return None;
@@ -194,11 +206,19 @@ impl Tracker {
             TrialPhase::Approach => {
                 t.closing = true;
                 t.trace = ClosingTrace::new();
+                for (h, _) in self.recent.iter().filter(|(h, _)| h.stamp_ns > e.stamp_ns) {
+                    t.trace.push(h);
+                }
                 Ok(None)
             }
             TrialPhase::Closed if t.id == e.trial_id => {
                 t.closing = false;
-                let Some((hand, arm)) = self.last.filter(|(h, _)| h.stamp_ns <= e.stamp_ns) else {
+                t.trace.keep_until(e.stamp_ns);
+                let at = self.recent.iter().rev().find_map(|(h, a)| match a {
+                    Some(a) if h.stamp_ns <= e.stamp_ns => Some((*h, *a)),
+                    _ => None,
+                });
+                let Some((hand, arm)) = at else {
                     return Ok(None);
                 };
                 Ok(Some(Work {
@@ -380,6 +400,48 @@ mod tests {
         cube.object_kind = ObjectKind::Cube;
         let e = t.event(&cube).unwrap_err().to_string();
         assert!(e.contains("cube") && e.contains("ball"), "{e}");
+    }
+
+    #[test]
+    fn a_closed_event_arriving_after_later_hand_states_decides_as_in_stamp_order() {
+        // The same stream twice: in stamp order, and with the approach and
+        // closed events each arriving two hand states late, as a runner's
+        // events (another process than the hand's bridge) can.
+        let run = |late: bool| {
+            let mut t = Tracker::new("r", ObjectKind::Ball, 1);
+            let hand_at = |t: &mut Tracker, s: u64| {
+                t.arm(&arm(s - 1));
+                let mut h = hand(s, s);
+                h.joints[1] = s as f64 * 0.01;
+                h.tactile.palm[0] = s as f64;
+                t.hand(&h);
+            };
+            let mut decision = None;
+            for s in 1..=40 {
+                let approach = |t: &mut Tracker| {
+                    assert!(t
+                        .event(&event(10, 1, TrialPhase::Approach))
+                        .unwrap()
+                        .is_none())
+                };
+                let closed = |t: &mut Tracker| t.event(&event(30, 1, TrialPhase::Closed)).unwrap();
+                if !late {
+                    hand_at(&mut t, s);
+                }
+                match (s, late) {
+                    (10, false) | (12, true) => approach(&mut t),
+                    (30, false) | (32, true) => decision = closed(&mut t),
+                    _ => {}
+                }
+                if late {
+                    hand_at(&mut t, s);
+                }
+            }
+            decision.expect("a decision")
+        };
+        let (in_order, late) = (run(false), run(true));
+        assert_eq!(in_order.sample.before.0.stamp_ns, 30);
+        assert_eq!(late, in_order);
     }
 
     #[test]
