@@ -421,6 +421,30 @@ struct Notifying<S: iceoryx2::service::Service> {
     _factory: iceoryx2::service::port_factory::event::PortFactory<S>,
 }
 
+/// Runs `f` with the signals handful processes handle (SIGINT, SIGTERM,
+/// SIGHUP) held back on this thread. A reliable send waits for a slow
+/// subscriber in sleeps that a signal cuts short, and iceoryx2 then gives
+/// the send up half-delivered (`InternalError`): a stop or a reload asked
+/// during that wait would lose a message and end the process with an
+/// error. A signal held back is taken when `f` returns (or by another
+/// thread).
+fn holding_signals<R>(f: impl FnOnce() -> R) -> R {
+    // SAFETY: the sets are initialised by sigemptyset before use, and
+    // pthread_sigmask only changes this thread's mask, restored below.
+    unsafe {
+        let mut held: libc::sigset_t = std::mem::zeroed();
+        libc::sigemptyset(&mut held);
+        for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+            libc::sigaddset(&mut held, sig);
+        }
+        let mut before: libc::sigset_t = std::mem::zeroed();
+        libc::pthread_sigmask(libc::SIG_BLOCK, &held, &mut before);
+        let out = f();
+        libc::pthread_sigmask(libc::SIG_SETMASK, &before, std::ptr::null_mut());
+        out
+    }
+}
+
 pub struct IpcPublisher<M: Message, S: iceoryx2::service::Service = ipc::Service> {
     port: iceoryx2::port::publisher::Publisher<S, M, ()>,
     service: String,
@@ -443,9 +467,7 @@ impl<M: Message, S: iceoryx2::service::Service> IpcPublisher<M, S> {
             .port
             .loan_uninit()
             .map_err(|e| io(format!("loan: {e:?}")))?;
-        let delivered = sample
-            .write_payload(*msg)
-            .send()
+        let delivered = holding_signals(|| sample.write_payload(*msg).send())
             .map_err(|e| io(format!("send: {e:?}")))?;
         self.stats.add_sent(1);
         if delivered > 0 {

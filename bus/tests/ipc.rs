@@ -94,3 +94,64 @@ fn latest_drops_for_a_full_subscriber_and_reliable_waits_for_it() {
     }
     assert_eq!(reader.join().unwrap(), total);
 }
+
+#[test]
+fn a_signal_during_a_reliable_wait_does_not_break_the_send() {
+    // A stop or reload signal (handled, as every handful process handles
+    // them) arriving again and again while a reliable send waits for a
+    // slow reader: every send still delivers, in order.
+    let hup = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, hup.clone()).unwrap();
+    let r = robot("signal");
+    let a = IpcNode::new(&r, "bridge").unwrap();
+    let reliable = a.publisher::<HandState>(Delivery::Reliable).unwrap();
+    let total = 2 * 1024u64;
+    let (ready_tx, ready) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let node = IpcNode::new(&r, "slow-reader").unwrap();
+        let sub = node.subscriber::<HandState>().unwrap();
+        ready_tx.send(()).unwrap();
+        let mut next = 0;
+        while next < total {
+            match sub.receive().unwrap() {
+                Some(h) => {
+                    assert_eq!(h.seq, next, "nothing lost, nothing reordered");
+                    next += 1;
+                    // Long pauses: iceoryx2 yields for the first
+                    // milliseconds of a wait, then sleeps.
+                    if next % 256 == 0 {
+                        std::thread::sleep(std::time::Duration::from_millis(100));
+                    }
+                }
+                None => std::thread::sleep(std::time::Duration::from_micros(50)),
+            }
+        }
+        next
+    });
+    ready.recv().unwrap();
+    // SAFETY: pthread_self has no preconditions.
+    let sender = unsafe { libc::pthread_self() };
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let signaller = {
+        let done = done.clone();
+        std::thread::spawn(move || {
+            let mut sent = 0;
+            while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                // SAFETY: the sending thread outlives this loop (it sets
+                // `done` before this thread is joined).
+                unsafe { libc::pthread_kill(sender, libc::SIGHUP) };
+                sent += 1;
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            sent
+        })
+    };
+    let results: Vec<_> = (0..total).map(|seq| reliable.send(&hand(seq))).collect();
+    done.store(true, std::sync::atomic::Ordering::Relaxed);
+    let signals = signaller.join().unwrap();
+    for (seq, r) in results.iter().enumerate() {
+        assert!(r.is_ok(), "send {seq}: {r:?}");
+    }
+    assert_eq!(reader.join().unwrap(), total);
+    assert!(signals > 10 && hup.load(std::sync::atomic::Ordering::Relaxed));
+}
