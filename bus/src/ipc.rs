@@ -269,6 +269,7 @@ impl<S: iceoryx2::service::Service> IpcNode<S> {
                 builder
                     .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
                     .set_backpressure_handler(move |info: &iceoryx2::port::BackpressureInfo| {
+                        hold_signals_while_waiting();
                         let mut stuck = stuck.lock().unwrap_or_else(|e| e.into_inner());
                         let now = std::time::Instant::now();
                         stuck.retain(|_, at| now.duration_since(*at) < STUCK_AFTER * 5);
@@ -421,16 +422,25 @@ struct Notifying<S: iceoryx2::service::Service> {
     _factory: iceoryx2::service::port_factory::event::PortFactory<S>,
 }
 
-/// Runs `f` with the signals handful processes handle (SIGINT, SIGTERM,
-/// SIGHUP) held back on this thread. A reliable send waits for a slow
-/// subscriber in sleeps that a signal cuts short, and iceoryx2 then gives
-/// the send up half-delivered (`InternalError`): a stop or a reload asked
-/// during that wait would lose a message and end the process with an
-/// error. A signal held back is taken when `f` returns (or by another
-/// thread).
-fn holding_signals<R>(f: impl FnOnce() -> R) -> R {
-    // SAFETY: the sets are initialised by sigemptyset before use, and
-    // pthread_sigmask only changes this thread's mask, restored below.
+thread_local! {
+    /// This thread's signal mask before a reliable send began to wait.
+    static MASK_BEFORE_WAIT: std::cell::Cell<Option<libc::sigset_t>> =
+        const { std::cell::Cell::new(None) };
+}
+
+/// Called as a reliable send starts to wait for a full subscriber: holds
+/// back the signals handful processes handle (SIGINT, SIGTERM, SIGHUP) on
+/// this thread until the send returns ([`release_signals`]). iceoryx2
+/// waits in sleeps that a signal cuts short, and then gives the send up
+/// half-delivered (`InternalError`): a stop or a reload asked during the
+/// wait would lose the message and end the process with an error. Sends
+/// that do not wait pay nothing.
+fn hold_signals_while_waiting() {
+    if MASK_BEFORE_WAIT.get().is_some() {
+        return;
+    }
+    // SAFETY: both sets are initialised (zeroed, then sigemptyset) before
+    // use; pthread_sigmask changes this thread's mask only.
     unsafe {
         let mut held: libc::sigset_t = std::mem::zeroed();
         libc::sigemptyset(&mut held);
@@ -438,10 +448,20 @@ fn holding_signals<R>(f: impl FnOnce() -> R) -> R {
             libc::sigaddset(&mut held, sig);
         }
         let mut before: libc::sigset_t = std::mem::zeroed();
-        libc::pthread_sigmask(libc::SIG_BLOCK, &held, &mut before);
-        let out = f();
-        libc::pthread_sigmask(libc::SIG_SETMASK, &before, std::ptr::null_mut());
-        out
+        if libc::pthread_sigmask(libc::SIG_BLOCK, &held, &mut before) == 0 {
+            MASK_BEFORE_WAIT.set(Some(before));
+        }
+    }
+}
+
+/// After a send: the mask as it was, so that a signal held back during
+/// its wait is taken now.
+fn release_signals() {
+    if let Some(before) = MASK_BEFORE_WAIT.take() {
+        // SAFETY: `before` is the mask pthread_sigmask gave back.
+        unsafe {
+            libc::pthread_sigmask(libc::SIG_SETMASK, &before, std::ptr::null_mut());
+        }
     }
 }
 
@@ -467,8 +487,9 @@ impl<M: Message, S: iceoryx2::service::Service> IpcPublisher<M, S> {
             .port
             .loan_uninit()
             .map_err(|e| io(format!("loan: {e:?}")))?;
-        let delivered = holding_signals(|| sample.write_payload(*msg).send())
-            .map_err(|e| io(format!("send: {e:?}")))?;
+        let sent = sample.write_payload(*msg).send();
+        release_signals();
+        let delivered = sent.map_err(|e| io(format!("send: {e:?}")))?;
         self.stats.add_sent(1);
         if delivered > 0 {
             // A reader that sleeps on the robot's wake service looks now.
