@@ -21,6 +21,36 @@ fn hand(seq: u64) -> HandState {
     h
 }
 
+/// A reader of `total` hand states on its own node and thread (iceoryx2
+/// ports stay on the thread that made them), subscribed when this
+/// returns: it checks nothing is lost or reordered, polls every 50 us
+/// when empty and, with `pause_every`, stops for 100 ms after every that
+/// many. Gives how many it read.
+fn slow_reader(r: RobotName, total: u64, pause_every: Option<u64>) -> std::thread::JoinHandle<u64> {
+    let (ready_tx, ready) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let node = IpcNode::new(&r, "slow-reader").unwrap();
+        let sub = node.subscriber::<HandState>().unwrap();
+        ready_tx.send(()).unwrap();
+        let mut next = 0;
+        while next < total {
+            match sub.receive().unwrap() {
+                Some(h) => {
+                    assert_eq!(h.seq, next, "nothing lost, nothing reordered");
+                    next += 1;
+                    if pause_every.is_some_and(|k| next % k == 0) {
+                        std::thread::sleep(std::time::Duration::from_millis(100));
+                    }
+                }
+                None => std::thread::sleep(std::time::Duration::from_micros(50)),
+            }
+        }
+        next
+    });
+    ready.recv().unwrap();
+    reader
+}
+
 #[test]
 fn messages_arrive_whole_and_in_order_on_their_robots_service() {
     let r = robot("order");
@@ -71,24 +101,7 @@ fn latest_drops_for_a_full_subscriber_and_reliable_waits_for_it() {
     // drains.
     let reliable = a.publisher::<HandState>(Delivery::Reliable).unwrap();
     let total = 3 * 1024u64;
-    let (ready_tx, ready) = std::sync::mpsc::channel();
-    let reader = std::thread::spawn(move || {
-        let node = IpcNode::new(&r, "slow-reader").unwrap();
-        let sub = node.subscriber::<HandState>().unwrap();
-        ready_tx.send(()).unwrap();
-        let mut next = 0;
-        while next < total {
-            match sub.receive().unwrap() {
-                Some(h) => {
-                    assert_eq!(h.seq, next, "nothing lost, nothing reordered");
-                    next += 1;
-                }
-                None => std::thread::sleep(std::time::Duration::from_micros(50)),
-            }
-        }
-        next
-    });
-    ready.recv().unwrap();
+    let reader = slow_reader(r, total, None);
     for seq in 0..total {
         reliable.send(&hand(seq)).unwrap();
     }
@@ -106,29 +119,9 @@ fn a_signal_during_a_reliable_wait_does_not_break_the_send() {
     let a = IpcNode::new(&r, "bridge").unwrap();
     let reliable = a.publisher::<HandState>(Delivery::Reliable).unwrap();
     let total = 2 * 1024u64;
-    let (ready_tx, ready) = std::sync::mpsc::channel();
-    let reader = std::thread::spawn(move || {
-        let node = IpcNode::new(&r, "slow-reader").unwrap();
-        let sub = node.subscriber::<HandState>().unwrap();
-        ready_tx.send(()).unwrap();
-        let mut next = 0;
-        while next < total {
-            match sub.receive().unwrap() {
-                Some(h) => {
-                    assert_eq!(h.seq, next, "nothing lost, nothing reordered");
-                    next += 1;
-                    // Long pauses: iceoryx2 yields for the first
-                    // milliseconds of a wait, then sleeps.
-                    if next % 256 == 0 {
-                        std::thread::sleep(std::time::Duration::from_millis(100));
-                    }
-                }
-                None => std::thread::sleep(std::time::Duration::from_micros(50)),
-            }
-        }
-        next
-    });
-    ready.recv().unwrap();
+    // Long pauses: iceoryx2 yields for the first milliseconds of a wait,
+    // then sleeps.
+    let reader = slow_reader(r, total, Some(256));
     // SAFETY: pthread_self has no preconditions.
     let sender = unsafe { libc::pthread_self() };
     let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
