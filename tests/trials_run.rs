@@ -3,11 +3,16 @@
 //! its pucks on the socket and watches it on the bus, labels by weighing;
 //! the recorder writes the trials (checked with the Python mcap reader:
 //! events, labels, the weighing against the wrist states recorded); a
-//! resumed run goes on after the last trial; every refusal named.
+//! resumed run goes on after the last trial; a hand weighed as still
+//! holding is freed over the bin, or the run stops; every refusal named.
 
 mod common;
 
 use common::*;
+use std::io::{Read, Write};
+use std::net::{Shutdown, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering::SeqCst};
+use std::sync::{Arc, Mutex};
 
 const CHECK: &str = include_str!("py/trials_run_check.py");
 
@@ -500,4 +505,187 @@ fn bad_requests_are_refused_naming_what_is_wrong() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("--pucks-listen"), "{err}");
     let _ = finish_output(cell.guard);
+}
+
+/// Between the runner and the cell's RTDE port: while `heavy` is set,
+/// every data package's `actual_TCP_force` reads `extra` newtons less
+/// vertical force, as an object left in the hand pulls the wrist down.
+/// (The simulated hand lets go of what it held whenever the test needs it
+/// not to.) Returns the port to give the runner as --rtde-port.
+fn heavy_wrist(controller: &str, extra: f64) -> (u16, Arc<AtomicBool>) {
+    use handful_bridge::ur::rtde::{decode_fields, FieldType, Framer, Reply, Request, Value};
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    let heavy = Arc::new(AtomicBool::new(false));
+    let (h, controller) = (heavy.clone(), controller.to_string());
+    std::thread::spawn(move || {
+        for runner in listener.incoming() {
+            let Ok(runner) = runner else { return };
+            let Ok(cell) = TcpStream::connect(&controller) else {
+                return;
+            };
+            // The output recipe's names, as the runner asked for them.
+            let names = Arc::new(Mutex::new(Vec::<String>::new()));
+            let (mut from_runner, mut to_cell) =
+                (runner.try_clone().unwrap(), cell.try_clone().unwrap());
+            let asked = names.clone();
+            std::thread::spawn(move || {
+                let (mut framer, mut buf) = (Framer::default(), [0u8; 4096]);
+                while let Ok(n @ 1..) = from_runner.read(&mut buf) {
+                    framer.push(&buf[..n]);
+                    while let Ok(Some(p)) = framer.next_package() {
+                        if let Ok(Request::SetupOutputs { names, .. }) = Request::decode(&p) {
+                            *asked.lock().unwrap() = names;
+                        }
+                    }
+                    if to_cell.write_all(&buf[..n]).is_err() {
+                        break;
+                    }
+                }
+                let _ = to_cell.shutdown(Shutdown::Both);
+            });
+            let (h, mut from_cell, mut to_runner) = (h.clone(), cell, runner);
+            std::thread::spawn(move || {
+                let (mut framer, mut buf) = (Framer::default(), [0u8; 4096]);
+                let (mut recipe, mut types, mut force) = (None, Vec::new(), None);
+                while let Ok(n @ 1..) = from_cell.read(&mut buf) {
+                    framer.push(&buf[..n]);
+                    while let Ok(Some(mut p)) = framer.next_package() {
+                        match Reply::decode(&p) {
+                            Ok(Reply::SetupOutputs {
+                                recipe: r,
+                                types: t,
+                            }) => {
+                                recipe = Some(r);
+                                types = t.iter().map(|s| FieldType::parse(s).unwrap()).collect();
+                                force = names
+                                    .lock()
+                                    .unwrap()
+                                    .iter()
+                                    .position(|n| n == "actual_TCP_force");
+                            }
+                            Ok(Reply::Data { recipe: r, payload })
+                                if Some(r) == recipe && h.load(SeqCst) =>
+                            {
+                                let mut fields = decode_fields(&types, &payload).unwrap();
+                                let Value::Vector6d(f) = &mut fields[force.unwrap()] else {
+                                    panic!("actual_TCP_force is not a VECTOR6D: {types:?}");
+                                };
+                                f[2] -= extra;
+                                let mut payload = Vec::new();
+                                fields.iter().for_each(|v| v.write(&mut payload));
+                                p = Reply::Data { recipe: r, payload }.package();
+                            }
+                            _ => {}
+                        }
+                        if to_runner.write_all(&p.encode().unwrap()).is_err() {
+                            return;
+                        }
+                    }
+                }
+                let _ = to_runner.shutdown(Shutdown::Both);
+            });
+        }
+    });
+    (port, heavy)
+}
+
+#[test]
+fn a_hand_weighed_as_still_holding_is_freed_over_the_bin_or_the_run_stops() {
+    let cell = CommandedCell::up("tfree", &[]);
+    let (host, pucks) = (cell.host.clone(), cell.pucks.clone());
+    let weight = handful_bridge::sim::config::ObjectSpec::ball().weight();
+    let (port, heavy) = heavy_wrist("127.0.0.1:30004", weight);
+    let dir = tmp("trials-free");
+    let file = dir.join("freed.mcap");
+    let rec = recorder_on(&host, &host, &file);
+    let port = port.to_string();
+    let mut args = run_args(&host, &pucks, "3");
+    args.extend(["--rtde-port", &port]);
+    let mut run = start_ready(handful_on(&host, &args), Some("running trials"));
+    // A ball stays in the hand after trial 0 and falls out as trial 1's
+    // hand is closed and opened over the bin...
+    run.wait_line(&["trial labelled", "trial=0"]);
+    heavy.store(true, SeqCst);
+    run.wait_line(&["closing and opening it over the bin", "trial=1"]);
+    heavy.store(false, SeqCst);
+    // ...and after trial 1 one stays for good.
+    run.wait_line(&["trial labelled", "trial=1"]);
+    heavy.store(true, SeqCst);
+    run.wait_line(&["run stopped"]);
+    let freeing = |trial: &str| {
+        run.1
+            .lines()
+            .iter()
+            .filter(|l| l.contains("closing and opening it over the bin") && l.contains(trial))
+            .count()
+    };
+    assert_eq!((freeing("trial=1"), freeing("trial=2")), (1, 2));
+    let out = run.take().wait_with_output().unwrap();
+    assert!(!out.status.success(), "a stopped run exits non-zero");
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let trials = report["trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 2, "{report}");
+    assert!(trials[0]["freed"].is_null(), "{report}");
+    assert_eq!(trials[1]["freed"], 1, "{report}");
+    // Trial 1 weighed its hand again once freed: as empty as trial 0's.
+    let before = |t: &serde_json::Value| t["force_before"].as_f64().unwrap();
+    assert!(
+        (before(&trials[1]) - before(&trials[0])).abs() < weight / 2.0,
+        "{report}"
+    );
+    let why = report["stopped"].as_str().unwrap();
+    for part in [
+        "trial 2:",
+        "the hand still holds about 1 objects",
+        "trial 0's empty hand",
+        "closed and opened 2 times over the bin",
+        "--resume",
+    ] {
+        assert!(why.contains(part), "{part:?} not in {why:?}");
+    }
+    rec.wait_trial("trial recorded", 1);
+    finish(rec);
+    let _ = finish_output(cell.guard);
+    // Nothing done is lost: trials 0 and 1 recorded with their labels;
+    // trial 2 never started.
+    let v = python(CHECK, &[file.to_str().unwrap(), &host]);
+    for (i, t) in trials.iter().enumerate() {
+        let id = i.to_string();
+        assert_eq!(v["trials"][&id]["label"], t["label"].to_string(), "{v}");
+        assert_eq!(
+            v["phases"][&id],
+            serde_json::json!(["start", "approach", "closed", "lift", "settled", "end"]),
+            "{v}"
+        );
+    }
+    assert!(v["phases"]["2"].is_null(), "{v}");
+    // The hand was closed (and opened) over the bin once before trial 1
+    // and twice after it, and at no other time between trials.
+    let stamps = |id: &str| -> Vec<u64> {
+        v["event_stamps"][id]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|s| s.as_u64().unwrap())
+            .collect()
+    };
+    let (start1, end0, end1) = (
+        stamps("1")[0],
+        *stamps("0").last().unwrap(),
+        *stamps("1").last().unwrap(),
+    );
+    let closed = |from: u64, to: u64| {
+        v["closings"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|c| (from..to).contains(&c.as_u64().unwrap()))
+            .count()
+    };
+    assert_eq!(
+        (closed(end0, start1), closed(end1, u64::MAX)),
+        (1, 2),
+        "{v}"
+    );
 }

@@ -5,12 +5,16 @@
 # before `start`, the 0.5 s after `settled`), and the simulated ground
 # truth of the scene then (how many objects the hand held); the live
 # estimator's decisions (method `closing`) per trial, with its events'
-# stamps, for a run with a goal.
+# stamps, for a run with a goal; when the hand closed in free air (every
+# inner link past CLOSED).
 import json, statistics, sys
 from mcap.reader import make_reader
 
 path, robot = sys.argv[1], sys.argv[2]
-trials, events, scenes, arm, decisions = {}, {}, [], [], {}
+trials, events, scenes, arm, decisions, hand = {}, {}, [], [], {}, []
+# rad: past any pre-shape a trial uses, short of the inner stop (140 deg)
+# that a hand closing on nothing reaches.
+CLOSED = 2.0
 with open(path, "rb") as f:
     reader = make_reader(f)
     for m in reader.iter_metadata():
@@ -20,6 +24,9 @@ with open(path, "rb") as f:
         if channel.topic == "handful/%s/trial/event" % robot:
             e = json.loads(message.data)
             events.setdefault(str(e["trial_id"]), []).append(e)
+        elif channel.topic == "handful/%s/hand/state" % robot:
+            h = json.loads(message.data)
+            hand.append((h["stamp_ns"], min(h["joints"][k] for k in (1, 3, 5))))
         elif channel.topic == "handful/%s/arm/state" % robot:
             a = json.loads(message.data)
             arm.append((a["stamp_ns"], a["wrench"][2]))
@@ -33,7 +40,10 @@ with open(path, "rb") as f:
             s = json.loads(message.data)
             scenes.append((s["stamp_ns"], sum(1 for o in s["objects"] if o["held"])))
 out = {"trials": trials, "phases": {}, "held_at_settled": {}, "held_before": {}, "sources": {}, "force": {},
-       "decisions": decisions, "event_stamps": {}}
+       "decisions": decisions, "event_stamps": {}, "closings": []}
+hand.sort()
+# The stamp of every hand state where every inner link passed CLOSED.
+out["closings"] = [st for (st, a), (_, b) in zip(hand[1:], hand) if a > CLOSED >= b]
 WINDOW = 500_000_000
 
 
