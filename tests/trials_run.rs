@@ -68,28 +68,14 @@ fn trials_run_through_the_virtual_devices_are_recorded_labelled_and_resumed() {
         "recording",
     );
 
-    let out = handful_on(&host, &run_args(&host, &pucks, "2"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let first: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let first = ok_json_on(&host, &run_args(&host, &pucks, "2"));
     assert_eq!(first["trials"].as_array().unwrap().len(), 2, "{first}");
     assert!(first["stopped"].is_null());
 
     // Resumed with one more repeat: only trial 2 runs.
     let mut args = run_args(&host, &pucks, "3");
     args.extend(["--resume", "--no-multicast-scouting", "-e", &listen]);
-    let out = handful_on(&host, &args).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let second: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let second = ok_json_on(&host, &args);
     let ids: Vec<u64> = second["trials"]
         .as_array()
         .unwrap()
@@ -192,15 +178,7 @@ fn a_goal_waits_for_each_decision_and_grasps_again_until_it_says_k() {
         ],
         "estimating",
     );
-    let out = handful_on(&host, &goal_args(&host, &pucks, &model, "5"))
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let report = ok_json_on(&host, &goal_args(&host, &pucks, &model, "5"));
     let trials = report["trials"].as_array().unwrap();
     assert_eq!(trials.len(), 2, "{report}");
     rec.wait_trial("trial recorded", 1);
@@ -269,11 +247,7 @@ fn a_goal_without_decisions_lifts_nothing_and_stops_the_run() {
     let rec = recorder_on(&host, &host, &file);
     let model = ball_model();
     // No estimator runs.
-    let out = handful_on(&host, &goal_args(&host, &pucks, &model, "0.5"))
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let report = failed_json_on(&host, &goal_args(&host, &pucks, &model, "0.5"));
     assert!(report["trials"].as_array().unwrap().is_empty(), "{report}");
     let why = report["stopped"].as_str().unwrap();
     assert!(
@@ -366,9 +340,7 @@ fn a_bin_given_too_low_ends_in_a_protective_stop_and_the_run_halts() {
     // The floor declared 3 cm below the real one: the hand is driven into it.
     let mut args = run_args(&host, &pucks, "2");
     args.extend(["--bin", "0.1,-0.5,-0.03,0.3,0.3"]);
-    let out = handful_on(&host, &args).output().unwrap();
-    assert!(!out.status.success());
-    let report: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let report = failed_json_on(&host, &args);
     assert!(report["trials"].as_array().unwrap().is_empty(), "{report}");
     let why = report["stopped"].as_str().unwrap();
     assert!(

@@ -16,7 +16,23 @@ pub fn handful(args: &[&str]) -> Output {
 
 /// Runs `args`, which must succeed and print JSON.
 pub fn ok_json(args: &[&str]) -> Value {
-    let out = handful(args);
+    succeeded(handful(args), args)
+}
+
+/// Runs `args` on `host`'s bus; it must succeed and print JSON.
+pub fn ok_json_on(host: &str, args: &[&str]) -> Value {
+    succeeded(handful_on(host, args).output().expect("run handful"), args)
+}
+
+/// Runs `args` on `host`'s bus; it must fail (a run stopped early) and
+/// still print its JSON report.
+pub fn failed_json_on(host: &str, args: &[&str]) -> Value {
+    let out = handful_on(host, args).output().expect("run handful");
+    assert!(!out.status.success(), "handful {args:?} succeeded");
+    serde_json::from_slice(&out.stdout).expect("JSON on stdout")
+}
+
+fn succeeded(out: Output, args: &[&str]) -> Value {
     assert!(
         out.status.success(),
         "handful {args:?} failed: {}",
