@@ -125,6 +125,10 @@ fn bad_trial_input_is_refused_before_simulating() {
         "unknown sensor profile \"perfect\"",
     );
     refused(&["sim", "trial", "--count", "1000"], "1000 objects");
+    refused(
+        &["sim", "trial", "--count", "0"],
+        "pile.count = 0: a pile needs at least one object",
+    );
     refused(&["sim", "trial", "--offset", "0.4,0"], "not over the bin");
     refused(&["sim", "trial", "--depth", "0.5"], "depth 0.500");
 }
@@ -152,4 +156,5 @@ fn sim_sweep_reports_a_histogram_and_throughput() {
     assert!(v["trials_per_second"].as_f64().unwrap() > 0.0);
     refused(&["sim", "sweep", "--threads", "0"], "at least one");
     refused(&["sim", "sweep", "--count", "5000"], "5000 objects");
+    refused(&["sim", "sweep", "--count", "0"], "pile.count = 0");
 }

@@ -326,6 +326,33 @@ impl SimConfig {
                 bad(field, value, &format!("must be a positive {unit}"))
             }
         };
+        let (pile, o, b) = (&self.pile, &self.pile.object, &self.bin);
+        if pile.count == 0 {
+            return bad("pile.count", 0.0, "a pile needs at least one object");
+        }
+        positive("pile.object.size", o.size, "size (m)")?;
+        positive("pile.object.mass", o.mass, "mass (kg)")?;
+        positive("pile.max_settle_time", pile.max_settle_time, "time (s)")?;
+        positive("pile.settle_speed", pile.settle_speed, "speed (m/s)")?;
+        for (field, v) in [
+            ("pile.object.friction", o.friction),
+            ("bin.friction", b.friction),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(field, v, "must be zero or positive");
+            }
+        }
+        if !(0.0..=1.0).contains(&o.restitution) {
+            return bad(
+                "pile.object.restitution",
+                o.restitution,
+                "must be between 0 and 1",
+            );
+        }
+        for (axis, v) in ["x", "y", "z"].into_iter().zip(b.inner) {
+            positive(&format!("bin.inner.{axis}"), v, "size (m)")?;
+        }
+        positive("bin.wall_thickness", b.wall_thickness, "thickness (m)")?;
         let d = &self.drive;
         positive("drive.close_speed", d.close_speed, "speed (rad/s)")?;
         positive("drive.stall_torque", d.stall_torque, "torque (N m)")?;
