@@ -125,10 +125,7 @@ fn bad_trial_input_is_refused_before_simulating() {
         "unknown sensor profile \"perfect\"",
     );
     refused(&["sim", "trial", "--count", "1000"], "1000 objects");
-    refused(
-        &["sim", "trial", "--count", "0"],
-        "pile.count = 0: a pile needs at least one object",
-    );
+
     refused(&["sim", "trial", "--offset", "0.4,0"], "not over the bin");
     refused(&["sim", "trial", "--depth", "0.5"], "depth 0.500");
 }
@@ -154,7 +151,22 @@ fn sim_sweep_reports_a_histogram_and_throughput() {
         25
     );
     assert!(v["trials_per_second"].as_f64().unwrap() > 0.0);
+    // Every trial's closed frame, against the hand's ranges.
+    let range = &v["closed_range"];
+    assert_eq!(range["frames"], v["trials"], "{range}");
+    assert_eq!(range["beyond_3deg"], 0, "{range}");
+    // The one pre-grasp of the grid that does not fit, named.
+    assert!(
+        v["first_refusal"]
+            .as_str()
+            .unwrap()
+            .contains("reaches outside the bin's walls"),
+        "{v}"
+    );
+    // An empty bin is grasped down to the floor clearance, holding nothing.
+    let empty = ok_json(&["sim", "sweep", "--piles", "1", "--count", "0", "--json"]);
+    assert_eq!(empty["trials"], 24, "{empty}");
+    assert_eq!(empty["histogram"][0], 24, "{empty}");
     refused(&["sim", "sweep", "--threads", "0"], "at least one");
     refused(&["sim", "sweep", "--count", "5000"], "5000 objects");
-    refused(&["sim", "sweep", "--count", "0"], "pile.count = 0");
 }

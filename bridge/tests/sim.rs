@@ -482,7 +482,6 @@ fn a_configuration_the_hand_cannot_obey_is_refused_naming_the_field() {
         "physics.solver_iterations",
     );
     refused(&|c| c.protocol.lift_speed = 0.0, "protocol.lift_speed");
-    refused(&|c| c.pile.count = 0, "pile.count");
     refused(&|c| c.pile.object.mass = 0.0, "pile.object.mass");
     refused(
         &|c| c.pile.object.restitution = 1.5,

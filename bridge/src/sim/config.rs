@@ -327,9 +327,6 @@ impl SimConfig {
             }
         };
         let (pile, o, b) = (&self.pile, &self.pile.object, &self.bin);
-        if pile.count == 0 {
-            return bad("pile.count", 0.0, "a pile needs at least one object");
-        }
         positive("pile.object.size", o.size, "size (m)")?;
         positive("pile.object.mass", o.mass, "mass (kg)")?;
         positive("pile.max_settle_time", pile.max_settle_time, "time (s)")?;

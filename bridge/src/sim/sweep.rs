@@ -9,6 +9,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+use handful_core::hand::{JointLimits, RangeTally};
 use handful_core::msg::ObjectKind;
 
 use super::config::SimConfig;
@@ -67,8 +68,12 @@ pub struct SweepReport {
     pub pre_grasps: usize,
     pub threads: usize,
     pub trials: usize,
-    /// Pre-grasps refused because the hand would not fit the bin.
+    /// Trials whose plan was refused before simulating (on the default
+    /// grid: pre-grasps whose hand would not fit the bin), and the first
+    /// one's reason.
     pub refused: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub first_refusal: Option<String>,
     /// Trials that ended with 0, 1, 2, 3 and >= 4 objects held.
     pub histogram: [usize; 5],
     pub held_share: f64,
@@ -93,6 +98,9 @@ pub struct SweepReport {
     /// the mean time of one of its steps, ms.
     pub phase_share: [f64; 4],
     pub phase_ms_per_step: [f64; 4],
+    /// The closed frames' true joint angles (before any sensor profile)
+    /// against the hand's ranges: how well the hand kept its stops.
+    pub closed_range: RangeTally,
 }
 
 /// Runs the sweep; `progress` is told each finished trial.
@@ -130,7 +138,7 @@ pub fn run_sweep(
     let sim = Simulator::new(cfg.clone());
     let done = AtomicUsize::new(0);
     let t = Instant::now();
-    let results: Vec<Option<TrialOutcome>> = std::thread::scope(|scope| {
+    let results: Vec<Result<TrialOutcome, SimError>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..req.threads)
             .map(|worker| {
                 let (sim, snaps, jobs, done, profile, cfg) =
@@ -150,9 +158,8 @@ pub fn run_sweep(
                                 depth: None,
                             };
                             let start = TrialStart::new(i as u64, req.seed + i as u64, 0);
-                            let out = sim
-                                .run_trial(&snaps[p], &plan, profile, start, &mut NullSink)
-                                .ok();
+                            let out =
+                                sim.run_trial(&snaps[p], &plan, profile, start, &mut NullSink);
                             progress(done.fetch_add(1, Ordering::Relaxed) + 1, jobs.len());
                             out
                         })
@@ -167,13 +174,18 @@ pub fn run_sweep(
     });
     let run_wall = t.elapsed().as_secs_f64();
     let ok: Vec<&TrialOutcome> = results.iter().flatten().collect();
+    let first_refusal = results
+        .iter()
+        .find_map(|r| r.as_ref().err().map(|e| e.to_string()));
     let n = ok.len();
     let mut histogram = [0usize; 5];
     let mut errors = Vec::new();
     let mut sim_seconds = 0.0;
     let (mut physics, mut trial_wall) = (0.0, 0.0);
     let mut phases = [(0.0, 0u64); 4];
+    let (mut closed_range, limits) = (RangeTally::default(), JointLimits::default());
     for r in &ok {
+        closed_range.add(&limits, &r.joints_before_lift);
         for (p, t) in phases.iter_mut().zip(r.phases) {
             p.0 += t.physics_seconds;
             p.1 += t.steps;
@@ -213,6 +225,8 @@ pub fn run_sweep(
         physics_share: physics / trial_wall.max(1e-12),
         phase_share: phases.map(|(t, _)| t / physics.max(1e-12)),
         phase_ms_per_step: phases.map(|(t, n)| 1e3 * t / n.max(1) as f64),
+        closed_range,
+        first_refusal,
     })
 }
 
@@ -221,9 +235,12 @@ impl fmt::Display for SweepReport {
         let pct = |k: usize| 100.0 * k as f64 / self.trials.max(1) as f64;
         writeln!(
             f,
-            "sweep: {} trials ({} piles of {} {}s x {} pre-grasps; {} refused: hand does not fit the bin)",
+            "sweep: {} trials ({} piles of {} {}s x {} pre-grasps; {} refused before simulating)",
             self.trials, self.piles, self.count, self.objects, self.pre_grasps, self.refused
         )?;
+        if let Some(why) = &self.first_refusal {
+            writeln!(f, "  first refused: {why}")?;
+        }
         writeln!(f, "  held after lift   0      1      2      3      4+")?;
         write!(f, "  trials         ")?;
         for h in self.histogram {
@@ -240,12 +257,17 @@ impl fmt::Display for SweepReport {
             self.fell_out,
             pct(self.fell_out)
         )?;
-        writeln!(
-            f,
-            "  wrist support after lift vs held weight: median error {:+.1}%, {:.0}% of trials within 10%",
-            100.0 * self.support_error_median,
-            100.0 * self.support_within_10pct
-        )?;
+        if self.support_error_median.is_nan() {
+            writeln!(f, "  wrist support after lift: no trial held anything")?;
+        } else {
+            writeln!(
+                f,
+                "  wrist support after lift vs held weight: median error {:+.1}%, {:.0}% of trials within 10%",
+                100.0 * self.support_error_median,
+                100.0 * self.support_within_10pct
+            )?;
+        }
+        writeln!(f, "  closed frames: {}", self.closed_range)?;
         writeln!(
             f,
             "  time inside rapier's step: {:.0}% of the trials' wall time",

@@ -249,7 +249,9 @@ impl Simulator {
         let top = pile.top_z();
         let floor = bin.floor_z() + p.floor_clearance;
         let deepest = top - floor;
-        let depth = plan.depth.unwrap_or(deepest.max(0.0));
+        // By default the lowest point goes as deep as it may: in an empty
+        // bin, just above the floor.
+        let depth = plan.depth.unwrap_or(deepest);
         // A negative depth keeps the hand above the pile.
         let shallowest = -MAX_HOVER;
         if !(shallowest..=deepest + 1e-9).contains(&depth) {
