@@ -58,7 +58,7 @@ for s in $solvers; do
         --solver "$s" --json > "$out/mujoco-$s.json"
 done
 echo "load average after: $(cut -d' ' -f1-3 /proc/loadavg)" | tee -a "$out/run.txt"
-echo "ours: joint-range figure (handful sim trial per pre-grasp, untimed) ..." >&2
+echo "ours: the sweep's trials again one by one (handful sim trial per pre-grasp, untimed; piles' tops, labels checked) ..." >&2
 "$py" "$here/ours_range.py" --handful "$handful" --piles "$piles" --threads "$threads" --seed "$seed" \
     > "$out/ours_range.json"
 
@@ -68,7 +68,9 @@ import json, sys
 out, solvers = sys.argv[1], sys.argv[2:]
 load = lambda name: json.load(open(f"{out}/{name}.json"))
 ours, rng = load("ours"), load("ours_range")
-ours["closed_range"] = rng["closed_range"]
+# The sweep's own tally of the closed frames' true joint angles.
+c = ours["closed_range"]
+c["within_1deg"] = 1 - c["beyond_1deg"] / max(c["frames"], 1)
 rows = [("handful (rapier)", ours)] + [(f"mujoco {s}", load(f"mujoco-{s}")) for s in solvers]
 
 def pct(h, n):
@@ -90,6 +92,10 @@ for name, r in rows[1:]:
           f"real-time factor {ours['real_time_factor'] / r['real_time_factor']:.1f}x")
 if rng["histogram"] != ours["histogram"]:
     print("note: the per-trial rerun's labels differ from the sweep's:", rng["histogram"], ours["histogram"])
+r = rng["closed_range"]
+print(f"ours, the closed frames as the hand states carry them (encoder counts, the rerun): "
+      f"{100 * r['within_1deg']:.2f} % of {r['frames']} within 1 deg, {r['beyond_3deg']} beyond 3 deg, "
+      f"worst {r['worst_deg']:.3f} deg")
 print()
 print("piles, pile top (m): ours", ", ".join(f"{p['seed']}: {p['top_z']:.3f}" for p in rng["piles"]))
 for name, r in rows[1:]:

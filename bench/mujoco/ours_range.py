@@ -1,10 +1,10 @@
 #!/usr/bin/env python3
-"""Our simulator's joint-range figure on the sweep's grid: `handful sim
-sweep` does not report it, so this reruns the sweep's trials one by one
-(`handful sim pile` with the sweep's pile seeds, then `handful sim trial
---json` for every pre-grasp, the sweep's defaults otherwise) and tallies
-each closed frame's joints as RangeTally does. Not timed: the speed comes
-from the sweep itself (compare.sh).
+"""The sweep's trials rerun one by one: `handful sim pile` with the
+sweep's pile seeds (their tops, beside the peer's), then `handful sim trial
+--json` for every pre-grasp, the sweep's defaults otherwise; its labels
+are checked against the sweep's, and its closed frames tallied as the hand
+states carry them (encoder counts), beside the sweep's own tally of the
+true angles. Not timed: the speed comes from the sweep itself (compare.sh).
 
     ours_range.py --handful /path/to/handful --piles 2 --threads 2
 """
