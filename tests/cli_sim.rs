@@ -125,7 +125,6 @@ fn bad_trial_input_is_refused_before_simulating() {
         "unknown sensor profile \"perfect\"",
     );
     refused(&["sim", "trial", "--count", "1000"], "1000 objects");
-
     refused(&["sim", "trial", "--offset", "0.4,0"], "not over the bin");
     refused(&["sim", "trial", "--depth", "0.5"], "depth 0.500");
 }

@@ -481,9 +481,9 @@ fn bad_requests_are_refused_naming_what_is_wrong() {
 
 /// Between the runner and the cell's RTDE port: while `heavy` is set,
 /// every data package's `actual_TCP_force` reads `extra` newtons less
-/// vertical force, as an object left in the hand pulls the wrist down.
-/// (The simulated hand lets go of what it held whenever the test needs it
-/// not to.) Returns the port to give the runner as --rtde-port.
+/// vertical force, as an object left in the hand pulls the wrist down
+/// (in the simulated cell a ball stays in the hand only by chance).
+/// Returns the port to give the runner as --rtde-port.
 fn heavy_wrist(controller: &str, extra: f64) -> (u16, Arc<AtomicBool>) {
     use handful_bridge::ur::rtde::{decode_fields, FieldType, Framer, Reply, Request, Value};
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
