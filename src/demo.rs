@@ -235,6 +235,8 @@ pub enum DemoError {
     Read(#[from] handful_recorder::ReadError),
     #[error("report: {0}")]
     Report(String),
+    #[error("--goal {0}: give 1 to 4 objects")]
+    Goal(u32),
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> DemoError + '_ {
@@ -429,6 +431,12 @@ pub fn run_demo(
         bus.listen = vec![loopback_endpoint().map_err(io(Path::new("127.0.0.1")))?];
     }
     let req = &DemoRequest { bus, ..req.clone() };
+    // The bridge would refuse it only once every process is up.
+    if let Some(goal) = req.goal {
+        use handful_bridge::sim::goal::{GoalPolicy, DEFAULT_MAX_REGRASPS, DEFAULT_REGRASP_STEP};
+        GoalPolicy::new(goal, DEFAULT_REGRASP_STEP, DEFAULT_MAX_REGRASPS)
+            .map_err(|_| DemoError::Goal(goal))?;
+    }
     let dir = req.out.clone().unwrap_or_else(default_dir);
     if dir.exists() && std::fs::read_dir(&dir).map_err(io(&dir))?.next().is_some() {
         return Err(DemoError::Exists(dir.display().to_string()));

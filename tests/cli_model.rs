@@ -226,6 +226,10 @@ fn bad_model_input_is_refused_with_a_clear_error() {
         "out of the UR5e's reach",
     );
     refused(
+        &["model", "arm", "--q", "100,0,0,0,0,0"],
+        "q1 = 5729.6 deg is outside the joint limits of +-360 deg",
+    );
+    refused(
         &[
             "model",
             "arm",

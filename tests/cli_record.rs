@@ -140,6 +140,16 @@ fn inspect_names_bad_files_and_reads_truncated_ones() {
     assert!(
         !bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("not an MCAP file")
     );
+    // The first bytes of a log only: nothing to recover, said so, nothing
+    // written.
+    let stub = dir.join("stub.mcap");
+    std::fs::write(&stub, &std::fs::read(&fixed).unwrap()[..20]).unwrap();
+    let nothing = dir.join("nothing.mcap");
+    refused(
+        &["recover", stub.to_str().unwrap(), nothing.to_str().unwrap()],
+        "stub.mcap: nothing in it is readable",
+    );
+    assert!(!nothing.exists());
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -223,8 +233,9 @@ fn a_collection_reads_the_same_in_python_as_in_inspect() {
         "--json",
     ]);
     let again: Value = serde_json::from_slice(&again.stdout).unwrap();
-    assert_eq!(again["resumed"], 9);
-    assert_eq!(again["trials"], 9);
+    // The manifest stays the account of the run that wrote the trials.
+    assert_eq!(again, manifest);
+    assert_eq!(again["closed_range"]["frames"], 9);
     let bad = handful(&["collect", "--out", out.to_str().unwrap(), "--shard", "3/2"]);
     assert!(String::from_utf8_lossy(&bad.stderr).contains("shard \"3/2\""));
     // The second pass: the 2 best pre-grasps of the first.

@@ -127,6 +127,11 @@ fn bad_trial_input_is_refused_before_simulating() {
     refused(&["sim", "trial", "--count", "1000"], "1000 objects");
     refused(&["sim", "trial", "--offset", "0.4,0"], "not over the bin");
     refused(&["sim", "trial", "--depth", "0.5"], "depth 0.500");
+    refused(
+        &["sim", "sweep", "--piles", "0"],
+        "at least one pile (--piles 0)",
+    );
+    refused(&["sim", "sweep", "--threads", "0"], "thread (--threads 0)");
 }
 
 #[test]

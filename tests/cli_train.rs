@@ -321,6 +321,44 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
         ],
         "/nonexistent/m/card.json",
     );
+    // Settings that would write a model that is none, each named; nothing
+    // written.
+    let never = dir.join("never");
+    for (flag, value, needle) in [
+        (
+            "--epochs",
+            "0",
+            "--epochs 0 / --autoencoder-epochs 0: give at least 1",
+        ),
+        (
+            "--autoencoder-epochs",
+            "0",
+            "--autoencoder-epochs 0: give at least 1",
+        ),
+        ("--batch", "0", "--batch 0: give at least 1"),
+        (
+            "--object-size",
+            "0",
+            "--object-size 0: give the ball's diameter",
+        ),
+        ("--object-size", "NaN", "--object-size NaN"),
+    ] {
+        refused(
+            &[
+                "train",
+                "--objects",
+                "ball",
+                "--data",
+                &data,
+                "--out",
+                never.to_str().unwrap(),
+                flag,
+                value,
+            ],
+            needle,
+        );
+    }
+    assert!(!never.exists());
     // A damaged model: the file is named.
     let broken = dir.join("broken");
     std::fs::create_dir_all(&broken).unwrap();
@@ -402,4 +440,156 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
         ],
         "no labelled trials",
     );
+}
+
+#[test]
+fn reestimate_scores_by_pile_names_its_data_and_checks_every_input_first() {
+    // Quick grid twice on 60 balls: 18 trials on 2 piles (seed 5: piles
+    // the shipped ball model never saw).
+    let dir = tmp("reestimate-piles");
+    let data = dir.join("data");
+    ok_json(&[
+        "collect",
+        "--objects",
+        "ball",
+        "--count",
+        "60",
+        "--grid",
+        "quick",
+        "--repeats",
+        "2",
+        "--seed",
+        "5",
+        "--out",
+        data.to_str().unwrap(),
+        "--json",
+    ]);
+    let file = std::fs::read_dir(&data)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
+        .unwrap();
+    let f = file.to_str().unwrap();
+    let model = format!("{}/models/ball", env!("CARGO_MANIFEST_DIR"));
+    let ev = ok_json(&["evaluate", "--model", &model, "--data", f, "--json"]);
+    assert_eq!(
+        (ev["n"].as_u64(), ev["piles"].as_u64()),
+        (Some(18), Some(2))
+    );
+    let out = dir.join("re");
+    let re = ok_json(&[
+        "reestimate",
+        "--model",
+        &model,
+        f,
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    // The same trials, grouped as evaluate groups them, and the file
+    // scored named with its hash.
+    let new = &re["new"];
+    assert_eq!(
+        (new["n"].as_u64(), new["piles"].as_u64()),
+        (Some(18), Some(2)),
+        "{new}"
+    );
+    assert_eq!(new["data"][0]["path"], f);
+    assert_eq!(new["data"][0]["sha256"], ev["data"][0]["sha256"]);
+    assert_eq!(new["data"][0]["seeds"], serde_json::json!([5]));
+    // The live code path scores every method as evaluate does, bit for
+    // bit (the file holds its trials pile by pile, not in time order).
+    for (name, m) in new["methods"].as_object().unwrap() {
+        assert_eq!(m["rmse"], ev["methods"][name]["rmse"], "{name}");
+        assert_eq!(m["accuracy"], ev["methods"][name]["accuracy"], "{name}");
+    }
+
+    // Two piles, neither in the validation split: --keep-best has no
+    // epochs to choose on, and says so.
+    refused(
+        &[
+            "train",
+            "--objects",
+            "ball",
+            "--data",
+            f,
+            "--out",
+            dir.join("m").to_str().unwrap(),
+            "--epochs",
+            "2",
+            "--keep-best",
+        ],
+        "--keep-best picks epochs on the validation split, and these 18 trials put none in it",
+    );
+    // A second input that is not a trial log: refused before anything is
+    // copied, naming it.
+    let not_log = dir.join("pile.json");
+    std::fs::write(&not_log, "{}").unwrap();
+    let out2 = dir.join("re2");
+    let bad = handful(&[
+        "reestimate",
+        "--model",
+        &model,
+        f,
+        not_log.to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success() && err.contains("pile.json"), "{err}");
+    assert!(
+        !out2.join(file.file_name().unwrap()).exists(),
+        "a copy was written"
+    );
+
+    // A CSV export, then another into the same file: refused, the first
+    // kept as it was.
+    let csv = dir.join("t.csv");
+    let c = csv.to_str().unwrap();
+    let export = [
+        "export",
+        "--format",
+        "csv",
+        "--objects",
+        "ball",
+        "--data",
+        f,
+        "--out",
+        c,
+    ];
+    let done = handful(&export);
+    assert!(
+        done.status.success(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    let first = std::fs::read(&csv).unwrap();
+    assert_eq!(
+        first.iter().filter(|b| **b == b'\n').count(),
+        19,
+        "a header and 18 rows"
+    );
+    refused(&export, "t.csv exists already");
+    assert_eq!(std::fs::read(&csv).unwrap(), first);
+    // A cut trial log: scored on its readable trials, and said so, on
+    // stderr and in the report.
+    let bytes = std::fs::read(&file).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let c = cut.to_str().unwrap();
+    let run = handful(&["evaluate", "--model", &model, "--data", c, "--json"]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(
+        err.contains("cut.mcap") && err.contains("only its readable trials are used"),
+        "{err}"
+    );
+    let ev: Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert!(ev["n"].as_u64().unwrap() < 18, "{ev}");
+    assert!(!ev["problems"].as_array().unwrap().is_empty(), "{ev}");
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -164,6 +164,19 @@ fn demo_refuses_bad_options() {
         "no model at",
     );
     assert!(!dir.join("c").exists());
+    // A goal the bridge would refuse: refused before any process starts,
+    // nothing written.
+    refused(
+        &[
+            "demo",
+            "--goal",
+            "99",
+            "--out",
+            dir.join("d").to_str().unwrap(),
+        ],
+        "--goal 99: give 1 to 4 objects",
+    );
+    assert!(!dir.join("d").exists());
 }
 
 /// Starts a long demo into `run` and returns it once its first trial line

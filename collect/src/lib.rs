@@ -119,10 +119,16 @@ pub struct PilePlan {
 }
 
 impl PilePlan {
-    pub fn new(seed: u64, trials: u64, trials_per_pile: u32) -> Self {
+    /// A pile for every `trials_per_pile` trials, and never fewer piles
+    /// than `repeats`: the simulator is deterministic, so two repeats of a
+    /// pre-grasp in one pile would be one trial recorded twice.
+    pub fn new(seed: u64, trials: u64, trials_per_pile: u32, repeats: u32) -> Self {
         PilePlan {
             seed,
-            piles: trials.div_ceil(trials_per_pile.max(1) as u64).max(1),
+            piles: trials
+                .div_ceil(trials_per_pile.max(1) as u64)
+                .max(repeats as u64)
+                .max(1),
         }
     }
 
@@ -278,7 +284,7 @@ pub enum CollectError {
     Sim(#[from] handful_bridge::sim::SimError),
     #[error(transparent)]
     Write(#[from] handful_recorder::writer::WriteError),
-    #[error("output directory {path}: {error}")]
+    #[error("{path}: {error}")]
     Dir { path: String, error: std::io::Error },
     #[error("bad request: {0}")]
     Bad(String),
@@ -399,9 +405,6 @@ pub fn collect(
     let cfg = req.config.with_pile(req.kind, req.count);
     cfg.validate()?;
     SimWorld::check_fits(&cfg.bin, &cfg.pile)?;
-    std::fs::create_dir_all(&req.out).map_err(io_err(&req.out))?;
-    let wall = Instant::now();
-
     let shapes: Vec<PreShape> = match &req.selected {
         Some(sel) if sel.is_empty() => {
             return Err(CollectError::Bad("no pre-grasps selected".into()))
@@ -409,8 +412,12 @@ pub fn collect(
         Some(sel) => sel.iter().map(|s| s.shape).collect(),
         None => req.grid.pre_shapes(),
     };
+    // Nothing is made for a request refused above.
+    std::fs::create_dir_all(&req.out).map_err(io_err(&req.out))?;
+    let wall = Instant::now();
+
     let total = shapes.len() as u64 * req.repeats as u64;
-    let plan = PilePlan::new(req.seed, total, req.trials_per_pile);
+    let plan = PilePlan::new(req.seed, total, req.trials_per_pile, req.repeats);
     let run = Run {
         objects: req.kind,
         pile_count: req.count,
@@ -592,6 +599,27 @@ pub fn collect(
     })?;
 
     files.sort_by(|a, b| a.name.cmp(&b.name));
+    let path = req.out.join(manifest_file(req.shard));
+    let table_path = req.out.join(pre_grasps_file(req.shard));
+    if written == 0 {
+        // A finished run run again: its manifest keeps the account of the
+        // run that wrote the trials (their joint ranges, wall time, rate).
+        let earlier = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Manifest>(&t).ok())
+            .filter(|m| m.trials == resumed && m.label_histogram == hist && m.files == files);
+        if let Some(m) = earlier {
+            tracing::info!(
+                "{}: every trial is there already; its manifest is kept as the run that wrote them left it",
+                req.out.display()
+            );
+            if !table_path.exists() {
+                PreGraspTable::from_trial_logs(&pregrasps::trial_logs(&req.out, Some(req.shard))?)?
+                    .write(&table_path)?;
+            }
+            return Ok(m);
+        }
+    }
     let seconds = wall.elapsed().as_secs_f64();
     let manifest = Manifest {
         run,
@@ -606,7 +634,6 @@ pub fn collect(
         trials_per_second: written as f64 / seconds.max(1e-9),
         merged_shards: None,
     };
-    let path = req.out.join(manifest_file(req.shard));
     std::fs::write(
         &path,
         serde_json::to_string_pretty(&manifest).expect("serialises") + "\n",
@@ -621,6 +648,6 @@ pub fn collect(
     } else {
         PreGraspTable::from_trial_logs(&pregrasps::trial_logs(&req.out, Some(req.shard))?)?
     };
-    table.write(&req.out.join(pre_grasps_file(req.shard)))?;
+    table.write(&table_path)?;
     Ok(manifest)
 }

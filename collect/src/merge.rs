@@ -128,11 +128,16 @@ pub fn merge(dir: &Path) -> Result<Merged, CollectError> {
         )));
     }
     let total = first.run.pre_grasps as u64 * first.run.repeats as u64;
-    let plan = PilePlan::new(first.run.seed, total, first.run.trials_per_pile);
+    let plan = PilePlan::new(
+        first.run.seed,
+        total,
+        first.run.trials_per_pile,
+        first.run.repeats,
+    );
     if plan.piles != first.run.piles {
         return Err(bad(format!(
-            "{first_name}: {} piles, but {total} trials at {} per pile make {}",
-            first.run.piles, first.run.trials_per_pile, plan.piles
+            "{first_name}: {} piles, but {total} trials at {} per pile and {} repeats make {}",
+            first.run.piles, first.run.trials_per_pile, first.run.repeats, plan.piles
         )));
     }
     for (name, m) in &shards {

@@ -119,7 +119,17 @@ fn two_shards_together_are_the_whole_run() {
 #[test]
 fn an_interrupted_run_resumes_without_losing_or_repeating_trials() {
     let (whole, broken) = (dir("ref"), dir("broken"));
-    collect(&request(&whole, 2, Shard::default()), &|_, _| {}).unwrap();
+    let first = collect(&request(&whole, 2, Shard::default()), &|_, _| {}).unwrap();
+    assert_eq!(first.closed_range.frames, first.trials);
+    // A finished run run again runs nothing and keeps its manifest: the
+    // joint-range tally, wall time and rate of the run that wrote it.
+    let manifest = std::fs::read_to_string(whole.join("manifest.json")).unwrap();
+    let again = collect(&request(&whole, 2, Shard::default()), &|_, _| {}).unwrap();
+    assert_eq!(again, first);
+    assert_eq!(
+        std::fs::read_to_string(whole.join("manifest.json")).unwrap(),
+        manifest
+    );
     collect(&request(&broken, 2, Shard::default()), &|_, _| {}).unwrap();
     // The run "died": its last file is gone and the one before is cut short.
     let mut files: Vec<_> = std::fs::read_dir(&broken)
@@ -161,6 +171,14 @@ fn bad_requests_are_refused() {
         .unwrap_err()
         .to_string()
         .contains("noisy"));
+    // No pre-grasps to run: refused, and no empty output left behind.
+    let mut r = request(&d, 1, Shard::default());
+    r.selected = Some(Vec::new());
+    assert!(collect(&r, &|_, _| {})
+        .unwrap_err()
+        .to_string()
+        .contains("no pre-grasps selected"));
+    assert!(!d.exists());
     let _ = std::fs::remove_dir_all(d);
     assert_eq!(Grid::Paper.pre_shapes().len(), 7260);
 }

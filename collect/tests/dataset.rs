@@ -186,3 +186,41 @@ fn trials_name_their_piles_and_no_pile_is_in_two_splits() {
     let other: BTreeSet<String> = rows_of(12).into_iter().filter_map(|r| r.pile).collect();
     assert!(per_pile.keys().all(|p| !other.contains(p)));
 }
+
+#[test]
+fn repeats_outnumbering_the_piles_a_run_would_drop_get_piles_of_their_own() {
+    // One pre-grasp three times: three trials make a single pile at ten
+    // trials a pile, but the simulator is deterministic, so the three
+    // repeats would be one trial recorded three times. Each gets its own.
+    let out = std::env::temp_dir().join(format!("handful-repeats-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let shape = Grid::Quick.pre_shapes()[4];
+    let req = CollectRequest {
+        repeats: 3,
+        seed: 13,
+        jobs: 2,
+        selected: Some(vec![SelectedPreGrasp {
+            shape,
+            trials: 1,
+            successes: 1,
+            success_rate: 1.0,
+        }]),
+        ..CollectRequest::new(ObjectKind::Ball, 60, out.clone())
+    };
+    let m = collect(&req, &|_, _| {}).unwrap();
+    assert_eq!((m.trials, m.run.piles), (3, 3));
+    let files: Vec<PathBuf> = m.files.iter().map(|f| out.join(&f.name)).collect();
+    let mut rows = Vec::new();
+    read_trials(&files, DatasetOptions::default(), &mut |r| rows.push(r)).unwrap();
+    std::fs::remove_dir_all(&out).unwrap();
+    let piles: std::collections::BTreeSet<_> = rows.iter().map(|r| r.pile.clone()).collect();
+    assert_eq!(piles.len(), 3, "{piles:?}");
+    // Other piles, other grasps: no two repeats closed on the same joints.
+    let closed: Vec<String> = rows
+        .iter()
+        .map(|r| format!("{:?}", r.paper_inputs()))
+        .collect();
+    for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+        assert_ne!(closed[a], closed[b], "trials {a} and {b}");
+    }
+}

@@ -95,6 +95,12 @@ pub enum IkError {
     NotFinite(UrPose),
     #[error("no solution lies within the joint limits of +-{limit_deg:.0} deg")]
     OutOfLimits { limit_deg: f64 },
+    #[error("q{joint} = {deg:.1} deg is outside the joint limits of +-{limit_deg:.0} deg")]
+    JointOutOfLimits {
+        joint: usize,
+        deg: f64,
+        limit_deg: f64,
+    },
 }
 
 /// Standard DH step: RotZ(theta) TransZ(d) TransX(a) RotX(alpha).

@@ -245,9 +245,21 @@ pub struct ArmFkReport {
     pub hand: UrPose,
 }
 
-pub fn arm_fk_report(model: &ArmModel, q: [f64; ARM_JOINTS]) -> ArmFkReport {
+/// Forward kinematics of `q`, refused where a joint lies outside the
+/// arm's limits (or is not a number).
+pub fn arm_fk_report(model: &ArmModel, q: [f64; ARM_JOINTS]) -> Result<ArmFkReport, IkError> {
+    if let Some(k) = q
+        .iter()
+        .position(|v| v.is_nan() || v.abs() > model.joint_limit + 1e-12)
+    {
+        return Err(IkError::JointOutOfLimits {
+            joint: k + 1,
+            deg: q[k].to_degrees(),
+            limit_deg: model.joint_limit.to_degrees(),
+        });
+    }
     let pose = model.forward(&q);
-    ArmFkReport {
+    Ok(ArmFkReport {
         q,
         link_origins: pose
             .links
@@ -257,7 +269,7 @@ pub fn arm_fk_report(model: &ArmModel, q: [f64; ARM_JOINTS]) -> ArmFkReport {
         flange: iso_to_pose(&pose.flange),
         tcp: iso_to_pose(&pose.tcp),
         hand: iso_to_pose(&pose.hand),
-    }
+    })
 }
 
 fn pose6(p: &UrPose) -> String {
@@ -394,7 +406,7 @@ mod tests {
     fn arm_reports_agree_with_each_other() {
         let arm = ArmModel::default();
         let q = [0.3, -1.2, 1.5, -1.9, -1.6, 0.4];
-        let fk = arm_fk_report(&arm, q);
+        let fk = arm_fk_report(&arm, q).unwrap();
         let ik = arm_ik_report(&arm, fk.tcp, [0.0, -1.0, 1.0, -1.5, -1.5, 0.0]).unwrap();
         assert!(ik.residual_m < 1e-9);
         for (got, want) in ik.nearest.iter().zip(q) {
@@ -402,5 +414,19 @@ mod tests {
         }
         assert!(ik.to_string().contains("nearest"));
         assert!(fk.to_string().contains("flange"));
+    }
+
+    #[test]
+    fn arm_forward_refuses_joints_beyond_the_limits() {
+        let arm = ArmModel::default();
+        let e = arm_fk_report(&arm, [0.0, 0.0, 100.0, 0.0, 0.0, 0.0]).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "q3 = 5729.6 deg is outside the joint limits of +-360 deg"
+        );
+        let nan = arm_fk_report(&arm, [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]).unwrap_err();
+        assert!(nan.to_string().starts_with("q1 = NaN deg"), "{nan}");
+        let turn = std::f64::consts::TAU;
+        assert!(arm_fk_report(&arm, [turn, -turn, 0.0, 0.0, 0.0, 0.0]).is_ok());
     }
 }

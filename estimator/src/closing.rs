@@ -34,13 +34,13 @@ pub const CLOSING_FEATURES: usize = SEGMENTS * PER_SEGMENT + 4 + 1;
 pub const CLOSING_INPUTS: usize = 106 + 6 + 1 + 1 + CLOSING_FEATURES;
 
 /// The hand states of one trial from the approach to the `closed` event,
-/// reduced to what the features need (10 numbers per state).
+/// reduced to what the features need (10 numbers per state), with their
+/// stamps (in order: a state stamped before the last one kept drops the
+/// later ones).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ClosingTrace {
     frames: Vec<[f32; PER_SEGMENT]>,
     stamps: Vec<u64>,
-    first_ns: Option<u64>,
-    last_ns: u64,
 }
 
 fn pad_sums(h: &HandState) -> [f64; 4] {
@@ -53,7 +53,12 @@ impl ClosingTrace {
         Self::default()
     }
 
+    /// Adds a hand state. One stamped before states already here means
+    /// those are of a later time than this trial's closing (a recording's
+    /// trials need not be in time order: a collection stores them pile by
+    /// pile), so they are dropped; a live source's stamps only grow.
     pub fn push(&mut self, h: &HandState) {
+        self.keep_until(h.stamp_ns);
         let s = pad_sums(h);
         let mut f = [0.0f32; PER_SEGMENT];
         for k in 0..4 {
@@ -64,8 +69,6 @@ impl ClosingTrace {
         }
         self.frames.push(f);
         self.stamps.push(h.stamp_ns);
-        self.first_ns.get_or_insert(h.stamp_ns);
-        self.last_ns = h.stamp_ns;
     }
 
     /// Drops the frames stamped after `stamp_ns` (pushed in stamp order):
@@ -74,10 +77,6 @@ impl ClosingTrace {
         while self.stamps.last().is_some_and(|s| *s > stamp_ns) {
             self.stamps.pop();
             self.frames.pop();
-        }
-        match self.stamps.last() {
-            Some(s) => self.last_ns = *s,
-            None => (self.first_ns, self.last_ns) = (None, 0),
         }
     }
 
@@ -114,8 +113,8 @@ impl ClosingTrace {
         for p in 0..4 {
             out[SEGMENTS * PER_SEGMENT + p] = self.frames.iter().map(|f| f[p]).fold(0.0, f32::max);
         }
-        out[CLOSING_FEATURES - 1] =
-            (self.last_ns - self.first_ns.unwrap_or(self.last_ns)) as f32 * 1e-9;
+        let (first, last) = (self.stamps[0], self.stamps[n - 1]);
+        out[CLOSING_FEATURES - 1] = (last - first) as f32 * 1e-9;
         out
     }
 }

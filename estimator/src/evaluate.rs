@@ -385,6 +385,9 @@ pub struct Evaluation {
     /// The data scored: every file with its size, SHA-256, trials and
     /// seeds (empty when the trials came from elsewhere).
     pub data: Vec<crate::samples::DataFile>,
+    /// Damage in those files the reader worked around (each problem with
+    /// its file): the trials scored are the readable ones.
+    pub problems: Vec<String>,
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -435,6 +438,7 @@ pub fn evaluate(trials: &[TrialEstimates]) -> Result<Evaluation, EvalError> {
         piles: pile_index.len(),
         methods,
         data: Vec::new(),
+        problems: Vec::new(),
     })
 }
 
@@ -445,7 +449,7 @@ fn interval_json(v: Option<[f64; 2]>) -> Value {
 }
 
 impl Evaluation {
-    /// The JSON form: {"n", "piles", "data", "methods": {name: {"rmse":
+    /// The JSON form: {"n", "piles", "data", ["problems",] "methods": {name: {"rmse":
     /// {"0", .., "4+", "overall"}, "rmse_ci95": {the same keys: [lo, hi]},
     /// "accuracy", "accuracy_ci95", "n", "invalid", "confusion"}}}, the
     /// probabilistic methods with "brier", "brier_ci95", "ece",
@@ -481,7 +485,12 @@ impl Evaluation {
             }
             methods.insert(name.clone(), m);
         }
-        json!({"n": self.n, "piles": self.piles, "data": self.data, "methods": methods})
+        let mut out =
+            json!({"n": self.n, "piles": self.piles, "data": self.data, "methods": methods});
+        if !self.problems.is_empty() {
+            out["problems"] = json!(self.problems);
+        }
+        out
     }
 
     /// The paper's tables as Markdown, with the intervals, the
@@ -544,6 +553,12 @@ impl Evaluation {
                     f(s.ece),
                     ci(s.ci95.ece)
                 );
+            }
+        }
+        if !self.problems.is_empty() {
+            out += "\nDamage in the data (only the readable trials are scored):\n\n";
+            for p in &self.problems {
+                out += &format!("- {p}\n");
             }
         }
         if !self.data.is_empty() {

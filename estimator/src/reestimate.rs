@@ -57,10 +57,13 @@ pub struct ReestimateReport {
     pub labels: [u64; 5],
 }
 
-/// Decisions by (robot, trial) into evaluate's rows, labelled.
+/// Decisions by (robot, trial) into evaluate's rows, labelled, each
+/// grouped by its pile where the trial record names one (else by itself),
+/// as `evaluate` groups them.
 fn decisions_table(
     decisions: &BTreeMap<(String, u64), Vec<CountEstimate>>,
     labels: &BTreeMap<(String, u64), u32>,
+    piles: &BTreeMap<(String, u64), String>,
 ) -> Vec<TrialEstimates> {
     decisions
         .iter()
@@ -74,7 +77,10 @@ fn decisions_table(
             }
             Some(TrialEstimates {
                 trial_id: key.1,
-                group: format!("{}/{}", key.0, key.1),
+                group: piles
+                    .get(key)
+                    .cloned()
+                    .unwrap_or_else(|| format!("{}/{}", key.0, key.1)),
                 label,
                 estimates,
             })
@@ -439,10 +445,14 @@ pub fn reestimate(
     let mut labels: BTreeMap<(String, u64), u32> = BTreeMap::new();
     let mut recorded: BTreeMap<(String, u64), Vec<CountEstimate>> = BTreeMap::new();
     let mut new: BTreeMap<(String, u64), Vec<CountEstimate>> = BTreeMap::new();
+    let mut piles: BTreeMap<(String, u64), String> = BTreeMap::new();
+    let mut data = Vec::new();
     let mut frames = 0u64;
     let mut estimate_seconds = 0.0;
-    for (i, input) in inputs.iter().enumerate() {
-        on_file(i, inputs.len(), input);
+    // Every input checked before anything is written: a bad one late in
+    // the list leaves no copies of the ones before it.
+    let mut planned = Vec::new();
+    for input in inputs {
         let name = input
             .file_name()
             .ok_or_else(|| anyhow::anyhow!("{}: not a file", input.display()))?;
@@ -457,13 +467,24 @@ pub fn reestimate(
             "{} exists already: choose another --out or move it away (nothing is overwritten)",
             output.display()
         );
-        // The session header first (a pass that opens no chunk), so the
-        // copy can be written as the input streams by.
-        let session = read_session(input)
-            .map_err(|e| anyhow::anyhow!("{e}"))?
-            .unwrap_or_else(|| {
-                SessionInfo::new("unknown".parse().expect("a valid name"), "unknown", None)
-            });
+        anyhow::ensure!(
+            !planned.iter().any(|(_, o, _)| *o == output),
+            "{}: another input has the same file name, and both copies would be {}",
+            input.display(),
+            output.display()
+        );
+        // The session header (a pass that opens no chunk): the copy is
+        // written as the input streams by.
+        let session = read_session(input).map_err(|e| anyhow::anyhow!("{e}"))?;
+        planned.push((input, output, session));
+    }
+    for (i, (input, output, session)) in planned.into_iter().enumerate() {
+        on_file(i, inputs.len(), input);
+        let session = session.unwrap_or_else(|| {
+            SessionInfo::new("unknown".parse().expect("a valid name"), "unknown", None)
+        });
+        let seeds: Vec<u64> = session.seed.into_iter().collect();
+        let hashed;
         // Compressed on the writing stage's own thread (0 zstd workers).
         let mut w = TrialLogWriter::create_with(&output, session, Compression::default(), Some(0))
             .map_err(|e| anyhow::anyhow!("{}: {e}", output.display()))?;
@@ -474,8 +495,17 @@ pub fn reestimate(
             estimate_seconds: seconds,
             written,
             writer: mut w,
-        } = match copy_one(model, methods, &version, input, w, &mut new) {
-            Ok(done) => done,
+        } = match std::thread::scope(|scope| {
+            // The input's hash for the report, read beside the copy.
+            let hashing = scope.spawn(|| crate::samples::sha256_of(input));
+            let copied = copy_one(model, methods, &version, input, w, &mut new);
+            let hash = hashing.join().expect("the hashing thread panicked");
+            copied.and_then(|c| Ok((c, hash?)))
+        }) {
+            Ok((done, hash)) => {
+                hashed = hash;
+                done
+            }
             Err(e) => {
                 // No half copy is left behind (the writer is closed).
                 let _ = std::fs::remove_file(&output);
@@ -496,13 +526,33 @@ pub fn reestimate(
         for g in &scan.gaps {
             w.write_gap(g)?;
         }
+        let mut labelled = 0;
         for t in scan.trials.values() {
             w.write_trial(t)?;
+            let key = (t.robot.to_string(), t.trial_id);
+            if let Some(p) = &t.pile {
+                piles.insert(key.clone(), p.clone());
+            }
             if let Some(l) = t.label {
-                labels.insert((t.robot.to_string(), t.trial_id), l);
+                labels.insert(key, l);
+                labelled += 1;
             }
         }
         let stats = w.finish()?;
+        for p in &scan.problems {
+            tracing::warn!(
+                "{}: {p}: only its readable part is re-estimated",
+                input.display()
+            );
+        }
+        let (bytes, sha256) = hashed;
+        data.push(crate::samples::DataFile {
+            path: input.display().to_string(),
+            bytes,
+            sha256,
+            trials: labelled,
+            seeds,
+        });
         files.push(FileReport {
             input: input.display().to_string(),
             output: output.display().to_string(),
@@ -513,11 +563,31 @@ pub fn reestimate(
             problems: scan.problems.clone(),
         });
     }
+    let trained = &model.card.training.piles;
+    let seen = labels
+        .keys()
+        .filter(|k| {
+            piles
+                .get(*k)
+                .is_some_and(|p| trained.binary_search_by(|t| t.as_str().cmp(p)).is_ok())
+        })
+        .count();
+    if seen > 0 {
+        tracing::warn!(
+            "{seen} of the {} labelled trials come from piles model {version} trained or validated on: their scores are not held out",
+            labels.len()
+        );
+    }
     let seconds = started.elapsed().as_secs_f64();
     let mut tables = Vec::new();
     let mut to_json = |name: &str, d: &BTreeMap<(String, u64), Vec<CountEstimate>>| {
-        let rows = decisions_table(d, &labels);
-        evaluate(&rows).ok().map(|ev| {
+        let rows = decisions_table(d, &labels, &piles);
+        evaluate(&rows).ok().map(|mut ev| {
+            ev.data.clone_from(&data);
+            ev.problems = files
+                .iter()
+                .flat_map(|f| f.problems.iter().map(|p| format!("{}: {p}", f.input)))
+                .collect();
             let j = ev.to_json();
             tables.push((name.to_string(), ev));
             j

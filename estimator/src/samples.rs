@@ -119,7 +119,7 @@ pub fn trial_logs(paths: &[PathBuf]) -> Result<Vec<PathBuf>, DataError> {
     Ok(out)
 }
 
-fn sha256_of(path: &Path) -> Result<(u64, String), DataError> {
+pub(crate) fn sha256_of(path: &Path) -> Result<(u64, String), DataError> {
     use std::io::Read;
     let io = |e: std::io::Error| DataError::Io {
         path: path.display().to_string(),
@@ -204,6 +204,9 @@ pub fn load_samples(
             });
         }
         skipped += stats.skipped;
+        for p in &stats.problems {
+            tracing::warn!("{p}: only its readable trials are used");
+        }
         problems.extend(stats.problems);
         files.push(DataFile {
             path: log.display().to_string(),
@@ -236,7 +239,21 @@ pub fn write_csv(
         path: path.display().to_string(),
         why: e.to_string(),
     };
-    let mut w = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+    // Never over an earlier export.
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(path)
+        .map_err(|e| DataError::Io {
+            path: path.display().to_string(),
+            why: if e.kind() == std::io::ErrorKind::AlreadyExists {
+                "exists already: choose another --out or move it away (nothing is overwritten)"
+                    .into()
+            } else {
+                e.to_string()
+            },
+        })?;
+    let mut w = std::io::BufWriter::new(file);
     let mut header = vec![
         "robot".to_string(),
         "trial_id".into(),

@@ -41,6 +41,7 @@ pub fn evaluate_model(
     let estimates = model.estimate_samples(&samples)?;
     let mut ev = evaluate(&estimates)?;
     ev.data = loaded.files;
+    ev.problems = loaded.problems;
     Ok((ev, model))
 }
 

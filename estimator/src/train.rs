@@ -105,6 +105,8 @@ pub enum TrainError {
     Fit { part: String, why: String },
     #[error("{0}")]
     Eval(String),
+    #[error("{0}")]
+    Bad(String),
 }
 
 /// What training reports as it goes.
@@ -142,6 +144,23 @@ pub fn train(
     progress: &(dyn Fn(Progress) + Sync),
 ) -> Result<Trained, TrainError> {
     let started = Instant::now();
+    let bad = |m: String| Err(TrainError::Bad(m));
+    if req.epochs == 0 || req.autoencoder_epochs == 0 {
+        return bad(format!(
+            "--epochs {} / --autoencoder-epochs {}: give at least 1 (an untrained network is no model)",
+            req.epochs, req.autoencoder_epochs
+        ));
+    }
+    if req.batch == 0 {
+        return bad("--batch 0: give at least 1 trial a batch".into());
+    }
+    if let Some(size) = req.object_size {
+        if !(size.is_finite() && size > 0.0) {
+            return bad(format!(
+                "--object-size {size}: give the ball's diameter or the cube's edge in m, above 0"
+            ));
+        }
+    }
     if req.out.join("card.json").exists() {
         return Err(TrainError::Exists(req.out.display().to_string()));
     }
@@ -167,6 +186,12 @@ pub fn train(
     let [train_set, validation_set, test_set] = &parts;
     if train_set.len() < 2 {
         return Err(TrainError::TooFew(loaded.samples.len(), train_set.len()));
+    }
+    if req.keep_best && validation_set.is_empty() {
+        return bad(format!(
+            "--keep-best picks epochs on the validation split, and these {} trials put none in it (more piles would)",
+            loaded.samples.len()
+        ));
     }
     let mut part_seconds = Vec::new();
     let mut timed =

@@ -54,6 +54,26 @@ fn a_trace_shorter_than_the_segments_repeats_frames() {
 }
 
 #[test]
+fn states_of_a_later_time_before_the_closing_are_dropped() {
+    // A recording's trials need not be in time order: the trace of a trial
+    // at 10 s that first took in states of one at 160 s keeps only its
+    // own, as if it had seen only them.
+    let mut mixed = ClosingTrace::new();
+    let mut own = ClosingTrace::new();
+    for i in 0..5u64 {
+        mixed.push(&state(160_000 + i * 4, 99.0, 1.0));
+    }
+    for i in 0..12u64 {
+        let h = state(10_000 + i * 4, i as f64, 0.1 * i as f64);
+        mixed.push(&h);
+        own.push(&h);
+    }
+    assert_eq!(mixed, own);
+    assert_eq!(mixed.features(), own.features());
+    assert!((own.features()[CLOSING_FEATURES - 1] - 0.044).abs() < 1e-6);
+}
+
+#[test]
 fn the_temperature_is_recovered_from_overconfident_logits() {
     // Labels drawn from softmax(z); the model reports 3 z: T = 3 undoes it.
     use rand::{Rng, SeedableRng};

@@ -412,7 +412,7 @@ pub fn run_pick(
     let sim = Simulator::new(cfg.clone());
     let profile = SensorProfile::by_name(&req.profile)?;
     let to = req.second_bin.unwrap_or_else(|| cfg.bin.beside());
-    let piles = PilePlan::new(req.seed, req.trials, 1);
+    let piles = PilePlan::new(req.seed, req.trials, 1, 1);
     let total = req.trials * req.policies.len() as u64;
     let mut writers = match &req.record {
         Some(dir) => open_writers(dir, req, model)?,

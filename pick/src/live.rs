@@ -262,7 +262,7 @@ pub fn run_live(
     let sim = Simulator::new(cfg.clone());
     let profile = SensorProfile::by_name(&req.profile)?;
     let to = req.second_bin.unwrap_or_else(|| cfg.bin.beside());
-    let piles = PilePlan::new(req.seed, req.trials, 1);
+    let piles = PilePlan::new(req.seed, req.trials, 1, 1);
     let bus = |e: &dyn std::fmt::Display| PickError::Bad(format!("the bus: {e}"));
     let node = IpcNode::new(&spec.robot, "pick").map_err(|e| bus(&e))?;
     let mut ipc = IpcSink::new(&node, Delivery::Reliable).map_err(|e| bus(&e))?;

@@ -19,14 +19,22 @@ pub enum RecoverError {
     Write(#[from] WriteError),
     #[error("refusing to overwrite the input {0} with its own recovery")]
     SameFile(String),
+    #[error("{input}: nothing in it is readable ({}): no recovery written", problems.join("; "))]
+    NothingReadable {
+        input: String,
+        problems: Vec<String>,
+    },
 }
 
 #[derive(Clone, Debug, Serialize)]
 pub struct RecoverReport {
     pub input: String,
     pub output: String,
+    /// Messages of our own channels kept (the Foxglove scene beside them
+    /// is drawn again from them, not counted).
     pub messages: u64,
     pub trials: u64,
+    /// The input had its footer and nothing in it was damaged.
     pub input_was_complete: bool,
     pub problems: Vec<String>,
 }
@@ -35,7 +43,7 @@ impl fmt::Display for RecoverReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "{} -> {}: {} messages and {} trials kept{}",
+            "{} -> {}: {} messages and {} trials kept (the Foxglove scene drawn again beside them){}",
             self.input,
             self.output,
             self.messages,
@@ -63,6 +71,12 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, RecoverErro
     }
     let mut records = Vec::new();
     let scan = scan_file(input, &mut |r| records.push(r))?;
+    if records.is_empty() && scan.trials.is_empty() && scan.session.is_none() {
+        return Err(RecoverError::NothingReadable {
+            input: input.display().to_string(),
+            problems: scan.problems,
+        });
+    }
     let session = scan
         .session
         .clone()
@@ -80,7 +94,7 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, RecoverErro
         output: output.display().to_string(),
         messages: stats.messages,
         trials: stats.trials,
-        input_was_complete: scan.complete,
+        input_was_complete: scan.complete && scan.problems.is_empty(),
         problems: scan.problems,
     })
 }

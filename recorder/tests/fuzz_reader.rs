@@ -131,7 +131,21 @@ proptest! {
         let (input, output) = (dir.join(format!("{tag}-in.mcap")), dir.join(format!("{tag}-out.mcap")));
         std::fs::write(&input, &bytes).unwrap();
         let _ = std::fs::remove_file(&output);
-        let rep = recover::recover(&input, &output).unwrap();
+        let rep = match recover::recover(&input, &output) {
+            Ok(rep) => rep,
+            Err(recover::RecoverError::NothingReadable { .. }) => {
+                // Refused only when the damage left nothing at all, and
+                // then nothing is written.
+                let mut n = 0u64;
+                let s = scan(&bytes, "damaged", &mut |_| n += 1);
+                if let Ok(s) = s {
+                    prop_assert!(n == 0 && s.trials.is_empty() && s.session.is_none());
+                }
+                prop_assert!(!output.exists());
+                return Ok(());
+            }
+            Err(e) => panic!("{e}"),
+        };
         let mut n = 0u64;
         let back = scan(&std::fs::read(&output).unwrap(), "recovered", &mut |_| n += 1).unwrap();
         prop_assert!(back.complete && back.problems.is_empty(), "{:?}", back.problems);

@@ -72,7 +72,7 @@ pub(super) struct HzArgs {
     #[arg(long, default_value_t = 1.0)]
     window: f64,
     /// Stop after this many reports.
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     windows: Option<u64>,
     /// One JSON object per report.
     #[arg(long)]

@@ -17,7 +17,8 @@ pub(super) struct CollectArgs {
     /// paper's, 10 for balls, 6 for cubes and foam cubes].
     #[arg(long)]
     repeats: Option<u32>,
-    /// Trials grasping in each pile (1: a fresh pile per trial).
+    /// Trials grasping in each pile at most (1: a fresh pile per trial);
+    /// a run has at least as many piles as repeats.
     #[arg(long, default_value_t = handful_collect::DEFAULT_TRIALS_PER_PILE)]
     trials_per_pile: u32,
     /// Sensor profile: ideal or bh8-real.
@@ -335,6 +336,12 @@ pub(super) fn cmd_export(a: ExportArgs) -> anyhow::Result<()> {
     if a.json {
         anyhow::bail!("--json is for --format ros2bag and lerobot");
     }
+    // Checked before reading (write_csv refuses it too).
+    anyhow::ensure!(
+        !a.out.exists(),
+        "{} exists already: choose another --out or move it away (nothing is overwritten)",
+        a.out.display()
+    );
     let loaded = load_samples(&a.data, objects, &mut |_, _, _| {})?;
     let volume = handful_estimator::volume::VolumeBound::new(
         objects,

@@ -90,7 +90,7 @@ pub(super) fn cmd_model(command: ModelCommand) -> anyhow::Result<()> {
             model.tcp = a.tcp.unwrap_or(model.tcp);
             let u = unit(a.deg);
             match (a.q, a.pose) {
-                (Some(q), _) => print(&report::arm_fk_report(&model, u.to_rad(q)), a.json),
+                (Some(q), _) => print(&report::arm_fk_report(&model, u.to_rad(q))?, a.json),
                 (None, Some(pose)) => {
                     let seed = u.to_rad(a.seed.unwrap_or([0.0, -1.57, 1.57, -1.57, -1.57, 0.0]));
                     print(&report::arm_ik_report(&model, pose, seed)?, a.json)

@@ -24,7 +24,7 @@ use handful_core::colour;
 pub enum PlotError {
     #[error(transparent)]
     Read(#[from] ReadError),
-    #[error("{file}: no trial {trial} (the file holds trials {have})")]
+    #[error("{file}: no trial {trial} (the file holds {have})")]
     NoTrial {
         file: String,
         trial: u64,
@@ -145,9 +145,9 @@ pub fn read_trial(
             file: file.display().to_string(),
             trial,
             have: if have.is_empty() {
-                "none".into()
+                "no trials".into()
             } else {
-                have.join(", ")
+                format!("trials {}", have.join(", "))
             },
         });
     }

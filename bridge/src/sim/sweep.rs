@@ -114,9 +114,13 @@ pub fn run_sweep(
         || req.spreads_deg.is_empty()
         || req.fingers_deg.is_empty()
     {
-        return Err(SimError::BadConfig(
-            "a sweep needs at least one pile, pre-grasp and thread".into(),
-        ));
+        return Err(SimError::BadConfig(format!(
+            "a sweep needs at least one pile (--piles {}), thread (--threads {}) and pre-grasp ({} spreads, {} finger angles)",
+            req.piles,
+            req.threads,
+            req.spreads_deg.len(),
+            req.fingers_deg.len()
+        )));
     }
     let cfg = req.config.with_pile(req.kind, req.count);
     cfg.validate()?;
