@@ -4,7 +4,7 @@
 //! Python mcap reader; SIGINT finishes the file cleanly.
 
 mod common;
-use common::{free_port, handful, signal, start_ready, tmp, Guard, Log};
+use common::{free_port, handful, refused, signal, start_ready, tmp, Guard, Log};
 
 use std::process::{Command, Stdio};
 
@@ -103,6 +103,26 @@ fn bridge_to_recorder_over_iceoryx2_loses_nothing_and_sigint_finishes_the_file()
         "arm state at 500 Hz by stamps: {rate}"
     );
 
+    // A label for a trial the bus never saw, or for more objects than its
+    // pile held, is refused (the recorder and the bridge answer for their
+    // trials); nothing reaches the recorder.
+    refused(
+        &["label", "--robot", &r, "--trial", "99", "--count", "1"],
+        "no trial 99 in robot",
+    );
+    refused(
+        &["label", "--robot", &r, "--trial", "1", "--count", "61"],
+        "--count 61: trial 1's pile held 60 objects",
+    );
+    // A second bridge run into the same recorder would use trial ids 0 and
+    // 1 again and the recorder file it over the first: refused, naming
+    // --resume.
+    refused(
+        &[
+            "bridge", "sim", "--robot", &r, "--trials", "2", "--rate", "max", "--count", "60",
+        ],
+        "bus already holds trials 0 to 1",
+    );
     // An operator's late label for trial 1 reaches the recorder.
     let labelled = handful(&["label", "--robot", &r, "--trial", "1", "--count", "4"]);
     assert!(
@@ -176,6 +196,10 @@ fn bad_bus_arguments_are_refused_before_anything_runs() {
     let out = handful(&["gateway", "-e", "tcp/nohost"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("tcp/nohost"));
+    refused(
+        &["hz", "hand/state", "--windows", "0"],
+        "invalid value '0' for '--windows <WINDOWS>'",
+    );
 }
 
 #[test]
@@ -561,7 +585,7 @@ fn per_trial_split_writes_one_complete_file_per_trial() {
     let dir = tmp("split");
     let r = robot("split");
     let out_dir = dir.join("trials");
-    let mut rec = start_recorder(&[
+    let record = [
         "record",
         "--robot",
         &r,
@@ -569,8 +593,8 @@ fn per_trial_split_writes_one_complete_file_per_trial() {
         out_dir.to_str().unwrap(),
         "--split",
         "per-trial",
-        "--json",
-    ]);
+    ];
+    let mut rec = start_recorder(&[&record[..], &["--json"]].concat());
     let out = handful(&[
         "bridge", "sim", "--robot", &r, "--trials", "2", "--rate", "max", "--count", "60",
         "--seed", "5",
@@ -585,9 +609,11 @@ fn per_trial_split_writes_one_complete_file_per_trial() {
         .unwrap();
     rec.wait_trial("trial recorded", 1);
     let rec = rec.0.take().unwrap();
-    signal(rec.id(), 15);
+    // A hangup (the ssh session the recorder ran in dropped) finishes
+    // the recording as a stop does.
+    signal(rec.id(), 1);
     let done = rec.wait_with_output().unwrap();
-    assert!(done.status.success(), "SIGTERM finishes cleanly too");
+    assert!(done.status.success(), "SIGHUP finishes cleanly too");
     let report: serde_json::Value = serde_json::from_slice(&done.stdout).unwrap();
     assert_eq!(report["messages"], published);
     let mut files: Vec<_> = std::fs::read_dir(&out_dir)
@@ -604,6 +630,12 @@ fn per_trial_split_writes_one_complete_file_per_trial() {
         assert_eq!(trials[0]["trial_id"], i as u64);
         assert_eq!(v[0]["complete"], true, "{f}");
     }
+    // Another recording into the same directory is refused at its start,
+    // not when its first trial would overwrite trial-000000.mcap.
+    refused(
+        &record,
+        "holds 2 trial logs of an earlier recording (trial-000000.mcap, ...)",
+    );
 }
 
 #[test]

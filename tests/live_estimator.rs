@@ -402,6 +402,10 @@ fn a_model_for_other_objects_or_bad_flags_are_refused() {
             "--every 0",
         ),
         (
+            vec!["estimator", "--model", &model("ball"), "--queue", "0"],
+            "invalid value '0' for '--queue <QUEUE>'",
+        ),
+        (
             vec![
                 "estimator",
                 "--model",

@@ -352,7 +352,7 @@ fn a_bin_given_too_low_ends_in_a_protective_stop_and_the_run_halts() {
 
 #[test]
 fn a_dry_run_prints_every_motion_and_sends_nothing() {
-    let out = handful(&[
+    let plan = [
         "trials",
         "run",
         "--objects",
@@ -366,7 +366,8 @@ fn a_dry_run_prints_every_motion_and_sends_nothing() {
         "--repeats",
         "2",
         "--dry-run",
-    ]);
+    ];
+    let out = handful(&plan);
     assert!(
         out.status.success(),
         "{}",
@@ -378,6 +379,22 @@ fn a_dry_run_prints_every_motion_and_sends_nothing() {
     assert_eq!(text.matches("movej(").count(), 8, "{text}");
     assert_eq!(text.matches("movel(p[").count(), 12, "{text}");
     assert!(text.contains("trial 3: pre-grasp 0,30,66,90"), "{text}");
+    // The same plan as JSON: each trial's poses and its steps.
+    let v = ok_json(&[&plan[..], &["--json"]].concat());
+    let trials = v.as_array().unwrap();
+    assert_eq!(trials.len(), 4, "{v}");
+    assert_eq!(trials[3]["trial_id"], 3);
+    assert_eq!(
+        trials[3]["plan"]["grasp"].as_array().unwrap().len(),
+        6,
+        "{v}"
+    );
+    let steps: Vec<&str> = trials
+        .iter()
+        .flat_map(|t| t["steps"].as_array().unwrap())
+        .map(|l| l.as_str().unwrap())
+        .collect();
+    assert_eq!(steps.join("\n") + "\n", text);
 
     // With a goal and no pre-grasp: the model's first pass gives it, and
     // every trial says what the closed hand waits for.

@@ -163,17 +163,53 @@ pub fn hz(
 }
 
 /// Publishes an operator's label for `trial_id` on trial/event; the
-/// recorder attaches it to that trial (late labels included). Waits up to
-/// `timeout` for a subscriber to take it: a label nobody hears is an error.
+/// recorder attaches it to that trial (late labels included). The trial
+/// is looked up in the bus's trial history first (what the recorder and
+/// the bridge answer for, within `timeout`): a trial none of them knows,
+/// or a count above the objects in its pile, is refused; the label carries
+/// the trial's pre-grasp, objects and pile. With no one answering it goes
+/// out unchecked, said so. Waits up to `timeout` for a subscriber to take
+/// it: a label nobody hears is an error.
 pub fn label(
+    session: &zenoh::Session,
     robot: &RobotName,
     trial_id: u64,
     count: u32,
     timeout: Duration,
 ) -> Result<usize, LabelError> {
+    let history = crate::trials::ask(session, robot, timeout).unwrap_or_else(|e| {
+        tracing::warn!("asking the bus for robot {robot}'s trial history: {e}");
+        Default::default()
+    });
+    let start = if history.is_empty() {
+        tracing::warn!(
+            "no recorder or bridge of robot {robot} answered for its trial history: the label for trial {trial_id} goes out unchecked"
+        );
+        None
+    } else {
+        let Some(start) = history.get(&trial_id).and_then(|t| t.start) else {
+            let (first, last) = (
+                history.keys().next().copied().unwrap_or_default(),
+                history.keys().next_back().copied().unwrap_or_default(),
+            );
+            return Err(LabelError::UnknownTrial {
+                trial_id,
+                robot: robot.to_string(),
+                known: format!("{} trials, {first} to {last}", history.len()),
+            });
+        };
+        if count > start.pile_count {
+            return Err(LabelError::MoreThanPile {
+                trial_id,
+                count,
+                pile: start.pile_count,
+            });
+        }
+        Some(start)
+    };
     let node = IpcNode::new(robot, "label")?;
     let publisher = node.publisher::<TrialEvent>(crate::ipc::Delivery::Reliable)?;
-    let event = TrialEvent {
+    let mut event = TrialEvent {
         stamp_ns: std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos() as u64),
@@ -183,6 +219,11 @@ pub fn label(
         source: handful_core::msg::LabelSource::Operator,
         ..TrialEvent::default()
     };
+    if let Some(s) = start {
+        event.pre_grasp = s.pre_grasp;
+        event.object_kind = s.object_kind;
+        event.pile_count = s.pile_count;
+    }
     let start = Instant::now();
     loop {
         // Subscribers connect to a new publisher within moments.
@@ -207,4 +248,16 @@ pub enum LabelError {
     Ipc(#[from] IpcError),
     #[error("no one on {0} took the label: start a recorder (or a gateway to one) first")]
     Unheard(String),
+    #[error("no trial {trial_id} in robot {robot}'s trial history ({known}): check --trial")]
+    UnknownTrial {
+        trial_id: u64,
+        robot: String,
+        known: String,
+    },
+    #[error("--count {count}: trial {trial_id}'s pile held {pile} objects")]
+    MoreThanPile {
+        trial_id: u64,
+        count: u32,
+        pile: u32,
+    },
 }

@@ -295,6 +295,11 @@ pub fn run_live(
         let r = run_trial(
             req, &sim, &profile, &to, &choice, name, t, &pile, &mut stage,
         )?;
+        if stop.load(Ordering::Relaxed) {
+            // Cut by the stop: the bus was told nothing after it, so the
+            // report leaves it out too.
+            break;
+        }
         tracing::info!(
             trial = t,
             count = r.count,

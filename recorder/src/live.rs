@@ -284,6 +284,25 @@ pub fn record(
             path: req.out.display().to_string(),
             why: e.to_string(),
         })?;
+        // Found now, not when the first trial's file would overwrite one.
+        if !req.resume {
+            let mut earlier: Vec<String> = std::fs::read_dir(&req.out)
+                .map_err(|e| RecordError::Io {
+                    path: req.out.display().to_string(),
+                    why: e.to_string(),
+                })?
+                .filter_map(|e| e.ok()?.file_name().into_string().ok())
+                .filter(|n| n.starts_with("trial-") && n.ends_with(".mcap"))
+                .collect();
+            earlier.sort();
+            if let Some(first) = earlier.first() {
+                return Err(RecordError::Request(format!(
+                    "{} holds {} trial logs of an earlier recording ({first}, ...): give another --out, or --resume to add to them",
+                    req.out.display(),
+                    earlier.len()
+                )));
+            }
+        }
     } else if req.out.exists() && !req.resume {
         return Err(WriteError::Exists(req.out.display().to_string()).into());
     }

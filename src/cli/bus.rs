@@ -124,7 +124,7 @@ pub(super) struct EstimatorArgs {
     #[arg(long, default_value_t = 1)]
     every: u64,
     /// Frames waiting at most before the oldest is dropped.
-    #[arg(long, default_value_t = 4096)]
+    #[arg(long, default_value_t = 4096, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     queue: usize,
     /// Extra time per estimate, us (to rehearse a slower model).
     #[arg(long, default_value_t = 0)]
@@ -279,8 +279,9 @@ pub(super) fn cmd_hz(a: HzArgs) -> anyhow::Result<()> {
 
 pub(super) fn cmd_label(a: LabelArgs) -> anyhow::Result<()> {
     a.bus.validate()?;
-    let _bus = join(&a.bus, "label")?;
+    let bus = join(&a.bus, "label")?;
     let n = label(
+        &bus.session,
         &a.bus.robot,
         a.trial,
         a.count,
@@ -327,8 +328,7 @@ pub(super) fn cmd_estimator(a: EstimatorArgs) -> anyhow::Result<()> {
         extra_delay: std::time::Duration::from_micros(a.extra_delay_us),
         busy_poll: std::time::Duration::from_micros(a.busy_poll),
     };
-    let stop = stop_flag()?;
-    let reload = handful_bus::signals::reload_flag()?;
+    let (stop, reload) = handful_bus::signals::stop_and_reload_flags()?;
     let _bus = join(&a.bus, "estimator")?;
     let report = handful_estimator::serve::serve(
         &req,

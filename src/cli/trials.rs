@@ -166,17 +166,24 @@ fn run(a: TrialsRunArgs) -> anyhow::Result<()> {
             None => SimConfig::default().arm_home,
         };
         let mut text = String::new();
+        let mut trials = Vec::new();
         let total = pre_grasps.len() as u64 * a.repeats as u64;
         for trial_id in 0..total {
             let pre = pre_grasps[(trial_id / a.repeats as u64) as usize];
             let plan = plan_trial(&arm_model, &hand_model, &bin, &moves, pre, &from)?;
             let decide = goal.as_ref().map(|g| g.describe());
-            for line in dry_run_lines(trial_id, &plan, &moves, decide.as_deref()) {
-                text.push_str(&line);
+            let lines = dry_run_lines(trial_id, &plan, &moves, decide.as_deref());
+            for line in &lines {
+                text.push_str(line);
                 text.push('\n');
             }
+            trials.push(serde_json::json!({"trial_id": trial_id, "plan": plan, "steps": lines}));
         }
-        return out(&text);
+        return if a.json {
+            out(&(serde_json::to_string(&trials)? + "\n"))
+        } else {
+            out(&text)
+        };
     }
     let (arm_host, hand) = (
         a.arm.clone().expect("clap requires --arm"),

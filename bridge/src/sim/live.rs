@@ -11,6 +11,7 @@ use serde::Serialize;
 
 use handful_core::msg::{
     ArmState, CountEstimate, HandState, Message, ObjectKind, PickRound, SceneState, TrialEvent,
+    TrialPhase,
 };
 use handful_core::sink::MessageSink;
 
@@ -76,8 +77,9 @@ pub fn rates(config: &mut SimConfig, hand_hz: f64, arm_hz: f64) -> Result<(), Si
 }
 
 /// Paces messages to wall time by their stamps (realtime), and stops
-/// passing them on once `stop` is set (trial events and pick rounds still
-/// pass: a stopped run tells how far it got).
+/// passing them on once `stop` is set: the trial under way then ends where
+/// it was (its phases reached before the stop were told; nothing after, so
+/// it has no `end` and no label, as when its bridge is killed).
 pub struct Paced<'a> {
     inner: &'a mut dyn MessageSink,
     rate: Rate,
@@ -85,6 +87,8 @@ pub struct Paced<'a> {
     first_ns: Option<u64>,
     stop: &'a AtomicBool,
     sent: u64,
+    /// The last trial whose `end` was passed on.
+    ended: Option<u64>,
     /// The run's own seq per sensor topic (hand, arm, scene): a trial
     /// counts from 0, the run on across trials, so that a receiver sees a
     /// lost message as a jump (a gap) even across a trial's start.
@@ -100,6 +104,7 @@ impl<'a> Paced<'a> {
             first_ns: None,
             stop,
             sent: 0,
+            ended: None,
             seqs: [0; 3],
         }
     }
@@ -155,11 +160,13 @@ impl MessageSink for Paced<'_> {
         }
     }
     fn trial_event(&mut self, m: &TrialEvent) {
-        // Events always pass: a stopped run still tells its last trial's
-        // phases that were reached.
-        self.wait(m.stamp_ns());
-        self.sent += 1;
-        self.inner.trial_event(m)
+        if self.wait(m.stamp_ns()) {
+            self.sent += 1;
+            if m.phase == TrialPhase::End {
+                self.ended = Some(m.trial_id);
+            }
+            self.inner.trial_event(m)
+        }
     }
     fn count_estimate(&mut self, m: &CountEstimate) {
         if self.wait(m.stamp_ns()) {
@@ -178,15 +185,16 @@ impl MessageSink for Paced<'_> {
         }
     }
     fn pick_round(&mut self, m: &PickRound) {
-        self.wait(m.stamp_ns());
-        self.sent += 1;
-        self.inner.pick_round(m)
+        if self.wait(m.stamp_ns()) {
+            self.sent += 1;
+            self.inner.pick_round(m)
+        }
     }
 }
 
 /// Runs trials into `sink` until `trials` are done or `stop` is set
-/// (between trials; a trial under way finishes its simulation but sends
-/// nothing more). Trial `i` runs pre-grasp `i mod 9` of the quick grid on
+/// (a trial under way finishes its simulation but sends nothing more, so
+/// it stays without an end unless it had reached it). Trial `i` runs pre-grasp `i mod 9` of the quick grid on
 /// a pile dropped from seed `seed + i`; the clock starts at the wall time
 /// of the run's start and each trial begins where the last one ended, so
 /// stamps run on continuously.
@@ -246,7 +254,7 @@ pub fn run_live_with(
         )?;
         // The next trial starts one step after this one's last message.
         epoch_ns += (out.sim_seconds * 1e9) as u64 + (config.physics.dt * 1e9) as u64;
-        if stop.load(Ordering::Relaxed) {
+        if stop.load(Ordering::Relaxed) && paced.ended != Some(i) {
             break;
         }
         report.trials += 1;
@@ -259,4 +267,75 @@ pub fn run_live_with(
     report.messages = paced.sent;
     report.wall_seconds = started.elapsed().as_secs_f64();
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Takes trial events, and sets `stop` once it sees `stop_at`.
+    struct Watch<'a> {
+        stop: &'a AtomicBool,
+        stop_at: (u64, TrialPhase),
+        events: Vec<(u64, TrialPhase)>,
+        sensors_after_stop: u64,
+    }
+
+    impl MessageSink for Watch<'_> {
+        fn hand_state(&mut self, _: &HandState) {
+            self.sensors_after_stop += u64::from(self.stop.load(Ordering::Relaxed));
+        }
+        fn arm_state(&mut self, _: &ArmState) {
+            self.sensors_after_stop += u64::from(self.stop.load(Ordering::Relaxed));
+        }
+        fn trial_event(&mut self, m: &TrialEvent) {
+            self.events.push((m.trial_id, m.phase));
+            if (m.trial_id, m.phase) == self.stop_at {
+                self.stop.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+
+    fn run(stop_at: (u64, TrialPhase)) -> (LiveReport, Vec<(u64, TrialPhase)>, u64) {
+        let stop = AtomicBool::new(false);
+        let mut watch = Watch {
+            stop: &stop,
+            stop_at,
+            events: Vec::new(),
+            sensors_after_stop: 0,
+        };
+        let req = LiveRequest {
+            objects: ObjectKind::Ball,
+            count: 30,
+            trials: Some(3),
+            first_trial: 0,
+            seed: 5,
+            rate: Rate::Max,
+            profile: "ideal".into(),
+            config: SimConfig::default(),
+        };
+        let report = run_live(&req, &mut watch, &stop, &mut |_, _| {}).unwrap();
+        (report, watch.events, watch.sensors_after_stop)
+    }
+
+    #[test]
+    fn a_trial_stopped_in_the_pile_tells_nothing_after_the_stop() {
+        // Stopped at trial 1's approach: trial 0 whole, trial 1 started and
+        // approaching, then nothing (no closed, no end, no label).
+        let (report, events, after) = run((1, TrialPhase::Approach));
+        assert_eq!(report.trials, 1);
+        assert_eq!(
+            events.iter().rev().find(|e| e.0 == 0),
+            Some(&(0, TrialPhase::End))
+        );
+        let one: Vec<_> = events.iter().filter(|e| e.0 == 1).map(|e| e.1).collect();
+        assert_eq!(one, [TrialPhase::Start, TrialPhase::Approach]);
+        assert!(events.iter().all(|e| e.0 <= 1), "{events:?}");
+        assert_eq!(after, 0);
+        // Stopped as trial 0's end went out: the trial is whole, and
+        // counted; no trial after it starts.
+        let (report, events, _) = run((0, TrialPhase::End));
+        assert_eq!((report.trials, report.labels.len()), (1, 1));
+        assert!(events.iter().all(|e| e.0 == 0), "{events:?}");
+    }
 }

@@ -75,13 +75,30 @@ pub fn run_sim_bridge(
     let labels_done = Arc::new(AtomicBool::new(false));
     let labels = trials::watch_labels(book.clone(), robot.clone(), labels_done.clone());
     let mut live = req.live.clone();
+    // What the bus already knows of this robot's trials (a recorder still
+    // running from an earlier bridge answers for them; this bridge's own
+    // book answers at once, empty).
+    let known = trials::ask(
+        session,
+        robot,
+        if req.resume {
+            req.resume_ask
+        } else {
+            Duration::ZERO
+        },
+    )?;
     if req.resume {
-        let known = trials::ask(session, robot, req.resume_ask)?;
         live.first_trial = known.keys().next_back().map_or(0, |last| last + 1);
         tracing::info!(
             known = known.len(),
             first_trial = live.first_trial,
             "resuming"
+        );
+    } else if let (Some(first), Some(last)) = (known.keys().next(), known.keys().next_back()) {
+        anyhow::bail!(
+            "robot {robot}'s bus already holds trials {first} to {last} (a recorder still running answers for them): \
+             these trial ids would be used again and the recorder would file the new trials over them. \
+             Run with --resume to go on after them, or use another --robot"
         );
     }
     let node = IpcNode::new(robot, "bridge-sim")?;
