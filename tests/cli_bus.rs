@@ -742,6 +742,33 @@ wait = true
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("process bad-bridge died"), "{err}");
+    // The same with nobody reading its log any more (`2>&1 | head -1`):
+    // the dying process still ends the run, non-zero, everything stopped.
+    let mut up = Command::new(env!("CARGO_BIN_EXE_handful"))
+        .args([
+            "up",
+            launch.to_str().unwrap(),
+            "--robot",
+            &r,
+            "--no-multicast-scouting",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(up.stderr.take());
+    let started = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = up.try_wait().unwrap() {
+            break s;
+        }
+        if started.elapsed() > std::time::Duration::from_secs(60) {
+            let _ = up.kill();
+            panic!("up with its log pipe closed did not end");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    };
+    assert_eq!(status.code(), Some(1), "{status:?}");
     // One that dies before it is ready (its output exists): the next is
     // never started.
     std::fs::write(

@@ -52,11 +52,24 @@ fn as_str(v: &[String]) -> Vec<&str> {
 }
 
 fn bridge(host: &str, robot: &str, trials: &str, rate: &str) -> serde_json::Value {
+    bridge_with(host, robot, trials, rate, &[])
+}
+
+/// `extra`: `--resume` for a run into a recorder that holds earlier runs'
+/// trials (`trials` then counts trial ids, going on after theirs).
+fn bridge_with(
+    host: &str,
+    robot: &str,
+    trials: &str,
+    rate: &str,
+    extra: &[&str],
+) -> serde_json::Value {
     let out = Command::new(env!("CARGO_BIN_EXE_handful"))
         .args([
             "bridge", "sim", "--robot", robot, "--trials", trials, "--rate", rate, "--count", "60",
             "--seed", "4",
         ])
+        .args(extra)
         .env("HANDFUL_HOST", host)
         .output()
         .unwrap();
@@ -293,8 +306,12 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
         &as_str(&est_args(&["--extra-delay-us", "100000", "--queue", "16"])),
         "estimating",
     );
-    let b2 = bridge(&host, &robot, "2", "max");
-    slow.wait_trial("decision published", 1);
+    // Into the same recorder: going on after the first run's trials 0-3
+    // (once it has them all: it answers for them).
+    rec.wait_trial("trial recorded", 3);
+    let b2 = bridge_with(&host, &robot, "6", "max", &["--resume"]);
+    assert_eq!(b2["trials"], 2, "{b2}");
+    slow.wait_trial("decision published", 5);
     let slow = finish(slow);
     assert!(
         slow["dropped"].as_u64().unwrap() > 0,
@@ -315,8 +332,10 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
         ])),
         "estimating",
     );
-    let b3 = bridge(&host, &robot, "2", "max");
-    slow_polling.wait_trial("decision published", 1);
+    rec.wait_trial("trial recorded", 5);
+    let b3 = bridge_with(&host, &robot, "8", "max", &["--resume"]);
+    assert_eq!(b3["trials"], 2, "{b3}");
+    slow_polling.wait_trial("decision published", 7);
     let slow_polling = finish(slow_polling);
     let recorded = finish(rec);
     assert!(
@@ -347,8 +366,7 @@ fn a_restarted_estimator_resumes_and_a_slow_one_stalls_nobody() {
     let v = estimates(&out.join("run.mcap"));
     let live = decisions(&v["live"]);
     let new: std::collections::BTreeMap<_, _> = decisions(&v["new"]).into_iter().collect();
-    // Trials 1..3 of the first run and those of the later ones (ids
-    // restart).
+    // Trials 1..3 of the first run and 4..7 of the later ones.
     let whole: Vec<_> = live.iter().filter(|(k, _)| !k.starts_with("0/")).collect();
     assert!(whole.len() >= 3, "{live:?}");
     for (k, e) in whole {

@@ -202,8 +202,13 @@ fn bridge_ur_publishes_the_arm_states_the_sim_bridge_serves() {
         String::from_utf8_lossy(&first.stderr)
     );
     ur.wait_line(&["RTDE link:", "reconnecting"]);
+    // The sim bridge back into the recorder that holds its trial 0: it
+    // goes on with trial 1 (--trials counts ids with --resume).
+    let mut again = sim_args.to_vec();
+    again[5] = "2";
+    again.push("--resume");
     let sim2 = start_ready(
-        handful_on(&host, &sim_args),
+        handful_on(&host, &again),
         Some("virtual UR controller serving RTDE"),
     );
     // Its next session.

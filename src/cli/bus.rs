@@ -215,7 +215,7 @@ pub(super) fn cmd_up(a: UpArgs) -> anyhow::Result<()> {
     let file = handful_bus::launch::LaunchFile::load(&a.file)?;
     let stop = stop_flag()?;
     let exe = std::env::current_exe()?;
-    let report = handful_bus::launch::run(&exe, &file, &a.bus, &stop, &|line| eprintln!("{line}"))?;
+    let report = handful_bus::launch::run(&exe, &file, &a.bus, &stop, &|line| err_line(line))?;
     for (name, n) in &report.restarts {
         tracing::warn!(process = %name, restarts = n, "restarted after it died");
     }

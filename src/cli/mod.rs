@@ -239,6 +239,13 @@ fn out(text: &str) -> anyhow::Result<()> {
     }
 }
 
+/// A line to stderr for the processes' logs: a closed pipe (`2>&1 | head`)
+/// drops it instead of panicking the thread that relays them (which left
+/// `up` waiting for it with its processes running).
+fn err_line(line: &str) {
+    let _ = writeln!(std::io::stderr().lock(), "{line}");
+}
+
 fn print<T: serde::Serialize + std::fmt::Display>(value: &T, json: bool) -> anyhow::Result<()> {
     if json {
         out(&(serde_json::to_string_pretty(value)? + "\n"))
@@ -303,7 +310,7 @@ pub fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("handful: error: {e:#}");
+            err_line(&format!("handful: error: {e:#}"));
             ExitCode::FAILURE
         }
     }

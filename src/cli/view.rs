@@ -174,7 +174,7 @@ pub(super) fn cmd_demo(a: DemoArgs) -> anyhow::Result<()> {
         &stop,
         &mut |line| {
             if json {
-                eprintln!("{line}")
+                err_line(line)
             } else {
                 let _ = out(&format!("{line}\n"));
             }
@@ -185,7 +185,7 @@ pub(super) fn cmd_demo(a: DemoArgs) -> anyhow::Result<()> {
             // processes.log.
             let warn = line.contains("WARN") && !line.contains("zenoh");
             if warn || line.contains("ERROR") || line.contains("[up]") {
-                eprintln!("{line}");
+                err_line(line);
             }
         },
     )?;

@@ -67,17 +67,11 @@ pub fn run_sim_bridge(
     goal: Option<GoalSeeking<'_>>,
     on_ready: &mut dyn FnMut(),
 ) -> anyhow::Result<LiveReport> {
-    // The trials this bridge runs, for whoever restarts after a crash (a
-    // recorder asks for the labels it missed).
-    let book = TrialBook::default();
-    let _trials = book.serve(session, robot, "bridge")?;
-    // Operators' labels too, given while no recorder may run.
-    let labels_done = Arc::new(AtomicBool::new(false));
-    let labels = trials::watch_labels(book.clone(), robot.clone(), labels_done.clone());
     let mut live = req.live.clone();
     // What the bus already knows of this robot's trials (a recorder still
-    // running from an earlier bridge answers for them; this bridge's own
-    // book answers at once, empty).
+    // running from an earlier bridge answers for them), asked before this
+    // bridge answers too: its own empty book would end the asking before
+    // a slower answer came.
     let known = trials::ask(
         session,
         robot,
@@ -101,6 +95,13 @@ pub fn run_sim_bridge(
              Run with --resume to go on after them, or use another --robot"
         );
     }
+    // The trials this bridge runs, for whoever restarts after a crash (a
+    // recorder asks for the labels it missed).
+    let book = TrialBook::default();
+    let _trials = book.serve(session, robot, "bridge")?;
+    // Operators' labels too, given while no recorder may run.
+    let labels_done = Arc::new(AtomicBool::new(false));
+    let labels = trials::watch_labels(book.clone(), robot.clone(), labels_done.clone());
     let node = IpcNode::new(robot, "bridge-sim")?;
     let mut sink = IpcSink::new(&node, Delivery::Reliable)?;
     let controller = match &req.rtde_listen {
