@@ -34,6 +34,15 @@ fn collection(dir: &std::path::Path, objects: &str) -> String {
     out.display().to_string()
 }
 
+/// A trial log of the collection in `dir`.
+fn first_log(dir: &std::path::Path) -> std::path::PathBuf {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .unwrap()
+}
+
 fn train(data: &str, out: &str, extra: &[&str]) -> Value {
     let mut args = vec![
         "train",
@@ -422,12 +431,7 @@ fn train_writes_a_model_evaluate_prints_the_tables_and_transfer_fine_tunes() {
         ],
         "no trial logs",
     );
-    let first = std::fs::read_dir(&data)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .find(|p| p.extension().is_some_and(|x| x == "mcap"))
-        .unwrap();
-    let head = std::fs::read(first).unwrap();
+    let head = std::fs::read(first_log(std::path::Path::new(&data))).unwrap();
     let cut = dir.join("cut.mcap");
     std::fs::write(&cut, &head[..2000]).unwrap();
     refused(
@@ -464,11 +468,7 @@ fn reestimate_scores_by_pile_names_its_data_and_checks_every_input_first() {
         data.to_str().unwrap(),
         "--json",
     ]);
-    let file = std::fs::read_dir(&data)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .find(|p| p.extension().is_some_and(|e| e == "mcap"))
-        .unwrap();
+    let file = first_log(&data);
     let f = file.to_str().unwrap();
     let model = format!("{}/models/ball", env!("CARGO_MANIFEST_DIR"));
     let ev = ok_json(&["evaluate", "--model", &model, "--data", f, "--json"]);

@@ -569,7 +569,7 @@ pub fn reestimate(
         .filter(|k| {
             piles
                 .get(*k)
-                .is_some_and(|p| trained.binary_search_by(|t| t.as_str().cmp(p)).is_ok())
+                .is_some_and(|p| crate::scoring::trained_on(trained, p))
         })
         .count();
     if seen > 0 {

@@ -45,12 +45,18 @@ pub fn evaluate_model(
     Ok((ev, model))
 }
 
+/// Whether `pile` is one of a model card's training piles (`trained`,
+/// sorted).
+pub fn trained_on(trained: &[String], pile: &str) -> bool {
+    trained.binary_search_by(|t| t.as_str().cmp(pile)).is_ok()
+}
+
 /// Refuses samples from piles the model trained or validated on.
 pub fn check_no_overlap(trained: &[String], samples: &[Sample]) -> anyhow::Result<()> {
     let shared: std::collections::BTreeSet<&str> = samples
         .iter()
         .filter_map(|s| s.pile.as_deref())
-        .filter(|p| trained.binary_search_by(|t| t.as_str().cmp(p)).is_ok())
+        .filter(|p| trained_on(trained, p))
         .collect();
     if shared.is_empty() {
         return Ok(());
