@@ -203,6 +203,124 @@ fn bad_bus_arguments_are_refused_before_anything_runs() {
 }
 
 #[test]
+fn a_second_gateway_for_one_host_and_robot_is_refused_and_a_killed_ones_place_is_free() {
+    let r = robot("gwlock");
+    let gateway = |port: u16| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_handful"));
+        cmd.args([
+            "gateway",
+            "--robot",
+            &r,
+            "-l",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--no-multicast-scouting",
+        ]);
+        cmd
+    };
+    let mut first = start_ready(gateway(free_port()), Some("gateway up"));
+    let pid = first.id();
+    // The second ends by itself (without the lock it would run on).
+    let mut second = Guard(
+        Some(
+            gateway(free_port())
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap(),
+        ),
+        Log::default(),
+    );
+    let start = std::time::Instant::now();
+    while second.0.as_mut().unwrap().try_wait().unwrap().is_none() {
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(60),
+            "a second gateway for robot {r} is running"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let out = second.take().wait_with_output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!("a gateway for robot {r} on host"))
+            && err.contains(&format!("is already running (pid {pid})"))
+            && err.contains("every message would cross twice"),
+        "{err}"
+    );
+    // Another robot's gateway on this host is another gateway.
+    let other = robot("gwlock2");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_handful"));
+    cmd.args(["gateway", "--robot", &other, "--no-multicast-scouting"]);
+    let _other = start_ready(cmd, Some("gateway up"));
+    // Killed, its lock goes with it: the next one starts.
+    let mut child = first.take();
+    signal(pid, 9);
+    child.wait().unwrap();
+    let _next = start_ready(gateway(free_port()), Some("gateway up"));
+}
+
+#[test]
+fn a_gateway_says_when_its_far_side_cannot_be_reached_and_when_it_can() {
+    let r = robot("reach");
+    let port = free_port();
+    let far = format!("tcp/127.0.0.1:{port}");
+    let pid = std::process::id();
+    // The lab PC's gateway first, the robot PC's not up yet.
+    let lab = start_ready(
+        common::handful_on(
+            &format!("reach-lab-{pid}"),
+            &[
+                "gateway",
+                "--robot",
+                &r,
+                "-e",
+                &far,
+                "--no-multicast-scouting",
+            ],
+        ),
+        None,
+    );
+    lab.1.wait_line(&["gateway up"]);
+    lab.1.wait_line(&[
+        &format!("cannot reach {far}: nothing listens at 127.0.0.1:{port} (connection refused)"),
+        "Zenoh keeps trying",
+    ]);
+    let _robot_pc = start_ready(
+        common::handful_on(
+            &format!("reach-robot-{pid}"),
+            &[
+                "gateway",
+                "--robot",
+                &r,
+                "-l",
+                &far,
+                "--no-multicast-scouting",
+            ],
+        ),
+        Some("gateway up"),
+    );
+    lab.1.wait_line(&[&format!("{far} can be reached now")]);
+    // A name that does not resolve is named.
+    let typo = start_ready(
+        common::handful_on(
+            &format!("reach-typo-{pid}"),
+            &[
+                "gateway",
+                "--robot",
+                &r,
+                "-e",
+                "tcp/robot-pc.invalid:7447",
+                "--no-multicast-scouting",
+            ],
+        ),
+        None,
+    );
+    typo.1.wait_line(&[
+        "cannot reach tcp/robot-pc.invalid:7447: robot-pc.invalid:7447 does not resolve",
+    ]);
+}
+
+#[test]
 fn ps_lists_live_processes_and_drops_a_killed_one() {
     let dir = tmp("ps");
     let r = robot("ps");
@@ -675,6 +793,46 @@ fn a_recorder_killed_outright_leaves_a_file_that_recovers() {
     let i: serde_json::Value = serde_json::from_slice(&inspected.stdout).unwrap();
     assert_eq!(i[0]["complete"], true);
     assert!(!i[0]["trials"].as_array().unwrap().is_empty());
+}
+
+#[test]
+fn up_names_a_process_whose_ready_line_is_slow_to_come() {
+    let dir = tmp("up-slow");
+    let r = robot("upslow");
+    let launch = dir.join("launch.toml");
+    std::fs::write(
+        &launch,
+        r#"
+[[process]]
+name = "quiet"
+args = ["echo", "hand/state"]
+ready = "never said"
+
+[[process]]
+name = "bridge"
+args = ["bridge", "sim", "--trials", "1", "--rate", "max"]
+wait = true
+"#,
+    )
+    .unwrap();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_handful"));
+    cmd.args([
+        "up",
+        launch.to_str().unwrap(),
+        "--robot",
+        &r,
+        "--no-multicast-scouting",
+    ]);
+    let mut up = start_ready(cmd, None);
+    up.1.wait_line(&[r#"[up] waiting for quiet to log "never said" (at most 60 s)"#]);
+    // Ctrl-C while it waits: the usual stop, the next process never started.
+    let child = up.take();
+    signal(child.id(), 2);
+    let out = child.wait_with_output().unwrap();
+    up.1.wait_end();
+    let log = up.1.lines().join("");
+    assert!(out.status.success(), "{:?}: {log}", out.status);
+    assert!(!log.contains("[bridge]"), "{log}");
 }
 
 #[test]

@@ -38,6 +38,86 @@ pub enum GatewayError {
     Net(#[from] NetError),
     #[error("gateway inbound side: {0}")]
     Inbound(String),
+    #[error(
+        "a gateway for robot {robot} on host {host} is already running (pid {pid}): one per host \
+         and robot, or every message would cross twice (lock {path})"
+    )]
+    AlreadyRunning {
+        robot: String,
+        host: String,
+        pid: String,
+        path: String,
+    },
+    #[error("gateway lock {path}: {source}")]
+    Lock {
+        path: String,
+        source: std::io::Error,
+    },
+}
+
+/// One gateway per host and robot: an exclusive lock on a file named by
+/// both, held while the gateway runs. The kernel lets it go when the
+/// process ends, however it ends, so a gateway restarted after a kill
+/// takes it at once.
+pub struct GatewayLock {
+    _file: std::fs::File,
+}
+
+impl GatewayLock {
+    /// The lock's file: in a directory of this user's, named like the
+    /// host's iceoryx2 resources ([`crate::ipc::domain`]), so that hosts
+    /// simulated on one machine keep apart.
+    pub fn path(robot: &RobotName, host: &str) -> std::path::PathBuf {
+        let (_, prefix) = crate::ipc::domain(host);
+        // SAFETY: getuid has no preconditions and cannot fail.
+        let uid = unsafe { libc::getuid() };
+        std::path::Path::new(&format!("/tmp/handful-u{uid}"))
+            .join(format!("{prefix}gateway_{robot}.lock"))
+    }
+
+    /// Takes the lock, or names the gateway that holds it.
+    pub fn take(robot: &RobotName, host: &str) -> Result<Self, GatewayError> {
+        use std::io::{Read, Seek, Write};
+        let path = Self::path(robot, host);
+        let shown = path.display().to_string();
+        let io = |source| GatewayError::Lock {
+            path: shown.clone(),
+            source,
+        };
+        if let Some(dir) = path.parent() {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io)?;
+        match file.try_lock() {
+            Ok(()) => {
+                file.set_len(0).map_err(io)?;
+                file.rewind().map_err(io)?;
+                writeln!(file, "{}", std::process::id()).map_err(io)?;
+                Ok(GatewayLock { _file: file })
+            }
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let mut pid = String::new();
+                let _ = file.read_to_string(&mut pid);
+                let pid = match pid.trim() {
+                    "" => "unknown".to_string(),
+                    p => p.to_string(),
+                };
+                Err(GatewayError::AlreadyRunning {
+                    robot: robot.to_string(),
+                    host: host.to_string(),
+                    pid,
+                    path: shown,
+                })
+            }
+            Err(std::fs::TryLockError::Error(e)) => Err(io(e)),
+        }
+    }
 }
 
 /// Counts of one topic through the gateway.
@@ -240,6 +320,7 @@ pub fn run_gateway(
     stop: &AtomicBool,
     ready: &mut dyn FnMut(&GatewayCounts),
 ) -> Result<GatewayCounts, GatewayError> {
+    let _lock = GatewayLock::take(robot, host)?;
     let counts = GatewayCounts {
         topics: Topic::ALL
             .iter()
@@ -325,4 +406,33 @@ pub fn run_gateway(
     }
     result.and(failed.check())?;
     Ok(counts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_gateway_lock_for_one_host_and_robot_is_refused_until_the_first_goes() {
+        let pid = std::process::id();
+        let robot: RobotName = format!("lock{pid}").parse().unwrap();
+        let other: RobotName = format!("lockother{pid}").parse().unwrap();
+        let host = format!("lockhost{pid}");
+        let first = GatewayLock::take(&robot, &host).unwrap();
+        let e = GatewayLock::take(&robot, &host).err().expect("refused");
+        let text = e.to_string();
+        assert!(
+            text.contains(&format!(
+                "robot {robot} on host {host} is already running (pid {pid})"
+            )),
+            "{text}"
+        );
+        assert!(text.contains("gateway_lock"), "{text}");
+        // Another robot on this host, and this robot on another host, are
+        // not the same gateway.
+        let _other_robot = GatewayLock::take(&other, &host).unwrap();
+        let _other_host = GatewayLock::take(&robot, &format!("{host}b")).unwrap();
+        drop(first);
+        let _again = GatewayLock::take(&robot, &host).unwrap();
+    }
 }

@@ -89,6 +89,9 @@ pub struct LaunchReport {
 /// How long a process may take to log its `ready` line.
 pub const READY_TIMEOUT: Duration = Duration::from_secs(60);
 
+/// After this long without its `ready` line, `up` says what it waits for.
+const READY_PATIENCE: Duration = Duration::from_secs(5);
+
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchError {
     #[error("launch file {path}: {why}")]
@@ -262,9 +265,21 @@ pub fn run(
                 quick_deaths: 0,
             });
             if let Some(ready) = &spec.ready {
-                let deadline = std::time::Instant::now() + READY_TIMEOUT;
+                let started = std::time::Instant::now();
+                let deadline = started + READY_TIMEOUT;
+                let mut said = false;
                 let r = running.last_mut().expect("just pushed");
                 loop {
+                    if !said && started.elapsed() > READY_PATIENCE {
+                        // A process slow to come up is named, not waited
+                        // for in silence.
+                        log(&format!(
+                            "[up] waiting for {} to log {ready:?} (at most {} s)",
+                            spec.name,
+                            READY_TIMEOUT.as_secs()
+                        ));
+                        said = true;
+                    }
                     if seen_ready
                         .lock()
                         .unwrap_or_else(|e| e.into_inner())

@@ -120,6 +120,47 @@ impl FromStr for Endpoint {
     }
 }
 
+impl Endpoint {
+    /// The `host:port` a TCP connection opens for this endpoint: tcp and
+    /// tls (TLS over TCP), None for the other transports.
+    pub fn tcp_address(&self) -> Option<&str> {
+        let (protocol, rest) = self.0.split_once('/')?;
+        matches!(protocol, "tcp" | "tls").then(|| rest.split(['?', '#']).next().unwrap_or(""))
+    }
+
+    /// Whether a TCP connection to this endpoint opens now (within
+    /// `timeout` per address): the address it reached, or why not (the
+    /// name does not resolve, nothing listens, no answer). None for a
+    /// transport not carried on TCP. The connection is closed at once; a
+    /// Zenoh listener takes it for a failed handshake and logs nothing
+    /// above debug.
+    pub fn reach(
+        &self,
+        timeout: std::time::Duration,
+    ) -> Option<Result<std::net::SocketAddr, String>> {
+        use std::net::ToSocketAddrs;
+        let address = self.tcp_address()?;
+        let addrs: Vec<_> = match address.to_socket_addrs() {
+            Ok(a) => a.collect(),
+            Err(e) => return Some(Err(format!("{address} does not resolve ({e})"))),
+        };
+        let mut why = format!("{address} resolves to no address");
+        for a in addrs {
+            match std::net::TcpStream::connect_timeout(&a, timeout) {
+                Ok(_) => return Some(Ok(a)),
+                Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {
+                    why = format!("nothing listens at {a} (connection refused)")
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {
+                    why = format!("no answer from {a} within {} s", timeout.as_secs_f64())
+                }
+                Err(e) => why = format!("{a}: {e}"),
+            }
+        }
+        Some(Err(why))
+    }
+}
+
 impl fmt::Display for Endpoint {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(&self.0)
@@ -255,6 +296,7 @@ impl BusArgs {
 mod tests {
     use super::*;
     use clap::Parser;
+    use std::time::Duration;
 
     #[derive(Parser, Debug)]
     struct Cli {
@@ -347,6 +389,74 @@ mod tests {
         }
         assert!(parse(&["--robot", "a/b"]).unwrap_err().contains("a/b"));
         assert!(parse(&["-m", "server"]).unwrap_err().contains("server"));
+    }
+
+    #[test]
+    fn an_endpoint_says_whether_it_can_be_reached_and_why_not() {
+        let e = |s: &str| s.parse::<Endpoint>().unwrap();
+        assert_eq!(e("tcp/10.0.0.1:7447").tcp_address(), Some("10.0.0.1:7447"));
+        assert_eq!(
+            e("tls/robot-pc:7447?iface=eth0").tcp_address(),
+            Some("robot-pc:7447")
+        );
+        assert_eq!(e("udp/10.0.0.1:7447").tcp_address(), None);
+        assert!(e("udp/10.0.0.1:7447")
+            .reach(Duration::from_secs(1))
+            .is_none());
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let open = listener.local_addr().unwrap();
+        let reached = e(&format!("tcp/{open}")).reach(Duration::from_secs(1));
+        assert_eq!(reached, Some(Ok(open)));
+        drop(listener);
+        let why = e(&format!("tcp/{open}"))
+            .reach(Duration::from_secs(1))
+            .unwrap()
+            .unwrap_err();
+        assert!(why.contains(&format!("nothing listens at {open}")), "{why}");
+        let why = e("tcp/nohost.invalid:7447")
+            .reach(Duration::from_secs(1))
+            .unwrap()
+            .unwrap_err();
+        assert!(
+            why.contains("nohost.invalid:7447 does not resolve"),
+            "{why}"
+        );
+    }
+
+    #[test]
+    fn connect_endpoints_come_from_the_flags_and_the_config_file() {
+        let dir = std::env::temp_dir().join(format!("handful-connect-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let list = dir.join("list.json5");
+        std::fs::write(&list, "{ connect: { endpoints: ['tcp/10.0.0.2:7447'] } }").unwrap();
+        let per_mode = dir.join("per-mode.json5");
+        std::fs::write(
+            &per_mode,
+            "{ connect: { endpoints: { peer: ['tcp/10.0.0.3:7447'], client: ['tls/10.0.0.4:7447'] } } }",
+        )
+        .unwrap();
+        let shown = |args: &[&str]| -> Vec<String> {
+            net::connect_endpoints(&parse(args).unwrap())
+                .unwrap()
+                .iter()
+                .map(|e| e.to_string())
+                .collect()
+        };
+        assert!(shown(&[]).is_empty());
+        assert_eq!(shown(&["-e", "tcp/10.0.0.1:7447"]), ["tcp/10.0.0.1:7447"]);
+        assert_eq!(
+            shown(&["-c", list.to_str().unwrap()]),
+            ["tcp/10.0.0.2:7447"]
+        );
+        // The flags win over the file, as everywhere.
+        assert_eq!(
+            shown(&["-c", list.to_str().unwrap(), "-e", "tcp/10.0.0.1:7447"]),
+            ["tcp/10.0.0.1:7447"]
+        );
+        let mut both = shown(&["-c", per_mode.to_str().unwrap()]);
+        both.sort();
+        assert_eq!(both, ["tcp/10.0.0.3:7447", "tls/10.0.0.4:7447"]);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

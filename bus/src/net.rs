@@ -72,6 +72,28 @@ pub fn zenoh_config(args: &BusArgs) -> Result<zenoh::Config, NetError> {
     Ok(config)
 }
 
+/// The endpoints a session of `args` connects to: the flags' and the
+/// config file's (`connect/endpoints`, a list or one per mode).
+pub fn connect_endpoints(args: &BusArgs) -> Result<Vec<crate::Endpoint>, NetError> {
+    fn strings(v: &serde_json::Value, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::String(s) => out.push(s.clone()),
+            serde_json::Value::Array(a) => a.iter().for_each(|v| strings(v, out)),
+            serde_json::Value::Object(m) => m.values().for_each(|v| strings(v, out)),
+            _ => {}
+        }
+    }
+    let config = zenoh_config(args)?;
+    let json = config.get_json("connect/endpoints").unwrap_or_default();
+    let mut found = Vec::new();
+    if let Ok(v) = serde_json::from_str::<serde_json::Value>(&json) {
+        strings(&v, &mut found);
+    }
+    let mut endpoints: Vec<crate::Endpoint> = found.iter().filter_map(|s| s.parse().ok()).collect();
+    endpoints.dedup();
+    Ok(endpoints)
+}
+
 /// Zenoh's config errors end with the place in Zenoh's own source that
 /// raised them (" at /.../lib.rs:1484."): noise to a user; cut it.
 fn without_source_places(msg: &str) -> String {

@@ -230,9 +230,59 @@ pub struct OnBus {
     _stats: Queryable<()>,
 }
 
+/// How often an endpoint that cannot be reached is tried again.
+const REACH_EVERY: Duration = Duration::from_secs(2);
+
+/// Zenoh keeps trying the endpoints a session was told to connect to
+/// without a word while they cannot be reached. This says so: at once for
+/// each that cannot (naming why), and again when it can. A thread of its
+/// own, which ends once every endpoint has been reached.
+pub fn watch_endpoints(endpoints: Vec<crate::Endpoint>) {
+    let mut waiting: Vec<(crate::Endpoint, Option<String>)> = endpoints
+        .into_iter()
+        .filter(|e| e.tcp_address().is_some())
+        .map(|e| (e, None))
+        .collect();
+    if waiting.is_empty() {
+        return;
+    }
+    let spawned = std::thread::Builder::new()
+        .name("endpoints".into())
+        .spawn(move || {
+            while !waiting.is_empty() {
+                waiting.retain_mut(|(endpoint, said)| {
+                    match endpoint.reach(Duration::from_secs(1)) {
+                        Some(Err(why)) => {
+                            if said.as_deref() != Some(why.as_str()) {
+                                tracing::warn!(
+                                    "cannot reach {endpoint}: {why}; Zenoh keeps trying to connect"
+                                );
+                                *said = Some(why);
+                            }
+                            true
+                        }
+                        _ => {
+                            if said.is_some() {
+                                tracing::info!("{endpoint} can be reached now");
+                            }
+                            false
+                        }
+                    }
+                });
+                if !waiting.is_empty() {
+                    std::thread::sleep(REACH_EVERY);
+                }
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::debug!("not watching the connect endpoints: {e}");
+    }
+}
+
 /// Opens the session `args` describe and declares `role` on it.
 pub fn join(args: &crate::BusArgs, role: &str) -> Result<OnBus, NetError> {
     let session = crate::net::open_session(args)?;
+    watch_endpoints(crate::net::connect_endpoints(args)?);
     let host = crate::net::host_id();
     let me = Presence {
         robot: args.robot.to_string(),
