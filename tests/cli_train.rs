@@ -571,6 +571,12 @@ fn reestimate_scores_by_pile_names_its_data_and_checks_every_input_first() {
     );
     refused(&export, "t.csv exists already");
     assert_eq!(std::fs::read(&csv).unwrap(), first);
+    let cubes = dir.join("cubes.csv");
+    let mut other = export;
+    other[4] = "cube";
+    other[8] = cubes.to_str().unwrap();
+    refused(&other, "is of ball, not cube (--objects)");
+    assert!(!cubes.exists());
     // A cut trial log: scored on its readable trials, and said so, on
     // stderr and in the report.
     let bytes = std::fs::read(&file).unwrap();

@@ -342,7 +342,16 @@ pub(super) fn cmd_export(a: ExportArgs) -> anyhow::Result<()> {
         "{} exists already: choose another --out or move it away (nothing is overwritten)",
         a.out.display()
     );
-    let loaded = load_samples(&a.data, objects, &mut |_, _, _| {})?;
+    // Said as the other formats say it: --objects asked, not a model.
+    let loaded = load_samples(&a.data, objects, &mut |_, _, _| {}).map_err(|e| match e {
+        handful_estimator::samples::DataError::WrongKind {
+            path,
+            trial_id,
+            found,
+            wanted,
+        } => anyhow::anyhow!("{path}: trial {trial_id} is of {found}, not {wanted} (--objects)"),
+        e => e.into(),
+    })?;
     let volume = handful_estimator::volume::VolumeBound::new(
         objects,
         objects.volume_of(objects.nominal_size()),
