@@ -139,15 +139,21 @@ fn a_trial_log_carries_foxgloves_scene_and_our_channels_unchanged() {
     );
     assert_eq!(b["foxglove"], serde_json::json!([]));
 
-    // A re-estimated copy draws the same scene from the copied messages.
+    // A re-estimated copy keeps the recording's scene as stored, draws the
+    // same scene for a recording without one, and leaves it out with
+    // --no-foxglove.
     let model = format!("{}/models/ball", env!("CARGO_MANIFEST_DIR"));
-    for (out, extra, want) in [("copy", None, 2), ("copy-bare", Some("--no-foxglove"), 0)] {
+    for (out, input, extra, want) in [
+        ("copy", &with, None, 2),
+        ("copy-drawn", &without, None, 2),
+        ("copy-bare", &with, Some("--no-foxglove"), 0),
+    ] {
         let out_dir = dir.join(out);
         let mut args = vec![
             "reestimate",
             "--model",
             &model,
-            with.to_str().unwrap(),
+            input.to_str().unwrap(),
             "--out",
             out_dir.to_str().unwrap(),
             "--json",
@@ -166,6 +172,8 @@ fn a_trial_log_carries_foxgloves_scene_and_our_channels_unchanged() {
             let cv = check(copy.to_str().unwrap());
             assert_eq!(cv["tactile_cubes"], 96, "{cv}");
             assert_eq!(cv["messages"], v["messages"], "the copy's scene differs");
+            // Message for message the recording's scene: topic, time, bytes.
+            assert_eq!(c["scene"], a["scene"], "{out}: the copy's scene differs");
         }
     }
 }

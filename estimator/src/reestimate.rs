@@ -14,7 +14,7 @@ use serde::Serialize;
 use handful_core::msg::{ArmState, CountEstimate, HandState, TrialEvent};
 use handful_core::topic::{RobotName, Topic};
 use handful_recorder::format::{Compression, SessionInfo};
-use handful_recorder::reader::{read_session, scan_file_raw};
+use handful_recorder::reader::{read_summary, scan_file_raw_with_foxglove, AnyRaw};
 use handful_recorder::writer::TrialLogWriter;
 
 use crate::evaluate::{evaluate, Evaluation, TrialEstimates};
@@ -107,6 +107,16 @@ enum Kept {
         at: usize,
         len: usize,
     },
+    /// A message of the robot's Foxglove scene or transforms channel, as
+    /// stored (kept when the input has the scene: it is what the writer
+    /// would draw from the same messages).
+    Foxglove {
+        robot: u32,
+        scene: bool,
+        stamp_ns: u64,
+        at: usize,
+        len: usize,
+    },
     /// New estimates to write here, right after what they answer.
     Estimates {
         robot: u32,
@@ -147,11 +157,13 @@ struct ReadSide {
 }
 
 /// The reading stage: decodes what the trackers need, keeps every message's
-/// bytes, and hands over a window every [`WINDOW`] frames.
+/// bytes (the Foxglove scene's when `keep_scene`), and hands over a window
+/// every [`WINDOW`] frames.
 fn read_windows(
     input: &Path,
     kind: handful_core::msg::ObjectKind,
     methods: &[&str],
+    keep_scene: bool,
     to_estimate: std::sync::mpsc::SyncSender<Window>,
 ) -> anyhow::Result<ReadSide> {
     let mut robots: Vec<RobotName> = Vec::new();
@@ -162,16 +174,36 @@ fn read_windows(
     let mut stopped = false;
     let mut hand_states = 0u64;
     let mut recorded: BTreeMap<(String, u64), Vec<CountEstimate>> = BTreeMap::new();
-    let scan = scan_file_raw(input, &mut |m| {
+    let scan = scan_file_raw_with_foxglove(input, &mut |any| {
         if failure.is_some() || stopped {
             return true;
         }
-        let r = match robots.iter().position(|r| r == m.robot) {
+        let robot = match &any {
+            AnyRaw::Ours(m) => m.robot,
+            AnyRaw::Foxglove(f) if keep_scene => f.robot,
+            AnyRaw::Foxglove(_) => return true,
+        };
+        let r = match robots.iter().position(|r| r == robot) {
             Some(r) => r,
             None => {
-                robots.push(m.robot.clone());
-                trackers.push(Tracker::new(m.robot.as_str(), kind, 1).for_methods(methods));
+                robots.push(robot.clone());
+                trackers.push(Tracker::new(robot.as_str(), kind, 1).for_methods(methods));
                 robots.len() - 1
+            }
+        };
+        let m = match any {
+            AnyRaw::Ours(m) => m,
+            AnyRaw::Foxglove(f) => {
+                let at = window.bytes.len();
+                window.bytes.extend_from_slice(f.data);
+                window.kept.push(Kept::Foxglove {
+                    robot: r as u32,
+                    scene: f.scene,
+                    stamp_ns: f.log_time,
+                    at,
+                    len: f.data.len(),
+                });
+                return true;
             }
         };
         let t = &mut trackers[r];
@@ -347,6 +379,18 @@ fn write_window<W: std::io::Write + std::io::Seek>(
                 *stamp_ns,
                 &window.bytes[*at..at + len],
             )?,
+            Kept::Foxglove {
+                robot,
+                scene,
+                stamp_ns,
+                at,
+                len,
+            } => writer.write_foxglove_encoded(
+                &window.robots[*robot as usize],
+                *scene,
+                *stamp_ns,
+                &window.bytes[*at..at + len],
+            )?,
             Kept::Estimates { robot, ests } => {
                 for e in ests {
                     writer.write_on(&window.robots[*robot as usize], Some(version), e)?;
@@ -378,6 +422,7 @@ fn copy_one(
     methods: &[&'static str],
     version: &str,
     input: &Path,
+    keep_scene: bool,
     mut writer: CopyWriter,
     new: &mut BTreeMap<(String, u64), Vec<CountEstimate>>,
 ) -> anyhow::Result<Copied> {
@@ -385,7 +430,8 @@ fn copy_one(
     let (to_write, estimated) = std::sync::mpsc::sync_channel::<Window>(WINDOWS_IN_FLIGHT);
     let kind = model.card.object_kind;
     std::thread::scope(|scope| {
-        let reading = scope.spawn(move || read_windows(input, kind, methods, to_estimate));
+        let reading =
+            scope.spawn(move || read_windows(input, kind, methods, keep_scene, to_estimate));
         let writing = scope.spawn(move || {
             let mut written = Written::default();
             for window in estimated {
@@ -468,17 +514,24 @@ pub fn reestimate(
             output.display()
         );
         anyhow::ensure!(
-            !planned.iter().any(|(_, o, _)| *o == output),
+            !planned.iter().any(|(_, o, _, _)| *o == output),
             "{}: another input has the same file name, and both copies would be {}",
             input.display(),
             output.display()
         );
-        // The session header (a pass that opens no chunk): the copy is
-        // written as the input streams by.
-        let session = read_session(input).map_err(|e| anyhow::anyhow!("{e}"))?;
-        planned.push((input, output, session));
+        // The session header and the summary's channels (a pass that
+        // opens no chunk): the copy is written as the input streams by.
+        let summary = read_summary(input).map_err(|e| anyhow::anyhow!("{e}"))?;
+        // An input with Foxglove's scene keeps it, as stored (drawing it
+        // again from the same messages gives the same bytes at a third of
+        // the speed); one without has it drawn.
+        let has_scene = summary
+            .channels
+            .values()
+            .any(|c| handful_recorder::foxglove::parse_channel(&c.topic, &c.schema).is_some());
+        planned.push((input, output, summary.session, has_scene));
     }
-    for (i, (input, output, session)) in planned.into_iter().enumerate() {
+    for (i, (input, output, session, has_scene)) in planned.into_iter().enumerate() {
         on_file(i, inputs.len(), input);
         let session = session.unwrap_or_else(|| {
             SessionInfo::new("unknown".parse().expect("a valid name"), "unknown", None)
@@ -488,7 +541,8 @@ pub fn reestimate(
         // Compressed on the writing stage's own thread (0 zstd workers).
         let mut w = TrialLogWriter::create_with(&output, session, Compression::default(), Some(0))
             .map_err(|e| anyhow::anyhow!("{}: {e}", output.display()))?;
-        w.set_foxglove(foxglove);
+        let keep_scene = foxglove && has_scene;
+        w.set_foxglove(foxglove && !has_scene);
         let Copied {
             read,
             frames: estimated,
@@ -498,7 +552,7 @@ pub fn reestimate(
         } = match std::thread::scope(|scope| {
             // The input's hash for the report, read beside the copy.
             let hashing = scope.spawn(|| crate::samples::sha256_of(input));
-            let copied = copy_one(model, methods, &version, input, w, &mut new);
+            let copied = copy_one(model, methods, &version, input, keep_scene, w, &mut new);
             let hash = hashing.join().expect("the hashing thread panicked");
             copied.and_then(|c| Ok((c, hash?)))
         }) {

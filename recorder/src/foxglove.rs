@@ -22,6 +22,7 @@ use handful_core::arm::ArmModel;
 use handful_core::colour;
 use handful_core::hand::{Finger, HandModel, Hull, Pad};
 use handful_core::msg::{ArmState, HandState, SceneState};
+use handful_core::topic::RobotName;
 use nalgebra::Isometry3;
 use serde::Serialize;
 
@@ -33,6 +34,21 @@ pub const SCENE_JSON_SCHEMA: &str = include_str!("../schemas/foxglove.SceneUpdat
 /// The channels' last path parts, after `handful/<robot>/`.
 pub const TRANSFORMS_PATH: &str = "foxglove/transforms";
 pub const SCENE_PATH: &str = "foxglove/scene";
+
+/// The robot of a Foxglove channel this writer makes, and whether it is
+/// the scene (else the transforms), from its topic and schema name.
+pub fn parse_channel(topic: &str, schema: &str) -> Option<(RobotName, bool)> {
+    let rest = topic
+        .strip_prefix(handful_core::topic::PREFIX)?
+        .strip_prefix('/')?;
+    let (robot, path) = rest.split_once('/')?;
+    let scene = match (path, schema) {
+        (SCENE_PATH, SCENE_SCHEMA) => true,
+        (TRANSFORMS_PATH, TRANSFORMS_SCHEMA) => false,
+        _ => return None,
+    };
+    Some((robot.parse().ok()?, scene))
+}
 /// The hand's scene (cells and hull) at most 25 times a second of sensor
 /// time: a display's rate, where every HandState (250 Hz) would make the
 /// scene most of the file.

@@ -67,6 +67,9 @@ pub struct LogScan {
 struct Channel {
     /// None for a channel whose topic is not one of handful's.
     topic: Option<(RobotName, Topic)>,
+    /// A robot's Foxglove channel: its robot and whether it is the scene
+    /// (else the transforms).
+    foxglove: Option<(RobotName, bool)>,
     /// The suffix of a channel after its topic (a re-estimation's model
     /// version), when the scan takes such channels.
     suffix: Option<String>,
@@ -109,6 +112,47 @@ pub fn scan_file_raw_suffixed(
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
 ) -> Result<LogScan, ReadError> {
     scan_records(open(path)?, &path.display().to_string(), on_raw, true, true)
+}
+
+/// One message of a robot's Foxglove channel, as stored.
+#[derive(Clone, Copy, Debug)]
+pub struct FoxgloveRaw<'a> {
+    pub robot: &'a RobotName,
+    /// The scene channel (else the transforms).
+    pub scene: bool,
+    pub log_time: u64,
+    pub data: &'a [u8],
+}
+
+/// A message of [`scan_file_raw_with_foxglove`]: one of handful's
+/// topics, or of a robot's Foxglove channel.
+pub enum AnyRaw<'a> {
+    Ours(RawMessage<'a>),
+    Foxglove(FoxgloveRaw<'a>),
+}
+
+/// Like [`scan_file_raw`], also handing over the messages of the
+/// robots' Foxglove channels ([`crate::foxglove`]) as stored, in file
+/// order with the others. `on` says of handful's messages whether it
+/// could use them, as `scan_file_raw`'s `on_raw` does.
+pub fn scan_file_raw_with_foxglove(
+    path: &Path,
+    on: &mut dyn FnMut(AnyRaw) -> bool,
+) -> Result<LogScan, ReadError> {
+    // One handler for both kinds, called for one message at a time.
+    let on = std::cell::RefCell::new(on);
+    let mut ours = |m: RawMessage| (*on.borrow_mut())(AnyRaw::Ours(m));
+    let mut foxglove = |f: FoxgloveRaw| {
+        (*on.borrow_mut())(AnyRaw::Foxglove(f));
+    };
+    scan_records_with(
+        open(path)?,
+        &path.display().to_string(),
+        &mut ours,
+        Some(&mut foxglove),
+        true,
+        false,
+    )
 }
 
 fn open(path: &Path) -> Result<BufReader<File>, ReadError> {
@@ -243,16 +287,34 @@ pub fn scan_raw_from(
 /// the session before it streams the messages, as re-estimation does).
 /// The last one if there are several, as [`scan_file`] gives it.
 pub fn read_session(path: &Path) -> Result<Option<SessionInfo>, ReadError> {
+    Ok(read_summary(path)?.session)
+}
+
+/// What the trial log at `path` says outside its chunks: the session,
+/// and for a file closed properly its summary's channels (with no
+/// message counts), read as [`read_session`] reads.
+pub fn read_summary(path: &Path) -> Result<LogScan, ReadError> {
     let name = path.display().to_string();
-    Ok(scan_records(open(path)?, &name, &mut |_| true, false, false)?.session)
+    scan_records(open(path)?, &name, &mut |_| true, false, false)
 }
 
 /// The scan behind [`scan_raw_from`]; `open_chunks` false skips the
 /// chunks (and so every message) unread.
 fn scan_records(
+    input: impl Read,
+    name: &str,
+    on_raw: &mut dyn FnMut(RawMessage) -> bool,
+    open_chunks: bool,
+    suffixed: bool,
+) -> Result<LogScan, ReadError> {
+    scan_records_with(input, name, on_raw, None, open_chunks, suffixed)
+}
+
+fn scan_records_with(
     mut input: impl Read,
     name: &str,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
+    mut on_foxglove: Option<&mut dyn FnMut(FoxgloveRaw)>,
     open_chunks: bool,
     suffixed: bool,
 ) -> Result<LogScan, ReadError> {
@@ -339,6 +401,7 @@ fn scan_records(
                             &mut out,
                             &mut undecodable,
                             on_raw,
+                            &mut on_foxglove,
                         ),
                         Err(e) => {
                             out.problems.push(format!("chunk cut short: {e}"));
@@ -355,6 +418,7 @@ fn scan_records(
                 &mut out,
                 &mut undecodable,
                 on_raw,
+                &mut on_foxglove,
             ),
         }
     }
@@ -431,6 +495,7 @@ fn handle(
     out: &mut LogScan,
     undecodable: &mut u64,
     on_raw: &mut dyn FnMut(RawMessage) -> bool,
+    on_foxglove: &mut Option<&mut dyn FnMut(FoxgloveRaw)>,
 ) {
     match rec {
         McapRecord::Schema { header, .. } => {
@@ -442,6 +507,7 @@ fn handle(
                 return;
             }
             let schema = schemas.get(&c.schema_id).cloned().unwrap_or_default();
+            let foxglove = crate::foxglove::parse_channel(&c.topic, &schema);
             out.channels.insert(
                 c.id,
                 ChannelInfo {
@@ -458,10 +524,12 @@ fn handle(
                 match Topic::parse_key_with_suffix(&c.topic) {
                     Some((robot, topic, suffix)) => Channel {
                         topic: Some((robot, topic)),
+                        foxglove: None,
                         suffix,
                     },
                     None => Channel {
                         topic: None,
+                        foxglove,
                         suffix: None,
                     },
                 },
@@ -480,11 +548,18 @@ fn handle(
                         .map_or(header.log_time, |t| t.max(header.log_time)),
                 );
             }
-            let Some(Channel {
-                topic: Some((robot, topic)),
-                suffix,
-            }) = channels.get(&header.channel_id)
-            else {
+            let Some(channel) = channels.get(&header.channel_id) else {
+                return;
+            };
+            let (Some((robot, topic)), suffix) = (&channel.topic, &channel.suffix) else {
+                if let (Some((robot, scene)), Some(f)) = (&channel.foxglove, on_foxglove) {
+                    f(FoxgloveRaw {
+                        robot,
+                        scene: *scene,
+                        log_time: header.log_time,
+                        data: &data,
+                    });
+                }
                 return;
             };
             let raw = RawMessage {

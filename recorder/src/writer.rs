@@ -299,6 +299,19 @@ impl<W: Write + Seek> TrialLogWriter<W> {
         }
     }
 
+    /// Writes a message of the robot's Foxglove scene (`scene`) or
+    /// transforms channel as it was stored elsewhere (a copy keeps a
+    /// recording's scene rather than drawing it again).
+    pub fn write_foxglove_encoded(
+        &mut self,
+        robot: &RobotName,
+        scene: bool,
+        stamp_ns: u64,
+        data: &[u8],
+    ) -> Result<(), WriteError> {
+        self.fox_put(robot, scene, stamp_ns, data)
+    }
+
     fn fox_hand(&mut self, robot: &RobotName, h: &HandState) -> Result<(), WriteError> {
         let (transforms, scene) = self.fox_of(robot).hand(h);
         self.fox_put(robot, false, h.stamp_ns, &transforms)?;
