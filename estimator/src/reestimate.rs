@@ -146,6 +146,14 @@ impl Window {
             slots: Vec::with_capacity(WINDOW),
         }
     }
+
+    /// Copies a message's bytes into the arena: where they start, and
+    /// how many.
+    fn stash(&mut self, data: &[u8]) -> (usize, usize) {
+        let at = self.bytes.len();
+        self.bytes.extend_from_slice(data);
+        (at, data.len())
+    }
 }
 
 /// What the reading stage found besides the windows.
@@ -194,14 +202,13 @@ fn read_windows(
         let m = match any {
             AnyRaw::Ours(m) => m,
             AnyRaw::Foxglove(f) => {
-                let at = window.bytes.len();
-                window.bytes.extend_from_slice(f.data);
+                let (at, len) = window.stash(f.data);
                 window.kept.push(Kept::Foxglove {
                     robot: r as u32,
                     scene: f.scene,
                     stamp_ns: f.log_time,
                     at,
-                    len: f.data.len(),
+                    len,
                 });
                 return true;
             }
@@ -247,14 +254,13 @@ fn read_windows(
             // Nothing here needs the scene: copied as stored.
             Topic::SimScene | Topic::PickRound => None,
         };
-        let at = window.bytes.len();
-        window.bytes.extend_from_slice(m.data);
+        let (at, len) = window.stash(m.data);
         window.kept.push(Kept::Stored {
             robot: r as u32,
             topic: m.topic,
             stamp_ns: m.log_time,
             at,
-            len: m.data.len(),
+            len,
         });
         if let Some(w) = work {
             window.kept.push(Kept::Estimates {

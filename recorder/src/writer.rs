@@ -299,36 +299,23 @@ impl<W: Write + Seek> TrialLogWriter<W> {
         }
     }
 
-    /// Writes a message of the robot's Foxglove scene (`scene`) or
-    /// transforms channel as it was stored elsewhere (a copy keeps a
-    /// recording's scene rather than drawing it again).
-    pub fn write_foxglove_encoded(
-        &mut self,
-        robot: &RobotName,
-        scene: bool,
-        stamp_ns: u64,
-        data: &[u8],
-    ) -> Result<(), WriteError> {
-        self.fox_put(robot, scene, stamp_ns, data)
-    }
-
     fn fox_hand(&mut self, robot: &RobotName, h: &HandState) -> Result<(), WriteError> {
         let (transforms, scene) = self.fox_of(robot).hand(h);
-        self.fox_put(robot, false, h.stamp_ns, &transforms)?;
+        self.write_foxglove_encoded(robot, false, h.stamp_ns, &transforms)?;
         match scene {
-            Some(s) => self.fox_put(robot, true, h.stamp_ns, &s),
+            Some(s) => self.write_foxglove_encoded(robot, true, h.stamp_ns, &s),
             None => Ok(()),
         }
     }
 
     fn fox_arm(&mut self, robot: &RobotName, a: &ArmState) -> Result<(), WriteError> {
         let transforms = self.fox_of(robot).arm_transforms(a);
-        self.fox_put(robot, false, a.stamp_ns, &transforms)
+        self.write_foxglove_encoded(robot, false, a.stamp_ns, &transforms)
     }
 
     fn fox_scene(&mut self, robot: &RobotName, s: &SceneState) -> Result<(), WriteError> {
         let scene = self.fox_of(robot).scene(s);
-        self.fox_put(robot, true, s.stamp_ns, &scene)
+        self.write_foxglove_encoded(robot, true, s.stamp_ns, &scene)
     }
 
     fn fox_of(&mut self, robot: &RobotName) -> &mut FoxgloveScene {
@@ -338,9 +325,10 @@ impl<W: Write + Seek> TrialLogWriter<W> {
             .or_default()
     }
 
-    /// Writes a Foxglove message on the robot's transforms or scene
-    /// channel.
-    fn fox_put(
+    /// Writes an encoded message on the robot's Foxglove scene (`scene`)
+    /// or transforms channel: one drawn here, or one stored elsewhere (a
+    /// copy keeps a recording's scene rather than drawing it again).
+    pub fn write_foxglove_encoded(
         &mut self,
         robot: &RobotName,
         scene: bool,
